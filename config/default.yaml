@@ -1,0 +1,158 @@
+# softarm default configuration. Every command uses these values (they are also embedded in the code,
+# see controller/config/) unless --config FILE is given. Units are in the key names. A test keeps this
+# file equal to the embedded defaults: change both together.
+robot:
+  gravity_mps2: 9.81
+  links:
+  - length_m: 0.3
+    mass_kg: 1.0
+    width_m: 0.04
+  - length_m: 0.25
+    mass_kg: 0.6
+    width_m: 0.04
+  - length_m: 0.15
+    mass_kg: 0.3
+    width_m: 0.04
+  joint_limit_rad:
+  - 1.0
+  - 1.0
+  - 1.0
+  damping_max_nms:
+  - 3.0
+  - 1.2
+  - 0.25
+  base_xy_m:
+  - 0.0
+  - 0.0
+muscles:
+  r0_m: 0.007
+  l0_m: 0.2
+  alpha0_deg: 23.0
+  k: 1.25
+  eps0: 0.1
+  pulley_radius_m:
+  - 0.03
+  - 0.02
+  - 0.012
+pressure:
+  p_max_bar: 4.0
+  pt_max_bar: 5.0
+plant:
+  valve_lag_s: 0.05
+  valve_dead_time_s: 0.01
+  pressure_noise_bar: 0.005
+  encoder_counts_per_rev: 65536
+  physics_rate_hz: 2000.0
+  force_plate_k_npm: 150000.0
+  force_plate_c_nspm: 100.0
+  seed: 1
+bus:
+  interface: virtual
+  channel: softarm
+  bitrate: 1000000
+  load_budget: 0.75
+boards:
+  valve:
+  - node_id: 1
+    joint: 0
+    safe_pressure_bar:
+    - 1.5
+    - 1.5
+    feedback_divider: 1
+  - node_id: 2
+    joint: 1
+    safe_pressure_bar:
+    - 1.5
+    - 1.5
+    feedback_divider: 1
+  - node_id: 3
+    joint: 2
+    safe_pressure_bar:
+    - 1.5
+    - 1.5
+    feedback_divider: 1
+  encoder_node_id: 10
+  heartbeat_period_ms: 100.0
+  heartbeat_timeout_ms: 350.0
+  watchdog_timeout_ms: 50.0
+  feedback_timeout_ms: 20.0
+loop:
+  rate_hz: 500.0
+  spin_us: 200.0
+  rt_priority: 80
+  lock_memory: true
+  overrun_fault_count: 50
+control:
+  kp_nm_per_rad:
+  - 12.0
+  - 6.0
+  - 2.0
+  kd_nms_per_rad:
+  - 1.5
+  - 0.6
+  - 0.15
+  max_velocity_radps:
+  - 1.0
+  - 1.2
+  - 1.5
+  max_accel_radps2:
+  - 4.0
+  - 5.0
+  - 6.0
+  velocity_filter_hz: 40.0
+  target_tolerance_rad: 0.02
+zenoh:
+  robot: arm1
+  mode: peer
+  listen: []
+  connect:
+  - tcp/127.0.0.1:7447
+  telemetry_decimation: 10
+  telemetry_queue: 256
+  config_file: ''
+camera:
+  name: cam0
+  width: 160
+  height: 120
+  fx_px: 140.0
+  fy_px: 140.0
+  cx_px: 80.0
+  cy_px: 60.0
+  position_m:
+  - 0.0
+  - 0.35
+  - 1.6
+  look_at_m:
+  - 0.0
+  - 0.35
+  - 0.0
+  depth_unit_m: 0.001
+  rate_hz: 30.0
+  latency_ms: 60.0
+  noise_m: 0.003
+  invalid_fraction: 0.01
+  max_range_m: 4.0
+perception:
+  grid: 32
+  eps_m: 0.03
+  self_filter_pad_m: 0.02
+  stale_after_ms: 250.0
+  cache_dir: ~/.cache/softarm
+cforce:
+  method: md
+  ks: 0.02
+  k: 0.5
+  radius_rad: 0.35
+  distance_fn: linear
+  max_force_nm:
+  - 6.0
+  - 3.0
+  - 1.0
+stiffness:
+  policy: max
+  constant_pct: 100.0
+  min_pct: 68.0
+  max_pct: 100.0
+  k1: 1.0
+  k2: 1.0
+  gamma: 0.5

@@ -1,0 +1,1 @@
+"""softarm controller service: loop, models, C-obstacle, C-Force, VST, supervisor, telemetry."""

@@ -1,0 +1,34 @@
+"""C-Force and variable-stiffness settings (paper §III-IV)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .schema import ConfigError, spec
+
+
+@dataclass(frozen=True)
+class CForceConfig:
+    method: str = spec("md", choices=["none", "rs", "cog", "rel", "md", "pd"])
+    ks: float = spec(0.02, lo=0.0, hi=1e4, doc="K_S of F_RS")
+    k: float = spec(0.5, lo=0.0, hi=1e4, doc="K of the moving-obstacle term")
+    radius_rad: float = spec(0.35, lo=0.01, hi=3.0, unit="rad", doc="cells beyond this do not act")
+    distance_fn: str = spec("linear", choices=["linear", "quadratic", "shifted"],
+                            doc="d(): ||q-C||, ||q-C||^2, or ||q-C|| - radius-clearance")
+    max_force_nm: tuple[float, ...] = spec([6.0, 3.0, 1.0], lo=0.0, hi=1000.0, length=3,
+                                           doc="clamp on |F_R,j|")
+
+
+@dataclass(frozen=True)
+class StiffnessConfig:
+    policy: str = spec("max", choices=["max", "constant", "v_vst", "cf_vst", "combined"])
+    constant_pct: float = spec(100.0, lo=1.0, hi=100.0, unit="%")
+    min_pct: float = spec(68.0, lo=1.0, hi=100.0, unit="%")
+    max_pct: float = spec(100.0, lo=1.0, hi=100.0, unit="%")
+    k1: float = spec(1.0, lo=0.0, hi=1e6, doc="V-VST scale (bar rad/s)")
+    k2: float = spec(1.0, lo=0.0, hi=1e6, doc="CF-VST scale (bar Nm)")
+    gamma: float = spec(0.5, lo=0.0, hi=1e6, doc="vision reliability weight of the combined policy")
+
+    def validate(self) -> None:
+        if self.min_pct > self.max_pct:
+            raise ConfigError(f"min_pct = {self.min_pct}: must be <= max_pct = {self.max_pct}")

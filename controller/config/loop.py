@@ -1,0 +1,28 @@
+"""Real-time loop and free-motion control settings (DESIGN.md §6)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .schema import spec
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    rate_hz: float = spec(500.0, lo=50.0, hi=2000.0, unit="Hz")
+    spin_us: float = spec(200.0, lo=0.0, hi=2000.0, unit="us", doc="busy-wait this long before each deadline")
+    rt_priority: int = spec(80, lo=0, hi=99, doc="SCHED_FIFO priority; 0 keeps the default scheduler")
+    lock_memory: bool = spec(True, doc="mlockall when permitted")
+    overrun_fault_count: int = spec(50, lo=1, hi=100000, doc="consecutive overrun cycles before a fault")
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """Arimoto PD + gravity compensation and the point-to-point reference generator."""
+
+    kp_nm_per_rad: tuple[float, ...] = spec([12.0, 6.0, 2.0], lo=0.0, hi=1000.0, length=3)
+    kd_nms_per_rad: tuple[float, ...] = spec([1.5, 0.6, 0.15], lo=0.0, hi=100.0, length=3)
+    max_velocity_radps: tuple[float, ...] = spec([1.0, 1.2, 1.5], lo=0.01, hi=20.0, length=3)
+    max_accel_radps2: tuple[float, ...] = spec([4.0, 5.0, 6.0], lo=0.01, hi=200.0, length=3)
+    velocity_filter_hz: float = spec(40.0, lo=1.0, hi=500.0, unit="Hz")
+    target_tolerance_rad: float = spec(0.02, lo=0.001, hi=0.5, unit="rad")

@@ -1,0 +1,30 @@
+"""The root configuration: one frozen tree, built from YAML or from the embedded defaults."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .bus import BoardsConfig, BusConfig
+from .cforce import CForceConfig, StiffnessConfig
+from .loop import ControlConfig, LoopConfig
+from .perception import CameraConfig, PerceptionConfig
+from .robot import MuscleConfig, PlantConfig, PressureConfig, RobotConfig
+from .schema import spec
+from .zenoh import ZenohConfig
+
+
+@dataclass(frozen=True)
+class Config:
+    robot: RobotConfig = spec(RobotConfig())
+    muscles: MuscleConfig = spec(MuscleConfig())
+    pressure: PressureConfig = spec(PressureConfig())
+    plant: PlantConfig = spec(PlantConfig())
+    bus: BusConfig = spec(BusConfig())
+    boards: BoardsConfig = spec(BoardsConfig())
+    loop: LoopConfig = spec(LoopConfig())
+    control: ControlConfig = spec(ControlConfig())
+    zenoh: ZenohConfig = spec(ZenohConfig())
+    camera: CameraConfig = spec(CameraConfig())
+    perception: PerceptionConfig = spec(PerceptionConfig())
+    cforce: CForceConfig = spec(CForceConfig())
+    stiffness: StiffnessConfig = spec(StiffnessConfig())

@@ -1,0 +1,37 @@
+"""Depth camera and C-obstacle mapping settings (paper §II, DESIGN.md §7)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .schema import spec
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """A pinhole depth camera; pose is the camera frame in the world (x right, y up, z out of plane)."""
+
+    name: str = spec("cam0")
+    width: int = spec(160, lo=16, hi=4096, unit="px")
+    height: int = spec(120, lo=16, hi=4096, unit="px")
+    fx_px: float = spec(140.0, lo=1.0, hi=1e5)
+    fy_px: float = spec(140.0, lo=1.0, hi=1e5)
+    cx_px: float = spec(80.0, lo=0.0, hi=4096.0)
+    cy_px: float = spec(60.0, lo=0.0, hi=4096.0)
+    position_m: tuple[float, float, float] = spec([0.0, 0.35, 1.6], lo=-20.0, hi=20.0, unit="m")
+    look_at_m: tuple[float, float, float] = spec([0.0, 0.35, 0.0], lo=-20.0, hi=20.0, unit="m")
+    depth_unit_m: float = spec(0.001, lo=1e-5, hi=0.1, unit="m", doc="metres per depth count")
+    rate_hz: float = spec(30.0, lo=1.0, hi=240.0, unit="Hz")
+    latency_ms: float = spec(60.0, lo=0.0, hi=1000.0, unit="ms")
+    noise_m: float = spec(0.003, lo=0.0, hi=0.2, unit="m")
+    invalid_fraction: float = spec(0.01, lo=0.0, hi=0.9)
+    max_range_m: float = spec(4.0, lo=0.1, hi=50.0, unit="m")
+
+
+@dataclass(frozen=True)
+class PerceptionConfig:
+    grid: int = spec(32, lo=8, hi=128, doc="C-space cells per joint axis")
+    eps_m: float = spec(0.03, lo=0.0, hi=0.5, unit="m", doc="safety margin of eq. 2")
+    self_filter_pad_m: float = spec(0.02, lo=0.0, hi=0.3, unit="m")
+    stale_after_ms: float = spec(250.0, lo=10.0, hi=10000.0, unit="ms", doc="vision-stale flag threshold")
+    cache_dir: str = spec("~/.cache/softarm", doc="precomputed arm depth maps")

@@ -1,0 +1,1 @@
+"""Hardware abstraction: CAN board protocol and proxies, camera driver, Zenoh wire formats."""

@@ -1,0 +1,5 @@
+import sys
+
+from softarm.cli import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""One module per ``softarm`` subcommand (see ``softarm.cli.COMMANDS``)."""
