@@ -88,12 +88,12 @@ def _check_scalar(path: str, value: Any, tp: Any, meta: Mapping[str, Any]) -> An
 def _convert(path: str, value: Any, tp: Any, meta: Mapping[str, Any]) -> Any:
     origin = get_origin(tp)
     if origin in (Union, types.UnionType):
-        args = [a for a in get_args(tp) if a is not type(None)]
+        members = [a for a in get_args(tp) if a is not type(None)]
         if value is None:
             if type(None) in get_args(tp):
                 return None
             raise ConfigError(f"{path}: a value is required")
-        return _convert(path, value, args[0], meta)
+        return _convert(path, value, members[0], meta)
     if origin is typing.Literal:
         allowed = get_args(tp)
         if value not in allowed:
@@ -110,8 +110,8 @@ def _convert(path: str, value: Any, tp: Any, meta: Mapping[str, Any]) -> Any:
             return tuple(_convert(f"{path}[{i}]", v, args[0], meta) for i, v in enumerate(value))
         if len(value) != len(args):
             raise ConfigError(f"{path} = {value!r}: must be a list of {len(args)} items")
-        return tuple(_convert(f"{path}[{i}]", v, a, meta) for i, (v, a) in enumerate(zip(value, args)))
-    if dataclasses.is_dataclass(tp):
+        return tuple(_convert(f"{path}[{i}]", v, a, meta) for i, (v, a) in enumerate(zip(value, args, strict=True)))
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         return build(tp, value, path)
     return _check_scalar(path, value, tp, meta)
 

@@ -1,0 +1,1 @@
+"""Repulsive C-Forces (paper §III): F_RS and the moving-obstacle variants."""

@@ -1,0 +1,59 @@
+"""The C-obstacle snapshot: what perception hands the real-time loop (and what the C-space simulator fakes).
+
+Immutable and swapped in by reference, so the loop reads the newest complete one without a lock.
+Works for any C-space dimension N (3 for the arm, 2 for the paper's Fig. 7-8 simulator).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+@dataclass(frozen=True)
+class CObstacleSnapshot:
+    occupied: NDArray[np.bool_]
+    """Cells whose configuration collides (eq. 2), shape (G_1, ..., G_N), index order = joint order."""
+    axes: tuple[NDArray[np.float64], ...]
+    """Cell-centre joint values per axis (rad), len(axes[j]) == occupied.shape[j]."""
+    stamp: float
+    """Capture time of the data this was computed from, on the loop's clock (s)."""
+    seq: int = 0
+    occluded: NDArray[np.bool_] | None = None
+    """Cells that may collide but are hidden ('grey areas') or on invalid pixels: reported, not obstacles."""
+    min_distance_m: float | None = None
+    """Estimated arm-obstacle distance at the configuration current when the frame was processed."""
+    stats: Mapping[str, float] = field(default_factory=dict)
+
+    @property
+    def ndim(self) -> int:
+        return self.occupied.ndim
+
+    @property
+    def cell_size(self) -> NDArray[np.float64]:
+        return np.array([float(a[1] - a[0]) if len(a) > 1 else 0.0 for a in self.axes])
+
+    def age(self, now: float) -> float:
+        return now - self.stamp
+
+    def occupied_centres(self) -> NDArray[np.float64]:
+        """(M, N) joint coordinates of the occupied cells."""
+        idx = np.nonzero(self.occupied)
+        return np.stack([self.axes[j][i] for j, i in enumerate(idx)], axis=1) if idx[0].size else \
+            np.zeros((0, self.ndim))
+
+    @classmethod
+    def empty(cls, axes: tuple[NDArray[np.float64], ...], stamp: float = 0.0) -> CObstacleSnapshot:
+        return cls(np.zeros(tuple(len(a) for a in axes), dtype=bool), axes, stamp)
+
+
+def grid_axes(limits: NDArray[np.float64] | list[float], cells: int) -> tuple[NDArray[np.float64], ...]:
+    """Cell centres of a regular grid of ``cells`` per axis over symmetric limits [-l, l]."""
+    out = []
+    for lim in np.asarray(limits, dtype=float):
+        edges = np.linspace(-lim, lim, cells + 1)
+        out.append(0.5 * (edges[:-1] + edges[1:]))
+    return tuple(out)

@@ -1,0 +1,1 @@
+"""Depth perception: arm depth maps, C-obstacle update from depth frames (paper §II)."""

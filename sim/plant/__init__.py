@@ -1,0 +1,1 @@
+"""Simulated SoftArm plant: pymunk arm, McKibben muscles, valves, sensors, force plate."""
