@@ -138,6 +138,9 @@ perception:
   self_filter_pad_m: 0.02
   stale_after_ms: 250.0
   cache_dir: ~/.cache/softarm
+  obstacle_depth_m: 0.25
+  invalid_fill_px: 2
+  monitor_rate_hz: 2.0
 cforce:
   method: md
   ks: 0.02
@@ -148,6 +151,10 @@ cforce:
   - 6.0
   - 3.0
   - 1.0
+  shift_rad: 0.05
+  d_min_rad: 0.01
+  track_gate_rad: 0.5
+  approach_only: false
 stiffness:
   policy: max
   constant_pct: 100.0
@@ -156,3 +163,4 @@ stiffness:
   k1: 1.0
   k2: 1.0
   gamma: 0.5
+  rise_limit_pct_per_s: 0.0

@@ -14,20 +14,27 @@ class CForceConfig:
     k: float = spec(0.5, lo=0.0, hi=1e4, doc="K of the moving-obstacle term")
     radius_rad: float = spec(0.35, lo=0.01, hi=3.0, unit="rad", doc="cells beyond this do not act")
     distance_fn: str = spec("linear", choices=["linear", "quadratic", "shifted"],
-                            doc="d(): ||q-C||, ||q-C||^2, or ||q-C|| - radius-clearance")
+                            doc="d(): ||q-C||, ||q-C||^2, or ||q-C|| - shift_rad (grows near the boundary)")
     max_force_nm: tuple[float, ...] = spec([6.0, 3.0, 1.0], lo=0.0, hi=1000.0, length=3,
                                            doc="clamp on |F_R,j|")
+    shift_rad: float = spec(0.05, lo=0.0, hi=1.0, unit="rad", doc="clearance subtracted by the shifted d()")
+    d_min_rad: float = spec(0.01, lo=1e-6, hi=1.0, unit="rad", doc="floor of d(): finite force at contact")
+    track_gate_rad: float = spec(0.5, lo=0.0, hi=10.0, unit="rad",
+                                 doc="max COG jump matched as the same cluster between snapshots")
+    approach_only: bool = spec(False, doc="moving-obstacle terms ignore receding obstacles (paper: signed)")
 
 
 @dataclass(frozen=True)
 class StiffnessConfig:
-    policy: str = spec("max", choices=["max", "constant", "v_vst", "cf_vst", "combined"])
+    policy: str = spec("max", choices=["max", "min", "constant", "v_vst", "cf_vst", "combined"])
     constant_pct: float = spec(100.0, lo=1.0, hi=100.0, unit="%")
     min_pct: float = spec(68.0, lo=1.0, hi=100.0, unit="%")
     max_pct: float = spec(100.0, lo=1.0, hi=100.0, unit="%")
     k1: float = spec(1.0, lo=0.0, hi=1e6, doc="V-VST scale (bar rad/s)")
     k2: float = spec(1.0, lo=0.0, hi=1e6, doc="CF-VST scale (bar Nm)")
     gamma: float = spec(0.5, lo=0.0, hi=1e6, doc="vision reliability weight of the combined policy")
+    rise_limit_pct_per_s: float = spec(0.0, lo=0.0, hi=1e6, unit="%/s",
+                                       doc="stiffening rate limit (0 = off); softening is never delayed")
 
     def validate(self) -> None:
         if self.min_pct > self.max_pct:

@@ -1,0 +1,57 @@
+"""PD C-Force (paper §III-C): F_R = F_RS(q, t) + K (F_RS(q, t) - F_RS(q, t - dt)) / dt.
+
+The derivative is over perception updates: dt is the time between the current and the previous snapshot's
+stamps, and both F_RS are evaluated at the *current* q. So there is no derivative kick between updates (a
+per-cycle difference would be zero on most cycles and a 1/period spike when a snapshot lands); the term is a
+pure obstacle-motion rate, zero for a static obstacle, and only steps when a new snapshot arrives.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from controller.cobstacle import CObstacleSnapshot
+
+from .base import FloatArray, Limits, clamp
+from .distance import DistanceFn
+from .history import SnapshotPair
+from .neighbourhood import neighbourhood
+from .static import f_rs_from
+
+
+def pd_term(f_prev: FloatArray, f_cur: FloatArray, dt: float, k: float, approach_only: bool = False) -> FloatArray:
+    """K (F_RS,cur - F_RS,prev)/dt; with ``approach_only`` a rate against F_RS (obstacle receding) is dropped."""
+    if dt <= 0.0:
+        return np.zeros_like(f_cur)
+    term = k * (f_cur - f_prev) / dt
+    if approach_only and float(term @ f_cur) < 0.0:
+        return np.zeros_like(f_cur)
+    return np.asarray(term, dtype=float)
+
+
+class DerivativeCForce:
+    name = "pd"
+
+    def __init__(self, ks: float, k: float, radius: float, d: DistanceFn, limits: Limits,
+                 approach_only: bool = False) -> None:
+        self.ks, self.k, self.radius, self.d, self.limits = ks, k, radius, d, limits
+        self.approach_only = approach_only
+        self.history = SnapshotPair()
+
+    def prepare(self, snapshot: CObstacleSnapshot) -> None:
+        self.history.update(snapshot)
+
+    def __call__(self, snapshot: CObstacleSnapshot | None, q: FloatArray, qd: FloatArray, t: float) -> FloatArray:
+        q = np.asarray(q, dtype=float)
+        if snapshot is None:
+            return np.zeros(q.size)
+        self.history.update(snapshot)
+        f = f_rs_from(neighbourhood(snapshot, q, self.radius), self.ks, self.d)
+        prev = self.history.previous
+        if prev is not None:
+            f_prev = f_rs_from(neighbourhood(prev, q, self.radius), self.ks, self.d)
+            f = f + pd_term(f_prev, f, self.history.dt, self.k, self.approach_only)
+        return clamp(f, self.limits(q.size))
+
+    def reset(self) -> None:
+        self.history.reset()

@@ -1,0 +1,48 @@
+"""F_RS (paper §III): each occupied cell within the radius pushes q away with magnitude K_S / d(C_i, q).
+
+    F_RS(q) = K_S * sum_i 1/d(C_i, q) * U_i,   U_i = (q - C_i) / ||q - C_i||
+
+Note the sum grows with the number of cells, so K_S depends on the grid resolution (as in the paper).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from controller.cobstacle import CObstacleSnapshot
+
+from .base import FloatArray, Limits, clamp
+from .distance import DistanceFn
+from .neighbourhood import Neighbourhood, neighbourhood
+
+
+def f_rs_from(nb: Neighbourhood, ks: float, d: DistanceFn) -> FloatArray:
+    if nb.count == 0:
+        return np.zeros(nb.offsets.shape[1])
+    w = ks / (d(nb.dist) * nb.dist)  # K_S/d times 1/||q-C|| to normalise q-C into U_i
+    return np.asarray(w @ nb.offsets, dtype=float)
+
+
+def repulsive_static(snapshot: CObstacleSnapshot, q: FloatArray, ks: float, radius: float, d: DistanceFn) -> FloatArray:
+    """Unclamped F_RS of one snapshot at q."""
+    return f_rs_from(neighbourhood(snapshot, q, radius), ks, d)
+
+
+class StaticCForce:
+    """method 'rs': F_RS of the newest snapshot; stateless."""
+
+    name = "rs"
+
+    def __init__(self, ks: float, radius: float, d: DistanceFn, limits: Limits) -> None:
+        self.ks, self.radius, self.d, self.limits = ks, radius, d, limits
+
+    def __call__(self, snapshot: CObstacleSnapshot | None, q: FloatArray, qd: FloatArray, t: float) -> FloatArray:
+        if snapshot is None:
+            return np.zeros(np.shape(q))
+        return clamp(repulsive_static(snapshot, q, self.ks, self.radius, self.d), self.limits(np.size(q)))
+
+    def prepare(self, snapshot: CObstacleSnapshot) -> None:
+        return None
+
+    def reset(self) -> None:
+        return None
