@@ -1,0 +1,54 @@
+"""Joint position and velocity from quantised encoder samples.
+
+The encoder board answers each SYNC with one sample; the velocity is the backward difference of new
+samples (a repeated sample — same stamp — is not a new measurement and leaves the estimate untouched),
+low-passed at ``control.velocity_filter_hz`` with a first-order filter discretised exactly for the actual
+sample interval, so a dropped frame does not change the filter's bandwidth.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+class JointEstimator:
+    def __init__(self, n: int, cutoff_hz: float, max_gap_s: float = 0.1) -> None:
+        self.n = n
+        self.w = 2.0 * math.pi * cutoff_hz
+        self.max_gap_s = max_gap_s
+        self.q = np.zeros(n)
+        self.qd = np.zeros(n)
+        self._stamp: float | None = None
+        self._raw = np.zeros(n)
+
+    @property
+    def initialised(self) -> bool:
+        return self._stamp is not None
+
+    def reset(self) -> None:
+        self._stamp = None
+        self.qd[:] = 0.0
+
+    def update(self, q_meas: FloatArray | tuple[float, ...], stamp: float) -> bool:
+        """Feed a sample taken at ``stamp``; False if it was not new. Estimates stay in ``q``/``qd``."""
+        if self._stamp is not None and stamp <= self._stamp:
+            return False
+        if self._stamp is None or stamp - self._stamp > self.max_gap_s:
+            # first sample or after a long gap: no meaningful difference, restart at rest
+            self.q[:] = q_meas
+            self.qd[:] = 0.0
+            self._stamp = stamp
+            return True
+        dt = stamp - self._stamp
+        np.subtract(q_meas, self.q, out=self._raw)
+        self._raw /= dt
+        alpha = 1.0 - math.exp(-self.w * dt)
+        self.qd += alpha * (self._raw - self.qd)
+        self.q[:] = q_meas
+        self._stamp = stamp
+        return True

@@ -1,0 +1,87 @@
+"""Real-time set-up of the loop thread: SCHED_FIFO, mlockall, gc.freeze — each where permitted.
+
+None of these is required to run (a laptop, a container, CI without CAP_SYS_NICE); each failure is a clear
+warning and a flag in the returned report, never an exception.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import ctypes.util
+import gc
+import logging
+import os
+from dataclasses import dataclass, field
+
+log = logging.getLogger(__name__)
+
+MCL_CURRENT = 1
+MCL_FUTURE = 2
+
+
+@dataclass
+class RtReport:
+    sched_fifo: bool = False
+    priority: int = 0
+    memory_locked: bool = False
+    gc_frozen: bool = False
+    warnings: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, object]:
+        return {"sched_fifo": self.sched_fifo, "priority": self.priority, "memory_locked": self.memory_locked,
+                "gc_frozen": self.gc_frozen, "warnings": list(self.warnings)}
+
+
+def set_fifo(priority: int) -> tuple[bool, str]:
+    """SCHED_FIFO for the calling thread (Linux applies it per thread when pid 0 is given)."""
+    if priority <= 0:
+        return False, "rt_priority = 0: default scheduler by configuration"
+    if not hasattr(os, "sched_setscheduler"):
+        return False, "SCHED_FIFO not available on this platform"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError) as exc:
+        return False, f"SCHED_FIFO priority {priority} refused ({exc}); running on the default scheduler " \
+                      "— expect more jitter (grant CAP_SYS_NICE or set loop.rt_priority: 0 to silence)"
+    return True, ""
+
+
+def lock_memory() -> tuple[bool, str]:
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return False, "mlockall: libc not found"
+    libc = ctypes.CDLL(name, use_errno=True)
+    if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+        err = ctypes.get_errno()
+        return False, f"mlockall refused ({os.strerror(err)}); page faults may add latency " \
+                      "(raise RLIMIT_MEMLOCK or set loop.lock_memory: false)"
+    return True, ""
+
+
+def prepare_thread(priority: int, lock: bool, freeze_gc: bool = True) -> RtReport:
+    """Call from the loop thread after start-up allocation is done."""
+    rep = RtReport()
+    ok, why = set_fifo(priority)
+    rep.sched_fifo, rep.priority = ok, priority if ok else 0
+    if why and priority > 0:
+        rep.warnings.append(why)
+    if lock:
+        rep.memory_locked, why = lock_memory()
+        if why:
+            rep.warnings.append(why)
+    if freeze_gc:
+        gc.collect()
+        gc.freeze()
+        rep.gc_frozen = True
+    for w in rep.warnings:
+        log.warning("%s", w)
+    return rep
+
+
+def restore_thread() -> None:
+    """Back to SCHED_OTHER (tests and benchmarks reuse the thread)."""
+    if hasattr(os, "sched_setscheduler"):
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    gc.unfreeze()

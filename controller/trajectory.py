@@ -1,0 +1,91 @@
+"""A smooth point-to-point reference: straight line in joint space with a trapezoidal speed profile.
+
+All joints move along ``q0 + s(t) (q1 - q0)`` with one normalised profile ``s`` in [0, 1], so they start
+and arrive together; ``s`` is limited so that no joint exceeds its ``max_velocity`` or ``max_accel``
+(control.*). Retargeting starts a new segment from the current reference (position continuous; the
+Arimoto law damps the measured velocity, not the reference's, so a velocity step there is harmless).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+class PointToPoint:
+    def __init__(self, max_velocity: FloatArray | tuple[float, ...], max_accel: FloatArray | tuple[float, ...],
+                 q_start: FloatArray | tuple[float, ...] | None = None) -> None:
+        self.vmax = np.asarray(max_velocity, dtype=float)
+        self.amax = np.asarray(max_accel, dtype=float)
+        n = len(self.vmax)
+        self.q0 = np.zeros(n) if q_start is None else np.array(q_start, dtype=float)
+        self.q1 = self.q0.copy()
+        self.t0 = 0.0
+        self.duration = 0.0
+        self._sv = 1.0
+        self._sa = 1.0
+        self._tacc = 0.0
+        self.q_ref = self.q0.copy()
+        self.qd_ref = np.zeros(n)
+        self._delta = np.zeros(n)
+
+    @property
+    def target(self) -> FloatArray:
+        return self.q1
+
+    def hold(self, q: FloatArray | tuple[float, ...], t: float) -> None:
+        """Stand still at ``q`` (start-up, after a reset)."""
+        self.q0[:] = q
+        self.q1[:] = q
+        self.q_ref[:] = q
+        self.qd_ref[:] = 0.0
+        self._delta[:] = 0.0
+        self.t0, self.duration = t, 0.0
+
+    def move_to(self, target: FloatArray | tuple[float, ...], t: float) -> float:
+        """Start a segment from the current reference to ``target`` at time ``t``; returns its duration."""
+        self.q0[:] = self.q_ref
+        self.q1[:] = target
+        np.subtract(self.q1, self.q0, out=self._delta)
+        dist = np.abs(self._delta)
+        moving = dist > 1e-12
+        self.t0 = t
+        if not np.any(moving):
+            self.duration = 0.0
+            return 0.0
+        sv = float(np.min(self.vmax[moving] / dist[moving]))
+        sa = float(np.min(self.amax[moving] / dist[moving]))
+        if sv * sv / sa >= 1.0:  # triangular: never reaches cruise speed
+            sv = math.sqrt(sa)
+        self._sv, self._sa = sv, sa
+        self._tacc = sv / sa
+        self.duration = self._tacc + 1.0 / sv
+        return self.duration
+
+    def update(self, t: float) -> FloatArray:
+        """Reference at time ``t`` (also stored in ``q_ref``/``qd_ref``)."""
+        tau = t - self.t0
+        if tau >= self.duration or self.duration <= 0.0:
+            s, sd = 1.0, 0.0
+        elif tau <= 0.0:
+            s, sd = 0.0, 0.0
+        else:
+            sa, sv, ta = self._sa, self._sv, self._tacc
+            if tau < ta:
+                s, sd = 0.5 * sa * tau * tau, sa * tau
+            elif tau < self.duration - ta:
+                s, sd = 0.5 * sa * ta * ta + sv * (tau - ta), sv
+            else:
+                r = self.duration - tau
+                s, sd = 1.0 - 0.5 * sa * r * r, sa * r
+        np.multiply(self._delta, s, out=self.q_ref)
+        self.q_ref += self.q0
+        np.multiply(self._delta, sd, out=self.qd_ref)
+        return self.q_ref
+
+    def done(self, t: float) -> bool:
+        return t - self.t0 >= self.duration - 1e-9
