@@ -4,6 +4,7 @@ One codec object per frame id, built once; ``encode`` returns the frame payload,
 as a plain tuple (no CRC/counter check: see :mod:`drivers.can.e2e` and :class:`drivers.can.link.BoardLink`).
 Physical values are clamped to the DBC signal range before quantisation (``round(value / scale)``, the
 same arithmetic as cantools) and NaN encodes as raw 0 — an out-of-range setpoint saturates, it never wraps.
+Enumerations and node ids saturate too; only rolling counters wrap (modulo 16, SYNC modulo 256).
 
 ``encode_signals``/``decode_signals`` speak DBC signal names (for tools and the cantools agreement tests);
 the real-time loop uses ``encode``/``decode``.
@@ -37,6 +38,14 @@ def _s16(value: float, scale: float, lo: float, hi: float) -> int:
     if value == value:
         return round(value / scale)
     return 0  # NaN
+
+
+def _byte(value: int) -> int:
+    return min(max(int(value), 0), 255)
+
+
+def _bit(value: Any) -> int:
+    return min(max(int(value), 0), 1)
 
 
 class _E2ECodec:
@@ -101,8 +110,8 @@ class PressureFbCodec(_E2ECodec):
         return crc, cs & 0x0F, (cs >> 4) & 0x07, a * p.P_MEAS_SCALE, b * p.P_MEAS_SCALE
 
     def encode_signals(self, s: Mapping[str, Any]) -> bytearray:
-        status = (int(s["Safe_pressure"]) * p.STATUS_SAFE_PRESSURE | int(s["Cmd_error"]) * p.STATUS_CMD_ERROR
-                  | int(s["Sensor_fault"]) * p.STATUS_SENSOR_FAULT)
+        status = (_bit(s["Safe_pressure"]) * p.STATUS_SAFE_PRESSURE | _bit(s["Cmd_error"]) * p.STATUS_CMD_ERROR
+                  | _bit(s["Sensor_fault"]) * p.STATUS_SENSOR_FAULT)
         return self.encode(int(s["Counter"]), status, float(s["P_ag_meas"]), float(s["P_ant_meas"]))
 
     def decode_signals(self, data: bytes | bytearray) -> dict[str, Any]:
@@ -131,7 +140,7 @@ class EncoderFbCodec(_E2ECodec):
         return crc, cs & 0x0F, (cs >> 4) & p.STATUS_SENSOR_FAULT, a * sc, b * sc, c * sc
 
     def encode_signals(self, s: Mapping[str, Any]) -> bytearray:
-        return self.encode(int(s["Counter"]), int(s["Sensor_fault"]) * p.STATUS_SENSOR_FAULT,
+        return self.encode(int(s["Counter"]), _bit(s["Sensor_fault"]) * p.STATUS_SENSOR_FAULT,
                            float(s["Q1"]), float(s["Q2"]), float(s["Q3"]))
 
     def decode_signals(self, data: bytes | bytearray) -> dict[str, Any]:
@@ -147,7 +156,7 @@ class HeartbeatCodec(_E2ECodec):
     _st = struct.Struct("<BBBB")
 
     def encode(self, counter: int, state: int, error_code: int) -> bytearray:
-        return self._seal(bytearray(self._st.pack(0, counter & 0x0F, state & 0xFF, error_code & 0xFF)))
+        return self._seal(bytearray(self._st.pack(0, counter & 0x0F, _byte(state), _byte(error_code))))
 
     def decode(self, data: bytes | bytearray) -> tuple[int, int, int, int]:
         """(crc, counter, state, error_code)."""
@@ -171,7 +180,7 @@ class EmcyCodec(_E2ECodec):
 
     def encode(self, counter: int, error_code: int, state: int, detail: int) -> bytearray:
         detail = min(max(int(detail), 0), 0xFFFF)
-        return self._seal(bytearray(self._st.pack(0, counter & 0x0F, error_code & 0xFF, state & 0xFF, detail)))
+        return self._seal(bytearray(self._st.pack(0, counter & 0x0F, _byte(error_code), _byte(state), detail)))
 
     def decode(self, data: bytes | bytearray) -> tuple[int, int, int, int, int]:
         """(crc, counter, error_code, state, detail)."""
@@ -193,7 +202,7 @@ class NmtCodec:
     _st = struct.Struct("<BB")
 
     def encode(self, command: int, node: int) -> bytes:
-        return self._st.pack(command & 0xFF, node & 0x7F)
+        return self._st.pack(_byte(command), min(max(int(node), 0), 127))
 
     def decode(self, data: bytes | bytearray) -> tuple[int, int]:
         """(command, node)."""
@@ -214,7 +223,7 @@ class SyncCodec:
     can_id, dlc, name = p.SYNC_ID, p.SYNC_DLC, "SYNC"
 
     def encode(self, counter: int) -> bytes:
-        return bytes((counter & 0xFF,))
+        return bytes((counter & 0xFF,))  # rolling: wraps, like every counter
 
     def decode(self, data: bytes | bytearray) -> int:
         return data[0]

@@ -1,0 +1,311 @@
+"""BoardLink back to back with the simulated boards on the virtual bus: feedback, lifecycle, every
+bad-frame reason, fault injection and the board watchdog."""
+
+from __future__ import annotations
+
+import itertools
+import random
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import can
+import pytest
+
+from drivers.can import BoardLayout, BoardLink, BoardState, ErrorCode, NmtCommand, open_bus
+from drivers.can import protocol as p
+from drivers.can.codec import EncoderFbCodec, HeartbeatCodec, PressureFbCodec, ValveCmdCodec
+from sim.boards import SimBoards
+from sim.boards.fake_plant import FakePlant
+
+_channels = itertools.count()
+DT = 0.002
+
+
+@dataclass
+class Rig:
+    link: BoardLink
+    sim: SimBoards
+    plant: FakePlant
+    raw: can.BusABC  # a third node on the bus, for injecting frames
+    layout: BoardLayout
+    t: float = 0.0
+
+    def cycle(self, n: int = 1, setpoints: tuple[list[float], list[float]] | None = ([1.0, 2.0, 3.0],
+                                                                                      [0.5, 1.5, 2.5]),
+              sync: bool = True) -> None:
+        """n lock-step control cycles: poll, send, boards react, time advances."""
+        for _ in range(n):
+            self.link.poll(self.t)
+            if setpoints is not None:
+                self.link.send_setpoints(*setpoints)
+            if sync:
+                self.link.send_sync()
+            self.sim.process(self.t)
+            self.t += DT
+        self.link.poll(self.t)
+
+    def inject(self, can_id: int, data: bytes | bytearray, **kw: bool) -> None:
+        self.raw.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=kw.pop("ext", False), **kw))
+
+
+@pytest.fixture
+def rig() -> Iterator[Rig]:
+    ch = f"test-can-link-{next(_channels)}"
+    layout = BoardLayout()
+    buses = [open_bus("virtual", ch, 1_000_000) for _ in range(3)]
+    plant = FakePlant()
+    plant.q = [0.1, -0.25, 0.5]
+    r = Rig(BoardLink(buses[0], layout), SimBoards(buses[1], plant, layout), plant, buses[2], layout)
+    r.sim.process(0.0)  # boot-up heartbeats
+    r.link.poll(0.0)
+    while r.raw.recv(0.0) is not None:
+        pass
+    yield r
+    for b in buses:
+        b.shutdown()
+
+
+def _flat(pairs: list[tuple[float, float]]) -> list[float]:
+    return [x for pair in pairs for x in pair]
+
+
+def _start(r: Rig) -> None:
+    r.link.send_nmt(NmtCommand.START)
+    r.cycle(5)
+    while r.raw.recv(0.0) is not None:
+        pass
+
+
+def test_boot_start_and_feedback(rig: Rig) -> None:
+    assert all(b.state == BoardState.INIT and b.alive for b in rig.link.boards.values())
+    rig.cycle(3)
+    assert rig.link.encoder is None  # pre-operational boards send no feedback
+    assert rig.plant.valves == [(1.5, 1.5)] * 3  # ...and hold the safe pressures, ignoring commands
+    _start(rig)
+    rig.cycle(60)  # past a heartbeat period
+    link = rig.link
+    assert link.all_operational()
+    assert link.feedback_fresh(rig.t)
+    assert link.encoder is not None and link.encoder.q == pytest.approx((0.1, -0.25, 0.5), abs=5e-5)
+    assert _flat([(pr.p_ag_bar, pr.p_ant_bar) for pr in link.pressure if pr]) == pytest.approx(
+        [1.0, 0.5, 2.0, 1.5, 3.0, 2.5], abs=2e-4)
+    assert _flat(rig.plant.valves) == pytest.approx([1.0, 0.5, 2.0, 1.5, 3.0, 2.5], abs=1e-4)
+    assert link.drops == 0 and link.counters["lost_frames"] == 0
+    assert rig.sim.counters["cmd_ok"] == 3 * 65 and rig.sim.counters["crc"] == 0
+
+
+def test_nan_setpoint_becomes_the_safe_pressure(rig: Rig) -> None:
+    _start(rig)
+    rig.cycle(2, setpoints=([float("nan"), 2.0, 9.0], [0.5, float("nan"), -1.0]))
+    assert rig.plant.valves[0] == pytest.approx((1.5, 0.5))
+    assert rig.plant.valves[1] == pytest.approx((2.0, 1.5))
+    assert rig.plant.valves[2] == pytest.approx((6.5535, 0.0))  # saturated, never wrapped
+
+
+def test_feedback_divider_sends_pressures_every_nth_sync() -> None:
+    from drivers.can import ValveBoardSpec
+
+    layout = BoardLayout(valve=(ValveBoardSpec(1, 0, feedback_divider=4), ValveBoardSpec(2, 1),
+                                ValveBoardSpec(3, 2, feedback_divider=2)))
+    ch = f"test-can-link-{next(_channels)}"
+    a, b, spy = (open_bus("virtual", ch, 1_000_000) for _ in range(3))
+    try:
+        r = Rig(BoardLink(a, layout), SimBoards(b, FakePlant(), layout), FakePlant(), spy, layout)
+        r.link.send_nmt(NmtCommand.START)
+        r.cycle(40)
+        ids = [m.arbitration_id for m in iter(lambda: spy.recv(0.0), None)]
+        syncs = ids.count(p.SYNC_ID)
+        assert syncs == 40
+        assert (ids.count(0x181), ids.count(0x182), ids.count(0x183), ids.count(0x18A)) == (10, 40, 20, 40)
+    finally:
+        for bus in (a, b, spy):
+            bus.shutdown()
+
+
+def test_every_bad_frame_reason_is_counted_and_dropped(rig: Rig) -> None:
+    _start(rig)
+    rig.cycle(3, setpoints=None)
+    link = rig.link
+    good = link.pressure[0]
+    assert good is not None
+    fb = PressureFbCodec(1)
+    base = link.counters.copy()
+
+    def delta() -> dict[str, int]:
+        return {k: v - base[k] for k, v in link.counters.items() if v != base[k]}
+
+    # board 1 falls silent; after feedback_timeout the link resynchronises on any counter
+    rig.sim.faults(1).silent = True
+    rig.t += 0.03
+    rig.inject(fb.can_id, fb.encode(7, 0, 3.3, 3.3))
+    link.poll(rig.t)
+    assert link.pressure[0] is not None and link.pressure[0].p_ag_bar == pytest.approx(3.3)
+    base = link.counters.copy()
+
+    bad = fb.encode(8, 0, 9.0, 9.0)
+    bad[0] ^= 0x01
+    rig.inject(fb.can_id, bad)  # corrupted
+    rig.inject(fb.can_id, fb.encode(7, 0, 4.0, 4.0))  # repeated counter
+    rig.inject(fb.can_id, fb.encode(8, 0, 4.0, 4.0)[:5])  # wrong length
+    rig.inject(0x555, b"\x00" * 8)  # nobody's id
+    rig.inject(fb.can_id, fb.encode(8, 0, 4.0, 4.0), ext=True)  # right number, extended id
+    rig.inject(fb.can_id, b"", is_remote_frame=True)  # remote request
+    rig.inject(PressureFbCodec(2).can_id, fb.encode(8, 0, 4.0, 4.0))  # board 1's frame on board 2's id
+    rig.inject(0x40, b"\x00" * 8, is_error_frame=True)  # bus-off error class
+    assert link.poll(rig.t) == 0
+    assert delta() == {"crc": 2, "counter_repeat": 1, "wrong_length": 1, "unexpected_id": 3, "error_frame": 1}
+    assert link.pressure[0] is not None and link.pressure[0].p_ag_bar == pytest.approx(3.3)  # untouched
+    assert link.health.bus_off and not link.health.ok
+
+    base = link.counters.copy()
+    rig.inject(fb.can_id, fb.encode(11, 0, 5.0, 5.0))  # 8, 9, 10 lost
+    link.poll(rig.t)
+    assert delta() == {"counter_jump": 1, "lost_frames": 3, "rx_ok": 1}
+    assert link.pressure[0] is not None and link.pressure[0].p_ag_bar == pytest.approx(5.0)
+
+
+def test_error_passive_and_restart_from_error_frames(rig: Rig) -> None:
+    rig.inject(0x004, bytes([0, 0x30, 0, 0, 0, 0, 0, 0]), is_error_frame=True)  # controller: tx/rx passive
+    rig.link.poll(rig.t)
+    assert rig.link.health.error_passive and not rig.link.health.bus_off
+    rig.inject(0x040, bytes(8), is_error_frame=True)
+    rig.link.poll(rig.t)
+    assert rig.link.health.bus_off
+    rig.inject(0x100 | 0x004, bytes([0, 0x40, 0, 0, 0, 0, 0, 0]), is_error_frame=True)  # restarted, active
+    rig.link.poll(rig.t)
+    assert rig.link.health.ok and not rig.link.health.error_passive
+
+
+def test_random_garbage_never_raises(rig: Rig) -> None:
+    _start(rig)
+    rng = random.Random(5)
+    ids = [0x000, 0x080, 0x081, 0x181, 0x182, 0x183, 0x18A, 0x201, 0x701, 0x70A, 0x7FF, 0x123]
+    for _ in range(400):
+        n = rng.randrange(9)
+        rig.inject(rng.choice(ids), bytes(rng.randrange(256) for _ in range(n)))
+    rig.link.poll(rig.t)
+    rig.sim.process(rig.t)
+    assert rig.link.drops > 300
+
+
+def test_stale_feedback_and_lost_heartbeat(rig: Rig) -> None:
+    _start(rig)
+    link = rig.link
+    assert link.feedback_fresh(rig.t)
+    rig.t += 0.030  # > feedback_timeout 20 ms without SYNC
+    link.poll(rig.t)
+    assert not link.feedback_fresh(rig.t) and link.encoder_age(rig.t) > 0.02
+    assert link.counters["stale_encoder"] == 1 and link.counters["stale_pressure"] == 3
+    link.poll(rig.t + 0.001)
+    assert link.counters["stale_encoder"] == 1  # one count per stale episode
+    rig.sim.faults(2).silent = True
+    rig.cycle(200)  # 0.4 s > heartbeat timeout
+    assert not link.boards[2].alive and link.boards[1].alive
+    assert link.counters["heartbeat_lost"] == 1
+    assert link.pressure_age(1, rig.t) > 0.3 and link.pressure_age(0, rig.t) < 0.01
+
+
+def test_injected_bad_crc_and_frozen_counter_are_rejected(rig: Rig) -> None:
+    _start(rig)
+    rig.sim.faults(10).bad_crc = True
+    rig.sim.faults(3).frozen_counter = True
+    base = rig.link.counters.copy()
+    rig.cycle(20)
+    c = rig.link.counters
+    assert c["crc"] - base["crc"] == 20
+    assert c["counter_repeat"] - base["counter_repeat"] == 20  # frozen at the last value sent
+    assert rig.link.encoder_age(rig.t) > 0.03 and rig.link.pressure_age(2, rig.t) > 0.03
+    assert rig.link.pressure_age(0, rig.t) < 0.01
+    assert not rig.link.feedback_fresh(rig.t)
+    rig.sim.faults(10).bad_crc = False
+    rig.cycle(2)
+    assert rig.link.encoder_age(rig.t) < 0.01
+
+
+def test_board_rejects_bad_commands_and_flags_them(rig: Rig) -> None:
+    _start(rig)
+    cmd = ValveCmdCodec(2)
+    before = rig.plant.valves[1]
+    bad = cmd.encode(0, 4.0, 4.0)
+    bad[2] ^= 0xFF
+    rig.inject(cmd.can_id, bad)
+    rig.inject(cmd.can_id, cmd.encode(0, 4.0, 4.0)[:4])
+    rig.sim.process(rig.t)
+    assert rig.plant.valves[1] == before
+    assert rig.sim.counters["crc"] == 1 and rig.sim.counters["wrong_length"] == 1
+    assert rig.sim.error(2) == ErrorCode.COMMAND_CRC
+    rig.cycle(1)
+    pr = rig.link.pressure[1]
+    assert pr is not None and pr.status & p.STATUS_CMD_ERROR
+    rig.cycle(1)
+    pr = rig.link.pressure[1]
+    assert pr is not None and not pr.status & p.STATUS_CMD_ERROR
+
+
+def test_watchdog_drives_safe_pressures_and_latches(rig: Rig) -> None:
+    _start(rig)
+    rig.cycle(10, setpoints=([3.0, 3.0, 3.0], [0.2, 0.2, 0.2]))
+    assert _flat(rig.plant.valves) == pytest.approx([3.0, 0.2] * 3)
+    rig.cycle(30, setpoints=None)  # SYNC keeps coming, commands stop: 60 ms > 50 ms watchdog
+    assert rig.plant.valves == [(1.5, 1.5)] * 3
+    assert all(rig.sim.state(n) == BoardState.SAFE for n in (1, 2, 3))
+    assert rig.sim.state(10) == BoardState.OPERATIONAL  # the encoder board has no valves
+    rig.cycle(60)  # commands again: ignored, SAFE is latched
+    assert rig.plant.valves == [(1.5, 1.5)] * 3
+    link = rig.link
+    assert {f.node_id for f in link.faults} == {1, 2, 3}
+    ev = link.faults[0]
+    assert ev.error_code == ErrorCode.COMMAND_TIMEOUT and ev.state == BoardState.SAFE and 50 <= ev.detail <= 56
+    assert link.boards[1].state == BoardState.SAFE and link.boards[1].error_code == ErrorCode.COMMAND_TIMEOUT
+    assert all(pr is not None and pr.status & p.STATUS_SAFE_PRESSURE for pr in link.pressure)
+    assert link.encoder is not None  # feedback continues in SAFE
+    link.send_nmt(NmtCommand.START, node=2)
+    rig.cycle(60)
+    assert rig.sim.state(2) == BoardState.OPERATIONAL and rig.sim.state(1) == BoardState.SAFE
+    assert rig.plant.valves[1] == pytest.approx((2.0, 1.5))
+    assert link.boards[2].state == BoardState.OPERATIONAL and link.boards[2].error_code == 0
+
+
+def test_nmt_stop_and_reset(rig: Rig) -> None:
+    _start(rig)
+    rig.link.send_nmt(NmtCommand.STOP, node=1)
+    rig.cycle(2)
+    assert rig.sim.state(1) == BoardState.STOPPED and rig.plant.valves[0] == (1.5, 1.5)
+    rig.link.send_nmt(NmtCommand.RESET_NODE)
+    rig.cycle(60)
+    assert all(rig.sim.state(n) == BoardState.PRE_OPERATIONAL for n in (1, 2, 3, 10))
+    assert rig.link.boards[10].state == BoardState.PRE_OPERATIONAL
+    rig.link.send_nmt(NmtCommand.START)
+    rig.cycle(3)
+    # counters restarted at boot-up: the link resynchronised instead of calling them repeats
+    assert rig.link.counters["counter_repeat"] == 0 and rig.link.feedback_fresh(rig.t)
+
+
+class _BrokenBus(can.BusABC):
+    def __init__(self) -> None:
+        super().__init__(channel="broken")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        raise can.CanOperationError("tx buffer full")
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        raise can.CanOperationError("interface gone")
+
+
+def test_transmit_and_receive_errors_are_counted_not_raised() -> None:
+    link = BoardLink(_BrokenBus(), BoardLayout())
+    link.send_sync()
+    link.send_setpoints([1, 1, 1], [1, 1, 1])
+    link.send_nmt(NmtCommand.START)
+    assert link.poll(0.0) == 0
+    assert link.counters["tx_error"] == 5 and link.counters["rx_error"] == 1
+
+
+def test_encoder_and_heartbeat_decoding_from_raw_frames(rig: Rig) -> None:
+    enc, hb = EncoderFbCodec(10), HeartbeatCodec(3)
+    rig.inject(enc.can_id, enc.encode(4, p.STATUS_SENSOR_FAULT, 1.0, -1.0, 3.5))
+    rig.inject(hb.can_id, hb.encode(1, BoardState.FAULT, ErrorCode.SENSOR_FAULT))
+    assert rig.link.poll(rig.t) == 2
+    assert rig.link.encoder is not None
+    assert rig.link.encoder.q == pytest.approx((1.0, -1.0, 3.2767)) and rig.link.encoder.status == 4
+    assert rig.link.boards[3].state == BoardState.FAULT and rig.link.boards[3].error_code == 5
