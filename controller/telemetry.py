@@ -8,6 +8,7 @@ Payloads are documented in docs/telemetry.md (schema version :data:`SCHEMA_VERSI
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import threading
@@ -178,10 +179,8 @@ class TelemetryPublisher:
         self.queue._event.set()
         self._thread.join(timeout=2.0)
         for p in (self._pub_state, self._pub_loop, self._pub_reply):
-            try:
+            with contextlib.suppress(Exception):  # the session may already be closed
                 p.undeclare()
-            except Exception:  # noqa: BLE001 - the session may already be closed
-                pass
 
     def publish_loop_now(self, t: float) -> None:
         self._loop_seq += 1

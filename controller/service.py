@@ -1,0 +1,308 @@
+"""The controller service: boards, estimator, supervisor, control, stiffness, telemetry, one loop body.
+
+:meth:`ControllerService.cycle` is the whole per-cycle work, handed ``now`` by its driver — the
+:class:`~controller.loop.FixedRateLoop` on wall-clock time (:meth:`run_realtime`) or the lock-step runner
+on simulated time (``sim/lockstep.py``). Each cycle: poll boards → estimate q, qd → apply queued commands
+→ supervisor → (running) reference, tau_C = Arimoto, F_R = C-Force(snapshot), tau = tau_C + F_R,
+P_t = stiffness(qd, F_R), setpoints = MuscleModel.command(q, tau, P_t); (otherwise) the safe pressures →
+send setpoints → SYNC → every ``zenoh.telemetry_decimation`` cycles a sample into the drop-oldest queue.
+
+Plug-ins, each a plain reference the loop reads every cycle (swap it from any thread):
+``cforce`` (``controller.cforce.CForce``), ``stiffness`` (``StiffnessPolicy``), ``perception`` (anything with
+``latest() -> CObstacleSnapshot | None``, or None).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from collections import deque
+from dataclasses import dataclass, field, replace
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from drivers.can import BoardLink, BoardState, NmtCommand
+
+from .actuator import MuscleModel
+from .arimoto import ArimotoController
+from .arm_model import ArmModel
+from .boards_layout import layout_from_config
+from .cforce.base import CForce, NoCForce
+from .cobstacle import CObstacleSnapshot
+from .commands import Command, reply_payload
+from .config import Config
+from .estimator import JointEstimator
+from .loop import LoopStats
+from .stiffness import StiffnessPolicy, make_stiffness_policy
+from .supervisor import Health, State, Supervisor, SupervisorLimits
+from .telemetry import DropOldestQueue, StateSample
+from .trajectory import PointToPoint
+
+log = logging.getLogger(__name__)
+FloatArray = NDArray[np.float64]
+NMT_RETRY_S = 0.25  # while waiting for boards, NMT START is repeated this often
+
+
+class SnapshotSource(Protocol):
+    def latest(self) -> CObstacleSnapshot | None: ...
+
+
+@dataclass
+class ReplySlot:
+    """Filled by the loop when it has applied (or refused) a command; a query handler may wait on it."""
+
+    event: threading.Event = field(default_factory=threading.Event)
+    ok: bool = False
+    reason: str = ""
+    state: str = ""
+
+
+class CycleRecorder:
+    """Preallocated per-cycle arrays for lock-step runs and the demo (not used by the production loop)."""
+
+    FIELDS = ("q", "qd", "q_ref", "q_target", "tau_c", "f_r", "tau", "tau_achieved", "p_cmd_ag", "p_cmd_ant",
+              "p_meas_ag", "p_meas_ant", "pt")
+
+    def __init__(self, capacity: int, n: int = 3) -> None:
+        self.capacity = capacity
+        self.n = 0
+        self.t = np.zeros(capacity)
+        self.state = np.zeros(capacity, dtype=np.int8)
+        self.data = {f: np.zeros((capacity, n)) for f in self.FIELDS}
+
+    def record(self, t: float, state: int, values: dict[str, FloatArray]) -> None:
+        if self.n >= self.capacity:
+            return
+        i = self.n
+        self.t[i] = t
+        self.state[i] = state
+        for f, arr in self.data.items():
+            arr[i] = values[f]
+        self.n += 1
+
+    def series(self, name: str) -> FloatArray:
+        return self.t[: self.n] if name == "t" else self.data[name][: self.n]
+
+
+STATE_CODES = {s: i for i, s in enumerate(State)}
+
+
+class ControllerService:
+    def __init__(self, cfg: Config, bus: Any, *, cforce: CForce | None = None,
+                 stiffness: StiffnessPolicy | None = None, perception: SnapshotSource | None = None,
+                 rate_hz: float | None = None, recorder: CycleRecorder | None = None) -> None:
+        self.cfg = cfg
+        self.rate_hz = float(rate_hz or cfg.loop.rate_hz)
+        self.period = 1.0 / self.rate_hz
+        self.layout = layout_from_config(cfg)
+        self.link = BoardLink(bus, self.layout)
+        self.arm = ArmModel.from_config(cfg.robot)
+        self.muscles = MuscleModel.from_config(cfg.muscles, cfg.pressure)
+        n = self.arm.n
+        c = cfg.control
+        self.estimator = JointEstimator(n, c.velocity_filter_hz)
+        self.trajectory = PointToPoint(c.max_velocity_radps, c.max_accel_radps2)
+        self.controller = ArimotoController(self.arm, c.kp_nm_per_rad, c.kd_nms_per_rad)
+        self.supervisor = Supervisor(SupervisorLimits(
+            feedback_timeout_s=self.layout.feedback_timeout_s, joint_limits=self.arm.limits,
+            overrun_fault_count=cfg.loop.overrun_fault_count))
+        self.cforce: CForce = cforce if cforce is not None else NoCForce()
+        self.stiffness: StiffnessPolicy = stiffness if stiffness is not None else \
+            make_stiffness_policy(cfg.stiffness, cfg.pressure.pt_max_bar, self.period)
+        self.perception: SnapshotSource | None = perception
+        self.stats = LoopStats(self.rate_hz)
+        self.recorder = recorder
+        # queues between the loop and the non-real-time world
+        self.commands: deque[tuple[Command, ReplySlot | None]] = deque(maxlen=64)
+        self.telemetry: DropOldestQueue[StateSample] = DropOldestQueue(cfg.zenoh.telemetry_queue)
+        self.replies: DropOldestQueue[bytes] = DropOldestQueue(64)
+        self.decimation = cfg.zenoh.telemetry_decimation
+        # working state
+        self.health = Health(q=np.zeros(n))
+        self.safe_ag = np.array([v.safe_pressure_bar[0] for v in self.layout.valve_by_joint])
+        self.safe_ant = np.array([v.safe_pressure_bar[1] for v in self.layout.valve_by_joint])
+        self.p_cmd_ag = self.safe_ag.copy()
+        self.p_cmd_ant = self.safe_ant.copy()
+        self.p_meas_ag = np.full(n, np.nan)
+        self.p_meas_ant = np.full(n, np.nan)
+        self.tau_c = np.zeros(n)
+        self.f_r = np.zeros(n)
+        self.tau = np.zeros(n)
+        self.tau_achieved = np.zeros(n)
+        self.pt = self.safe_ag + self.safe_ant
+        self.saturated = 0
+        self.cycle_count = 0
+        self.seq = 0
+        self.cobstacle_age = math.nan
+        self._nmt_due = -math.inf
+        self._fault_frames_seen = 0
+        self._names = {v.node_id: f"valve_j{v.joint + 1}" for v in self.layout.valve}
+        self._names[self.layout.encoder_node_id] = "encoder"
+
+    # ------------------------------------------------------------------ commands (any thread)
+    def submit(self, cmd: Command, slot: ReplySlot | None = None) -> None:
+        """Queue a validated command for the loop; it applies it at the start of its next cycle."""
+        if cmd.op == "stiffness":  # build the policy object here, off the loop thread
+            s = self.cfg.stiffness
+            s = replace(s, policy=cmd.args["policy"], constant_pct=cmd.args.get("pct", s.constant_pct))
+            cmd = Command(cmd.op, {**cmd.args, "policy_obj": make_stiffness_policy(
+                s, self.cfg.pressure.pt_max_bar, self.period)}, cmd.id)
+        self.commands.append((cmd, slot))
+
+    def move_to(self, q: FloatArray | list[float] | tuple[float, ...]) -> None:
+        """In-process convenience (lock-step runs): a move command without Zenoh/validation."""
+        self.submit(Command("move", {"q": np.asarray(q, dtype=float)}))
+
+    def _apply(self, cmd: Command, now: float) -> tuple[bool, str]:
+        sup = self.supervisor
+        if cmd.op == "move":
+            ok, why = sup.request_start()
+            if ok:
+                if sup.state == State.READY:
+                    self.trajectory.hold(self.estimator.q, now)
+                self.trajectory.move_to(cmd.args["q"], now)
+            return ok, why
+        if cmd.op == "stop":
+            return sup.request_stop(now)
+        if cmd.op == "reset":
+            ok, why = sup.request_reset(now)
+            if ok:
+                self._nmt_due = -math.inf
+                self.cforce.reset()
+            return ok, why
+        if cmd.op == "stiffness":
+            self.stiffness = cmd.args["policy_obj"]
+            return True, ""
+        return False, f"unknown command {cmd.op!r}"
+
+    # ------------------------------------------------------------------ the loop body
+    def _fill_health(self, now: float) -> None:
+        link, h = self.link, self.health
+        h.boards_seen = all(b.state is not None for b in link.boards.values())
+        h.boards_operational = link.all_operational()
+        h.faulted_board = ""
+        h.heartbeat_lost = ""
+        for node, b in link.boards.items():
+            if b.state == BoardState.FAULT:
+                h.faulted_board = self._names.get(node, str(node))
+            if b.state is not None and not b.alive:
+                h.heartbeat_lost = self._names.get(node, str(node))
+        nf = link.counters["fault_frames"]
+        if nf != self._fault_frames_seen:
+            self._fault_frames_seen = nf
+            ev = link.faults[-1] if link.faults else None
+            if ev is not None and self.supervisor.state in (State.READY, State.RUNNING):
+                h.faulted_board = f"{self._names.get(ev.node_id, ev.node_id)} (EMCY error 0x{ev.error_code:02x})"
+        if link.health.bus_off:
+            h.faulted_board = "bus (bus-off)"
+        h.encoder_age_s = link.encoder_age(now)
+        h.pressure_age_s = max(link.pressure_age(j, now) for j in range(self.arm.n))
+        h.consecutive_overruns = self.stats.consecutive_overruns
+
+    def cycle(self, now: float) -> None:
+        link = self.link
+        link.poll(now)
+        enc = link.encoder
+        if enc is not None:
+            self.estimator.update(enc.q, enc.rx_time)
+        for j, pr in enumerate(link.pressure):
+            if pr is not None:
+                self.p_meas_ag[j], self.p_meas_ant[j] = pr.p_ag_bar, pr.p_ant_bar
+        self._fill_health(now)
+        self.health.q[:] = self.estimator.q
+        while self.commands:
+            cmd, slot = self.commands.popleft()
+            ok, why = self._apply(cmd, now)
+            state = self.supervisor.state.value
+            if slot is not None:
+                slot.ok, slot.reason, slot.state = ok, why, state
+                slot.event.set()
+            self.replies.put(reply_payload(cmd.op, ok, why, cmd.id, state))
+        sup = self.supervisor
+        state = sup.step(self.health, now)
+        if state == State.WAITING_FOR_BOARDS and now >= self._nmt_due:
+            self._nmt_due = now + NMT_RETRY_S
+            link.send_nmt(NmtCommand.START)
+        if state == State.RUNNING:
+            self._control(now)
+        else:
+            self.p_cmd_ag[:] = self.safe_ag
+            self.p_cmd_ant[:] = self.safe_ant
+            self.tau_c[:] = 0.0
+            self.f_r[:] = 0.0
+            self.tau[:] = 0.0
+            self.tau_achieved[:] = 0.0
+            self.pt[:] = self.safe_ag + self.safe_ant
+            self.saturated = 0
+            if state != State.RUNNING:
+                self.trajectory.hold(self.estimator.q, now)
+        if state != State.INIT:
+            link.send_setpoints(self.p_cmd_ag.tolist(), self.p_cmd_ant.tolist())
+            link.send_sync()
+        if self.recorder is not None:
+            self._record(now)
+        if self.cycle_count % self.decimation == 0:
+            self._sample(now)
+        self.cycle_count += 1
+
+    def _control(self, now: float) -> None:
+        est = self.estimator
+        q, qd = est.q, est.qd
+        q_ref = self.trajectory.update(now)
+        self.tau_c[:] = self.controller.torque(q, qd, q_ref)
+        snap = self.perception.latest() if self.perception is not None else None
+        self.cobstacle_age = snap.age(now) if snap is not None else math.nan
+        self.f_r[:] = self.cforce(snap, q, qd, now)
+        np.add(self.tau_c, self.f_r, out=self.tau)
+        self.pt[:] = self.stiffness.total_pressure(qd, self.f_r)
+        cmd = self.muscles.command(q, self.tau, self.pt)
+        self.p_cmd_ag[:] = cmd.p_ag_bar
+        self.p_cmd_ant[:] = cmd.p_ant_bar
+        self.tau_achieved[:] = cmd.torque_nm
+        self.saturated = int(np.dot(cmd.saturated, (1, 2, 4)))
+
+    def _values(self) -> dict[str, FloatArray]:
+        return {"q": self.estimator.q, "qd": self.estimator.qd, "q_ref": self.trajectory.q_ref,
+                "q_target": self.trajectory.target, "tau_c": self.tau_c, "f_r": self.f_r, "tau": self.tau,
+                "tau_achieved": self.tau_achieved, "p_cmd_ag": self.p_cmd_ag, "p_cmd_ant": self.p_cmd_ant,
+                "p_meas_ag": self.p_meas_ag, "p_meas_ant": self.p_meas_ant, "pt": self.pt}
+
+    def _record(self, now: float) -> None:
+        assert self.recorder is not None
+        self.recorder.record(now, STATE_CODES[self.supervisor.state], self._values())
+
+    def _sample(self, now: float) -> None:
+        st = self.stats
+        i = (st.cycles - 1) % st.capacity if st.cycles else 0
+        self.seq += 1
+        v = {k: a.copy() for k, a in self._values().items()}
+        self.telemetry.put(StateSample(
+            seq=self.seq, t=now, cycle=self.cycle_count, state=self.supervisor.state.value,
+            reason=self.supervisor.reason, **v,
+            stiffness_pct=self.pt * (100.0 / self.cfg.pressure.pt_max_bar), saturated=self.saturated,
+            policy=str(self.stiffness.name), cforce=str(self.cforce.name), cobstacle_age_s=self.cobstacle_age,
+            lateness_us=float(st.lateness[i]) * 1e6, compute_us=float(st.compute[i]) * 1e6, overruns=st.overruns))
+
+    # ------------------------------------------------------------------ status (any thread)
+    def status(self) -> dict[str, Any]:
+        link = self.link
+        return {
+            "v": 1,
+            "state": self.supervisor.state.value,
+            "reason": self.supervisor.reason,
+            "transitions": [{"t": round(t, 4), "state": s.value, "reason": r}
+                            for t, s, r in list(self.supervisor.transitions)[-10:]],
+            "boards": {self._names.get(n, str(n)): {
+                "state": BoardState(b.state).name if b.state is not None else None,
+                "alive": b.alive, "error_code": b.error_code} for n, b in link.boards.items()},
+            "bus_counters": dict(link.counters),
+            "q": [round(float(x), 5) for x in self.estimator.q],
+            "q_target": [round(float(x), 5) for x in self.trajectory.target],
+            "policy": str(self.stiffness.name), "cforce": str(self.cforce.name),
+            "rate_hz": self.rate_hz,
+            "telemetry": {"queued": self.telemetry.put_count, "dropped": self.telemetry.dropped},
+            "loop": self.stats.summary(),
+        }
