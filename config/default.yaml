@@ -84,13 +84,13 @@ loop:
   overrun_fault_count: 50
 control:
   kp_nm_per_rad:
-  - 12.0
-  - 6.0
-  - 2.0
+  - 60.0
+  - 30.0
+  - 10.0
   kd_nms_per_rad:
-  - 1.5
+  - 6.0
+  - 2.4
   - 0.6
-  - 0.15
   max_velocity_radps:
   - 1.0
   - 1.2

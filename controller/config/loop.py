@@ -20,8 +20,9 @@ class LoopConfig:
 class ControlConfig:
     """Arimoto PD + gravity compensation and the point-to-point reference generator."""
 
-    kp_nm_per_rad: tuple[float, ...] = spec([12.0, 6.0, 2.0], lo=0.0, hi=1000.0, length=3)
-    kd_nms_per_rad: tuple[float, ...] = spec([1.5, 0.6, 0.15], lo=0.0, hi=100.0, length=3)
+    # tuned in lock-step on the simulated plant at MAX stiffness (docs/control.md): < 1 % overshoot
+    kp_nm_per_rad: tuple[float, ...] = spec([60.0, 30.0, 10.0], lo=0.0, hi=1000.0, length=3)
+    kd_nms_per_rad: tuple[float, ...] = spec([6.0, 2.4, 0.6], lo=0.0, hi=100.0, length=3)
     max_velocity_radps: tuple[float, ...] = spec([1.0, 1.2, 1.5], lo=0.01, hi=20.0, length=3)
     max_accel_radps2: tuple[float, ...] = spec([4.0, 5.0, 6.0], lo=0.01, hi=200.0, length=3)
     velocity_filter_hz: float = spec(40.0, lo=1.0, hi=500.0, unit="Hz")
