@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -63,8 +64,9 @@ class Scenario:
         return dataclasses.replace(self, obstacle=dataclasses.replace(self.obstacle, **changes))
 
     def to_dict(self) -> dict[str, Any]:
+        """Plain data (for results.json); the obstacle angle in degrees, as in the YAML."""
         d = dataclasses.asdict(self)
-        d["obstacle"]["angle_deg"] = float(__import__("math").degrees(d["obstacle"].pop("angle_rad")))
+        d["obstacle"]["angle_deg"] = math.degrees(d["obstacle"].pop("angle_rad"))
         return d
 
 
@@ -75,8 +77,6 @@ def _pair(raw: Any, name: str) -> tuple[float, float]:
 
 
 def scenario_from_dict(raw: dict[str, Any]) -> Scenario:
-    import math
-
     r = dict(raw)
     ob = dict(r.pop("obstacle"))
     obstacle = Ellipse(_pair(ob["centre"], "obstacle.centre"), _pair(ob["semi_axes"], "obstacle.semi_axes"),

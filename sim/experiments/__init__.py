@@ -1,0 +1,1 @@
+"""Reproductions of the paper's figures and tables, each writing results.json and PNG figures."""
