@@ -24,6 +24,7 @@ from .contact import (
     ARM_CATEGORY,
     ARM_COLLISION_TYPE,
     ENV_CATEGORY,
+    FIRST_ENV_COLLISION_TYPE,
     ForceHistory,
     ForcePlate,
     ForcePlateSpec,
@@ -111,7 +112,7 @@ class SoftArmPlant:
             body.position = tuple(0.5 * (joints[i] + joints[i + 1]))
             shape = pymunk.Segment(body, a, b, width / 2.0)
             shape.filter = arm_filter
-            shape.collision_type = ARM_COLLISION_TYPE
+            shape.collision_type = ARM_COLLISION_TYPE + i
             shape.friction = 0.5
             shape.elasticity = 0.0
             lim = float(self.arm.limits[i])
@@ -135,7 +136,7 @@ class SoftArmPlant:
         self._hold_rate = np.zeros(N_JOINTS)
         self._hold_tau = np.zeros(N_JOINTS)
         self.plate: ForcePlate | None = None
-        next_type = ARM_COLLISION_TYPE + 1
+        next_type = FIRST_ENV_COLLISION_TYPE
         if self._plate_spec is not None:
             self.plate = ForcePlate(self._plate_spec, cfg.plant.force_plate_k_npm, cfg.plant.force_plate_c_nspm,
                                     space.gravity.y, next_type, self._record)
@@ -150,7 +151,9 @@ class SoftArmPlant:
 
     def _attach(self, thing: ForcePlate | Obstacle) -> None:
         thing.attach(self.space)
-        self.space.on_collision(ARM_COLLISION_TYPE, thing.collision_type, post_solve=thing.touch.post_solve)
+        for i in range(N_JOINTS):
+            self.space.on_collision(ARM_COLLISION_TYPE + i, thing.collision_type, post_solve=thing.touch.post_solve,
+                                    data=i)
 
     def add_obstacle(self, spec: ObstacleSpec) -> Obstacle:
         """A movable obstacle (e.g. a simulated hand); it survives ``reset`` (back at its spec pose)."""

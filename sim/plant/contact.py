@@ -19,7 +19,8 @@ from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
 
-ARM_COLLISION_TYPE = 1
+ARM_COLLISION_TYPE = 1  # link i (0-based) has collision type ARM_COLLISION_TYPE + i
+FIRST_ENV_COLLISION_TYPE = 10
 ARM_CATEGORY = 0b01
 ENV_CATEGORY = 0b10
 RINGING_MPS = 1e-3  # a sensor body moving faster than this relative to its mount is still ringing
@@ -109,19 +110,24 @@ def _env_filter() -> pymunk.ShapeFilter:
 
 
 class _Touch:
-    """Collects the arm's contacts with one body during a substep (post_solve callback)."""
+    """The arm's contact with one body during the last substep (fed by post_solve callbacks)."""
 
     def __init__(self) -> None:
-        self.touching = False
-        self.impulse = pymunk.Vec2d(0.0, 0.0)
+        self.reset()
 
     def reset(self) -> None:
         self.touching = False
         self.impulse = pymunk.Vec2d(0.0, 0.0)
+        self.link: int | None = None  # 0-based link that touched (the last one, if several)
+        self.point: tuple[float, float] | None = None  # world contact point on the link's surface
 
-    def post_solve(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
+    def post_solve(self, arbiter: pymunk.Arbiter, space: pymunk.Space, link: Any) -> None:
         self.touching = True
         self.impulse += arbiter.total_impulse  # impulse on the second shape (ours)
+        pts = arbiter.contact_point_set.points
+        if pts:
+            self.link = int(link)
+            self.point = (sum(c.point_a.x for c in pts) / len(pts), sum(c.point_a.y for c in pts) / len(pts))
 
 
 class ForcePlate:
@@ -219,24 +225,34 @@ class Obstacle:
         shape.collision_type = self.collision_type
         shape.filter = _env_filter()
         self.shape = shape
-        space.add(self.mount, shape)
-        if self.compliant:
-            space.add(self.body)
+        space.add(self.mount, *([self.body] if self.compliant else []), shape)
         self.touch.reset()
         self.history.clear()
         self.force = pymunk.Vec2d(0.0, 0.0)
 
     def move_to(self, position_m: tuple[float, float], velocity_mps: tuple[float, float] = (0.0, 0.0),
                 angle_rad: float | None = None) -> None:
-        """Place the mount (its velocity feeds the damper and carries it on between calls)."""
+        """Place the mount (its velocity feeds the damper and carries it on between calls).
+
+        Out of contact the contact body goes along rigidly, so moving the hand around does not ring its
+        spring (no phantom force); in contact it follows through the spring.
+        """
         self.mount.position = position_m
         self.mount.velocity = velocity_mps
         if angle_rad is not None:
             self.mount.angle = angle_rad
+        self._carry_free_body()
 
     def set_velocity(self, velocity_mps: tuple[float, float], angular_radps: float = 0.0) -> None:
         self.mount.velocity = velocity_mps
         self.mount.angular_velocity = angular_radps
+        self._carry_free_body()
+
+    def _carry_free_body(self) -> None:
+        if self.compliant and not self.touch.touching:
+            self.body.position = self.mount.position
+            self.body.velocity = self.mount.velocity
+            self.body.angle = self.mount.angle
 
     @property
     def position_m(self) -> tuple[float, float]:
@@ -263,6 +279,7 @@ class Obstacle:
         self.touch.reset()
         if self.compliant:
             self.body.angle = self.mount.angle
+            self.body.angular_velocity = self.mount.angular_velocity
             self.body.force = -self._mount_force() + pymunk.Vec2d(0.0, -self.body.mass * self._gravity_y)
 
     def after_step(self, t: float, h: float) -> None:
