@@ -147,6 +147,15 @@ class SimBoards:
                     b.next_heartbeat = now + period
                 self._heartbeat(b)
 
+    def next_deadline(self) -> float:
+        """The earliest time a heartbeat or a watchdog falls due (for callers that block on the bus)."""
+        t = min(b.next_heartbeat for b in self._boards.values())
+        wd = self.layout.watchdog_timeout_s
+        for v in self.valves:
+            if v.state == p.BoardState.OPERATIONAL:
+                t = min(t, v.last_cmd_time + wd)
+        return t
+
     def faults(self, node_id: int) -> BoardFaults:
         """The fault-injection switches of board ``node_id`` (mutate them)."""
         return self._boards[node_id].faults

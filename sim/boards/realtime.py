@@ -1,0 +1,126 @@
+"""The simulated boards and a plant on the configured bus, on wall-clock time (``softarm sim plant``).
+
+Two loops: the plant thread steps the physics at absolute deadlines of the physics period (stepping by
+the wall time actually elapsed, so plant time tracks the wall clock; a stall longer than
+``MAX_STEP_S`` is counted and not caught up); the board loop blocks on the bus and answers every frame as
+it arrives. A lock serialises plant access. ``log_path`` records every frame on the bus through a second
+bus handle with python-can's :class:`can.Logger` (format by extension: .asc, .blf, .log, .csv, ...).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+
+from controller.boards_layout import layout_from_config
+from controller.config import Config
+from drivers.can import open_bus
+from sim.plant.interface import PlantIO
+
+from .board import SimBoards
+
+log = logging.getLogger(__name__)
+
+LOG_SUFFIXES = (".asc", ".blf", ".log", ".csv")
+MAX_STEP_S = 0.02
+
+
+@dataclass
+class RunSummary:
+    wall_s: float = 0.0
+    plant_time_s: float = 0.0
+    frames_handled: int = 0
+    plant_steps: int = 0
+    plant_stalls: int = 0
+    board_counters: dict[str, int] = field(default_factory=dict)
+
+
+def default_plant(cfg: Config) -> PlantIO:
+    from sim.plant.arm import SoftArmPlant  # pymunk: imported only when a real plant is wanted
+
+    return SoftArmPlant(cfg, record_history=False)
+
+
+def _plant_loop(plant: PlantIO, lock: threading.Lock, period: float, stop: threading.Event,
+                summary: RunSummary) -> None:
+    last = time.monotonic()
+    deadline = last + period
+    while not stop.is_set():
+        delay = deadline - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        now = time.monotonic()
+        dt = now - last
+        last = now
+        if dt > MAX_STEP_S:
+            summary.plant_stalls += 1
+            dt = MAX_STEP_S
+        with lock:
+            plant.step(dt)
+        summary.plant_steps += 1
+        deadline += period
+        if deadline <= now:  # overrun: skip ahead, never burst
+            deadline = now + period
+
+
+def run_realtime(cfg: Config, *, duration: float | None = None, log_path: str | Path | None = None,
+                 plant_factory: Callable[[Config], PlantIO] = default_plant,
+                 stop: threading.Event | None = None, bus_kwargs: dict[str, object] | None = None) -> RunSummary:
+    """Run until ``duration`` seconds passed, ``stop`` is set, or Ctrl-C; the log is closed cleanly."""
+    if log_path is not None and Path(log_path).suffix.lower() not in LOG_SUFFIXES:
+        raise ValueError(f"--log {log_path}: use one of {', '.join(LOG_SUFFIXES)}")
+    stop = stop or threading.Event()
+    kw = bus_kwargs or {}
+    layout = layout_from_config(cfg)
+    plant = plant_factory(cfg)
+    bus = open_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate, **kw)
+    log_bus: can.BusABC | None = None
+    notifier: can.Notifier | None = None
+    if log_path is not None:
+        log_bus = open_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate, **kw)
+        notifier = can.Notifier(log_bus, [can.Logger(str(log_path))], timeout=0.05)
+    boards = SimBoards(bus, plant, layout)
+    lock = threading.Lock()
+    summary = RunSummary()
+    period = 1.0 / cfg.plant.physics_rate_hz
+    plant_thread = threading.Thread(target=_plant_loop, args=(plant, lock, period, stop, summary),
+                                    name="softarm-plant", daemon=True)
+    t0 = time.monotonic()
+    plant_thread.start()
+    try:
+        with lock:
+            boards.process(0.0)  # boot-up heartbeats
+        while not stop.is_set():
+            now = time.monotonic() - t0
+            if duration is not None and now >= duration:
+                break
+            with lock:
+                wait = min(0.005, max(0.0, boards.next_deadline() - now))
+            msg = bus.recv(wait)
+            now = time.monotonic() - t0
+            with lock:
+                if msg is not None:
+                    boards.handle(msg, now)
+                    summary.frames_handled += 1
+                summary.frames_handled += boards.process(now)
+    except KeyboardInterrupt:
+        log.info("interrupted")
+    finally:
+        stop.set()
+        plant_thread.join(timeout=2.0)
+        summary.wall_s = time.monotonic() - t0
+        summary.plant_time_s = plant.time
+        summary.board_counters = dict(boards.counters)
+        time.sleep(0.05)  # let the logger see the last frames
+        if notifier is not None:
+            notifier.stop()  # stops (flushes and closes) the logger too
+        if log_bus is not None:
+            log_bus.shutdown()
+        bus.shutdown()
+    return summary

@@ -1,0 +1,111 @@
+"""``softarm check-config [FILE]``: validate a configuration, summarise it, and refuse one whose worst-case
+CAN bus load exceeds its budget (or whose timing cannot work) with the figure and what to change."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from controller.config import Config
+
+BITRATES = (125_000, 250_000, 500_000, 1_000_000)  # BusConfig.bitrate choices
+DBC_NODES = (1, 2, 3, 10)  # the node ids config/softarm.dbc lists
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("file", nargs="?", metavar="FILE", help="configuration file (same as --config FILE)")
+
+
+def _fmt_rate(bits: float) -> str:
+    return f"{bits / 1000:.1f} kbit/s"
+
+
+def report(cfg: Config) -> tuple[list[str], list[str]]:
+    """Summary lines and problems (a non-empty problem list means the configuration is refused)."""
+    from dataclasses import replace
+
+    from controller.boards_layout import layout_from_config
+    from drivers.can.busload import bus_load, max_rate_hz
+
+    layout = layout_from_config(cfg)
+    rate, bus, b = cfg.loop.rate_hz, cfg.bus, cfg.boards
+    load = bus_load(layout, rate, bus.bitrate)
+    r = cfg.robot
+    lines = [
+        f"robot: {len(r.links)} links, L = {' / '.join(f'{lk.length_m:.2f}' for lk in r.links)} m, "
+        f"m = {' / '.join(f'{lk.mass_kg:g}' for lk in r.links)} kg, joint limits "
+        f"{' / '.join(f'±{x:g}' for x in r.joint_limit_rad)} rad",
+        f"pressure: <= {cfg.pressure.p_max_bar:g} bar per muscle, P_t max {cfg.pressure.pt_max_bar:g} bar",
+        "boards:",
+    ]
+    for v in layout.valve_by_joint:
+        lines.append(f"  valve/pressure node {v.node_id:3d} -> joint {v.joint}: safe {v.safe_pressure_bar[0]:g} / "
+                     f"{v.safe_pressure_bar[1]:g} bar, pressure feedback every {v.feedback_divider} SYNC "
+                     f"({rate / v.feedback_divider:g} Hz)")
+    lines.append(f"  encoder node {layout.encoder_node_id:3d}: q1..q3 on every SYNC ({rate:g} Hz)")
+    lines.append(f"timing: loop {rate:g} Hz ({1000 / rate:.3g} ms), heartbeat {b.heartbeat_period_ms:g} ms "
+                 f"(lost after {b.heartbeat_timeout_ms:g} ms), board watchdog {b.watchdog_timeout_ms:g} ms, "
+                 f"feedback stale after {b.feedback_timeout_ms:g} ms")
+    lines.append(f"bus: {bus.interface} '{bus.channel}' at {bus.bitrate // 1000} kbit/s, "
+                 f"load budget {bus.load_budget:.0%}")
+    lines.append(f"CAN bus load at {rate:g} Hz (worst-case bit stuffing, classic frames, 11-bit ids):")
+    for it in load.items:
+        lines.append(f"  {it.name:12s} {it.frames_per_s:8.1f} frames/s x {it.bits_per_frame:3d} bit = "
+                     f"{it.bits_per_s:9.0f} bit/s  {it.bits_per_s / bus.bitrate:6.2%}")
+    top = max_rate_hz(layout, bus.bitrate, bus.load_budget)
+    lines.append(f"  {'total':12s} {load.bits_per_s:35.0f} bit/s  {load.load:6.2%} of {_fmt_rate(bus.bitrate)} "
+                 f"(budget {bus.load_budget:.0%}; highest loop rate within it: {math.floor(top)} Hz)")
+
+    problems: list[str] = []
+    if load.load > bus.load_budget:
+        fixes = [f"lower loop.rate_hz to <= {math.floor(top)} Hz"]
+        for d in range(2, 101):
+            dl = replace(layout, valve=tuple(replace(v, feedback_divider=max(d, v.feedback_divider))
+                                             for v in layout.valve))
+            trial = bus_load(dl, rate, bus.bitrate)
+            if trial.load <= bus.load_budget:
+                fixes.append(f"raise boards.valve[*].feedback_divider to {d} ({trial.load:.1%})")
+                break
+        for br in BITRATES:
+            if br > bus.bitrate and bus_load(layout, rate, br).load <= bus.load_budget:
+                fixes.append(f"raise bus.bitrate to {br} ({bus_load(layout, rate, br).load:.1%})")
+                break
+        problems.append(f"worst-case CAN bus load {load.load:.1%} ({load.bits_per_s:.0f} bit/s of "
+                        f"{bus.bitrate} bit/s) at {rate:g} Hz exceeds bus.load_budget {bus.load_budget:.0%}; "
+                        + "; or ".join(fixes))
+    for v in layout.valve_by_joint:
+        period_ms = 1000.0 * v.feedback_divider / rate
+        if period_ms >= b.feedback_timeout_ms:
+            problems.append(f"boards.valve (node {v.node_id}): pressure feedback every {period_ms:g} ms is never "
+                            f"fresher than boards.feedback_timeout_ms = {b.feedback_timeout_ms:g}; lower "
+                            f"feedback_divider or raise feedback_timeout_ms")
+        for side, pv in zip(("agonist", "antagonist"), v.safe_pressure_bar, strict=True):
+            if pv > cfg.pressure.p_max_bar:
+                problems.append(f"boards.valve (node {v.node_id}): safe {side} pressure {pv:g} bar exceeds "
+                                f"pressure.p_max_bar = {cfg.pressure.p_max_bar:g}")
+    if b.watchdog_timeout_ms < 3 * 1000.0 / rate:
+        problems.append(f"boards.watchdog_timeout_ms = {b.watchdog_timeout_ms:g} is under 3 loop periods "
+                        f"({3000.0 / rate:.3g} ms): one late cycle would trip every board")
+    if layout.node_ids != DBC_NODES:
+        lines.append(f"note: node ids {layout.node_ids} differ from config/softarm.dbc's {DBC_NODES}: "
+                     "tools decoding with that DBC will not name these frames")
+    return lines, problems
+
+
+def run(args: argparse.Namespace) -> int:
+    from controller.config import load_config
+
+    path = args.file or args.config
+    cfg = load_config(path)
+    lines, problems = report(cfg)
+    print(f"configuration: {path or 'embedded defaults'}")
+    for line in lines:
+        print(line)
+    if problems:
+        for prob in problems:
+            print(f"REFUSED: {prob}")
+        return 2
+    print("OK")
+    return 0

@@ -1,0 +1,160 @@
+"""``softarm sim plant``: the boards on wall-clock time, the frame log decoded with cantools and the DBC."""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import statistics
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import can
+import cantools
+import pytest
+
+from controller.boards_layout import layout_from_config
+from controller.config import Config, config_from_dict
+from drivers.can import BoardLink, BoardState, NmtCommand, open_bus
+from sim.boards.fake_plant import FakePlant
+from sim.boards.realtime import run_realtime
+
+ROOT = Path(__file__).resolve().parents[1]
+DB = cantools.database.load_file(ROOT / "config" / "softarm.dbc")
+_channels = itertools.count()
+
+
+def _cfg(divider2: bool = True) -> Config:
+    valve = [{"node_id": 1, "joint": 0}, {"node_id": 2, "joint": 1, "feedback_divider": 2 if divider2 else 1},
+             {"node_id": 3, "joint": 2}]
+    return config_from_dict({"bus": {"channel": f"test-can-simplant-{next(_channels)}"},
+                             "boards": {"valve": valve}})
+
+
+def _controller(cfg: Config, seconds: float, started: threading.Event) -> BoardLink:
+    """A minimal 500 Hz controller: absolute deadlines, NMT START, then setpoints + SYNC each cycle."""
+    bus = open_bus("virtual", cfg.bus.channel, cfg.bus.bitrate)
+    link = BoardLink(bus, layout_from_config(cfg))
+    started.wait(5.0)
+    time.sleep(0.05)
+    link.send_nmt(NmtCommand.START)
+    period = 1.0 / cfg.loop.rate_hz
+    t0 = time.monotonic()
+    nxt = t0
+    while (now := time.monotonic()) - t0 < seconds:
+        link.poll(now)
+        if any(b.alive and b.state in (BoardState.INIT, BoardState.PRE_OPERATIONAL) for b in link.boards.values()):
+            link.send_nmt(NmtCommand.START)  # a board (re)booted after our START: start it again
+        link.send_setpoints([2.0, 2.5, 1.0], [1.0, 0.5, 2.0])
+        link.send_sync()
+        nxt += period
+        if nxt < now:
+            nxt = now + period
+        time.sleep(max(0.0, nxt - time.monotonic()))
+    time.sleep(0.02)
+    link.poll(time.monotonic())
+    bus.shutdown()
+    return link
+
+
+def _run(cfg: Config, log: Path, seconds: float) -> BoardLink:
+    started = threading.Event()
+    result: dict[str, object] = {}
+
+    def sim() -> None:
+        started.set()
+        result["summary"] = run_realtime(cfg, duration=seconds + 0.4, log_path=log,
+                                         plant_factory=lambda c: FakePlant())
+
+    th = threading.Thread(target=sim)
+    th.start()
+    link = _controller(cfg, seconds, started)
+    th.join(10.0)
+    assert "summary" in result
+    return link
+
+
+def test_log_decodes_completely_with_counters_rolling_and_rates_as_configured(tmp_path: Path) -> None:
+    cfg = _cfg()
+    log = tmp_path / "run.asc"
+    link = _run(cfg, log, 1.2)
+    assert link.all_operational() and link.drops == 0
+
+    frames = list(can.LogReader(str(log)))
+    assert len(frames) > 2000
+    by_name: dict[str, list[tuple[float, dict]]] = defaultdict(list)
+    for f in frames:
+        msg = DB.get_message_by_frame_id(f.arbitration_id)  # KeyError = a frame the DBC does not know
+        assert f.dlc == msg.length, msg.name
+        by_name[msg.name].append((f.timestamp, DB.decode_message(f.arbitration_id, f.data, decode_choices=False)))
+    assert set(by_name) >= {"NMT", "SYNC", "VALVE_CMD_1", "VALVE_CMD_2", "VALVE_CMD_3", "PRESSURE_FB_1",
+                            "PRESSURE_FB_2", "PRESSURE_FB_3", "ENCODER_FB_10", "HEARTBEAT_1", "HEARTBEAT_10"}
+    # the controller stops 0.4 s before the boards: each valve board's watchdog trips once, 50 ms later
+    last_cmd = by_name["VALVE_CMD_1"][-1][0]
+    for n in (1, 2, 3):
+        (t_emcy, emcy), = by_name[f"EMCY_{n}"]
+        assert t_emcy > last_cmd and emcy["Error_code"] == 1 and emcy["State"] == 0x10
+        assert 50 <= emcy["Detail"] <= 60
+
+    for name, rows in by_name.items():
+        if name == "NMT" or name.startswith("EMCY"):
+            continue
+        key, mod = ("SYNC_Counter", 256) if name == "SYNC" else ("Counter", 16)
+        steps = {(b[1][key] - a[1][key]) % mod for a, b in itertools.pairwise(rows)}
+        assert steps == {1}, (name, steps)  # rolling, none repeated, none lost (virtual bus is reliable)
+
+    n_sync = len(by_name["SYNC"])
+    # the boards answered every SYNC; board 2 every 2nd (feedback_divider = 2)
+    assert abs(len(by_name["ENCODER_FB_10"]) - n_sync) <= 1
+    assert abs(len(by_name["PRESSURE_FB_1"]) - n_sync) <= 1
+    assert abs(len(by_name["PRESSURE_FB_2"]) - n_sync / 2) <= 1
+    assert len(by_name["VALVE_CMD_3"]) == n_sync
+    sync_dt = statistics.median(b[0] - a[0] for a, b in itertools.pairwise(by_name["SYNC"]))
+    hb_dt = statistics.median(b[0] - a[0] for a, b in itertools.pairwise(by_name["HEARTBEAT_1"]))
+    assert sync_dt == pytest.approx(1.0 / cfg.loop.rate_hz, rel=0.5)
+    assert hb_dt == pytest.approx(cfg.boards.heartbeat_period_ms / 1000.0, rel=0.3)
+    fb1 = by_name["PRESSURE_FB_1"][-1][1]
+    assert fb1["P_ag_meas"] == pytest.approx(2.0, abs=2e-4) and fb1["Safe_pressure"] == 0
+
+
+@pytest.mark.parametrize("suffix", [".blf", ".log", ".csv"])
+def test_other_log_formats_are_readable(tmp_path: Path, suffix: str) -> None:
+    cfg = _cfg(divider2=False)
+    log = tmp_path / f"run{suffix}"
+    _run(cfg, log, 0.3)
+    ids = {f.arbitration_id for f in can.LogReader(str(log))}
+    assert {0x080, 0x181, 0x18A, 0x201, 0x701} <= ids
+
+
+def test_cli_rejects_unknown_log_format_and_bad_duration(capsys: pytest.CaptureFixture[str]) -> None:
+    from softarm.commands import sim_plant
+
+    ns = argparse.Namespace(config=None, duration=1.0, log="run.txt", verbose=0)
+    assert sim_plant.run(ns) == 2
+    ns = argparse.Namespace(config=None, duration=-1.0, log=None, verbose=0)
+    assert sim_plant.run(ns) == 2
+    assert "--duration" in capsys.readouterr().out
+
+
+def test_cli_runs_the_real_plant_briefly(tmp_path: Path) -> None:
+    """`softarm sim plant` end to end with the pymunk plant: boards answer a controller on the bus."""
+    pytest.importorskip("pymunk")
+    from softarm.cli import main
+
+    cfg_file = tmp_path / "cfg.yaml"
+    ch = f"test-can-simplant-{next(_channels)}"
+    cfg_file.write_text(f"bus:\n  channel: {ch}\n", encoding="utf-8")
+    rc: list[int] = []
+    th = threading.Thread(target=lambda: rc.append(main(["sim", "plant", "--config", str(cfg_file),
+                                                         "--duration", "1.5", "--log", str(tmp_path / "r.asc")])))
+    th.start()
+    go = threading.Event()
+    go.set()
+    link = _controller(config_from_dict({"bus": {"channel": ch}}), 1.0, go)
+    th.join(20.0)
+    assert rc == [0]
+    assert link.encoder is not None
+    q = link.encoder.q  # agonist > antagonist on joints 0, 1 and the reverse on joint 2 (setpoints above)
+    assert q[0] > 0.1 and q[1] > 0.1 and q[2] < -0.1 and all(abs(x) < 1.05 for x in q)
+    assert all(pr is not None for pr in link.pressure) and link.drops == 0
