@@ -66,6 +66,10 @@ class DropOldestQueue(Generic[T]):
         self._event.clear()
         return got
 
+    def wake(self) -> None:
+        """Wake a consumer waiting on this queue (another producer has work for it)."""
+        self._event.set()
+
     def __len__(self) -> int:
         return len(self._dq)
 
@@ -176,7 +180,7 @@ class TelemetryPublisher:
 
     def stop(self) -> None:
         self._stop.set()
-        self.queue._event.set()
+        self.queue.wake()
         self._thread.join(timeout=2.0)
         for p in (self._pub_state, self._pub_loop, self._pub_reply):
             with contextlib.suppress(Exception):  # the session may already be closed
