@@ -35,3 +35,10 @@ class PerceptionConfig:
     self_filter_pad_m: float = spec(0.02, lo=0.0, hi=0.3, unit="m")
     stale_after_ms: float = spec(250.0, lo=10.0, hi=10000.0, unit="ms", doc="vision-stale flag threshold")
     cache_dir: str = spec("~/.cache/softarm", doc="precomputed arm depth maps")
+    obstacle_depth_m: float = spec(0.25, lo=0.0, hi=100.0, unit="m",
+                                   doc="assumed depth of a seen obstacle behind its surface; an arm further "
+                                       "behind it is 'occluded' (grey), not occupied")
+    invalid_fill_px: int = spec(2, lo=0, hi=10, unit="px",
+                                doc="invalid pixels take the nearest valid depth within this radius; "
+                                    "beyond it they are unknown (grey)")
+    monitor_rate_hz: float = spec(2.0, lo=0.1, hi=30.0, unit="Hz", doc="occupancy picture publish rate")

@@ -1,0 +1,71 @@
+"""The arm as capsules seen by the camera: per-link poses over the C-space grid, and renders at one q.
+
+Per-link decomposition (DESIGN.md §7): link 1's pose depends on q1 only, link 2's on (q1, q2), link 3's on
+(q1, q2, q3), so link l has G^l grid poses and the flat index of link 3's poses is the flat index of the
+G^3 grid. A configuration collides if any of its links does.
+
+The model capsules are the physical links (radius = half the link width, optionally padded). The lateral
+part of the safety margin is applied to the obstacle image instead (a min-filter, see ``obstacle_map``):
+growing every one of the 266k link poses would triple the index for the same effect.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.arm_model import ArmModel
+from controller.cobstacle import grid_axes
+
+from .camera_model import PinholeCamera
+from .raycast import render
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ArmGeometry:
+    arm: ArmModel
+    grid: int
+    axes: tuple[FloatArray, ...]
+    model_radius: FloatArray
+    """Per-link capsule radius used for eq. 2."""
+
+    @classmethod
+    def build(cls, arm: ArmModel, grid: int, pad: float = 0.0) -> ArmGeometry:
+        return cls(arm, grid, grid_axes(arm.limits, grid), arm.widths / 2.0 + pad)
+
+    def key(self) -> tuple[float, ...]:
+        a = self.arm
+        return (self.grid, *a.lengths.tolist(), *a.widths.tolist(), *a.base.tolist(), *a.limits.tolist(),
+                *self.model_radius.round(9).tolist())
+
+    def link_segments(self, link: int) -> FloatArray:
+        """(G^(link+1), 2, 3) world segments of link ``link`` (0-based) over its grid poses, C order."""
+        mesh = np.meshgrid(*self.axes[: link + 1], indexing="ij")
+        qs = np.stack([m.ravel() for m in mesh], axis=1)
+        theta = np.cumsum(qs, axis=1)
+        steps = self.arm.lengths[: link + 1] * np.stack([-np.sin(theta), np.cos(theta)], axis=-1).transpose(0, 2, 1)
+        ends = self.arm.base[None, :] + np.cumsum(steps, axis=2).transpose(0, 2, 1)  # (N, link+1, 2)
+        start = self.arm.base[None, :] if link == 0 else ends[:, link - 1]
+        start = np.broadcast_to(start, (qs.shape[0], 2))
+        seg = np.zeros((qs.shape[0], 2, 3))
+        seg[:, 0, :2] = start
+        seg[:, 1, :2] = ends[:, link]
+        return seg
+
+
+def arm_segments(arm: ArmModel, q: FloatArray) -> FloatArray:
+    """(n, 2, 3) world segments of the links at configuration q (z = 0 plane)."""
+    p = arm.joint_positions(np.asarray(q, dtype=float))
+    seg = np.zeros((arm.n, 2, 3))
+    seg[:, 0, :2] = p[:-1]
+    seg[:, 1, :2] = p[1:]
+    return seg
+
+
+def render_arm(cam: PinholeCamera, arm: ArmModel, q: FloatArray, pad: float = 0.0) -> tuple[FloatArray, FloatArray]:
+    """Near/far depth maps of the physical arm at q, capsules grown by ``pad`` (inf/-inf off the arm)."""
+    return render(cam, arm_segments(arm, q), arm.widths / 2.0 + pad)

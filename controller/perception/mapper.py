@@ -1,0 +1,148 @@
+"""One depth frame -> one C-obstacle snapshot (paper eq. 2), using the precomputed per-link index.
+
+Eq. 2 marks pose q when some pixel has M(q) >= O - eps. We compare the arm's *far* depth (a link that
+straddles the obstacle surface counts) and split the result:
+
+- occupied: the link's depth interval meets the slab [O - eps, O + obstacle_depth] that the seen obstacle
+  is assumed to fill;
+- occluded (grey): eq. 2 holds only because the link lies further behind the surface than that (or the
+  pixel is unknown): hidden, possibly free. occupied | occluded is exactly eq. 2.
+
+Per link l the poses are marked in a G^l array; a configuration collides if any of its links does, so the
+G^3 grid is the OR of the three arrays broadcast.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.cobstacle import CObstacleSnapshot
+from controller.config.perception import CameraConfig, PerceptionConfig
+
+from .arm_depth import ArmGeometry, arm_segments, render_arm
+from .camera_model import PinholeCamera
+from .obstacle_map import ObstacleMap, build_obstacle_map, disc_kernel, self_mask
+from .precompute import ArmDepthIndex
+from .scan import min_distance_pixels, scan_tiles, tile_bounds
+
+U8 = NDArray[np.uint8]
+NEG = -(1 << 40)
+
+
+@dataclass(frozen=True)
+class LinkMarks:
+    occ: tuple[U8, ...]
+    grey: tuple[U8, ...]
+    visited: int
+
+
+class CObstacleMapper:
+    """Stateless per frame; build once per (index, configuration) and call :meth:`update` per frame."""
+
+    def __init__(self, index: ArmDepthIndex, geom: ArmGeometry, cam: PinholeCamera, perception: PerceptionConfig,
+                 camera: CameraConfig) -> None:
+        if (index.width, index.height, index.grid) != (cam.width, cam.height, geom.grid):
+            raise ValueError("arm depth index does not match the camera image size or grid")
+        self.index, self.geom, self.cam = index, geom, cam
+        self.eps = perception.eps_m
+        self.tau = perception.obstacle_depth_m
+        self.fill_px = perception.invalid_fill_px
+        self.self_pad = perception.self_filter_pad_m
+        self.self_tol = 3.0 * camera.noise_m + 2.0 * camera.depth_unit_m
+        self.max_range = camera.max_range_m
+        base_depth = float(cam.to_camera(np.array([*geom.arm.base, 0.0]))[2])
+        self.margin_px = (self.eps * cam.fx / base_depth + 1.0, self.eps * cam.fy / base_depth + 1.0)
+        self.kernel = disc_kernel(*self.margin_px)
+        self.rays = cam.ray_dirs().reshape(-1, 3)
+        self.shape = tuple(len(a) for a in geom.axes)
+
+    # ------------------------------------------------------------------ steps (public for tests/bench)
+
+    def obstacle_map(self, depth_m: NDArray[np.floating], q: NDArray[np.float64] | None) -> ObstacleMap:
+        d = np.asarray(depth_m, dtype=np.float32)
+        own = None
+        if q is not None:
+            near, far = render_arm(self.cam, self.geom.arm, q, self.self_pad)
+            own = self_mask(d, near, far, self.self_tol)
+        return build_obstacle_map(d, own, self.fill_px, self.kernel, self.max_range)
+
+    def thresholds(self, o: NDArray[np.float32]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """Integer eq. 2 thresholds per pixel in far counts: far >= Tq (eq. 2), far - thick <= Uq (occupied)."""
+        unit = self.index.unit
+        flat = o.reshape(-1).astype(np.float64)
+        finite = np.isfinite(flat) & (flat > 0)
+        unknown = flat == 0
+        with np.errstate(invalid="ignore", over="ignore"):
+            tq = np.where(finite, np.ceil((flat - self.eps) / unit), 1 << 40)
+            uq = np.where(finite, np.floor((flat + self.tau) / unit), NEG)
+        tq = np.where(unknown, -1, tq).astype(np.int64)
+        return tq, uq.astype(np.int64)
+
+    def mark(self, tq: NDArray[np.int64], uq: NDArray[np.int64]) -> LinkMarks:
+        ix = self.index
+        tb = [np.empty(ix.tiles, dtype=np.int64) for _ in range(4)]
+        tile_bounds(tq, uq, ix.width, ix.height, ix.tile, *tb)
+        occ: list[U8] = []
+        grey: list[U8] = []
+        decided = 0
+        g = self.geom.grid
+        for link, li in enumerate(ix.links):
+            # a pose whose coarser link is occupied is occupied: pre-set it so the scan skips it
+            o = np.zeros((g,) * (link + 1), dtype=np.uint8)
+            for k, parent in enumerate(occ):
+                o |= parent.reshape((g,) * (k + 1) + (1,) * (link - k))
+            o = o.reshape(-1)
+            gr = np.zeros(li.poses, dtype=np.uint8)
+            decided += scan_tiles(li.eptr, li.epix, li.efar, li.ethick, li.gptr, li.gcfg, li.gcnt, li.gfmin, li.gfmax,
+                                  li.gnmin, li.gnmax, li.tmaxfar, ix.tscale, ix.tile, ix.width, tq, uq, *tb, o, gr)
+            occ.append(o)
+            grey.append(gr)
+        return LinkMarks(tuple(occ), tuple(grey), decided)
+
+    def combine(self, per_link: tuple[U8, ...]) -> NDArray[np.bool_]:
+        g = self.geom.grid
+        n = len(per_link)
+        out = np.zeros(self.shape, dtype=np.uint8)
+        for link, a in enumerate(per_link):
+            shape = (g,) * (link + 1) + (1,) * (n - link - 1)
+            out |= a.reshape(shape)
+        return out.view(np.bool_)
+
+    def distance(self, om: ObstacleMap, q: NDArray[np.float64] | None) -> tuple[float | None, float | None]:
+        """(Euclidean estimate, paper's min over pixels of O - M(q)) at q; None when nothing is seen."""
+        if q is None:
+            return None, None
+        seen = om.seen.reshape(-1)
+        segs = arm_segments(self.geom.arm, q)
+        d = float(min_distance_pixels(seen, self.rays, self.cam.position, segs, self.geom.arm.widths / 2.0))
+        d_euc = max(d, 0.0) if np.isfinite(d) else None
+        near, _ = render_arm(self.cam, self.geom.arm, q)
+        both = np.isfinite(near.reshape(-1)) & np.isfinite(seen) & (seen > 0)
+        gap = float(np.min(seen[both] - near.reshape(-1)[both])) if both.any() else None
+        return d_euc, gap
+
+    # ------------------------------------------------------------------ the frame
+
+    def update(self, depth_m: NDArray[np.floating], q: NDArray[np.float64] | None = None, *, stamp: float = 0.0,
+               seq: int = 0) -> CObstacleSnapshot:
+        t0 = time.perf_counter()
+        om = self.obstacle_map(depth_m, q)
+        tq, uq = self.thresholds(om.depth)
+        marks = self.mark(tq, uq)
+        occ = self.combine(marks.occ)
+        grey = self.combine(marks.grey)
+        occluded = grey & ~occ
+        d_euc, gap = self.distance(om, q)
+        dt = (time.perf_counter() - t0) * 1e3
+        stats = {
+            "update_ms": dt, "occupied_cells": float(occ.sum()), "occluded_cells": float(occluded.sum()),
+            "obstacle_pixels": float(om.obstacle_pixels), "self_pixels": float(om.self_pixels),
+            "unknown_pixels": float(om.unknown_pixels), "groups_decided": float(marks.visited),
+        }
+        if gap is not None:
+            stats["depth_gap_m"] = gap
+        return CObstacleSnapshot(occ, self.geom.axes, stamp, seq, occluded, d_euc, stats)
