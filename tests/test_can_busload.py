@@ -1,0 +1,102 @@
+"""Worst-case bus load figures and ``softarm check-config`` exit codes and messages."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from controller.boards_layout import layout_from_config
+from controller.config import load_config
+from drivers.can import BoardLayout, ValveBoardSpec, bus_load, frame_bits, max_rate_hz
+from softarm.cli import main
+
+
+def test_frame_bits_worst_case_stuffing() -> None:
+    assert frame_bits(8) == 135  # DESIGN.md §4
+    assert [frame_bits(s) for s in (0, 1, 4, 6)] == [55, 65, 95, 115]
+    with pytest.raises(ValueError):
+        frame_bits(9)
+
+
+def test_default_layout_load_at_500_hz_and_1_khz() -> None:
+    layout = layout_from_config(load_config())
+    at500 = bus_load(layout, 500.0, 1_000_000)
+    at1k = bus_load(layout, 1000.0, 1_000_000)
+    # per cycle: SYNC 65 + 3 x VALVE_CMD 115 + 3 x PRESSURE_FB 115 + ENCODER_FB 135 = 890 bit;
+    # heartbeats: 4 boards x 10 Hz x 95 bit = 3800 bit/s
+    assert at500.bits_per_s == 500 * 890 + 3800 == 448_800
+    assert at1k.bits_per_s == 1000 * 890 + 3800 == 893_800
+    assert at500.load == pytest.approx(0.4488) and at1k.load == pytest.approx(0.8938)
+    assert {i.name: i.bits_per_s for i in at500.items} == {
+        "SYNC": 32_500, "VALVE_CMD": 172_500, "PRESSURE_FB": 172_500, "ENCODER_FB": 67_500, "HEARTBEAT": 3_800}
+    assert max_rate_hz(layout, 1_000_000, 0.75) == pytest.approx((750_000 - 3800) / 890)
+
+
+def test_feedback_divider_lowers_the_pressure_share() -> None:
+    layout = BoardLayout(valve=tuple(ValveBoardSpec(i + 1, i, feedback_divider=2) for i in range(3)))
+    assert bus_load(layout, 1000.0, 1_000_000).bits_per_s == 65_000 + 345_000 + 172_500 + 135_000 + 3_800
+
+
+def _write(tmp_path: Path, text: str) -> str:
+    p = tmp_path / "cfg.yaml"
+    p.write_text(text, encoding="utf-8")
+    return str(p)
+
+
+def test_check_config_default_is_ok_and_shows_the_load(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["check-config"]) == 0
+    out = capsys.readouterr().out
+    assert "44.88%" in out and "448800 bit/s" in out and "valve/pressure node   1 -> joint 0" in out
+    assert "encoder node  10" in out and "loop 500 Hz" in out and out.rstrip().endswith("OK")
+
+
+def test_check_config_positional_file_and_option_agree(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    f = _write(tmp_path, "loop:\n  rate_hz: 250\n")
+    assert main(["check-config", f]) == 0
+    a = capsys.readouterr().out
+    assert main(["check-config", "--config", f]) == 0
+    assert capsys.readouterr().out == a and "loop 250 Hz" in a
+
+
+def test_check_config_refuses_1khz_with_the_figure_and_the_fixes(tmp_path: Path,
+                                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["check-config", _write(tmp_path, "loop:\n  rate_hz: 1000\n")]) == 2
+    out = capsys.readouterr().out
+    assert "REFUSED: worst-case CAN bus load 89.4% (893800 bit/s of 1000000 bit/s) at 1000 Hz" in out
+    assert "lower loop.rate_hz to <= 838 Hz" in out and "feedback_divider to 2 (72.1%)" in out
+    fixed = "loop:\n  rate_hz: 1000\nboards:\n  valve:\n" + "".join(
+        f"  - node_id: {n}\n    joint: {n - 1}\n    feedback_divider: 2\n" for n in (1, 2, 3))
+    assert main(["check-config", _write(tmp_path, fixed)]) == 0
+
+
+def test_check_config_suggests_a_higher_bitrate(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["check-config", _write(tmp_path, "bus:\n  bitrate: 500000\n")]) == 2
+    assert "raise bus.bitrate to 1000000 (44.9%)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(("text", "expected"), [
+    ("boards:\n  feedback_timeout_ms: 5\n  valve:\n  - {node_id: 1, joint: 0, feedback_divider: 4}\n"
+     "  - {node_id: 2, joint: 1}\n  - {node_id: 3, joint: 2}\n", "never fresher than boards.feedback_timeout_ms"),
+    ("boards:\n  valve:\n  - {node_id: 1, joint: 0, safe_pressure_bar: [5.0, 1.0]}\n"
+     "  - {node_id: 2, joint: 1}\n  - {node_id: 3, joint: 2}\n", "safe agonist pressure 5 bar exceeds"),
+    ("boards:\n  watchdog_timeout_ms: 4\n", "under 3 loop periods"),
+])
+def test_check_config_refuses_timing_that_cannot_work(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                      text: str, expected: str) -> None:
+    assert main(["check-config", _write(tmp_path, text)]) == 2
+    assert expected in capsys.readouterr().out
+
+
+def test_check_config_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["check-config", _write(tmp_path, "bus:\n  bitrate: 999\n")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "bus.bitrate = 999" in err[0] and "Traceback" not in err[0]
+    assert main(["check-config", str(tmp_path / "missing.yaml")]) == 2
+    assert "cannot read" in capsys.readouterr().err
+
+
+def test_check_config_notes_node_ids_the_dbc_does_not_list(tmp_path: Path,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["check-config", _write(tmp_path, "boards:\n  encoder_node_id: 20\n")]) == 0
+    assert "differ from config/softarm.dbc" in capsys.readouterr().out

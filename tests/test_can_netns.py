@@ -1,0 +1,144 @@
+"""Across two processes on ``udp_multicast`` inside a network namespace this test creates and deletes
+(DESIGN.md §10): the simulated boards in one process, a BoardLink controller in the other.
+
+Needs root for ``ip netns``; skipped with the reason otherwise, except under CI=true, where it fails.
+Run as a script (``--role boards|controller``) it is one of the two processes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+GROUP = "239.74.163.9"
+PORT = 43119
+Q = (0.125, -0.25, 0.5)
+
+
+def _need_root() -> None:
+    problem = None
+    if os.geteuid() != 0:
+        problem = "udp_multicast test needs root to create a network namespace (ip netns add)"
+    elif shutil.which("ip") is None:
+        problem = "udp_multicast test needs the 'ip' tool (iproute2) to create a network namespace"
+    if problem:
+        if os.environ.get("CI") == "true":
+            pytest.fail(problem + " — and CI=true, so this is a failure, not a skip")
+        pytest.skip(problem)
+
+
+def _ip(*args: str) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True, timeout=10)
+
+
+@pytest.mark.netns
+def test_boards_and_controller_in_two_processes_over_udp_multicast() -> None:
+    _need_root()
+    ns = f"softarm-can-{uuid.uuid4().hex[:8]}"
+    _ip("netns", "add", ns)
+    procs: list[subprocess.Popen[str]] = []
+    try:
+        _ip("-n", ns, "link", "set", "lo", "up")
+        _ip("-n", ns, "link", "set", "lo", "multicast", "on")
+        _ip("-n", ns, "route", "add", "224.0.0.0/4", "dev", "lo")
+        script = str(Path(__file__).resolve())
+
+        def start(role: str, seconds: float) -> subprocess.Popen[str]:
+            return subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, script, "--role", role,
+                                     "--seconds", str(seconds)], cwd=ROOT, stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE, text=True)
+
+        procs.append(start("boards", 6.0))
+        time.sleep(0.5)
+        procs.append(start("controller", 3.0))
+        outs = [p.communicate(timeout=60) for p in procs]
+        for p, (_, err) in zip(procs, outs, strict=True):
+            assert p.returncode == 0, err
+        boards = json.loads(outs[0][0].strip().splitlines()[-1])
+        ctrl = json.loads(outs[1][0].strip().splitlines()[-1])
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait(5)
+        subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=10)
+    assert ns not in subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+
+    assert ctrl["operational"], ctrl
+    assert ctrl["q"] == pytest.approx(list(Q), abs=1e-4)
+    assert [x for pr in ctrl["pressures"] for x in pr] == pytest.approx([2.0, 1.0, 2.5, 0.5, 1.0, 2.0], abs=2e-4)
+    c = ctrl["counters"]
+    assert c["rx_ok"] > 500 and c["crc"] == 0 and c["wrong_length"] == 0
+    assert c["unexpected_id"] == 0  # the controller's own SYNC/commands came back and were dropped as echoes
+    assert ctrl["echoes_dropped"] > 500
+    assert boards["cmd_ok"] > 500 and boards["crc"] == 0 and boards["sync"] > 200
+    assert boards["watchdog_trips"] == 3  # the controller left first: each valve board went safe
+
+
+def _role_boards(seconds: float) -> None:
+    from controller.config import config_from_dict
+    from sim.boards.fake_plant import FakePlant
+    from sim.boards.realtime import run_realtime
+
+    def plant(_: object) -> FakePlant:
+        fp = FakePlant()
+        fp.q = list(Q)
+        return fp
+
+    cfg = config_from_dict({"bus": {"interface": "udp_multicast", "channel": GROUP}})
+    s = run_realtime(cfg, duration=seconds, plant_factory=plant, bus_kwargs={"port": PORT})
+    print(json.dumps(s.board_counters))
+
+
+def _role_controller(seconds: float) -> None:
+    from controller.boards_layout import layout_from_config
+    from controller.config import config_from_dict
+    from drivers.can import BoardLink, BoardState, EchoFilterBus, NmtCommand, open_bus
+
+    cfg = config_from_dict({"bus": {"interface": "udp_multicast", "channel": GROUP}})
+    bus = open_bus("udp_multicast", GROUP, cfg.bus.bitrate, port=PORT)
+    link = BoardLink(bus, layout_from_config(cfg))
+    period = 1.0 / 250.0
+    t0 = time.monotonic()
+    nxt = t0
+    operational = False
+    while (now := time.monotonic()) - t0 < seconds:
+        link.poll(now)
+        if any(b.alive and b.state in (BoardState.INIT, BoardState.PRE_OPERATIONAL) for b in link.boards.values()):
+            link.send_nmt(NmtCommand.START)
+        link.send_setpoints([2.0, 2.5, 1.0], [1.0, 0.5, 2.0])
+        link.send_sync()
+        operational = operational or (link.all_operational() and link.feedback_fresh(now))
+        nxt += period
+        if nxt < now:
+            nxt = now + period
+        time.sleep(max(0.0, nxt - time.monotonic()))
+    time.sleep(0.02)
+    link.poll(time.monotonic())
+    assert isinstance(bus, EchoFilterBus)
+    print(json.dumps({
+        "operational": operational and link.all_operational(),
+        "q": list(link.encoder.q) if link.encoder else None,
+        "pressures": [[pr.p_ag_bar, pr.p_ant_bar] if pr else None for pr in link.pressure],
+        "counters": link.counters,
+        "echoes_dropped": bus.echoes_dropped,
+    }))
+    bus.shutdown()
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--role", choices=["boards", "controller"], required=True)
+    ap.add_argument("--seconds", type=float, required=True)
+    a = ap.parse_args()
+    (_role_boards if a.role == "boards" else _role_controller)(a.seconds)
