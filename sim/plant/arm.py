@@ -31,6 +31,7 @@ from .contact import (
     Obstacle,
     ObstacleSpec,
 )
+from .interface import PlantIO
 from .sensors import SensorChannel, SensorFault, spawn_rngs
 from .valves import ValveBank
 
@@ -131,8 +132,10 @@ class SoftArmPlant:
         self._t = 0.0
         self._t_comp = 0.0
         self._n = 0
+        self.refined_substeps = 0  # substeps run in contact_refine parts (impacts, near contact)
         self._ext = np.zeros(N_JOINTS)
         self._hold_target: list[float | None] = [None] * N_JOINTS
+        self._holding = False
         self._hold_rate = np.zeros(N_JOINTS)
         self._hold_tau = np.zeros(N_JOINTS)
         self.plate: ForcePlate | None = None
@@ -213,8 +216,11 @@ class SoftArmPlant:
                 return True
             if thing.touch.touching:
                 continue  # resting contact: quasi-static, the normal substep is accurate
-            bb = thing.shape.bb
-            grown = pymunk.BB(bb.left - NEAR_M, bb.bottom - NEAR_M, bb.right + NEAR_M, bb.top + NEAR_M)
+            if isinstance(thing, ForcePlate):
+                grown = thing.near_bb(NEAR_M)
+            else:
+                bb = thing.shape.bb
+                grown = pymunk.BB(bb.left - NEAR_M, bb.bottom - NEAR_M, bb.right + NEAR_M, bb.top + NEAR_M)
             if any(grown.intersects(s.bb) for s in self.shapes):
                 return True
         return False
@@ -223,6 +229,7 @@ class SoftArmPlant:
         h = self.substep_s
         t0 = self._n * h
         if self.contact_refine > 1 and self._near_contact():
+            self.refined_substeps += 1
             r = self.contact_refine
             for k in range(r):
                 self._micro_step(t0 + k * h / r, t0 + (k + 1) * h / r)
@@ -241,7 +248,7 @@ class SoftArmPlant:
         tau = self.muscles.torque(q, p[:, 0], p[:, 1])
         tau -= self._damping_per_bar * (p[:, 0] + p[:, 1]) * qd
         tau += self._ext
-        if any(x is not None for x in self._hold_target):
+        if self._holding:
             tau += self._hold_torque(q, qd, t1 - t0)
         t_0, t_1, t_2 = float(tau[0]), float(tau[1]), float(tau[2])
         b0.torque = t_0 - t_1  # link 1's parent is the static base: its reaction goes nowhere
@@ -357,6 +364,7 @@ class SoftArmPlant:
         if len(targets) != N_JOINTS:
             raise ValueError(f"expected {N_JOINTS} targets")
         self._hold_target = [None if t is None else float(t) for t in targets]
+        self._holding = any(t is not None for t in self._hold_target)
         self._hold_rate = _vec3(rates)
         self._hold_tau = np.zeros(N_JOINTS)
 
@@ -381,3 +389,8 @@ class SoftArmPlant:
     @property
     def encoder_resolution_rad(self) -> float:
         return 2.0 * math.pi / self.config.plant.encoder_counts_per_rev
+
+
+def as_plant_io(plant: SoftArmPlant) -> PlantIO:
+    """The boards' view of the plant (and mypy's proof that SoftArmPlant implements PlantIO)."""
+    return plant

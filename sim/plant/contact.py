@@ -165,6 +165,11 @@ class ForcePlate:
         self.touch.reset()
         self.history.clear()
         self.force_n = 0.0
+        self._d = 0.0  # displacement and its rate, cached from the last substep
+        self._v = 0.0
+        self._lift = -s.mass_kg * self._gravity_y  # cancels gravity: the load cell is tared
+        self._near_bb: pymunk.BB | None = None
+        self._near_margin = 0.0
 
     @property
     def displacement_m(self) -> float:
@@ -177,15 +182,26 @@ class ForcePlate:
 
     def ringing(self) -> bool:
         """Still moving after a contact (keeps the fine substeps until it has settled)."""
-        return abs(self.velocity_mps) > RINGING_MPS
+        return abs(self._v) > RINGING_MPS
+
+    def near_bb(self, margin: float) -> pymunk.BB:
+        """A box that contains the plate wherever it is on its groove, grown by ``margin``."""
+        if self._near_bb is None or self._near_margin != margin:
+            bb = self.shape.cache_bb()
+            m = margin + self.spec.travel_m
+            self._near_bb = pymunk.BB(bb.left - m, bb.bottom - m, bb.right + m, bb.top + m)
+            self._near_margin = margin
+        return self._near_bb
 
     def before_step(self) -> None:
         self.touch.reset()
-        push = self.k * self.displacement_m + self.c * self.velocity_mps  # back out, along +normal
-        self.body.force = self.normal * push + pymunk.Vec2d(0.0, -self.body.mass * self._gravity_y)
+        push = self.k * self._d + self.c * self._v  # back out, along +normal
+        self.body.force = (self.normal.x * push, self.normal.y * push + self._lift)
 
     def after_step(self, t: float, h: float) -> None:
-        self.force_n = self.k * self.displacement_m + self.c * self.velocity_mps
+        self._d = self.displacement_m
+        self._v = self.velocity_mps
+        self.force_n = self.k * self._d + self.c * self._v
         self.history.append(t, self.force_n)
 
 
