@@ -11,7 +11,8 @@ A policy maps joint velocity and repulsive C-Force to P_t (bar) per joint, alway
 Singularities: qd_j -> 0 or F_R,j -> 0 make the quotient unbounded, so it is clamped to the maximum (a joint
 at rest or far from every obstacle is stiff: CF-VST equals MAX in free motion). A numerator <= 0 in the
 combined policy (gamma |F_R| >= K1: obstacle close) gives the minimum, also at qd_j = 0, because the
-collision risk term wins. V-VST is stiff when clamped against a person (qd -> 0): the paper's known weakness.
+collision risk term wins. A NaN input (a broken estimate) gives the minimum: soft is the safe side for an
+impact. V-VST is stiff when clamped against a person (qd -> 0): the paper's known weakness.
 Optional smoothing (``RiseLimited``) delays stiffening only; softening is never delayed, since that is the
 safety-relevant direction.
 """
@@ -51,12 +52,12 @@ class ConstantStiffness:
 
 
 def _quotient(num: FloatArray, den: FloatArray, lo: float, hi: float) -> FloatArray:
-    """num/|den| clamped to [lo, hi]; den = 0 gives hi for num > 0 and lo for num <= 0."""
+    """num/|den| clamped to [lo, hi]; den = 0 gives hi for num > 0 and lo for num <= 0; NaN gives lo."""
     num = np.asarray(num, dtype=float)
     den = np.abs(np.asarray(den, dtype=float))
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         p = np.where(den > 0.0, num / np.where(den > 0.0, den, 1.0), np.where(num > 0.0, np.inf, -np.inf))
-    p = np.where(num <= 0.0, lo, p)
+    p = np.where((num <= 0.0) | np.isnan(num) | np.isnan(den), lo, p)
     return np.clip(p, lo, hi)
 
 

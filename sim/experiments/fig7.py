@@ -17,17 +17,17 @@ from sim.cspace import Run, Scenario, load_scenario, run_scenario
 from .cspace_common import STYLE, results_dict, scenario_path, setup_axes_cspace, write_json
 
 
-def straightness(run: Run, upto: int) -> float:
+def straightness(run: Run, upto: int, target: tuple[float, float]) -> float:
     """Largest distance of q[0:upto] from the start-target line (0 for a straight segment)."""
     if upto <= 1:
         return 0.0
-    p0, p1 = run.q[0], run.q[-1]
-    d = p1 - p0
+    p0 = run.q[0]
+    d = np.asarray(target, dtype=float) - p0
     n = np.array([-d[1], d[0]]) / max(float(np.linalg.norm(d)), 1e-12)
     return float(np.max(np.abs((run.q[:upto] - p0) @ n)))
 
 
-def force_points(runs: dict[str, Run]) -> dict[str, Any]:
+def force_points(runs: dict[str, Run], target: tuple[float, float]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for name, r in runs.items():
         iv = r.force_interval()
@@ -36,7 +36,7 @@ def force_points(runs: dict[str, Run]) -> dict[str, Any]:
             continue
         a, b = iv
         out[name] = {"A_time_s": float(r.t[a]), "B_time_s": float(r.t[b]), "A": r.q[a].tolist(),
-                     "B": r.q[b].tolist(), "deviation_before_A": straightness(r, a)}
+                     "B": r.q[b].tolist(), "deviation_before_A": straightness(r, a, target)}
     return out
 
 
@@ -93,6 +93,6 @@ def run_fig7(out_dir: Path, scenario: Path | None = None, methods: list[str] | N
     runs = run_scenario(sc, methods)
     out_dir.mkdir(parents=True, exist_ok=True)
     plot_fig7(sc, runs, out_dir / "fig7.png")
-    res = results_dict(sc, runs, force_points=force_points(runs), figures=["fig7.png"])
+    res = results_dict(sc, runs, force_points=force_points(runs, sc.target), figures=["fig7.png"])
     write_json(out_dir / "results.json", res)
     return res
