@@ -33,7 +33,8 @@ class Rig:
         self.subs = [
             self.cli_s.declare_subscriber(self.k["state"], lambda s: self.states.append(decode(s.payload.to_bytes()))),
             self.cli_s.declare_subscriber(self.k["loop"], lambda s: self.loops.append(decode(s.payload.to_bytes()))),
-            self.cli_s.declare_subscriber(self.k["reply"], lambda s: self.replies.append(json.loads(s.payload.to_bytes()))),
+            self.cli_s.declare_subscriber(self.k["reply"],
+                                          lambda s: self.replies.append(json.loads(s.payload.to_bytes()))),
         ]
         time.sleep(0.3)
 
