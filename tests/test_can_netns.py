@@ -58,7 +58,7 @@ def test_boards_and_controller_in_two_processes_over_udp_multicast() -> None:
                                      "--seconds", str(seconds)], cwd=ROOT, stdout=subprocess.PIPE,
                                     stderr=subprocess.PIPE, text=True)
 
-        procs.append(start("boards", 6.0))
+        procs.append(start("boards", 8.0))
         time.sleep(0.5)
         procs.append(start("controller", 3.0))
         outs = [p.communicate(timeout=60) for p in procs]

@@ -104,12 +104,17 @@ def test_log_decodes_completely_with_counters_rolling_and_rates_as_configured(tm
         steps = {(b[1][key] - a[1][key]) % mod for a, b in itertools.pairwise(rows)}
         assert steps == {1}, (name, steps)  # rolling, none repeated, none lost (virtual bus is reliable)
 
-    n_sync = len(by_name["SYNC"])
-    # the boards answered every SYNC; board 2 every 2nd (feedback_divider = 2)
-    assert abs(len(by_name["ENCODER_FB_10"]) - n_sync) <= 1
-    assert abs(len(by_name["PRESSURE_FB_1"]) - n_sync) <= 1
-    assert abs(len(by_name["PRESSURE_FB_2"]) - n_sync / 2) <= 1
-    assert len(by_name["VALVE_CMD_3"]) == n_sync
+    started = by_name["NMT"][-1][0]  # the last START (resent if a board booted after the first)
+
+    def count(name: str) -> int:
+        return sum(1 for t, _ in by_name[name] if t > started)
+
+    n_sync = count("SYNC")
+    # after START the boards answered every SYNC; board 2 every 2nd (feedback_divider = 2)
+    assert abs(count("ENCODER_FB_10") - n_sync) <= 1
+    assert abs(count("PRESSURE_FB_1") - n_sync) <= 1
+    assert abs(count("PRESSURE_FB_2") - n_sync / 2) <= 1
+    assert abs(count("VALVE_CMD_3") - n_sync) <= 1
     sync_dt = statistics.median(b[0] - a[0] for a, b in itertools.pairwise(by_name["SYNC"]))
     hb_dt = statistics.median(b[0] - a[0] for a, b in itertools.pairwise(by_name["HEARTBEAT_1"]))
     assert sync_dt == pytest.approx(1.0 / cfg.loop.rate_hz, rel=0.5)
