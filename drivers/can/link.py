@@ -209,6 +209,8 @@ class BoardLink:
                 counters["crc"] += 1
                 continue
             c = data[1] & 0x0F
+            if rx.kind == _KIND_HEARTBEAT and data[2] == p.BoardState.INIT:
+                rx.last_counter = -1  # boot-up: the board's counters restart, never a "repeat"
             if rx.last_counter >= 0 and rx.last_rx >= resync_before:
                 d = (c - rx.last_counter) & 0x0F
                 rx.last_rx = now
