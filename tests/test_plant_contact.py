@@ -140,3 +140,19 @@ def test_obstacle_and_plate_survive_reset() -> None:
     with pytest.raises(ValueError):
         ObstacleSpec(kind="square")  # type: ignore[arg-type]
         plant.add_obstacle(ObstacleSpec(kind="square"))  # type: ignore[arg-type]
+
+
+def test_resting_contact_stays_stable_at_the_lowest_physics_rate() -> None:
+    """At 200 Hz a 0.2 kg plate on 1.5e5 N/m is unstable with one explicit force per substep; the plant
+    splits resting-contact substeps as far as the spring needs."""
+    cfg = Config()
+    cfg = replace(cfg, plant=replace(cfg.plant, physics_rate_hz=200.0))
+    plant = SoftArmPlant(cfg, force_plate=ForcePlateSpec(width_m=0.4))
+    lean_into_plate(plant)
+    plant.step(3.0)
+    plate = plant.plate
+    assert plate is not None and plate.touch.touching
+    hist = plant.contact_history
+    assert hist is not None and hist.peak() < 500.0
+    assert plant.contact_force_n == pytest.approx(plate.k * plate.displacement_m, rel=1e-2)
+    assert plant.contact_force_n > 1.0

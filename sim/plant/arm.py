@@ -42,6 +42,7 @@ SOLVER_ITERATIONS = 30
 COLLISION_SLOP_M = 1e-4
 ARM_GROUP = 1
 NEAR_M = 0.01  # refine substeps when a link's bounding box comes this close to a sensor body
+MAX_SPRING_OMEGA_H = 0.5  # a sensor spring's omega * (micro)step stays below this (explicit force: stable < 2)
 _EPS_COUNT = 1e-6  # substep-count tolerance: float time sums never lose or gain a substep
 
 
@@ -158,6 +159,10 @@ class SoftArmPlant:
             self.space.on_collision(ARM_COLLISION_TYPE + i, thing.collision_type, post_solve=thing.touch.post_solve,
                                     data=i)
 
+    @property
+    def _sensors_present(self) -> bool:
+        return self.plate is not None or any(ob.compliant for ob in self._obstacle_specs)
+
     def add_obstacle(self, spec: ObstacleSpec) -> Obstacle:
         """A movable obstacle (e.g. a simulated hand); it survives ``reset`` (back at its spec pose)."""
         ob = Obstacle(spec, self.space.gravity.y, self._next_type, self._record)
@@ -207,30 +212,35 @@ class SoftArmPlant:
             self._substep()
 
     # ------------------------------------------------------------------------------------------ physics
-    def _near_contact(self) -> bool:
-        """Refine the substep: a sensor body is moving (impact, ringing) or a link is about to touch it."""
+    def _refine_factor(self) -> int:
+        """Parts to split this substep into: ``contact_refine`` while a sensor body is moving (impact,
+        ringing) or a link is about to touch it; in a resting contact only what keeps its spring stable."""
         things: list[ForcePlate | Obstacle] = [self.plate] if self.plate is not None else []
         things += [ob for ob in self._obstacle_specs if ob.compliant]
+        parts = 1
         for thing in things:
+            stable = math.ceil(self.substep_s * thing.spring_omega() / MAX_SPRING_OMEGA_H)
             if thing.ringing():
-                return True
+                parts = max(parts, self.contact_refine, stable)
+                continue
             if thing.touch.touching:
-                continue  # resting contact: quasi-static, the normal substep is accurate
+                parts = max(parts, stable)
+                continue
             if isinstance(thing, ForcePlate):
                 grown = thing.near_bb(NEAR_M)
             else:
                 bb = thing.shape.bb
                 grown = pymunk.BB(bb.left - NEAR_M, bb.bottom - NEAR_M, bb.right + NEAR_M, bb.top + NEAR_M)
             if any(grown.intersects(s.bb) for s in self.shapes):
-                return True
-        return False
+                parts = max(parts, self.contact_refine, stable)
+        return parts
 
     def _substep(self) -> None:
         h = self.substep_s
         t0 = self._n * h
-        if self.contact_refine > 1 and self._near_contact():
+        r = self._refine_factor() if self._sensors_present else 1
+        if r > 1:
             self.refined_substeps += 1
-            r = self.contact_refine
             for k in range(r):
                 self._micro_step(t0 + k * h / r, t0 + (k + 1) * h / r)
         else:

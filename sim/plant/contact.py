@@ -184,6 +184,9 @@ class ForcePlate:
         """Still moving after a contact (keeps the fine substeps until it has settled)."""
         return abs(self._v) > RINGING_MPS
 
+    def spring_omega(self) -> float:
+        return math.sqrt(self.k / self.spec.mass_kg)
+
     def near_bb(self, margin: float) -> pymunk.BB:
         """A box that contains the plate wherever it is on its groove, grown by ``margin``."""
         if self._near_bb is None or self._near_margin != margin:
@@ -279,6 +282,9 @@ class Obstacle:
     @property
     def force_n(self) -> float:
         return float(self.force.length)
+
+    def spring_omega(self) -> float:
+        return math.sqrt((self.spec.stiffness_npm or 0.0) / self.spec.mass_kg)
 
     def ringing(self) -> bool:
         if not self.compliant:
