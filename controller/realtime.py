@@ -1,0 +1,96 @@
+"""Running the service in real time: bus, Zenoh, the loop thread (SCHED_FIFO where permitted), shutdown.
+
+The loop runs in its own thread so the main thread can wait for signals; Zenoh callbacks and the telemetry
+publisher run on their own threads. Python's GIL switch interval is lowered (to a quarter period) so a
+busy non-RT thread hands the GIL back to the loop within a fraction of a period instead of 5 ms.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from drivers.can import NmtCommand, open_bus
+
+from .clock import WallClock
+from .config import Config
+from .loop import FixedRateLoop
+from .rt import RtReport, prepare_thread, restore_thread
+from .service import ControllerService
+
+log = logging.getLogger(__name__)
+
+
+def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | None = None,
+                bus: Any = None, session: Any = None, telemetry: bool = True,
+                on_started: Callable[[ControllerService], None] | None = None,
+                stop: threading.Event | None = None) -> dict[str, Any]:
+    """Run until ``duration`` elapses, ``stop`` is set, or SIGINT/SIGTERM; returns the final status."""
+    from drivers.zenoh_session import open_session
+
+    from .remote import RemoteInterface
+
+    own_bus = bus is None
+    if bus is None:
+        bus = open_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate)
+    svc = ControllerService(cfg, bus, rate_hz=rate_hz)
+    own_session = session is None and telemetry
+    if own_session:
+        z = cfg.zenoh
+        session = open_session(mode=z.mode, listen=z.listen, connect=z.connect, config_file=z.config_file or None)
+    remote = RemoteInterface(svc, session) if session is not None else None
+    loop = FixedRateLoop(svc.cycle, WallClock(cfg.loop.spin_us * 1e-6), svc.rate_hz, svc.stats)
+    stop = stop or threading.Event()
+    rt_box: list[RtReport] = []
+    old_switch = sys.getswitchinterval()
+    sys.setswitchinterval(max(1e-4, min(old_switch, 0.25 / svc.rate_hz)))
+
+    def body() -> None:
+        rt_box.append(prepare_thread(cfg.loop.rt_priority, cfg.loop.lock_memory))
+        try:
+            loop.run(duration=duration)
+        finally:
+            restore_thread()
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        log.info("signal %d: stopping", signum)
+        stop.set()
+
+    old_handlers = []
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old_handlers.append((sig, signal.signal(sig, on_signal)))
+    th = threading.Thread(target=body, name="softarm-loop", daemon=True)
+    t0 = time.monotonic()
+    th.start()
+    if on_started is not None:
+        on_started(svc)
+    try:
+        while th.is_alive():
+            if stop.wait(0.1):
+                loop.stop()
+                break
+        th.join(timeout=5.0)
+    finally:
+        # leave the valves at their safe pressures and the boards stopped
+        svc.link.send_setpoints(svc.safe_ag.tolist(), svc.safe_ant.tolist())
+        svc.link.send_nmt(NmtCommand.STOP)
+        sys.setswitchinterval(old_switch)
+        for sig, h in old_handlers:
+            signal.signal(sig, h)
+        status = svc.status()
+        status["wall_s"] = round(time.monotonic() - t0, 3)
+        status["rt"] = rt_box[0].as_dict() if rt_box else {}
+        if remote is not None:
+            status["telemetry"]["published"] = remote.publisher.published
+            remote.close()
+        if own_session and session is not None:
+            session.close()
+        if own_bus:
+            bus.shutdown()
+    return status

@@ -1,0 +1,44 @@
+"""A throw-away network namespace with multicast on its loopback (DESIGN.md §10), for udp_multicast runs.
+
+Only as root. ``udp_multicast`` must never be used outside such a namespace; Zenoh inside it uses
+``tcp/127.0.0.1`` (the namespace's own loopback).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import uuid
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+
+
+def netns_problem() -> str | None:
+    """Why a namespace cannot be made here (None if it can)."""
+    if os.geteuid() != 0:
+        return "needs root to create a network namespace (ip netns add)"
+    if shutil.which("ip") is None:
+        return "needs the 'ip' tool (iproute2) to create a network namespace"
+    return None
+
+
+def _ip(*args: str) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True, timeout=10)
+
+
+@contextmanager
+def multicast_netns(prefix: str = "softarm") -> Iterator[str]:
+    name = f"{prefix}-{uuid.uuid4().hex[:8]}"
+    _ip("netns", "add", name)
+    try:
+        _ip("-n", name, "link", "set", "lo", "up")
+        _ip("-n", name, "link", "set", "lo", "multicast", "on")
+        _ip("-n", name, "route", "add", "224.0.0.0/4", "dev", "lo")
+        yield name
+    finally:
+        subprocess.run(["ip", "netns", "del", name], capture_output=True, timeout=10)
+
+
+def in_netns(name: str, argv: Sequence[str]) -> list[str]:
+    return ["ip", "netns", "exec", name, *argv]

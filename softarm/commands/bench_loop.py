@@ -1,0 +1,215 @@
+"""``softarm bench loop [--rate HZ] [--seconds S] [--json [FILE]]``: the service loop in real time.
+
+The controller service runs on wall-clock time against the simulated plant *in another process*: as root,
+both processes (and, for the "with subscriber" runs, a ``softarm monitor --json`` peer) run inside a
+throw-away network namespace on ``udp_multicast`` (CAN) and ``tcp/127.0.0.1`` (Zenoh) — the same transport
+as the end-to-end test and the closest we get here to a robot PC (no shared GIL with the plant). Without
+root the plant runs in a thread of the controller's process on the in-process ``virtual`` bus (same code,
+but plant and loop then share one GIL, which costs lateness; the output says which mode ran).
+During each run the arm keeps moving through the demo targets, so every cycle does the full control work.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+WORKER_FLAG = "--worker-status"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--rate", type=float, action="append", default=None, metavar="HZ",
+                        help="loop rate (repeatable; default: 500 and 1000)")
+    parser.add_argument("--seconds", type=float, default=10.0, metavar="S", help="seconds per run (default 10)")
+    parser.add_argument("--json", nargs="?", const="benchmarks/loop.json", default=None, metavar="FILE",
+                        help="also write the figures as JSON (default FILE: benchmarks/loop.json)")
+    parser.add_argument("--no-subscriber-runs", action="store_true", help="only the runs without a subscriber")
+    parser.add_argument(WORKER_FLAG, default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--worker-rate", type=float, default=500.0, help=argparse.SUPPRESS)
+    parser.add_argument("--worker-thread-plant", action="store_true", help=argparse.SUPPRESS)
+
+
+def _mover(svc: Any, stop: threading.Event) -> None:
+    """Keep the arm busy: the demo targets, one after another, until the run ends."""
+    from controller.commands import Command
+    from sim.demo import DEMO_TARGETS
+
+    i = 0
+    while not stop.wait(0.05):
+        if svc.supervisor.state.value in ("ready", "running") and svc.trajectory.done(svc.stats.last_wake or 0.0):
+            svc.submit(Command("move", {"q": list(DEMO_TARGETS[i % len(DEMO_TARGETS)])}))
+            i += 1
+            stop.wait(1.0)
+
+
+def _worker(args: argparse.Namespace) -> int:
+    """One controller run (inside the namespace, or with the plant in a thread); writes its status JSON."""
+    from dataclasses import replace
+
+    from controller.config import load_config, with_overrides
+    from controller.realtime import run_service
+
+    cfg = load_config(args.config)
+    stop_plant = threading.Event()
+    plant_th: threading.Thread | None = None
+    if args.worker_thread_plant:
+        from sim.boards.realtime import run_realtime
+
+        cfg = with_overrides(cfg, bus=replace(cfg.bus, interface="virtual", channel=f"bench-{os.getpid()}"))
+        plant_th = threading.Thread(target=run_realtime, args=(cfg,), kwargs={"stop": stop_plant}, daemon=True)
+        plant_th.start()
+        time.sleep(0.3)
+    stop_mover = threading.Event()
+
+    def started(svc: Any) -> None:
+        threading.Thread(target=_mover, args=(svc, stop_mover), daemon=True).start()
+
+    status = run_service(cfg, duration=args.seconds, rate_hz=args.worker_rate, on_started=started)
+    stop_mover.set()
+    stop_plant.set()
+    if plant_th is not None:
+        plant_th.join(3.0)
+    Path(args.worker_status).write_text(json.dumps(status))
+    return 0
+
+
+def _figures(status: dict[str, Any], seconds: float) -> dict[str, Any]:
+    lp = status["loop"]
+    return {"rate_hz": lp["rate_hz"], "cycles": lp["cycles"], "lateness_us": lp["lateness_us"],
+            "compute_us": {k: lp["compute_us"][k] for k in ("p50", "p99", "p999", "max")},
+            "period_us": lp["period_us"], "overruns": lp["overruns"], "missed_periods": lp["missed_periods"],
+            "overruns_per_min": round(lp["overruns"] / max(seconds, 1e-9) * 60.0, 2),
+            "final_state": status["state"], "rt": status.get("rt", {}),
+            "telemetry": status.get("telemetry", {})}
+
+
+def _run_netns(cfg_path: str, rate: float, seconds: float, subscriber: bool) -> dict[str, Any]:
+    from drivers.zenoh_session import free_tcp_port
+    from sim.netns import in_netns, multicast_netns
+
+    py = sys.executable
+    with tempfile.TemporaryDirectory() as td, multicast_netns("softarm-bench") as ns:
+        port = free_tcp_port()
+        conf = Path(td) / "bench.yaml"
+        base = Path(cfg_path).read_text() if cfg_path else ""
+        conf.write_text(base + "\n" + _overlay(port))
+        status_file = Path(td) / "status.json"
+        procs: list[subprocess.Popen[bytes]] = []
+        try:
+            procs.append(subprocess.Popen(in_netns(ns, [py, "-m", "softarm", "sim", "plant", "--config", str(conf),
+                                                        "--duration", str(seconds + 6)]),
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
+            time.sleep(1.0)
+            ctl = subprocess.Popen(in_netns(ns, [py, "-m", "softarm", "bench", "loop", "--config", str(conf),
+                                                 "--seconds", str(seconds), "--worker-rate", str(rate),
+                                                 WORKER_FLAG, str(status_file)]),
+                                   stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            procs.append(ctl)
+            mon = None
+            if subscriber:
+                time.sleep(0.5)
+                mon = subprocess.Popen(in_netns(ns, [py, "-m", "softarm", "monitor", "--json", "--connect",
+                                                     f"tcp/127.0.0.1:{port}", "--timeout", str(seconds + 2)]),
+                                       stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+                procs.append(mon)
+            _, err = ctl.communicate(timeout=seconds + 60)
+            if ctl.returncode != 0:
+                raise RuntimeError(f"controller run failed: {err.decode()[-2000:]}")
+            received = 0
+            if mon is not None:
+                out, _ = mon.communicate(timeout=seconds + 10)
+                received = sum(1 for line in out.splitlines() if b"telemetry/state" in line)
+            status = json.loads(status_file.read_text())
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.terminate()
+                    try:
+                        p.wait(5)
+                    except subprocess.TimeoutExpired:
+                        p.kill()
+    fig = _figures(status, seconds)
+    fig["subscriber_received"] = received if subscriber else None
+    return fig
+
+
+def _overlay(port: int) -> str:
+    return ("bus:\n  interface: udp_multicast\n  channel: 239.74.163.31\n"
+            f"zenoh:\n  listen: [tcp/127.0.0.1:{port}]\n  connect: []\n")
+
+
+def _run_thread(cfg_path: str | None, rate: float, seconds: float, subscriber: bool) -> dict[str, Any]:
+    py = sys.executable
+    with tempfile.TemporaryDirectory() as td:
+        from drivers.zenoh_session import free_tcp_port
+
+        port = free_tcp_port()
+        conf = Path(td) / "bench.yaml"
+        base = Path(cfg_path).read_text() if cfg_path else ""
+        conf.write_text(base + f"\nzenoh:\n  listen: [tcp/127.0.0.1:{port}]\n  connect: []\n")
+        status_file = Path(td) / "status.json"
+        ctl = subprocess.Popen([py, "-m", "softarm", "bench", "loop", "--config", str(conf), "--seconds", str(seconds),
+                                "--worker-rate", str(rate), "--worker-thread-plant", WORKER_FLAG, str(status_file)],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        mon = None
+        if subscriber:
+            time.sleep(1.0)
+            mon = subprocess.Popen([py, "-m", "softarm", "monitor", "--json", "--connect", f"tcp/127.0.0.1:{port}",
+                                    "--timeout", str(seconds + 1)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+        _, err = ctl.communicate(timeout=seconds + 60)
+        if ctl.returncode != 0:
+            raise RuntimeError(f"controller run failed: {err.decode()[-2000:]}")
+        received = 0
+        if mon is not None:
+            out, _ = mon.communicate(timeout=seconds + 10)
+            received = sum(1 for line in out.splitlines() if b"telemetry/state" in line)
+        fig = _figures(json.loads(status_file.read_text()), seconds)
+        fig["subscriber_received"] = received if subscriber else None
+        return fig
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.worker_status:
+        return _worker(args)
+    from sim.netns import netns_problem
+
+    if args.seconds <= 0:
+        print(f"softarm bench loop: --seconds {args.seconds}: must be > 0")
+        return 2
+    rates = args.rate or [500.0, 1000.0]
+    problem = netns_problem()
+    mode = ("separate processes: plant and controller on udp_multicast in a private network namespace, Zenoh "
+            "tcp/127.0.0.1" if problem is None else
+            f"plant in a thread of the controller process on the virtual bus ({problem})")
+    print(f"bench loop: {mode}; {args.seconds:g} s per run", flush=True)
+    runs = []
+    for rate in rates:
+        for sub in (False,) if args.no_subscriber_runs else (False, True):
+            fn = _run_netns if problem is None else _run_thread
+            fig = fn(args.config or "", rate, args.seconds, sub)
+            fig["subscriber"] = sub
+            runs.append(fig)
+            lat, comp = fig["lateness_us"], fig["compute_us"]
+            print(f"  {rate:6g} Hz  subscriber={'yes' if sub else 'no ':3s}  lateness p50/p99/p99.9/max "
+                  f"{lat['p50']}/{lat['p99']}/{lat['p999']}/{lat['max']} µs  compute p50/p99 "
+                  f"{comp['p50']}/{comp['p99']} µs  overruns {fig['overruns']} ({fig['overruns_per_min']}/min)  state {fig['final_state']}"
+                  + (f"  received {fig['subscriber_received']}" if sub else ""), flush=True)
+    doc = {"benchmark": "loop", "mode": mode, "seconds_per_run": args.seconds, "runs": runs,
+           "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform()},
+           "command": "softarm bench loop" + "".join(f" --rate {r:g}" for r in (args.rate or []))
+                      + f" --seconds {args.seconds:g} --json",
+           "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
+        print(f"bench loop: wrote {args.json}")
+    return 0
