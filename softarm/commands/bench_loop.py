@@ -201,7 +201,8 @@ def run(args: argparse.Namespace) -> int:
             lat, comp = fig["lateness_us"], fig["compute_us"]
             print(f"  {rate:6g} Hz  subscriber={'yes' if sub else 'no ':3s}  lateness p50/p99/p99.9/max "
                   f"{lat['p50']}/{lat['p99']}/{lat['p999']}/{lat['max']} µs  compute p50/p99 "
-                  f"{comp['p50']}/{comp['p99']} µs  overruns {fig['overruns']} ({fig['overruns_per_min']}/min)  state {fig['final_state']}"
+                  f"{comp['p50']}/{comp['p99']} µs  overruns {fig['overruns']} ({fig['overruns_per_min']}/min)  "
+                  f"state {fig['final_state']}"
                   + (f"  received {fig['subscriber_received']}" if sub else ""), flush=True)
     doc = {"benchmark": "loop", "mode": mode, "seconds_per_run": args.seconds, "runs": runs,
            "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform()},
