@@ -93,9 +93,14 @@ class Scene:
         return out
 
 
+def wall(z: float = -0.6) -> Box:
+    """A wall behind the arm plane, so every pixel has a valid return."""
+    return Box((-5.0, -5.0, z - 0.05), (5.0, 5.0, z))
+
+
 def room() -> list[Shape]:
     """A table 10 cm below the arm's base (the arm stands on a pedestal) and a wall behind it."""
-    return [Box((-1.2, -0.9, -0.5), (1.2, -0.10, 0.5)), Box((-3.0, -1.0, -0.65), (3.0, 3.0, -0.6))]
+    return [Box((-1.2, -0.9, -0.5), (1.2, -0.10, 0.5)), wall()]
 
 
 def person_beside(x: float = 0.78, reach: float = 0.32) -> list[Shape]:

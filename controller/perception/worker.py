@@ -1,0 +1,201 @@
+"""The perception worker: newest depth frame in, newest C-obstacle snapshot out, beside the RT loop.
+
+A thread (the heavy parts are numba/OpenCV kernels that release nothing the loop needs, and measured
+update times are a few ms) that keeps only the newest frame — a one-slot ring, filled by the Zenoh
+callback — computes the snapshot and publishes it by reference swap. The loop calls :meth:`latest`
+(no lock, no copy) and :meth:`vision_stale`; :meth:`stats` is for telemetry.
+
+Why a callback filling one slot rather than ``RingChannel(1).recv()`` on this thread: a blocked
+``recv()`` keeps the subscriber borrowed, so ``stop()`` could not undeclare it ("Already borrowed").
+The callback does exactly what a ring of one does (overwrite, count the overwritten frame) and lets the
+worker wait on an event with a timeout.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.cobstacle import CObstacleSnapshot
+from controller.config import Config
+from drivers.camera.wire import DepthFrame, FrameDecoder, depth_key
+
+from .mapper import CObstacleMapper
+from .picture import encode_picture, picture_key
+from .precompute import ArmDepthIndex, geometry_from_config, load_or_build
+
+log = logging.getLogger(__name__)
+QSource = Callable[[], NDArray[np.float64] | None]
+
+
+class PerceptionWorker:
+    def __init__(self, cfg: Config, *, session: Any = None, q_source: QSource | None = None,
+                 index: ArmDepthIndex | None = None, clock: Callable[[], float] = time.monotonic,
+                 publish_picture: bool = False) -> None:
+        """``session``: an open Zenoh session to subscribe with (None: frames only via :meth:`submit`).
+        ``q_source``: the configuration at capture time (None: no self-filter, no distance estimate)."""
+        self.cfg = cfg
+        self.session = session
+        self.q_source = q_source
+        self.clock = clock
+        geom, cam = geometry_from_config(cfg)
+        self.mapper = CObstacleMapper(index if index is not None else load_or_build(cfg), geom, cam, cfg.perception,
+                                      cfg.camera)
+        self.decoder = FrameDecoder((cfg.camera.width, cfg.camera.height))
+        self.key = depth_key(cfg.zenoh.robot, cfg.camera.name)
+        self._snapshot: CObstacleSnapshot | None = None
+        self._slot: bytes | DepthFrame | None = None
+        self._event = threading.Event()
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._sub: Any = None
+        self._pic_pub: Any = None
+        self._publish_picture = publish_picture
+        self._last_picture = 0.0
+        self.received = 0
+        self.overwritten = 0
+        self.processed = 0
+        self.errors = 0
+        self._update_ms: deque[float] = deque(maxlen=256)
+        self._e2e_ms: deque[float] = deque(maxlen=256)
+        self._last_frame_clock: float | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self) -> None:
+        if self._thread is not None:
+            return
+        if self.session is not None:
+            self._sub = self.session.declare_subscriber(self.key, self._on_sample)
+            if self._publish_picture:
+                import zenoh
+
+                self._pic_pub = self.session.declare_publisher(
+                    picture_key(self.cfg.zenoh.robot), congestion_control=zenoh.CongestionControl.DROP, express=True)
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="perception", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._event.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        for ent in (self._sub, self._pic_pub):
+            if ent is not None:
+                try:
+                    ent.undeclare()
+                except Exception:  # session already closed: nothing left to undeclare
+                    pass
+        self._sub = self._pic_pub = None
+
+    # ------------------------------------------------------------------ input
+
+    def _on_sample(self, sample: Any) -> None:
+        self._put(sample.payload.to_bytes())
+
+    def submit(self, frame: bytes | DepthFrame) -> None:
+        """Hand a frame in without Zenoh (lock-step simulation, tests); same one-slot semantics."""
+        self._put(frame)
+
+    def _put(self, item: bytes | DepthFrame) -> None:
+        with self._lock:
+            if self._slot is not None:
+                self.overwritten += 1
+            self._slot = item
+            self.received += 1
+        self._event.set()
+
+    # ------------------------------------------------------------------ work
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            if not self._event.wait(0.1):
+                continue
+            with self._lock:
+                item, self._slot = self._slot, None
+                self._event.clear()
+            if item is None:
+                continue
+            try:
+                self.process(item)
+            except Exception:  # a bad frame or a bug must not kill perception; it shows in stats()
+                self.errors += 1
+                log.exception("perception update failed")
+
+    def process(self, item: bytes | DepthFrame) -> CObstacleSnapshot | None:
+        """Decode, map and publish one frame synchronously; returns the new snapshot (None if refused)."""
+        frame = self.decoder.decode(item) if isinstance(item, (bytes, bytearray, memoryview)) else item
+        if frame is None:
+            return None
+        q = self.q_source() if self.q_source is not None else None
+        now_clock, now_wall = self.clock(), time.time()
+        stamp = now_clock - (now_wall - frame.stamp)  # capture time on our clock
+        snap = self.mapper.update(frame.metres(), q, stamp=stamp, seq=frame.seq)
+        e2e = (time.time() - frame.stamp) * 1e3
+        snap = CObstacleSnapshot(snap.occupied, snap.axes, snap.stamp, snap.seq, snap.occluded, snap.min_distance_m,
+                                 {**snap.stats, "e2e_ms": e2e})
+        self._snapshot = snap  # the swap the loop sees
+        self._last_frame_clock = self.clock()
+        self.processed += 1
+        self._update_ms.append(snap.stats["update_ms"])
+        self._e2e_ms.append(e2e)
+        if self._pic_pub is not None and now_clock - self._last_picture >= 1.0 / self.cfg.perception.monitor_rate_hz:
+            self._last_picture = now_clock
+            self._pic_pub.put(encode_picture(snap, frame.stamp))
+        return snap
+
+    # ------------------------------------------------------------------ output
+
+    def latest(self) -> CObstacleSnapshot | None:
+        return self._snapshot
+
+    def frame_age(self, now: float | None = None) -> float | None:
+        """Seconds since the newest snapshot's frame was captured (on our clock)."""
+        s = self._snapshot
+        return None if s is None else (self.clock() if now is None else now) - s.stamp
+
+    def vision_stale(self, now: float | None = None) -> bool:
+        """True when no frame was processed within ``perception.stale_after_ms`` (or none yet)."""
+        if self._last_frame_clock is None:
+            return True
+        t = self.clock() if now is None else now
+        return (t - self._last_frame_clock) * 1e3 > self.cfg.perception.stale_after_ms
+
+    def stats(self) -> dict[str, float]:
+        s = self._snapshot
+        out: dict[str, float] = {
+            "frames_received": float(self.received), "frames_overwritten": float(self.overwritten),
+            "frames_processed": float(self.processed), "errors": float(self.errors),
+            "frames_rejected": float(sum(self.decoder.rejected.values())),
+            "vision_stale": float(self.vision_stale()),
+        }
+        out.update({f"rejected_{k}": float(v) for k, v in self.decoder.rejected.items()})
+        if self._update_ms:
+            u = np.asarray(self._update_ms)
+            out["update_ms_last"], out["update_ms_p50"], out["update_ms_p99"] = (
+                float(u[-1]), float(np.percentile(u, 50)), float(np.percentile(u, 99)))
+            out["e2e_ms_p50"] = float(np.percentile(np.asarray(self._e2e_ms), 50))
+        if s is not None:
+            age = self.frame_age()
+            out["frame_age_ms"] = 1e3 * age if age is not None else float("nan")
+            out["occupied_cells"] = float(s.stats.get("occupied_cells", 0.0))
+            out["occluded_cells"] = float(s.stats.get("occluded_cells", 0.0))
+            out["min_distance_m"] = float("nan") if s.min_distance_m is None else float(s.min_distance_m)
+        return out
+
+    def picture(self) -> bytes | None:
+        """The newest snapshot as a compressed occupancy picture (controller.perception.picture)."""
+        s = self._snapshot
+        if s is None:
+            return None
+        return encode_picture(s, time.time() - (self.clock() - s.stamp))

@@ -1,0 +1,105 @@
+"""``softarm camera --source SRC``: a depth camera driver publishing frames over Zenoh (docs/depth-wire.md).
+
+Sources: ``sim`` (the simulated scene with the arm at a fixed q, rendered with noise, dropouts and the
+configured latency), ``file:PATH`` (a folder of 16-bit PNGs or a .npy/.npz stack, at --rate, optionally
+--loop), ``device:SPEC`` (an OpenCV capture that delivers 16-bit depth).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import sys
+import time
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--source", default="sim", help="sim | file:PATH | device:SPEC (default sim)")
+    parser.add_argument("--rate", type=float, default=None, help="frames per second (default camera.rate_hz)")
+    parser.add_argument("--loop", action="store_true", help="file source: start again at the end")
+    parser.add_argument("--scene", default="hand", help="sim source: empty | beside | between | hand")
+    parser.add_argument("--q", type=float, nargs=3, default=[0.3, -0.4, 0.5], metavar=("Q1", "Q2", "Q3"),
+                        help="sim source: the arm's fixed configuration (rad)")
+    parser.add_argument("--frames", type=int, default=0, help="stop after N frames (0 = run until interrupted)")
+    parser.add_argument("--connect", action="append", default=None, help="Zenoh endpoint to connect to")
+    parser.add_argument("--listen", action="append", default=None, help="Zenoh endpoint to listen on")
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from controller.config import load_config
+    from drivers.camera.publisher import DepthPublisher
+    from drivers.camera.sources import DeviceSource, FileSource, SourceError
+    from drivers.zenoh_session import open_session
+
+    cfg = load_config(args.config)
+    cam = cfg.camera
+    rate = args.rate or cam.rate_hz
+    latency = cam.latency_ms / 1e3
+    try:
+        if args.source == "sim":
+            from controller.arm_model import ArmModel
+            from sim.camera import SimDepthCamera
+            from sim.scene import preset
+
+            simcam = SimDepthCamera(cam, ArmModel.from_config(cfg.robot), preset(args.scene), seed=cfg.plant.seed)
+            q = np.asarray(args.q, dtype=float)
+            t0 = time.monotonic()
+            frames = iter(lambda: simcam.render_counts(q, time.monotonic() - t0), None)
+        elif args.source.startswith("file:"):
+            frames = iter(FileSource(args.source[5:], loop=args.loop))
+            latency = 0.0
+        elif args.source.startswith("device:"):
+            frames = iter(DeviceSource(args.source[7:]))
+            latency = 0.0
+        else:
+            print(f"softarm camera: unknown source {args.source!r} (sim, file:PATH, device:SPEC)", file=sys.stderr)
+            return 2
+    except (SourceError, ValueError) as exc:
+        print(f"softarm camera: {exc}", file=sys.stderr)
+        return 2
+    z = cfg.zenoh
+    session = open_session(mode=z.mode, listen=args.listen if args.listen is not None else z.listen,
+                           connect=args.connect if args.connect is not None else z.connect,
+                           config_file=z.config_file or None)
+    pub = DepthPublisher(session, z.robot, cam.name, cam.depth_unit_m)
+    print(f"softarm camera: {args.source} -> {pub.key} at {rate:g} Hz", file=sys.stderr)
+    delay: collections.deque[tuple[float, float, np.ndarray]] = collections.deque()
+    period = 1.0 / rate
+    nxt = time.monotonic()
+    sent = 0
+    try:
+        while args.frames <= 0 or sent < args.frames:
+            now = time.monotonic()
+            if now >= nxt:
+                nxt += period
+                if nxt < now:  # overrun: skip missed periods, never burst
+                    nxt = now + period
+                try:
+                    counts = next(frames)
+                except StopIteration:
+                    break
+                except SourceError as exc:
+                    print(f"softarm camera: {exc}", file=sys.stderr)
+                    return 1
+                if counts.shape != (cam.height, cam.width):
+                    print(f"softarm camera: frame {counts.shape[1]}x{counts.shape[0]} is not the configured "
+                          f"{cam.width}x{cam.height}", file=sys.stderr)
+                    return 1
+                delay.append((now + latency, time.time(), counts))
+            while delay and delay[0][0] <= time.monotonic():
+                _, stamp, counts = delay.popleft()
+                pub.publish(counts, stamp)
+                sent += 1
+            wake = min(nxt, delay[0][0]) if delay else nxt
+            time.sleep(max(0.0, wake - time.monotonic()))
+        while delay:  # flush what is still in the latency line
+            due, stamp, counts = delay.popleft()
+            time.sleep(max(0.0, due - time.monotonic()))
+            pub.publish(counts, stamp)
+    finally:
+        pub.close()
+        session.close()
+    print(f"softarm camera: published {pub.seq} frames", file=sys.stderr)
+    return 0
