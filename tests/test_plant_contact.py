@@ -130,11 +130,12 @@ def test_rigid_obstacle_reads_the_same_quasi_static_force() -> None:
 
 def test_obstacle_and_plate_survive_reset() -> None:
     plant = SoftArmPlant(Config(), force_plate=True)
+    plate = plant.plate
     hand = plant.add_obstacle(HAND)
     hand.move_to((0.3, 0.3))
     plant.step(0.1)
     plant.reset()
-    assert plant.obstacles == (hand,)
+    assert plant.obstacles == (hand,) and plant.plate is plate
     assert hand.position_m == pytest.approx(HAND.position_m)
     assert plant.plate is not None and plant.contact_force_n == 0.0
     with pytest.raises(ValueError):

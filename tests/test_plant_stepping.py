@@ -104,3 +104,5 @@ def test_bad_arguments_are_refused() -> None:
         SoftArmPlant(Config(), q0=[0.0, 0.0])
     with pytest.raises(ValueError):
         SoftArmPlant(Config(), contact_refine=0)
+    with pytest.raises(ValueError, match="joint limits"):
+        SoftArmPlant(Config(), q0=[0.0, 1.5, 0.0])

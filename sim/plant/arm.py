@@ -78,14 +78,16 @@ class SoftArmPlant:
             raise ValueError(f"contact_refine must be in [1, 50], got {contact_refine}")
         self.contact_refine = int(contact_refine)
         self._damping_per_bar = np.array(config.robot.damping_max_nms, dtype=float) / config.pressure.pt_max_bar
-        self._q0 = _vec3(q0)
+        self._q0 = self._within_limits(_vec3(q0))
         self._qd0 = _vec3(qd0)
         half = config.pressure.pt_max_bar / 2.0
         p0 = np.full((N_JOINTS, 2), half) if p0_bar is None else np.asarray(p0_bar, dtype=float)
         self._p0 = np.broadcast_to(p0, (N_JOINTS, 2)).astype(float)
-        if force_plate is True:
-            force_plate = ForcePlateSpec()
-        self._plate_spec = force_plate or None
+        plate_spec = force_plate if isinstance(force_plate, ForcePlateSpec) else ForcePlateSpec()
+        self.plate: ForcePlate | None = None
+        if force_plate:
+            self.plate = ForcePlate(plate_spec, config.plant.force_plate_k_npm, config.plant.force_plate_c_nspm,
+                                    -config.robot.gravity_mps2, FIRST_ENV_COLLISION_TYPE, record_history)
         self._obstacle_specs: list[Obstacle] = []
         # Hold-rig gains (tests): stiff but stable at this substep for each link's own inertia about its joint.
         w = 0.25 / self.substep_s
@@ -139,11 +141,9 @@ class SoftArmPlant:
         self._holding = False
         self._hold_rate = np.zeros(N_JOINTS)
         self._hold_tau = np.zeros(N_JOINTS)
-        self.plate: ForcePlate | None = None
         next_type = FIRST_ENV_COLLISION_TYPE
-        if self._plate_spec is not None:
-            self.plate = ForcePlate(self._plate_spec, cfg.plant.force_plate_k_npm, cfg.plant.force_plate_c_nspm,
-                                    space.gravity.y, next_type, self._record)
+        if self.plate is not None:
+            self.plate.collision_type = next_type
             self._attach(self.plate)
             next_type += 1
         for ob in self._obstacle_specs:
@@ -152,6 +152,11 @@ class SoftArmPlant:
             next_type += 1
         self._next_type = next_type
         self.set_state(self._q0, self._qd0)
+
+    def _within_limits(self, q: FloatArray) -> FloatArray:
+        if not self.arm.within_limits(q):
+            raise ValueError(f"q = {q.tolist()} is outside the joint limits +-{self.arm.limits.tolist()} rad")
+        return q
 
     def _attach(self, thing: ForcePlate | Obstacle) -> None:
         thing.attach(self.space)
@@ -178,7 +183,7 @@ class SoftArmPlant:
     def reset(self, q0: ArrayLike | None = None, qd0: ArrayLike | None = None) -> None:
         """Back to time 0: initial (or given) state and pressures, no faults, fresh noise streams, no history."""
         if q0 is not None:
-            self._q0 = _vec3(q0)
+            self._q0 = self._within_limits(_vec3(q0))
         if qd0 is not None:
             self._qd0 = _vec3(qd0)
         self._build()
