@@ -1,3 +1,5 @@
+# mypy: disable-error-code="assignment,call-overload"
+# (numba kernels: numpy scalar arithmetic that mypy's numpy stubs cannot follow)
 """Compiled kernels that build the per-link tiled index of arm depth maps (numba).
 
 Layout per link, image cut into B x B pixel tiles: for each tile, the link poses whose capsule covers

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,6 +32,7 @@ from .scan import min_distance_pixels, scan_tiles, tile_bounds
 
 U8 = NDArray[np.uint8]
 NEG = -(1 << 40)
+_scan: Any = scan_tiles  # numba's Dispatcher stub does not carry the kernel's signature
 
 
 @dataclass(frozen=True)
@@ -97,7 +99,7 @@ class CObstacleMapper:
                 o |= parent.reshape((g,) * (k + 1) + (1,) * (link - k))
             o = o.reshape(-1)
             gr = np.zeros(li.poses, dtype=np.uint8)
-            decided += scan_tiles(li.eptr, li.epix, li.efar, li.ethick, li.gptr, li.gcfg, li.gcnt, li.gfmin, li.gfmax,
+            decided += _scan(li.eptr, li.epix, li.efar, li.ethick, li.gptr, li.gcfg, li.gcnt, li.gfmin, li.gfmax,
                                   li.gnmin, li.gnmax, li.tmaxfar, ix.tscale, ix.tile, ix.width, tq, uq, *tb, o, gr)
             occ.append(o)
             grey.append(gr)

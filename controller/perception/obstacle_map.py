@@ -76,5 +76,6 @@ def build_obstacle_map(depth: F32, self_px: Mask | None, fill_px: int, margin_ke
         unknown = 0
     seen = o
     if margin_kernel is not None and margin_kernel.size > 1:
-        o = cv2.erode(seen, margin_kernel, borderType=cv2.BORDER_CONSTANT, borderValue=float("inf"))
+        o = np.asarray(cv2.erode(seen, margin_kernel, borderType=cv2.BORDER_CONSTANT, borderValue=float("inf")),
+                       dtype=np.float32)
     return ObstacleMap(o, seen, int(free.sum()), unknown, int((np.isfinite(seen) & (seen > 0)).sum()))

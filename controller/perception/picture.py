@@ -31,7 +31,7 @@ class Picture:
 
     def slices(self, axis: int = 2) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
         """2-D views for drawing: any occupied / occluded cell along ``axis`` (default q3)."""
-        return self.occupied.any(axis=axis), self.occluded.any(axis=axis)
+        return np.asarray(self.occupied.any(axis=axis)), np.asarray(self.occluded.any(axis=axis))
 
 
 def encode_picture(snap: CObstacleSnapshot, stamp_unix: float) -> bytes:

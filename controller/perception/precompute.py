@@ -189,7 +189,7 @@ def cache_path(cfg: Config) -> Path:
 
 
 def _crc(a: NDArray[np.generic]) -> int:
-    return zlib.crc32(memoryview(np.ascontiguousarray(a)).cast("B"))
+    return zlib.crc32(np.ascontiguousarray(a).view(np.uint8).data)
 
 
 def save_index(index: ArmDepthIndex, path: Path) -> None:

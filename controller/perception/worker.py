@@ -13,6 +13,7 @@ worker wait on an event with a timeout.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
@@ -92,10 +93,8 @@ class PerceptionWorker:
             self._thread = None
         for ent in (self._sub, self._pic_pub):
             if ent is not None:
-                try:
+                with contextlib.suppress(Exception):  # session already closed: nothing left to undeclare
                     ent.undeclare()
-                except Exception:  # session already closed: nothing left to undeclare
-                    pass
         self._sub = self._pic_pub = None
 
     # ------------------------------------------------------------------ input

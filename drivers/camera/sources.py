@@ -25,7 +25,7 @@ def _as_counts(a: NDArray[np.generic], where: str) -> Counts:
     if a.ndim != 2:
         raise SourceError(f"{where}: a depth image must be 2-D (H, W), got shape {a.shape}")
     if a.dtype == np.uint16:
-        return a
+        return a.astype(np.uint16, copy=False)
     if np.issubdtype(a.dtype, np.integer) and a.size and (a.min() < 0 or a.max() > 65535):
         raise SourceError(f"{where}: integer depth outside 0..65535")
     if np.issubdtype(a.dtype, np.integer):
