@@ -65,3 +65,13 @@ def test_arimoto_holds_gravity_at_rest() -> None:
     assert np.allclose(tau, arm.gravity_torque(q))
     tau = ctl.torque(q, np.array([1.0, 0, 0]), q + np.array([0.1, 0, 0]))
     assert tau[0] == pytest.approx(arm.gravity_torque(q)[0] + 10 * 0.1 - 1.0)
+
+
+def test_fast_gravity_equals_the_arm_model() -> None:
+    cfg = load_config()
+    arm = ArmModel.from_config(cfg.robot)
+    ctl = ArimotoController(arm, (1, 1, 1), (0, 0, 0))
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        q = rng.uniform(-1.5, 1.5, 3)
+        assert np.allclose(ctl.gravity_torque(q), arm.gravity_torque(q), atol=1e-12)

@@ -88,7 +88,8 @@ def _figures(status: dict[str, Any], seconds: float) -> dict[str, Any]:
             "compute_us": {k: lp["compute_us"][k] for k in ("p50", "p99", "p999", "max")},
             "period_us": lp["period_us"], "overruns": lp["overruns"], "missed_periods": lp["missed_periods"],
             "overruns_per_min": round(lp["overruns"] / max(seconds, 1e-9) * 60.0, 2),
-            "final_state": status["state"], "rt": status.get("rt", {}),
+            "final_state": status["state"], "final_reason": status["reason"],
+            "transitions": status.get("transitions", []), "rt": status.get("rt", {}),
             "telemetry": status.get("telemetry", {})}
 
 
@@ -202,7 +203,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"  {rate:6g} Hz  subscriber={'yes' if sub else 'no ':3s}  lateness p50/p99/p99.9/max "
                   f"{lat['p50']}/{lat['p99']}/{lat['p999']}/{lat['max']} µs  compute p50/p99 "
                   f"{comp['p50']}/{comp['p99']} µs  overruns {fig['overruns']} ({fig['overruns_per_min']}/min)  "
-                  f"state {fig['final_state']}"
+                  f"state {fig['final_state']} ({fig['final_reason']})"
                   + (f"  received {fig['subscriber_received']}" if sub else ""), flush=True)
     doc = {"benchmark": "loop", "mode": mode, "seconds_per_run": args.seconds, "runs": runs,
            "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform()},
