@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
             simcam = SimDepthCamera(cam, ArmModel.from_config(cfg.robot), preset(args.scene), seed=cfg.plant.seed)
             q = np.asarray(args.q, dtype=float)
             t0 = time.monotonic()
-            frames = iter(lambda: simcam.render_counts(q, time.monotonic() - t0), None)
+            frames = (simcam.render_counts(q, time.monotonic() - t0) for _ in iter(int, 1))
         elif args.source.startswith("file:"):
             frames = iter(FileSource(args.source[5:], loop=args.loop))
             latency = 0.0

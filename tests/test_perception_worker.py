@@ -1,0 +1,101 @@
+"""Camera publisher -> Zenoh (loopback) -> perception worker -> snapshot; staleness; refused frames."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+from perception_helpers import small_config
+
+from controller.arm_model import ArmModel
+from controller.config import dump_config
+from controller.perception.picture import decode_picture
+from controller.perception.precompute import build_index, geometry_from_config
+from controller.perception.worker import PerceptionWorker
+from drivers.camera.publisher import DepthPublisher
+from drivers.zenoh_session import free_tcp_port, open_session
+from sim.camera import SimDepthCamera
+from sim.scene import preset
+
+Q = np.array([0.3, -0.4, 0.5])
+
+
+@pytest.fixture()
+def listener() -> Iterator[tuple[Any, str]]:
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    s = open_session(listen=[ep], connect=[])
+    yield s, ep
+    s.close()
+
+
+def _wait(pred: Any, timeout: float = 10.0) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def test_round_trip_publisher_to_worker_snapshot(listener: tuple[Any, str]) -> None:
+    session, ep = listener
+    cfg = small_config(grid=16, width=80)
+    geom, cam = geometry_from_config(cfg)
+    worker = PerceptionWorker(cfg, session=session, q_source=lambda: Q, index=build_index(geom, cam),
+                              publish_picture=True)
+    worker.start()
+    pub_session = open_session(connect=[ep])
+    try:
+        pub = DepthPublisher(pub_session, cfg.zenoh.robot, cfg.camera.name, cfg.camera.depth_unit_m)
+        sim = SimDepthCamera(cfg.camera, ArmModel.from_config(cfg.robot), preset("beside"))
+        time.sleep(0.3)  # let the peers connect
+        assert worker.vision_stale()
+        pub.pub.put(b"garbage")  # refused, counted, harmless
+        for _ in range(5):
+            pub.publish(sim.render_counts(Q))
+            time.sleep(0.05)
+        assert _wait(lambda: worker.stats()["frames_processed"] >= 1)
+        snap = worker.latest()
+        assert snap is not None and snap.occupied.shape == (16, 16, 16)
+        assert snap.occupied.any() and snap.min_distance_m is not None
+        st = worker.stats()
+        assert st["rejected_truncated"] == 1
+        assert not worker.vision_stale()
+        assert 0.0 <= st["frame_age_ms"] < 5000.0
+        assert st["e2e_ms_p50"] >= 0.0
+        pic = decode_picture(worker.picture() or b"")
+        assert np.array_equal(pic.occupied, snap.occupied)
+        assert worker.vision_stale(now=time.monotonic() + cfg.perception.stale_after_ms / 1e3 + 0.1)
+        pub.close()
+    finally:
+        worker.stop()
+        pub_session.close()
+
+
+def test_camera_command_publishes_sim_frames(listener: tuple[Any, str], tmp_path: Path) -> None:
+    session, ep = listener
+    cfg = small_config(grid=16, width=80, cache_dir=str(tmp_path))
+    cfg_file = tmp_path / "cfg.yaml"
+    raw = yaml.safe_load(dump_config(cfg))
+    raw["camera"]["latency_ms"] = 20.0
+    cfg_file.write_text(yaml.safe_dump(raw))
+    geom, cam = geometry_from_config(cfg)
+    worker = PerceptionWorker(cfg, session=session, q_source=lambda: Q, index=build_index(geom, cam))
+    worker.start()
+    try:
+        proc = subprocess.run([sys.executable, "-m", "softarm", "camera", "--config", str(cfg_file), "--source", "sim",
+                               "--scene", "beside", "--rate", "20", "--frames", "10", "--connect", ep],
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        assert _wait(lambda: worker.stats()["frames_processed"] >= 1)
+        snap = worker.latest()
+        assert snap is not None and snap.occupied.any()
+    finally:
+        worker.stop()
