@@ -11,6 +11,7 @@ import argparse
 import collections
 import sys
 import time
+from collections.abc import Iterator
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -37,6 +38,7 @@ def run(args: argparse.Namespace) -> int:
     cam = cfg.camera
     rate = args.rate or cam.rate_hz
     latency = cam.latency_ms / 1e3
+    frames: Iterator[np.ndarray]
     try:
         if args.source == "sim":
             from controller.arm_model import ArmModel
