@@ -105,6 +105,7 @@ class SoftArmPlant:
         space.collision_slop = COLLISION_SLOP_M
         self.space = space
         arm_filter = pymunk.ShapeFilter(group=ARM_GROUP, categories=ARM_CATEGORY, mask=ENV_CATEGORY)
+        self._arm_query = pymunk.ShapeFilter(mask=ARM_CATEGORY)  # a query that sees only the links
         self.bodies: list[pymunk.Body] = []
         self.shapes: list[pymunk.Shape] = []
         parent = space.static_body
@@ -224,7 +225,7 @@ class SoftArmPlant:
         things += [ob for ob in self._obstacle_specs if ob.compliant]
         parts = 1
         for thing in things:
-            stable = math.ceil(self.substep_s * thing.spring_omega() / MAX_SPRING_OMEGA_H)
+            stable = math.ceil(self.substep_s * thing.spring_omega() / MAX_SPRING_OMEGA_H - 1e-9)
             if thing.ringing():
                 parts = max(parts, self.contact_refine, stable)
                 continue
@@ -236,7 +237,7 @@ class SoftArmPlant:
             else:
                 bb = thing.shape.bb
                 grown = pymunk.BB(bb.left - NEAR_M, bb.bottom - NEAR_M, bb.right + NEAR_M, bb.top + NEAR_M)
-            if any(grown.intersects(s.bb) for s in self.shapes):
+            if self.space.bb_query(grown, self._arm_query):
                 parts = max(parts, self.contact_refine, stable)
         return parts
 

@@ -174,11 +174,13 @@ class ForcePlate:
     @property
     def displacement_m(self) -> float:
         """How far the face is pushed in from its rest position (positive = compressed)."""
-        return -float((self.body.position - self.rest).dot(self.normal))
+        p, r, n = self.body.position, self.rest, self.normal
+        return -((p.x - r.x) * n.x + (p.y - r.y) * n.y)
 
     @property
     def velocity_mps(self) -> float:
-        return -float(self.body.velocity.dot(self.normal))
+        v, n = self.body.velocity, self.normal
+        return -(v.x * n.x + v.y * n.y)
 
     def ringing(self) -> bool:
         """Still moving after a contact (keeps the fine substeps until it has settled)."""
