@@ -138,9 +138,19 @@ def test_obstacle_and_plate_survive_reset() -> None:
     assert plant.obstacles == (hand,) and plant.plate is plate
     assert hand.position_m == pytest.approx(HAND.position_m)
     assert plant.plate is not None and plant.contact_force_n == 0.0
-    with pytest.raises(ValueError):
-        ObstacleSpec(kind="square")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="circle"):
         plant.add_obstacle(ObstacleSpec(kind="square"))  # type: ignore[arg-type]
+
+
+def test_a_capsule_bar_stops_a_limp_arm() -> None:
+    """A horizontal bar (rigid capsule) at shoulder height on the -x side catches a limp, falling arm."""
+    plant = SoftArmPlant(Config(), q0=[0.05, 0.0, 0.0], p0_bar=(0.0, 0.0))
+    bar = plant.add_obstacle(ObstacleSpec(kind="capsule", radius_m=0.015, half_length_m=0.1,
+                                          position_m=(-0.35, 0.35), stiffness_npm=None))
+    plant.step(2.0)
+    assert bar.touch.touching and bar.force_n > 1.0
+    assert plant.q[0] < 0.9  # held off its joint limit by the bar
+    assert np.all(np.abs(plant.qd) < 0.05)
 
 
 def test_resting_contact_stays_stable_at_the_lowest_physics_rate() -> None:
