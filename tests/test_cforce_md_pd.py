@@ -33,20 +33,23 @@ def test_mean_direction_is_normalised_mean_of_u() -> None:
     assert mean_direction(both) == pytest.approx([0.0, 0.0])  # surrounded: no direction, no MD term
 
 
+def md_between(prev_cells: list[tuple[float, float]], cur_cells: list[tuple[float, float]], dt: float, k: float,
+               approach_only: bool = False) -> np.ndarray:
+    q = np.zeros(2)
+    prev = neighbourhood(cells(prev_cells, 0.0, 0), q, 0.6)
+    cur = neighbourhood(cells(cur_cells, dt, 1), q, 0.6)
+    return md_term(mean_distance(prev), mean_distance(cur), mean_direction(cur), dt, k, approach_only)
+
+
 def test_md_term_hand_case_approaching_pushes_away() -> None:
     # one cell at x = 0.3 then 0.2, 0.1 s apart, q = 0: d_M = -0.3 -> -0.2,
     # dd_M/dt = (d_M(t) - d_M(t + dt))/dt = (-0.3 - -0.2)/0.1 = -1 (x); V = U = (-1, 0); <., V> = +1
-    q = np.zeros(2)
-    prev = neighbourhood(cells([(0.3, 0.0)], 0.0, 0), q, 0.6)
-    cur = neighbourhood(cells([(0.2, 0.0)], 0.1, 1), q, 0.6)
-    assert md_term(prev, cur, 0.1, k=0.5) == pytest.approx([-0.5, 0.0])
+    assert md_between([(0.3, 0.0)], [(0.2, 0.0)], 0.1, k=0.5) == pytest.approx([-0.5, 0.0])
     # receding obstacle: the signed paper term pulls; approach_only drops it
-    assert md_term(cur, prev, 0.1, k=0.5) == pytest.approx([0.5, 0.0])
-    assert md_term(cur, prev, 0.1, k=0.5, approach_only=True) == pytest.approx([0.0, 0.0])
+    assert md_between([(0.2, 0.0)], [(0.3, 0.0)], 0.1, k=0.5) == pytest.approx([0.5, 0.0])
+    assert md_between([(0.2, 0.0)], [(0.3, 0.0)], 0.1, k=0.5, approach_only=True) == pytest.approx([0.0, 0.0])
     # obstacle approaching from the other side: still pushed away (+x)
-    p2 = neighbourhood(cells([(-0.3, 0.0)], 0.0, 0), q, 0.6)
-    c2 = neighbourhood(cells([(-0.2, 0.0)], 0.1, 1), q, 0.6)
-    assert md_term(p2, c2, 0.1, k=0.5) == pytest.approx([0.5, 0.0])
+    assert md_between([(-0.3, 0.0)], [(-0.2, 0.0)], 0.1, k=0.5) == pytest.approx([0.5, 0.0])
 
 
 def test_md_cforce_uses_snapshot_stamps_and_is_f_rs_for_static_obstacle() -> None:
@@ -97,3 +100,12 @@ def test_history_ignores_repeated_and_older_snapshots() -> None:
     cf(a, np.zeros(2), np.zeros(2), 1.01)
     older = cells([(0.2, 0.0)], 0.5, 6)  # stamp going backwards: no derivative against it
     assert cf(older, np.zeros(2), np.zeros(2), 1.02) == pytest.approx([-5.0, 0.0])
+
+
+def test_same_update_refreshed_content_keeps_history() -> None:
+    cf = make_cforce(cfg("pd", ks=1.0, k=0.1))
+    cf(cells([(0.3, 0.0)], 0.0, 0), np.zeros(2), np.zeros(2), 0.0)
+    cf(cells([(0.25, 0.0)], 0.1, 1), np.zeros(2), np.zeros(2), 0.1)
+    # same seq/stamp, new content: the derivative is still against the update at stamp 0.0
+    f = cf(cells([(0.2, 0.0)], 0.1, 1), np.zeros(2), np.zeros(2), 0.1)
+    assert f == pytest.approx([-5.0 - 5 / 3, 0.0])

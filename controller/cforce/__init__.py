@@ -7,15 +7,17 @@
 from .base import CForce, NoCForce, force_limits
 from .clusters import ClusterSet, analyse, label_components
 from .derivative import DerivativeCForce, pd_term
-from .distance import make_distance
+from .distance import DistanceSpec, make_distance
 from .factory import METHODS, make_cforce
+from .kernel import Grid, LocalStats, local_stats
 from .mean_distance import MeanDistanceCForce, md_term, mean_direction, mean_distance
 from .moving import ClusterCForce, cluster_term
 from .neighbourhood import Neighbourhood, neighbourhood
 from .static import StaticCForce, f_rs_from, repulsive_static
 
 __all__ = [
-    "METHODS", "CForce", "ClusterCForce", "ClusterSet", "DerivativeCForce", "MeanDistanceCForce", "Neighbourhood",
+    "METHODS", "CForce", "ClusterCForce", "ClusterSet", "DerivativeCForce", "DistanceSpec", "Grid", "LocalStats",
+    "MeanDistanceCForce", "Neighbourhood", "local_stats",
     "NoCForce", "StaticCForce", "analyse", "cluster_term", "f_rs_from", "force_limits", "label_components",
     "make_cforce", "make_distance", "md_term", "mean_direction", "mean_distance", "neighbourhood", "pd_term",
     "repulsive_static",

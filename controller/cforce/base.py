@@ -47,7 +47,8 @@ def force_limits(max_force_nm: tuple[float, ...] | FloatArray, n: int) -> FloatA
 
 
 def clamp(f: FloatArray, limits: FloatArray) -> FloatArray:
-    return np.clip(f, -limits, limits)
+    """|f_j| <= limits_j (np.minimum/maximum: np.clip costs twice as much per call)."""
+    return np.minimum(np.maximum(f, -limits), limits)
 
 
 class Limits:

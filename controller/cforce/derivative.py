@@ -13,10 +13,9 @@ import numpy as np
 from controller.cobstacle import CObstacleSnapshot
 
 from .base import FloatArray, Limits, clamp
-from .distance import DistanceFn
+from .distance import DistanceSpec
 from .history import SnapshotPair
-from .neighbourhood import neighbourhood
-from .static import f_rs_from
+from .kernel import local_stats
 
 
 def pd_term(f_prev: FloatArray, f_cur: FloatArray, dt: float, k: float, approach_only: bool = False) -> FloatArray:
@@ -32,7 +31,7 @@ def pd_term(f_prev: FloatArray, f_cur: FloatArray, dt: float, k: float, approach
 class DerivativeCForce:
     name = "pd"
 
-    def __init__(self, ks: float, k: float, radius: float, d: DistanceFn, limits: Limits,
+    def __init__(self, ks: float, k: float, radius: float, d: DistanceSpec, limits: Limits,
                  approach_only: bool = False) -> None:
         self.ks, self.k, self.radius, self.d, self.limits = ks, k, radius, d, limits
         self.approach_only = approach_only
@@ -45,11 +44,11 @@ class DerivativeCForce:
         q = np.asarray(q, dtype=float)
         if snapshot is None:
             return np.zeros(q.size)
-        self.history.update(snapshot)
-        f = f_rs_from(neighbourhood(snapshot, q, self.radius), self.ks, self.d)
+        cur = self.history.update(snapshot)
         prev = self.history.previous
+        f = local_stats(cur, q, self.radius, self.ks, self.d).f_rs
         if prev is not None:
-            f_prev = f_rs_from(neighbourhood(prev, q, self.radius), self.ks, self.d)
+            f_prev = local_stats(prev, q, self.radius, self.ks, self.d).f_rs
             f = f + pd_term(f_prev, f, self.history.dt, self.k, self.approach_only)
         return clamp(f, self.limits(q.size))
 

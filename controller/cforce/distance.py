@@ -11,19 +11,38 @@ Every d is floored at ``d_min`` so the force stays finite at (or inside) the bou
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
+
 DistanceFn = Callable[[FloatArray], FloatArray]
+KINDS = ("linear", "quadratic", "shifted")
 
 
-def make_distance(kind: str, shift: float = 0.0, d_min: float = 1e-6) -> DistanceFn:
-    if kind == "linear":
-        return lambda r: np.maximum(r, d_min)
-    if kind == "quadratic":
-        return lambda r: np.maximum(r * r, d_min)
-    if kind == "shifted":
-        return lambda r: np.maximum(r - shift, d_min)
-    raise ValueError(f"unknown distance function {kind!r}: use linear, quadratic or shifted")
+@dataclass(frozen=True)
+class DistanceSpec:
+    kind: str
+    shift: float = 0.0
+    d_min: float = 1e-6
+
+    @property
+    def code(self) -> int:
+        """The kind as the compiled kernel's integer code."""
+        return KINDS.index(self.kind)
+
+    def __call__(self, r: FloatArray) -> FloatArray:
+        r = np.asarray(r, dtype=float)
+        if self.kind == "linear":
+            return np.maximum(r, self.d_min)
+        if self.kind == "quadratic":
+            return np.maximum(r * r, self.d_min)
+        return np.maximum(r - self.shift, self.d_min)
+
+
+def make_distance(kind: str, shift: float = 0.0, d_min: float = 1e-6) -> DistanceSpec:
+    if kind not in KINDS:
+        raise ValueError(f"unknown distance function {kind!r}: use linear, quadratic or shifted")
+    return DistanceSpec(kind, shift, d_min)

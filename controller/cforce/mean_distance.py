@@ -19,44 +19,44 @@ import numpy as np
 from controller.cobstacle import CObstacleSnapshot
 
 from .base import FloatArray, Limits, clamp
-from .distance import DistanceFn
+from .distance import DistanceSpec
 from .history import SnapshotPair
-from .neighbourhood import Neighbourhood, neighbourhood
-from .static import f_rs_from
+from .kernel import local_stats
+from .neighbourhood import Neighbourhood
 
 
-def mean_direction(nb: Neighbourhood) -> FloatArray:
-    """Unit V from the mean of the U_i; zero when there are no cells or they cancel out."""
-    if nb.count == 0:
-        return np.zeros(nb.offsets.shape[1])
-    v = nb.directions.mean(axis=0)
+def unit_or_zero(v: FloatArray) -> FloatArray:
     n = float(np.linalg.norm(v))
     return v / n if n > 1e-12 else np.zeros_like(v)
 
 
+def mean_direction(nb: Neighbourhood) -> FloatArray:
+    """Unit V from the mean of the U_i; zero when there are no cells or they cancel out (numpy reference)."""
+    if nb.count == 0:
+        return np.zeros(nb.offsets.shape[1])
+    return unit_or_zero(nb.directions.mean(axis=0))
+
+
 def mean_distance(nb: Neighbourhood) -> FloatArray:
-    """d_M,j = mean over the near cells of (q_j - C_i,j)."""
+    """d_M,j = mean over the near cells of (q_j - C_i,j) (numpy reference)."""
     return np.asarray(nb.offsets.mean(axis=0), dtype=float)
 
 
-def md_term(nb_prev: Neighbourhood, nb_cur: Neighbourhood, dt: float, k: float,
+def md_term(d_prev: FloatArray, d_cur: FloatArray, v: FloatArray, dt: float, k: float,
             approach_only: bool = False) -> FloatArray:
-    """K <dd_M/dt, V> V; zero without cells in both snapshots or a positive dt."""
-    n = nb_cur.offsets.shape[1]
-    if nb_prev.count == 0 or nb_cur.count == 0 or dt <= 0.0:
-        return np.zeros(n)
-    v = mean_direction(nb_cur)
-    rate = (mean_distance(nb_prev) - mean_distance(nb_cur)) / dt
-    s = float(rate @ v)
+    """K <dd_M/dt, V> V with dd_M/dt = (d_M,prev - d_M,cur)/dt; zero without a positive dt."""
+    if dt <= 0.0:
+        return np.zeros_like(v)
+    s = float((d_prev - d_cur) @ v) / dt
     if approach_only:
         s = max(s, 0.0)
-    return k * s * v
+    return np.asarray(k * s * v, dtype=float)
 
 
 class MeanDistanceCForce:
     name = "md"
 
-    def __init__(self, ks: float, k: float, radius: float, d: DistanceFn, limits: Limits,
+    def __init__(self, ks: float, k: float, radius: float, d: DistanceSpec, limits: Limits,
                  approach_only: bool = False) -> None:
         self.ks, self.k, self.radius, self.d, self.limits = ks, k, radius, d, limits
         self.approach_only = approach_only
@@ -69,12 +69,16 @@ class MeanDistanceCForce:
         q = np.asarray(q, dtype=float)
         if snapshot is None:
             return np.zeros(q.size)
-        self.history.update(snapshot)
-        nb = neighbourhood(snapshot, q, self.radius)
-        f = f_rs_from(nb, self.ks, self.d)
+        cur = self.history.update(snapshot)
         prev = self.history.previous
-        if prev is not None and nb.count:
-            f = f + md_term(neighbourhood(prev, q, self.radius), nb, self.history.dt, self.k, self.approach_only)
+        st = local_stats(cur, q, self.radius, self.ks, self.d)
+        f = st.f_rs
+        if prev is not None and st.n_cells:
+            sp = local_stats(prev, q, self.radius, 0.0, self.d)
+            if sp.n_cells:
+                v = unit_or_zero(st.sum_directions)
+                f = f + md_term(sp.sum_offsets / sp.n_cells, st.sum_offsets / st.n_cells, v, self.history.dt, self.k,
+                                self.approach_only)
         return clamp(f, self.limits(q.size))
 
     def reset(self) -> None:

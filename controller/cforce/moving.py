@@ -9,20 +9,23 @@ Sign: a cluster approaching q moves along +I_i, so <V_i, I_i> > 0 and the term p
 away from it; q moving towards the cluster (qd along -I_i) adds to the push in 'rel'. A receding cluster
 gives a negative term (a pull), as the paper writes it; ``approach_only`` drops those. Only clusters with a
 cell within the radius of q act (the paper's "clusters near q"). Labelling and COG tracking run once per
-snapshot (``prepare``), the per-cycle part is one neighbourhood lookup.
+snapshot (``prepare``); the per-cycle part is one kernel scan that also reports which labels are near.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+from numpy.typing import NDArray
 
 from controller.cobstacle import CObstacleSnapshot
 
-from .base import FloatArray, Limits, clamp, snapshot_key
+from .base import FloatArray, Limits, clamp
 from .clusters import ClusterSet, analyse
-from .distance import DistanceFn
-from .neighbourhood import neighbourhood
-from .static import f_rs_from
+from .distance import DistanceSpec
+from .history import same_update
+from .kernel import Grid, local_stats
 
 
 def cluster_term(q: FloatArray, qd: FloatArray | None, cog: FloatArray, vel: FloatArray, k: float,
@@ -43,41 +46,54 @@ def cluster_term(q: FloatArray, qd: FloatArray | None, cog: FloatArray, vel: Flo
     return np.asarray(k * (s @ unit), dtype=float)
 
 
+@dataclass(frozen=True)
+class _Prepared:
+    grid: Grid
+    clusters: ClusterSet
+    flat_labels: NDArray[np.int32]
+    before: ClusterSet | None
+    """The clusters this set was tracked against (to redo a refreshed update with the same seq/stamp)."""
+
+
 class ClusterCForce:
     """methods 'cog' (eq. 3) and 'rel' (eq. 4)."""
 
-    def __init__(self, ks: float, k: float, radius: float, d: DistanceFn, limits: Limits, gate: float,
+    def __init__(self, ks: float, k: float, radius: float, d: DistanceSpec, limits: Limits, gate: float,
                  relative: bool, approach_only: bool = False) -> None:
         self.ks, self.k, self.radius, self.d, self.limits = ks, k, radius, d, limits
         self.gate, self.relative, self.approach_only = gate, relative, approach_only
         self.name = "rel" if relative else "cog"
-        self._clusters: ClusterSet | None = None
+        self._prep: _Prepared | None = None
 
     def prepare(self, snapshot: CObstacleSnapshot) -> None:
-        """Label and track the clusters of a new snapshot (idempotent; may run off the loop thread)."""
-        cur = self._clusters
-        if cur is not None and (cur.seq, cur.stamp) == snapshot_key(snapshot):
+        """Label and track the clusters of a new snapshot (idempotent; may run off the loop thread: the result
+        is swapped in as one reference)."""
+        cur = self._prep
+        if cur is not None and cur.grid.snapshot is snapshot:
             return
-        self._clusters = analyse(snapshot, cur, self.gate)
+        before = None if cur is None else (cur.before if same_update(cur.grid, snapshot) else cur.clusters)
+        cl = analyse(snapshot, before, self.gate)
+        self._prep = _Prepared(Grid.of(snapshot), cl, np.ascontiguousarray(cl.labels, dtype=np.int32).reshape(-1),
+                               before)
 
     def __call__(self, snapshot: CObstacleSnapshot | None, q: FloatArray, qd: FloatArray, t: float) -> FloatArray:
         q = np.asarray(q, dtype=float)
         if snapshot is None:
             return np.zeros(q.size)
         self.prepare(snapshot)
-        cl = self._clusters
-        nb = neighbourhood(snapshot, q, self.radius)
-        f = f_rs_from(nb, self.ks, self.d)
-        if cl is not None and nb.count and cl.count:
-            near = np.unique(cl.labels[nb.index]) - 1
-            near = near[near >= 0]
+        p = self._prep
+        assert p is not None
+        st = local_stats(p.grid, q, self.radius, self.ks, self.d, p.flat_labels, p.clusters.count)
+        f = st.f_rs
+        if st.n_cells and p.clusters.count:
+            near = np.nonzero(st.hits[1:])[0]
             f = f + cluster_term(q, np.asarray(qd, dtype=float) if self.relative else None,
-                                 cl.cog[near], cl.velocity[near], self.k, self.approach_only)
+                                 p.clusters.cog[near], p.clusters.velocity[near], self.k, self.approach_only)
         return clamp(f, self.limits(q.size))
 
     def reset(self) -> None:
-        self._clusters = None
+        self._prep = None
 
     @property
     def clusters(self) -> ClusterSet | None:
-        return self._clusters
+        return self._prep.clusters if self._prep is not None else None

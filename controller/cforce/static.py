@@ -3,6 +3,7 @@
     F_RS(q) = K_S * sum_i 1/d(C_i, q) * U_i,   U_i = (q - C_i) / ||q - C_i||
 
 Note the sum grows with the number of cells, so K_S depends on the grid resolution (as in the paper).
+``repulsive_static``/``f_rs_from`` are the numpy reference; the C-Force objects use the compiled kernel.
 """
 
 from __future__ import annotations
@@ -12,7 +13,9 @@ import numpy as np
 from controller.cobstacle import CObstacleSnapshot
 
 from .base import FloatArray, Limits, clamp
-from .distance import DistanceFn
+from .distance import DistanceFn, DistanceSpec
+from .history import GridCache
+from .kernel import local_stats
 from .neighbourhood import Neighbourhood, neighbourhood
 
 
@@ -24,25 +27,27 @@ def f_rs_from(nb: Neighbourhood, ks: float, d: DistanceFn) -> FloatArray:
 
 
 def repulsive_static(snapshot: CObstacleSnapshot, q: FloatArray, ks: float, radius: float, d: DistanceFn) -> FloatArray:
-    """Unclamped F_RS of one snapshot at q."""
+    """Unclamped F_RS of one snapshot at q (numpy reference implementation)."""
     return f_rs_from(neighbourhood(snapshot, q, radius), ks, d)
 
 
 class StaticCForce:
-    """method 'rs': F_RS of the newest snapshot; stateless."""
+    """method 'rs': F_RS of the newest snapshot; no history."""
 
     name = "rs"
 
-    def __init__(self, ks: float, radius: float, d: DistanceFn, limits: Limits) -> None:
+    def __init__(self, ks: float, radius: float, d: DistanceSpec, limits: Limits) -> None:
         self.ks, self.radius, self.d, self.limits = ks, radius, d, limits
+        self._grid = GridCache()
 
     def __call__(self, snapshot: CObstacleSnapshot | None, q: FloatArray, qd: FloatArray, t: float) -> FloatArray:
         if snapshot is None:
             return np.zeros(np.shape(q))
-        return clamp(repulsive_static(snapshot, q, self.ks, self.radius, self.d), self.limits(np.size(q)))
+        st = local_stats(self._grid.get(snapshot), q, self.radius, self.ks, self.d)
+        return clamp(st.f_rs, self.limits(st.f_rs.size))
 
     def prepare(self, snapshot: CObstacleSnapshot) -> None:
-        return None
+        self._grid.get(snapshot)
 
     def reset(self) -> None:
-        return None
+        self._grid.reset()
