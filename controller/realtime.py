@@ -43,7 +43,8 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
     if own_session:
         z = cfg.zenoh
         session = open_session(mode=z.mode, listen=z.listen, connect=z.connect, config_file=z.config_file or None)
-    remote = RemoteInterface(svc, session) if session is not None else None
+    pub_prio = max(1, cfg.loop.rt_priority - 10) if cfg.loop.rt_priority > 0 else 0
+    remote = RemoteInterface(svc, session, publisher_rt_priority=pub_prio) if session is not None else None
     loop = FixedRateLoop(svc.cycle, WallClock(cfg.loop.spin_us * 1e-6), svc.rate_hz, svc.stats)
     stop = stop or threading.Event()
     rt_box: list[RtReport] = []

@@ -33,7 +33,8 @@ def stiffness_policy_names() -> set[str]:
 
 class RemoteInterface:
     def __init__(self, service: ControllerService, session: Any, *, robot: str | None = None,
-                 loop_period_s: float = 1.0, validator: CommandValidator | None = None) -> None:
+                 loop_period_s: float = 1.0, validator: CommandValidator | None = None,
+                 publisher_rt_priority: int = 0) -> None:
         import zenoh
 
         self.service = service
@@ -42,7 +43,7 @@ class RemoteInterface:
         self.keys = keys(robot)
         self.validator = validator or CommandValidator(service.arm.limits, stiffness_policy_names())
         self.publisher = TelemetryPublisher(session, robot, service.telemetry, self._loop_info, loop_period_s,
-                                            replies=service.replies)
+                                            replies=service.replies, rt_priority=publisher_rt_priority)
         cmd_keys = f"{self.keys['cmd']}/*"
         self._sub = session.declare_subscriber(cmd_keys, self._on_put)
         self._cmd_q = session.declare_queryable(cmd_keys, self._on_query)

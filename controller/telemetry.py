@@ -154,9 +154,10 @@ class TelemetryPublisher:
 
     def __init__(self, session: Any, robot: str, queue: DropOldestQueue[StateSample],
                  loop_info: Callable[[], dict[str, Any]], loop_period_s: float = 1.0,
-                 replies: DropOldestQueue[bytes] | None = None) -> None:
+                 replies: DropOldestQueue[bytes] | None = None, rt_priority: int = 0) -> None:
         import zenoh
 
+        self.rt_priority = rt_priority
         self.keys = keys(robot)
         self.queue = queue
         self.replies = replies
@@ -192,6 +193,15 @@ class TelemetryPublisher:
 
     def _run(self) -> None:
         import time
+
+        if self.rt_priority > 0:
+            # A GIL holder preempted by an ordinary process stalls the loop thread for a whole timeslice;
+            # on SCHED_FIFO (below the loop) this thread's short GIL bursts cannot be preempted that way.
+            from .rt import set_fifo
+
+            ok, why = set_fifo(self.rt_priority)
+            if not ok:
+                log.warning("telemetry thread: %s", why)
 
         next_loop = time.monotonic() + self.loop_period_s
         while not self._stop.is_set():

@@ -6,6 +6,8 @@ throw-away network namespace on ``udp_multicast`` (CAN) and ``tcp/127.0.0.1`` (Z
 as the end-to-end test and the closest we get here to a robot PC (no shared GIL with the plant). Without
 root the plant runs in a thread of the controller's process on the in-process ``virtual`` bus (same code,
 but plant and loop then share one GIL, which costs lateness; the output says which mode ran).
+The simulated boards run SCHED_FIFO 70 (``chrt``, below the loop's 80): they stand in for hardware with its
+own CPU, and on a loaded 2-core host a starved plant process misses its own watchdog and faults the run.
 During each run the arm keeps moving through the demo targets, so every cycle does the full control work.
 """
 
@@ -15,6 +17,7 @@ import argparse
 import json
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -24,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 WORKER_FLAG = "--worker-status"
+PLANT_PRIORITY = 70  # SCHED_FIFO of the simulated-boards process (below the loop's 80)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -106,8 +110,10 @@ def _run_netns(cfg_path: str, rate: float, seconds: float, subscriber: bool) -> 
         status_file = Path(td) / "status.json"
         procs: list[subprocess.Popen[bytes]] = []
         try:
-            procs.append(subprocess.Popen(in_netns(ns, [py, "-m", "softarm", "sim", "plant", "--config", str(conf),
-                                                        "--duration", str(seconds + 6)]),
+            plant = [py, "-m", "softarm", "sim", "plant", "--config", str(conf), "--duration", str(seconds + 6)]
+            if shutil.which("chrt"):  # the boards stand in for hardware with its own CPU: keep them on time
+                plant = ["chrt", "-f", str(PLANT_PRIORITY), *plant]
+            procs.append(subprocess.Popen(in_netns(ns, plant),
                                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
             time.sleep(1.0)
             ctl = subprocess.Popen(in_netns(ns, [py, "-m", "softarm", "bench", "loop", "--config", str(conf),
