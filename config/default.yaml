@@ -164,3 +164,9 @@ stiffness:
   k2: 1.0
   gamma: 0.5
   rise_limit_pct_per_s: 0.0
+flight_recorder:
+  enabled: true
+  dir: flight
+  pre_s: 5.0
+  post_s: 2.0
+  max_dumps: 50

@@ -8,6 +8,7 @@ from .bus import BoardsConfig, BusConfig
 from .cforce import CForceConfig, StiffnessConfig
 from .loop import ControlConfig, LoopConfig
 from .perception import CameraConfig, PerceptionConfig
+from .recorder import FlightRecorderConfig
 from .robot import MuscleConfig, PlantConfig, PressureConfig, RobotConfig
 from .schema import spec
 from .zenoh import ZenohConfig
@@ -28,3 +29,4 @@ class Config:
     perception: PerceptionConfig = spec(PerceptionConfig())
     cforce: CForceConfig = spec(CForceConfig())
     stiffness: StiffnessConfig = spec(StiffnessConfig())
+    flight_recorder: FlightRecorderConfig = spec(FlightRecorderConfig())
