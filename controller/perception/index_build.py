@@ -96,12 +96,16 @@ def count_groups(eptr: NDArray[np.int64], ecfg: NDArray[np.uint32], gcount: NDAr
 def fill_groups(eptr: NDArray[np.int64], ecfg: NDArray[np.uint32], efar: NDArray[np.uint16],
                 ethick: NDArray[np.uint8], tscale: int, gptr: NDArray[np.int64], gcfg: NDArray[np.uint32],
                 gcnt: NDArray[np.uint8], gfmin: NDArray[np.uint16], gfmax: NDArray[np.uint16],
-                gnmin: NDArray[np.uint16], gnmax: NDArray[np.uint16], tmaxfar: NDArray[np.int64]) -> None:
-    """Per (tile, pose) group: entry count and bounds of far and (quantised) near; per tile: deepest far."""
+                gnmin: NDArray[np.uint16], gnmax: NDArray[np.uint16], tmaxfar: NDArray[np.int64],
+                tminfar: NDArray[np.int64], tminnear: NDArray[np.int64], tmaxnear: NDArray[np.int64]) -> None:
+    """Per (tile, pose) group: entry count and bounds of far and (quantised) near; per tile: the same bounds."""
     for b in range(eptr.shape[0] - 1):
         g = gptr[b] - 1
         last = -1
         tmaxfar[b] = -1
+        tminfar[b] = 1 << 40
+        tminnear[b] = 1 << 40
+        tmaxnear[b] = -1
         for j in range(eptr[b], eptr[b + 1]):
             c = np.int64(ecfg[j])
             f = np.int64(efar[j])
@@ -121,3 +125,6 @@ def fill_groups(eptr: NDArray[np.int64], ecfg: NDArray[np.uint32], efar: NDArray
             gnmin[g] = min(np.int64(gnmin[g]), n)
             gnmax[g] = max(np.int64(gnmax[g]), n)
             tmaxfar[b] = max(tmaxfar[b], f)
+            tminfar[b] = min(tminfar[b], f)
+            tminnear[b] = min(tminnear[b], n)
+            tmaxnear[b] = max(tmaxnear[b], n)

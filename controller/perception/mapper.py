@@ -28,11 +28,12 @@ from .arm_depth import ArmGeometry, arm_segments, render_arm
 from .camera_model import PinholeCamera
 from .obstacle_map import ObstacleMap, build_obstacle_map, disc_kernel, self_mask
 from .precompute import ArmDepthIndex
-from .scan import min_distance_pixels, scan_tiles, tile_bounds
+from .scan import min_distance_pixels, scan_tiles, thresholds, tile_bounds
 
 U8 = NDArray[np.uint8]
 NEG = -(1 << 40)
 _scan: Any = scan_tiles  # numba's Dispatcher stub does not carry the kernel's signature
+_thresholds: Any = thresholds
 
 
 @dataclass(frozen=True)
@@ -74,15 +75,11 @@ class CObstacleMapper:
 
     def thresholds(self, o: NDArray[np.float32]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """Integer eq. 2 thresholds per pixel in far counts: far >= Tq (eq. 2), far - thick <= Uq (occupied)."""
-        unit = self.index.unit
-        flat = o.reshape(-1).astype(np.float64)
-        finite = np.isfinite(flat) & (flat > 0)
-        unknown = flat == 0
-        with np.errstate(invalid="ignore", over="ignore"):
-            tq = np.where(finite, np.ceil((flat - self.eps) / unit), 1 << 40)
-            uq = np.where(finite, np.floor((flat + self.tau) / unit), NEG)
-        tq = np.where(unknown, -1, tq).astype(np.int64)
-        return tq, uq.astype(np.int64)
+        flat = np.ascontiguousarray(o, dtype=np.float32).reshape(-1)
+        tq = np.empty(flat.shape[0], dtype=np.int64)
+        uq = np.empty(flat.shape[0], dtype=np.int64)
+        _thresholds(flat, self.eps, self.tau, self.index.unit, tq, uq)
+        return tq, uq
 
     def mark(self, tq: NDArray[np.int64], uq: NDArray[np.int64]) -> LinkMarks:
         ix = self.index
@@ -100,7 +97,8 @@ class CObstacleMapper:
             o = o.reshape(-1)
             gr = np.zeros(li.poses, dtype=np.uint8)
             decided += _scan(li.eptr, li.epix, li.efar, li.ethick, li.gptr, li.gcfg, li.gcnt, li.gfmin, li.gfmax,
-                                  li.gnmin, li.gnmax, li.tmaxfar, ix.tscale, ix.tile, ix.width, tq, uq, *tb, o, gr)
+                             li.gnmin, li.gnmax, li.tmaxfar, li.tminfar, li.tminnear, li.tmaxnear, ix.tscale,
+                             ix.tile, ix.width, tq, uq, *tb, o, gr)
             occ.append(o)
             grey.append(gr)
         return LinkMarks(tuple(occ), tuple(grey), decided)
@@ -136,8 +134,10 @@ class CObstacleMapper:
         tq, uq = self.thresholds(om.depth)
         marks = self.mark(tq, uq)
         occ = self.combine(marks.occ)
-        grey = self.combine(marks.grey)
-        occluded = grey & ~occ
+        if any(g.any() for g in marks.grey):
+            occluded = self.combine(marks.grey) & ~occ
+        else:
+            occluded = np.zeros_like(occ)
         d_euc, gap = self.distance(om, q)
         dt = (time.perf_counter() - t0) * 1e3
         stats = {

@@ -35,13 +35,14 @@ from .index_build import count_groups, count_tiles, fill_groups, fill_tiles
 
 log = logging.getLogger(__name__)
 
-FORMAT = 2
+FORMAT = 3
 CHUNK = 8192
 Progress = Callable[[int, int], None]
 """progress(done, total) in poses, summed over links and both passes."""
 
 
-ARRAYS = ("eptr", "epix", "efar", "ethick", "gptr", "gcfg", "gcnt", "gfmin", "gfmax", "gnmin", "gnmax", "tmaxfar")
+ARRAYS = ("eptr", "epix", "efar", "ethick", "gptr", "gcfg", "gcnt", "gfmin", "gfmax", "gnmin", "gnmax", "tmaxfar",
+          "tminfar", "tminnear", "tmaxnear")
 
 
 @dataclass(frozen=True)
@@ -68,6 +69,10 @@ class LinkIndex:
     gnmax: NDArray[np.uint16]
     tmaxfar: NDArray[np.int64]
     """(T,) deepest far count per tile, -1 where no pose covers it."""
+    tminfar: NDArray[np.int64]
+    tminnear: NDArray[np.int64]
+    tmaxnear: NDArray[np.int64]
+    """(T,) the other bounds over the tile's entries, so a tile can be decided for all its poses at once."""
     poses: int
 
     @property
@@ -115,6 +120,9 @@ class ArmDepthIndex:
 
 def tile_size(cam: PinholeCamera) -> int:
     """4 px tiles up to 160x120 (a link is ~4 px wide there), 8 px above, so a tile holds ~1 link width."""
+    env = os.environ.get("SOFTARM_TILE")
+    if env:
+        return int(env)
     return 4 if cam.pixels <= 160 * 120 else 8
 
 
@@ -167,12 +175,12 @@ def build_index(geom: ArmGeometry, cam: PinholeCamera, progress: Progress | None
         g = {name: np.empty(ng, dtype=np.uint16) for name in ("gfmin", "gfmax", "gnmin", "gnmax")}
         gcfg = np.empty(ng, dtype=np.uint32)
         gcnt = np.empty(ng, dtype=np.uint8)
-        tmaxfar = np.empty(tiles, dtype=np.int64)
+        tb = [np.empty(tiles, dtype=np.int64) for _ in range(4)]
         fill_groups(eptr, ecfg, efar, ethick, tscale, gptr, gcfg, gcnt, g["gfmin"], g["gfmax"], g["gnmin"],
-                    g["gnmax"], tmaxfar)
+                    g["gnmax"], *tb)
         del ecfg
         links.append(LinkIndex(eptr, epix, efar, ethick, gptr, gcfg, gcnt, g["gfmin"], g["gfmax"], g["gnmin"],
-                               g["gnmax"], tmaxfar, s.shape[0]))
+                               g["gnmax"], *tb, s.shape[0]))
     return ArmDepthIndex(cache_key(geom, cam), geom.grid, cam.width, cam.height, tile, unit, tscale, tuple(links))
 
 

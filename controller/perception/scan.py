@@ -15,6 +15,26 @@ from numpy.typing import NDArray
 
 
 @njit(cache=True)
+def thresholds(o: NDArray[np.float32], eps: float, tau: float, unit: float, tq: NDArray[np.int64],
+               uq: NDArray[np.int64]) -> None:
+    """Per pixel, in far counts: eq. 2 holds where far >= tq; the arm is inside the obstacle where near <= uq.
+
+    Free pixels (inf) can never satisfy eq. 2; unknown ones (0) satisfy it for every pose, as grey.
+    """
+    for p in range(o.shape[0]):
+        d = np.float64(o[p])
+        if d == 0.0:
+            tq[p] = -1
+            uq[p] = -(1 << 40)
+        elif d < np.inf:
+            tq[p] = np.int64(math.ceil((d - eps) / unit))
+            uq[p] = np.int64(math.floor((d + tau) / unit))
+        else:
+            tq[p] = 1 << 40
+            uq[p] = -(1 << 40)
+
+
+@njit(cache=True)
 def tile_bounds(tq: NDArray[np.int64], uq: NDArray[np.int64], width: int, height: int, tile: int,
                 tmin: NDArray[np.int64], tmax: NDArray[np.int64], umin: NDArray[np.int64],
                 umax: NDArray[np.int64]) -> None:
@@ -41,23 +61,46 @@ def tile_bounds(tq: NDArray[np.int64], uq: NDArray[np.int64], width: int, height
 def scan_tiles(eptr: NDArray[np.int64], epix: NDArray[np.uint8], efar: NDArray[np.uint16],
                ethick: NDArray[np.uint8], gptr: NDArray[np.int64], gcfg: NDArray[np.uint32],
                gcnt: NDArray[np.uint8], gfmin: NDArray[np.uint16], gfmax: NDArray[np.uint16],
-               gnmin: NDArray[np.uint16], gnmax: NDArray[np.uint16], tmaxfar: NDArray[np.int64], tscale: int,
+               gnmin: NDArray[np.uint16], gnmax: NDArray[np.uint16], tmaxfar: NDArray[np.int64],
+               tminfar: NDArray[np.int64], tminnear: NDArray[np.int64], tmaxnear: NDArray[np.int64], tscale: int,
                tile: int, width: int, tq: NDArray[np.int64], uq: NDArray[np.int64], tmin: NDArray[np.int64],
                tmax: NDArray[np.int64], umin: NDArray[np.int64], umax: NDArray[np.int64],
                occ: NDArray[np.uint8], grey: NDArray[np.uint8]) -> int:
     """Mark the link poses that satisfy eq. 2 (far >= T) somewhere: occupied if also near <= U, else grey.
 
-    A tile whose deepest arm entry is shallower than all its T is skipped; a pose already occupied (the
-    caller pre-sets poses whose coarser links are occupied) is skipped; a group inside a tile whose thresholds
-    it clears (or fails) as a whole is decided from its bounds; only the rest looks at pixels.
+    A tile whose deepest arm entry is shallower than all its T is skipped; a tile whose entries all clear
+    (or all fail) its thresholds is decided for all its poses at once, first; then, in the other tiles, a
+    pose already occupied (the caller pre-sets poses whose coarser links are occupied) is skipped, a group
+    that clears its tile's thresholds as a whole is decided from its bounds, and only the rest looks at
+    pixels.
     Returns the number of groups that needed a decision.
     """
     tw = (width + tile - 1) // tile
     decided = 0
+    rest = np.empty(eptr.shape[0] - 1, dtype=np.int64)
+    nrest = 0
+    # pass 1: tiles decided as a whole (cheap, and they occupy many poses the second pass then skips)
     for b in range(eptr.shape[0] - 1):
         t_lo = tmin[b]
         if tmaxfar[b] < t_lo:
             continue
+        if tminfar[b] >= tmax[b]:  # every entry of the tile satisfies eq. 2 at every pixel
+            if tmaxnear[b] <= umin[b]:  # ... and is inside the obstacle slab: all poses occupied
+                for g in range(gptr[b], gptr[b + 1]):
+                    occ[gcfg[g]] = 1
+                decided += gptr[b + 1] - gptr[b]
+                continue
+            if tminnear[b] > umax[b]:  # ... and is behind it: all poses grey
+                for g in range(gptr[b], gptr[b + 1]):
+                    grey[gcfg[g]] = 1
+                decided += gptr[b + 1] - gptr[b]
+                continue
+        rest[nrest] = b
+        nrest += 1
+    # pass 2: the mixed tiles, pose by pose, pixel by pixel where the bounds do not decide
+    for i in range(nrest):
+        b = rest[i]
+        t_lo = tmin[b]
         t_hi = tmax[b]
         u_lo = umin[b]
         u_hi = umax[b]
@@ -117,6 +160,15 @@ def min_distance_pixels(depth: NDArray[np.float32], rays: NDArray[np.float64], p
                         segs: NDArray[np.float64], radii: NDArray[np.float64]) -> float:
     """Smallest distance from the back-projected obstacle pixels (finite, > 0) to the capsules' surfaces."""
     best = np.inf
+    n = segs.shape[0]
+    lo = np.empty(3)
+    hi = np.empty(3)
+    rmax = 0.0
+    for k in range(n):
+        rmax = max(rmax, radii[k])
+    for j in range(3):
+        lo[j] = min(segs[:, 0, j].min(), segs[:, 1, j].min()) - rmax
+        hi[j] = max(segs[:, 0, j].max(), segs[:, 1, j].max()) + rmax
     for p in range(depth.shape[0]):
         d = np.float64(depth[p])
         if not (d > 0.0 and d < np.inf):
@@ -124,14 +176,24 @@ def min_distance_pixels(depth: NDArray[np.float32], rays: NDArray[np.float64], p
         x = pos[0] + rays[p, 0] * d
         y = pos[1] + rays[p, 1] * d
         z = pos[2] + rays[p, 2] * d
-        for k in range(segs.shape[0]):
+        # distance to the arm's bounding box bounds the distance to its surface from below
+        bx = max(lo[0] - x, 0.0, x - hi[0])
+        by = max(lo[1] - y, 0.0, y - hi[1])
+        bz = max(lo[2] - z, 0.0, z - hi[2])
+        if bx * bx + by * by + bz * bz >= best * best and best > 0.0:
+            continue
+        for k in range(n):
             ax, ay, az = segs[k, 0, 0], segs[k, 0, 1], segs[k, 0, 2]
             wx, wy, wz = segs[k, 1, 0] - ax, segs[k, 1, 1] - ay, segs[k, 1, 2] - az
             ww = max(wx * wx + wy * wy + wz * wz, 1e-18)
             px, py, pz = x - ax, y - ay, z - az
             s = min(max((px * wx + py * wy + pz * wz) / ww, 0.0), 1.0)
             dx, dy, dz = px - s * wx, py - s * wy, pz - s * wz
-            dist = math.sqrt(dx * dx + dy * dy + dz * dz) - radii[k]
+            d2 = dx * dx + dy * dy + dz * dz
+            lim = best + radii[k]
+            if lim > 0.0 and d2 >= lim * lim:  # no sqrt unless it can improve
+                continue
+            dist = math.sqrt(d2) - radii[k]
             if dist < best:
                 best = dist
     return best

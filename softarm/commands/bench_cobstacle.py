@@ -1,0 +1,267 @@
+"""``softarm bench cobstacle``: C-obstacle update latency vs brute force and python-fcl, and precompute cost.
+
+Cases: grids 32^3 and 64^3 at 160x120 and 320x240 (intrinsics scaled with the image), scenes empty /
+beside / between (sim/scene.py presets), the arm at q0 in the image. Brute force = dense eq. 2 per cell
+(numpy, the per-cell depth maps rendered beforehand, as the paper's offline data set) and python-fcl
+(the arm's capsules per cell against 10k obstacle points as spheres of radius eps, in a dynamic AABB tree)
+are timed on a random subsample of cells and extrapolated to the whole grid: the JSON says so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+SCENES = ("empty", "beside", "between")
+Q0 = (0.3, -0.4, 0.5)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", action="store_true", help="write the results to --out")
+    parser.add_argument("--out", default="benchmarks/cobstacle.json")
+    parser.add_argument("--grids", type=int, nargs="+", default=[32, 64])
+    parser.add_argument("--images", nargs="+", default=["160x120", "320x240"])
+    parser.add_argument("--repeat", type=int, default=200, help="updates per case (between: a quarter)")
+    parser.add_argument("--no-e2e", action="store_true", help="skip the Zenoh end-to-end latency run")
+
+
+def _rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _scaled(cfg: Any, width: int, height: int, grid: int) -> Any:
+    f = 140.0 * width / 160.0
+    cam = replace(cfg.camera, width=width, height=height, fx_px=f, fy_px=f, cx_px=width / 2, cy_px=height / 2)
+    return replace(cfg, camera=cam, perception=replace(cfg.perception, grid=grid))
+
+
+def _percentiles(ms: list[float]) -> dict[str, float]:
+    import numpy as np
+
+    a = np.asarray(ms)
+    return {"p50": round(float(np.percentile(a, 50)), 3), "p99": round(float(np.percentile(a, 99)), 3)}
+
+
+def _bruteforce_ms(mapper: Any, o: Any, cells: Any) -> float:
+    """Dense eq. 2 for ``cells`` (flat indices) with their depth maps precomputed; ms for the whole grid."""
+    import numpy as np
+
+    from controller.perception.reference import quantised_pose_maps
+
+    g = mapper.geom.grid
+    tq, uq = mapper.thresholds(o)
+    fars, nears = [], []
+    for c in cells:
+        idx = np.unravel_index(int(c), (g, g, g))
+        fl, nl = [], []
+        for link in range(3):
+            seg = mapper.geom.link_segments(link)[int(np.ravel_multi_index(idx[: link + 1], (g,) * (link + 1)))]
+            f, n = quantised_pose_maps(mapper, seg, float(mapper.geom.model_radius[link]))
+            fl.append(f.astype(np.int32))
+            nl.append(n.astype(np.int32))
+        fars.append(np.stack(fl))
+        nears.append(np.stack(nl))
+    far = np.stack(fars)
+    near = np.stack(nears)
+    tq32 = np.clip(tq, -(2 ** 31), 2 ** 31 - 1).astype(np.int32)
+    uq32 = np.clip(uq, -(2 ** 31), 2 ** 31 - 1).astype(np.int32)
+    t0 = time.perf_counter()
+    for k in range(far.shape[0]):  # one cell at a time, as a dense per-cell evaluation does
+        eq2 = (far[k] >= 0) & (far[k] >= tq32)
+        inside = eq2 & (near[k] <= uq32)
+        _occupied, _grey = inside.any(), (eq2 & ~inside).any()
+    dt = time.perf_counter() - t0
+    return 1e3 * dt / far.shape[0] * g ** 3
+
+
+def _fcl_ms(mapper: Any, o: Any, cells: Any, rng: Any, npoints: int = 10_000) -> float | None:
+    """python-fcl: the arm's 3 capsules per cell vs ``npoints`` obstacle points; ms for the whole grid."""
+    try:
+        import fcl
+    except ImportError:
+        return None
+    import numpy as np
+
+    flat = o.reshape(-1)
+    ok = np.flatnonzero(np.isfinite(flat) & (flat > 0))
+    if ok.size == 0:
+        return 0.0
+    pick = rng.choice(ok, size=min(npoints, ok.size), replace=ok.size < npoints)
+    pts = mapper.cam.position + mapper.rays[pick] * flat[pick, None].astype(float)
+    manager = fcl.DynamicAABBTreeCollisionManager()
+    objs = [fcl.CollisionObject(fcl.Sphere(mapper.eps), fcl.Transform(p)) for p in pts]
+    manager.registerObjects(objs)
+    manager.setup()
+    g = mapper.geom.grid
+    arm = mapper.geom.arm
+    radii = mapper.geom.model_radius
+    t0 = time.perf_counter()
+    for c in cells:
+        idx = np.unravel_index(int(c), (g, g, g))
+        q = np.array([mapper.geom.axes[j][idx[j]] for j in range(3)])
+        p = arm.joint_positions(q)
+        for k in range(3):
+            a, b = np.r_[p[k], 0.0], np.r_[p[k + 1], 0.0]
+            axis = (b - a) / np.linalg.norm(b - a)
+            z = np.array([0.0, 0.0, 1.0])
+            v = np.cross(z, axis)
+            s, cth = np.linalg.norm(v), float(z @ axis)
+            vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+            rot = np.eye(3) + vx + vx @ vx * ((1 - cth) / max(s * s, 1e-12)) if s > 1e-9 else np.eye(3)
+            obj = fcl.CollisionObject(fcl.Capsule(float(radii[k]), float(arm.lengths[k])),
+                                      fcl.Transform(rot, 0.5 * (a + b)))
+            data = fcl.CollisionData(request=fcl.CollisionRequest())
+            manager.collide(obj, data, fcl.defaultCollisionCallback)
+            if data.result.is_collision:
+                break
+    dt = time.perf_counter() - t0
+    return 1e3 * dt / len(cells) * g ** 3
+
+
+def _case(cfg: Any, grid: int, width: int, height: int, repeat: int, out: dict[str, Any]) -> None:
+    import numpy as np
+
+    from controller.arm_model import ArmModel
+    from controller.perception.mapper import CObstacleMapper
+    from controller.perception.precompute import build_index, geometry_from_config
+    from sim.camera import SimDepthCamera
+    from sim.scene import preset
+
+    c = _scaled(cfg, width, height, grid)
+    geom, cam = geometry_from_config(c)
+    rss0 = _rss_mb()
+    t0 = time.perf_counter()
+    index = build_index(geom, cam)
+    build_s = time.perf_counter() - t0
+    pre = {"grid": grid, "image": f"{width}x{height}", "seconds": round(build_s, 2),
+           "memory_mb": round(index.nbytes / 1e6, 1), "peak_rss_mb": round(_rss_mb(), 1),
+           "rss_growth_mb": round(_rss_mb() - rss0, 1), "entries": index.entries,
+           "groups": sum(li.groups for li in index.links)}
+    out["precompute_all"].append(pre)
+    print(f"precompute {grid}^3 {width}x{height}: {build_s:.1f} s, {pre['memory_mb']} MB", file=sys.stderr)
+    mapper = CObstacleMapper(index, geom, cam, c.perception, c.camera)
+    arm = ArmModel.from_config(c.robot)
+    q = np.asarray(Q0)
+    rng = np.random.default_rng(0)
+    for scene in SCENES:
+        sim = SimDepthCamera(c.camera, arm, preset(scene), seed=1)
+        frames = [sim.render_metres(q).astype(np.float32) for _ in range(8)]
+        mapper.update(frames[0], q)  # warm
+        n = repeat if scene != "between" else max(repeat // 4, 20)
+        ms = []
+        snap = None
+        for i in range(n):
+            t = time.perf_counter()
+            snap = mapper.update(frames[i % len(frames)], q)
+            ms.append(1e3 * (time.perf_counter() - t))
+        assert snap is not None
+        o = mapper.obstacle_map(frames[0], q).depth
+        cells = rng.choice(grid ** 3, size=48, replace=False)
+        bf = _bruteforce_ms(mapper, o, cells)
+        fc = _fcl_ms(mapper, o, cells[:16], rng)
+        case = {"grid": grid, "image": f"{width}x{height}", "scene": scene, "update_ms": _percentiles(ms),
+                "bruteforce_ms": round(bf, 1), "fcl_ms": None if fc is None else round(fc, 1),
+                "occupied_cells": int(snap.occupied.sum()),
+                "occluded_cells": int(snap.occluded.sum()) if snap.occluded is not None else 0,
+                "min_distance_m": snap.min_distance_m}
+        p50 = case["update_ms"]["p50"]
+        case["speedup_vs_bruteforce"] = round(bf / p50, 1) if p50 else None
+        case["speedup_vs_fcl"] = round(fc / p50, 1) if fc and p50 else None
+        out["cases"].append(case)
+        print(f"  {scene:8s} update p50 {p50:7.2f} ms p99 {case['update_ms']['p99']:7.2f} ms | brute force "
+              f"{bf:9.1f} ms | fcl {case['fcl_ms']} ms | occupied {case['occupied_cells']} occluded "
+              f"{case['occluded_cells']}", file=sys.stderr)
+
+
+def _e2e(cfg: Any, frames: int = 90) -> dict[str, Any]:
+    """Capture stamp -> snapshot in the worker, through Zenoh on loopback, 64^3 at 160x120, scene beside."""
+    import numpy as np
+
+    from controller.arm_model import ArmModel
+    from controller.perception.precompute import build_index, geometry_from_config
+    from controller.perception.worker import PerceptionWorker
+    from drivers.camera.publisher import DepthPublisher
+    from drivers.zenoh_session import free_tcp_port, open_session
+    from sim.camera import SimDepthCamera
+    from sim.scene import preset
+
+    c = _scaled(cfg, 160, 120, 64)
+    geom, cam = geometry_from_config(c)
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    s_sub = open_session(listen=[ep], connect=[])
+    s_pub = open_session(connect=[ep])
+    q = np.asarray(Q0)
+    worker = PerceptionWorker(c, session=s_sub, q_source=lambda: q, index=build_index(geom, cam))
+    worker.start()
+    try:
+        pub = DepthPublisher(s_pub, c.zenoh.robot, c.camera.name, c.camera.depth_unit_m)
+        sim = SimDepthCamera(c.camera, ArmModel.from_config(c.robot), preset("beside"))
+        imgs = [sim.render_counts(q) for _ in range(8)]
+        time.sleep(0.5)
+        e2e = []
+        for i in range(frames):
+            before = worker.processed
+            pub.publish(imgs[i % len(imgs)])  # stamped now: capture == publish (no simulated sensor latency)
+            end = time.monotonic() + 1.0
+            while worker.processed == before and time.monotonic() < end:
+                time.sleep(0.0002)
+            snap = worker.latest()
+            if snap is not None and worker.processed > before:
+                e2e.append(snap.stats["e2e_ms"])
+            time.sleep(1 / 30)
+        pub.close()
+    finally:
+        worker.stop()
+        s_pub.close()
+        s_sub.close()
+    return {"grid": 64, "image": "160x120", "scene": "beside", "frames": len(e2e), **_percentiles(e2e),
+            "note": "capture stamp (publish time) to snapshot swapped in, Zenoh tcp loopback, 30 Hz, "
+                    "excludes the sensor's own latency (camera.latency_ms)"}
+
+
+def run(args: argparse.Namespace) -> int:
+    import platform
+
+    import numpy as np
+
+    from controller.config import load_config
+    from controller.perception.precompute import build_index, geometry_from_config
+
+    cfg = load_config(args.config)
+    # compile (or load from numba's cache) every kernel first, so no case pays for it
+    t0 = time.perf_counter()
+    small = _scaled(cfg, 48, 36, 8)
+    build_index(*geometry_from_config(small))
+    jit_s = time.perf_counter() - t0
+    out: dict[str, Any] = {"machine": f"{platform.machine()} {platform.python_version()}, numpy {np.__version__}",
+                           "command": "softarm bench cobstacle --json", "q0": list(Q0),
+                           "jit_warmup_s": round(jit_s, 2), "cases": [], "precompute_all": [],
+                           "method": {"bruteforce": "numpy dense eq. 2 per cell, per-cell depth maps precomputed, "
+                                                    "timed on 48 random cells and extrapolated to the grid",
+                                      "fcl": "python-fcl: 3 capsules per cell vs 10k obstacle points (spheres of "
+                                             "radius eps, DynamicAABBTreeCollisionManager), timed on 16 random "
+                                             "cells and extrapolated; null if python-fcl is not installed"}}
+    for image in args.images:
+        w, h = (int(v) for v in image.split("x"))
+        for grid in args.grids:
+            _case(cfg, grid, w, h, args.repeat, out)
+    goal = [p for p in out["precompute_all"] if p["grid"] == 64 and p["image"] == "160x120"]
+    out["precompute"] = goal[0] if goal else out["precompute_all"][0]
+    if not args.no_e2e:
+        out["e2e_ms"] = _e2e(cfg)
+        print(f"end-to-end capture -> snapshot: p50 {out['e2e_ms']['p50']} ms p99 {out['e2e_ms']['p99']} ms",
+              file=sys.stderr)
+    if args.json:
+        p = Path(args.out)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(json.dumps(out, indent=2) + "\n")
+        print(f"wrote {p}", file=sys.stderr)
+    else:
+        print(json.dumps(out, indent=2))
+    return 0
