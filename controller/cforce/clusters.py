@@ -1,16 +1,16 @@
 """C-obstacle clusters (paper §III-A): connected components, their COGs B_i, tracked across snapshots.
 
-Labelling works in any dimension without scipy: OpenCV labels each 2-D slice (last two axes, 4-connected),
-then a small union-find merges labels that touch across the leading axes (face connectivity, i.e. 6-connected
-in 3-D). Done once per snapshot; at 64^3 it costs a few milliseconds.
+Labelling is a compiled union-find over the flat grid with face connectivity (4-connected in 2-D,
+6-connected in 3-D), any dimension, no scipy; it also sums each cluster's cell centres for its COG in the same
+pass. Done once per snapshot (~0.3 ms at 32^3, ~2 ms at 64^3 here; benchmarks/cforce.json).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from controller.cobstacle import CObstacleSnapshot
@@ -19,55 +19,96 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int32]
 
 
-def _find(parent: list[int], a: int) -> int:
+@njit(cache=True, nogil=True, inline="always")
+def _root(parent: NDArray[np.int64], a: int) -> int:
     while parent[a] != a:
         parent[a] = parent[parent[a]]
         a = parent[a]
     return a
 
 
-def label_components(occupied: NDArray[np.bool_]) -> tuple[IntArray, int]:
-    """Face-connected components: labels 1..n on occupied cells, 0 elsewhere."""
+@njit(cache=True, nogil=True)
+def _label(occ: NDArray[np.bool_], shape: NDArray[np.int64], axes2d: FloatArray
+           ) -> tuple[NDArray[np.int32], int, FloatArray]:
+    """Flat labels 1..n (0 = free), n, and (n, N) COGs."""
+    size = occ.size
+    ndim = shape.size
+    stride = np.ones(ndim, np.int64)
+    for j in range(ndim - 2, -1, -1):
+        stride[j] = stride[j + 1] * shape[j + 1]
+    parent = np.arange(size)
+    idx = np.zeros(ndim, np.int64)  # grid coordinates of f, advanced like an odometer (no divisions)
+    for f in range(size):
+        if occ[f]:
+            for j in range(ndim):
+                if idx[j] > 0 and occ[f - stride[j]]:
+                    ra, rb = _root(parent, f), _root(parent, f - stride[j])
+                    if ra != rb:
+                        if ra < rb:
+                            parent[rb] = ra
+                        else:
+                            parent[ra] = rb
+        j = ndim - 1
+        while j >= 0:
+            idx[j] += 1
+            if idx[j] < shape[j]:
+                break
+            idx[j] = 0
+            j -= 1
+    labels = np.zeros(size, np.int32)
+    n = 0
+    for f in range(size):  # roots are the smallest member, so a root is always met before its members
+        if occ[f]:
+            r = _root(parent, f)
+            if r == f:
+                n += 1
+                labels[f] = n
+            else:
+                labels[f] = labels[r]
+    sums = np.zeros((n, ndim))
+    counts = np.zeros(n)
+    idx[:] = 0
+    for f in range(size):
+        lab = labels[f]
+        if lab:
+            counts[lab - 1] += 1.0
+            for j in range(ndim):
+                sums[lab - 1, j] += axes2d[j, idx[j]]
+        j = ndim - 1
+        while j >= 0:
+            idx[j] += 1
+            if idx[j] < shape[j]:
+                break
+            idx[j] = 0
+            j -= 1
+    for i in range(n):
+        for j in range(ndim):
+            sums[i, j] /= counts[i]
+    return labels, n, sums
+
+
+def _axes2d(shape: tuple[int, ...], axes: tuple[FloatArray, ...] | None) -> FloatArray:
+    out = np.zeros((len(shape), max(shape) if shape else 0))
+    if axes is not None:
+        for j, a in enumerate(axes):
+            out[j, : a.size] = a
+    return out
+
+
+def label_with_cogs(occupied: NDArray[np.bool_], axes: tuple[FloatArray, ...] | None = None
+                    ) -> tuple[IntArray, int, FloatArray]:
+    """Face-connected components (labels 1..n, 0 elsewhere, in the grid's shape), n, and their COGs."""
     occ = np.ascontiguousarray(occupied, dtype=bool)
     if occ.ndim == 0:
         raise ValueError("need at least one axis")
-    if occ.ndim == 1:
-        starts = occ & ~np.concatenate([[False], occ[:-1]])
-        lab = (np.cumsum(starts) * occ).astype(np.int32)
-        return lab, int(starts.sum())
-    if occ.ndim == 2:
-        n, lab2 = cv2.connectedComponents(occ.astype(np.uint8), connectivity=4, ltype=cv2.CV_32S)
-        return lab2.astype(np.int32, copy=False), int(n) - 1
-    lead = occ.shape[:-2]
-    flat = occ.reshape((-1,) + occ.shape[-2:])
-    lab = np.zeros(flat.shape, dtype=np.int32)
-    u8 = flat.view(np.uint8)
-    offset = 0
-    for k in np.nonzero(flat.any(axis=(1, 2)))[0]:
-        n, lk = cv2.connectedComponents(u8[k], connectivity=4, ltype=cv2.CV_32S)
-        lk[lk > 0] += offset
-        lab[k] = lk
-        offset += int(n) - 1
-    if offset == 0:
-        return lab.reshape(occ.shape), 0
-    lab = lab.reshape(occ.shape)
-    pairs = []
-    for ax in range(len(lead)):
-        a = np.moveaxis(lab, ax, 0)
-        x, y = a[:-1], a[1:]
-        touch = (x > 0) & (y > 0) & (x != y)
-        if touch.any():
-            pairs.append(np.unique(x[touch].astype(np.int64) * (offset + 1) + y[touch]))
-    parent = list(range(offset + 1))
-    if pairs:
-        keys = np.unique(np.concatenate(pairs))
-        for u, v in zip((keys // (offset + 1)).tolist(), (keys % (offset + 1)).tolist(), strict=True):
-            ru, rv = _find(parent, u), _find(parent, v)
-            if ru != rv:
-                parent[max(ru, rv)] = min(ru, rv)
-    roots = np.array([_find(parent, i) for i in range(offset + 1)], dtype=np.int64)
-    uniq, compact = np.unique(roots, return_inverse=True)  # root 0 (background) sorts first -> 0
-    return compact.astype(np.int32)[lab], int(uniq.size - 1)
+    labels, n, cog = _label(occ.reshape(-1), np.asarray(occ.shape, dtype=np.int64), _axes2d(occ.shape, axes))
+    return labels.reshape(occ.shape), int(n), cog
+
+
+def label_components(occupied: NDArray[np.bool_]) -> tuple[IntArray, int]:
+    """Face-connected components: labels 1..n on occupied cells, 0 elsewhere."""
+    labels, n, _ = label_with_cogs(occupied)
+    return labels, n
 
 
 @dataclass(frozen=True)
@@ -120,8 +161,7 @@ def match_clusters(prev: ClusterSet, labels: IntArray, n: int, cog: FloatArray, 
 
 def analyse(snapshot: CObstacleSnapshot, prev: ClusterSet | None, gate: float) -> ClusterSet:
     """Label, compute COGs and, against the previous analysis, V_i = (B_i - B_i,prev) / (stamp - stamp_prev)."""
-    labels, n = label_components(snapshot.occupied)
-    cog = cluster_cogs(labels, n, snapshot.axes)
+    labels, n, cog = label_with_cogs(snapshot.occupied, snapshot.axes)
     vel = np.zeros_like(cog)
     if prev is not None and snapshot.stamp > prev.stamp:
         m = match_clusters(prev, labels, n, cog, gate)

@@ -44,12 +44,14 @@ class DerivativeCForce:
         q = np.asarray(q, dtype=float)
         if snapshot is None:
             return np.zeros(q.size)
-        cur = self.history.update(snapshot)
-        prev = self.history.previous
+        self.history.update(snapshot)
+        cur, prev = self.history.pair()
+        assert cur is not None
+        dt = 0.0 if prev is None else cur.snapshot.stamp - prev.snapshot.stamp
         f = local_stats(cur, q, self.radius, self.ks, self.d).f_rs
         if prev is not None:
             f_prev = local_stats(prev, q, self.radius, self.ks, self.d).f_rs
-            f = f + pd_term(f_prev, f, self.history.dt, self.k, self.approach_only)
+            f = f + pd_term(f_prev, f, dt, self.k, self.approach_only)
         return clamp(f, self.limits(q.size))
 
     def reset(self) -> None:

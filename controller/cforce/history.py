@@ -33,32 +33,45 @@ class SnapshotPair:
     """Current and previous snapshot (as kernel grids); shifts only when a new update (seq/stamp) arrives.
 
     A different object with the same seq and stamp replaces the current content without shifting history.
+    Both are swapped as one tuple, so ``prepare`` on the perception thread and the loop's call never see a
+    half-shifted pair.
     """
 
     def __init__(self) -> None:
-        self.current: Grid | None = None
-        self.previous: Grid | None = None
+        self._pair: tuple[Grid | None, Grid | None] = (None, None)
+
+    @property
+    def current(self) -> Grid | None:
+        return self._pair[0]
+
+    @property
+    def previous(self) -> Grid | None:
+        return self._pair[1]
 
     def update(self, snapshot: CObstacleSnapshot) -> Grid:
-        cur = self.current
+        cur, prev = self._pair
         if cur is not None and cur.snapshot is snapshot:
             return cur
         new = Grid.of(snapshot)
         if same_update(cur, snapshot):
-            self.current = new
+            self._pair = (new, prev)
             return new
         usable = cur is not None and cur.snapshot.occupied.shape == snapshot.occupied.shape \
             and snapshot.stamp > cur.snapshot.stamp
-        self.previous = cur if usable else None
-        self.current = new
+        self._pair = (new, cur if usable else None)
         return new
+
+    def pair(self) -> tuple[Grid | None, Grid | None]:
+        """(current, previous) read together."""
+        return self._pair
 
     @property
     def dt(self) -> float:
         """Time between the two snapshots' captures; 0 when there is no usable previous one."""
-        if self.current is None or self.previous is None:
+        cur, prev = self._pair
+        if cur is None or prev is None:
             return 0.0
-        return self.current.snapshot.stamp - self.previous.snapshot.stamp
+        return cur.snapshot.stamp - prev.snapshot.stamp
 
     def reset(self) -> None:
-        self.current = self.previous = None
+        self._pair = (None, None)

@@ -69,15 +69,17 @@ class MeanDistanceCForce:
         q = np.asarray(q, dtype=float)
         if snapshot is None:
             return np.zeros(q.size)
-        cur = self.history.update(snapshot)
-        prev = self.history.previous
+        self.history.update(snapshot)
+        cur, prev = self.history.pair()
+        assert cur is not None
+        dt = 0.0 if prev is None else cur.snapshot.stamp - prev.snapshot.stamp
         st = local_stats(cur, q, self.radius, self.ks, self.d)
         f = st.f_rs
         if prev is not None and st.n_cells:
             sp = local_stats(prev, q, self.radius, 0.0, self.d)
             if sp.n_cells:
                 v = unit_or_zero(st.sum_directions)
-                f = f + md_term(sp.sum_offsets / sp.n_cells, st.sum_offsets / st.n_cells, v, self.history.dt, self.k,
+                f = f + md_term(sp.sum_offsets / sp.n_cells, st.sum_offsets / st.n_cells, v, dt, self.k,
                                 self.approach_only)
         return clamp(f, self.limits(q.size))
 
