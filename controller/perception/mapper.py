@@ -134,10 +134,8 @@ class CObstacleMapper:
         tq, uq = self.thresholds(om.depth)
         marks = self.mark(tq, uq)
         occ = self.combine(marks.occ)
-        if any(g.any() for g in marks.grey):
-            occluded = self.combine(marks.grey) & ~occ
-        else:
-            occluded = np.zeros_like(occ)
+        has_grey = any(g.any() for g in marks.grey)
+        occluded = self.combine(marks.grey) & ~occ if has_grey else np.zeros_like(occ)
         d_euc, gap = self.distance(om, q)
         dt = (time.perf_counter() - t0) * 1e3
         stats = {

@@ -175,12 +175,13 @@ def build_index(geom: ArmGeometry, cam: PinholeCamera, progress: Progress | None
         g = {name: np.empty(ng, dtype=np.uint16) for name in ("gfmin", "gfmax", "gnmin", "gnmax")}
         gcfg = np.empty(ng, dtype=np.uint32)
         gcnt = np.empty(ng, dtype=np.uint8)
-        tb = [np.empty(tiles, dtype=np.int64) for _ in range(4)]
+        tb = {name: np.empty(tiles, dtype=np.int64) for name in ("tmaxfar", "tminfar", "tminnear", "tmaxnear")}
         fill_groups(eptr, ecfg, efar, ethick, tscale, gptr, gcfg, gcnt, g["gfmin"], g["gfmax"], g["gnmin"],
-                    g["gnmax"], *tb)
+                    g["gnmax"], tb["tmaxfar"], tb["tminfar"], tb["tminnear"], tb["tmaxnear"])
         del ecfg
         links.append(LinkIndex(eptr, epix, efar, ethick, gptr, gcfg, gcnt, g["gfmin"], g["gfmax"], g["gnmin"],
-                               g["gnmax"], *tb, s.shape[0]))
+                               g["gnmax"], tb["tmaxfar"], tb["tminfar"], tb["tminnear"], tb["tmaxnear"],
+                               s.shape[0]))
     return ArmDepthIndex(cache_key(geom, cam), geom.grid, cam.width, cam.height, tile, unit, tscale, tuple(links))
 
 

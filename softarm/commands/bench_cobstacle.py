@@ -111,7 +111,7 @@ def _fcl_ms(mapper: Any, o: Any, cells: Any, rng: Any, npoints: int = 10_000) ->
             axis = (b - a) / np.linalg.norm(b - a)
             z = np.array([0.0, 0.0, 1.0])
             v = np.cross(z, axis)
-            s, cth = np.linalg.norm(v), float(z @ axis)
+            s, cth = float(np.linalg.norm(v)), float(z @ axis)
             vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
             rot = np.eye(3) + vx + vx @ vx * ((1 - cth) / max(s * s, 1e-12)) if s > 1e-9 else np.eye(3)
             obj = fcl.CollisionObject(fcl.Capsule(float(radii[k]), float(arm.lengths[k])),
@@ -165,16 +165,17 @@ def _case(cfg: Any, grid: int, width: int, height: int, repeat: int, out: dict[s
         cells = rng.choice(grid ** 3, size=48, replace=False)
         bf = _bruteforce_ms(mapper, o, cells)
         fc = _fcl_ms(mapper, o, cells[:16], rng)
-        case = {"grid": grid, "image": f"{width}x{height}", "scene": scene, "update_ms": _percentiles(ms),
+        pct = _percentiles(ms)
+        case: dict[str, Any] = {"grid": grid, "image": f"{width}x{height}", "scene": scene, "update_ms": pct,
                 "bruteforce_ms": round(bf, 1), "fcl_ms": None if fc is None else round(fc, 1),
                 "occupied_cells": int(snap.occupied.sum()),
                 "occluded_cells": int(snap.occluded.sum()) if snap.occluded is not None else 0,
                 "min_distance_m": snap.min_distance_m}
-        p50 = case["update_ms"]["p50"]
+        p50 = pct["p50"]
         case["speedup_vs_bruteforce"] = round(bf / p50, 1) if p50 else None
         case["speedup_vs_fcl"] = round(fc / p50, 1) if fc and p50 else None
         out["cases"].append(case)
-        print(f"  {scene:8s} update p50 {p50:7.2f} ms p99 {case['update_ms']['p99']:7.2f} ms | brute force "
+        print(f"  {scene:8s} update p50 {p50:7.2f} ms p99 {pct['p99']:7.2f} ms | brute force "
               f"{bf:9.1f} ms | fcl {case['fcl_ms']} ms | occupied {case['occupied_cells']} occluded "
               f"{case['occluded_cells']}", file=sys.stderr)
 
