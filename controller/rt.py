@@ -59,8 +59,8 @@ def lock_memory() -> tuple[bool, str]:
     return True, ""
 
 
-def prepare_thread(priority: int, lock: bool, freeze_gc: bool = True) -> RtReport:
-    """Call from the loop thread after start-up allocation is done."""
+def prepare_thread(priority: int, lock: bool, freeze_gc: bool = True, quiet: bool = False) -> RtReport:
+    """Call from the loop thread after start-up allocation is done (``quiet``: refusals logged at INFO)."""
     rep = RtReport()
     ok, why = set_fifo(priority)
     rep.sched_fifo, rep.priority = ok, priority if ok else 0
@@ -75,7 +75,7 @@ def prepare_thread(priority: int, lock: bool, freeze_gc: bool = True) -> RtRepor
         gc.freeze()
         rep.gc_frozen = True
     for w in rep.warnings:
-        log.warning("%s", w)
+        log.log(logging.INFO if quiet else logging.WARNING, "%s", w)
     return rep
 
 

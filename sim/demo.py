@@ -32,6 +32,8 @@ DEMO_TARGETS: tuple[tuple[float, float, float], ...] = (
     (0.8, 0.6, -0.5),
     (-0.3, -0.7, 0.6),
 )
+#: stiffness policy per target: MAX, then V-VST (soft while moving, stiff at rest) set over Zenoh
+DEMO_POLICIES: tuple[str, ...] = ("max", "max", "max", "max", "v_vst")
 HOLD_S = 1.0  # time kept at each target after its reference has arrived
 
 
@@ -92,6 +94,7 @@ def run_demo(cfg: Config, out: Path, duration: float | None = None, paced: bool 
     svc = runner.service
     t0 = time.monotonic()
     results: list[TargetResult] = []
+    policies: list[str] = []
     command_log: list[dict[str, Any]] = []
 
     def advance(seconds: float) -> None:
@@ -110,6 +113,11 @@ def run_demo(cfg: Config, out: Path, duration: float | None = None, paced: bool 
         command_log.append({"op": op, "payload": payload, "reply": box})
         return box
 
+    rt = None
+    if paced:  # SCHED_FIFO / mlockall / gc.freeze for this (the loop's) thread where permitted, quietly
+        from controller.rt import prepare_thread
+
+        rt = prepare_thread(cfg.loop.rt_priority, cfg.loop.lock_memory, quiet=True)
     try:
         time.sleep(0.3)  # let the two sessions connect before telemetry starts
         advance(0.2)
@@ -120,6 +128,10 @@ def run_demo(cfg: Config, out: Path, duration: float | None = None, paced: bool 
         progress(f"demo: out-of-limit move refused as expected: {bad.get('reason')}")
         budget = duration if duration is not None else math.inf
         for i, target in enumerate(DEMO_TARGETS):
+            policy = DEMO_POLICIES[i]
+            if policy != svc.stiffness.name:
+                rep = ask("stiffness", {"policy": policy, "id": f"demo-stiffness-{i + 1}"})
+                progress(f"demo: stiffness policy {policy} set over Zenoh: ok={rep.get('ok')}")
             i0, t_cmd, q_start = runner.recorder.n, runner.t, svc.estimator.q.copy()
             if i == 3:
                 rep = ask("move", {"q": list(target), "id": "demo-4"})
@@ -136,12 +148,17 @@ def run_demo(cfg: Config, out: Path, duration: float | None = None, paced: bool 
             res = evaluate_segment(rec.series("t")[i0:], rec.series("q")[i0:], q_start, np.array(target),
                                    cfg.control.target_tolerance_rad, t_cmd)
             results.append(res)
-            progress(f"demo: target {i + 1}/{len(DEMO_TARGETS)} {list(target)}: reached={res.reached} "
+            policies.append(str(svc.stiffness.name))
+            progress(f"demo: target {i + 1}/{len(DEMO_TARGETS)} {list(target)} ({policy}): reached={res.reached} "
                      f"error {res.final_error_rad:.4f} rad, overshoot {res.overshoot_pct:.2f} %, settling "
                      f"{res.settling_time_s if res.settling_time_s is not None else float('nan'):.2f} s")
         remote.publisher.publish_loop_now(runner.t)
         time.sleep(0.3)  # the last telemetry in flight
     finally:
+        if rt is not None:
+            from controller.rt import restore_thread
+
+            restore_thread()
         remote.close()
         for s in subs:
             s.undeclare()
@@ -153,7 +170,7 @@ def run_demo(cfg: Config, out: Path, duration: float | None = None, paced: bool 
     summary: dict[str, Any] = {
         "mode": "lock-step paced to the wall clock (virtual CAN bus, loopback Zenoh)" if paced else
                 "lock-step on simulated time (virtual CAN bus, loopback Zenoh)",
-        "targets": [r.as_dict() for r in results],
+        "targets": [{**r.as_dict(), "stiffness_policy": p} for r, p in zip(results, policies, strict=True)],
         "all_reached": bool(results) and all(r.reached for r in results),
         "loop": {
             "rate_hz": svc.rate_hz,
@@ -173,6 +190,7 @@ def run_demo(cfg: Config, out: Path, duration: float | None = None, paced: bool 
         "supervisor": {"final_state": svc.supervisor.state.value,
                        "transitions": [{"t": round(t, 3), "state": s.value, "reason": r}
                                        for t, s, r in svc.supervisor.transitions]},
+        "rt": rt.as_dict() if rt is not None else None,
         "gains": {"kp": list(cfg.control.kp_nm_per_rad), "kd": list(cfg.control.kd_nms_per_rad)},
         "sim_time_s": round(runner.t, 3),
         "wall_time_s": round(wall, 2),
@@ -192,14 +210,15 @@ def write_report(path: Path, s: dict[str, Any], plots: list[str]) -> None:
     lines = [
         "# softarm demo", "",
         f"Mode: {s['mode']}. Simulated {s['sim_time_s']} s in {s['wall_time_s']} s of wall time; "
-        f"Arimoto gains kp = {s['gains']['kp']}, kd = {s['gains']['kd']}, stiffness MAX.", "",
+        f"Arimoto gains kp = {s['gains']['kp']}, kd = {s['gains']['kd']}; stiffness MAX, then V-VST for the "
+        "last target (set over Zenoh).", "",
         "## Targets", "",
-        "| # | q_target (rad) | reached | final error (rad) | overshoot (%) | settling (s) |",
-        "|---|---|---|---|---|---|",
+        "| # | q_target (rad) | stiffness | reached | final error (rad) | overshoot (%) | settling (s) |",
+        "|---|---|---|---|---|---|---|",
     ]
     for i, t in enumerate(s["targets"]):
-        lines.append(f"| {i + 1} | {t['q_target']} | {'yes' if t['reached'] else 'NO'} | {t['final_error_rad']:.4f} "
-                     f"| {t['overshoot_pct']:.2f} | {t['settling_time_s']} |")
+        lines.append(f"| {i + 1} | {t['q_target']} | {t['stiffness_policy']} | {'yes' if t['reached'] else 'NO'} "
+                     f"| {t['final_error_rad']:.4f} | {t['overshoot_pct']:.2f} | {t['settling_time_s']} |")
     lines += [
         "", "Overshoot: the largest travel past the target of any joint that moved more than 0.05 rad, in % of "
         "its travel. Settling: from the command until every joint stays within the target tolerance.", "",

@@ -40,7 +40,7 @@ def write_plots(out: Path, rec: CycleRecorder, lateness_us: NDArray[np.float64],
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", ncol=3, fontsize=8)
     axes[-1].set_xlabel("time (s)")
-    fig.suptitle("Joint angles vs reference (Arimoto PD + gravity compensation, MAX stiffness)")
+    fig.suptitle("Joint angles vs reference (Arimoto PD + gravity compensation)")
     fig.tight_layout()
     names.append(_save(fig, out, "joints.png"))
 
@@ -85,7 +85,7 @@ def write_plots(out: Path, rec: CycleRecorder, lateness_us: NDArray[np.float64],
                         label="not running (safe pressures)")
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
-    ax.set_title("Total muscle pressure P_t (stiffness policy output)")
+    ax.set_title("Total muscle pressure P_t: MAX, then V-VST (soft while moving) for the last target")
     fig.tight_layout()
     names.append(_save(fig, out, "stiffness.png"))
 

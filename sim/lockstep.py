@@ -24,6 +24,7 @@ from controller.boards_layout import layout_from_config
 from controller.clock import WallClock
 from controller.config import Config
 from controller.loop import FixedRateLoop
+from controller.rt import prepare_thread, restore_thread
 from controller.service import ControllerService, CycleRecorder
 from controller.supervisor import State
 from drivers.can import open_bus
@@ -144,7 +145,7 @@ class LockstepRunner:
 
     # -------------------------------------------------------------- wall-clock pacing (demo)
     def run_paced(self, seconds: float, spin_us: float | None = None,
-                  on_cycle: Callable[[], None] | None = None) -> FixedRateLoop:
+                  on_cycle: Callable[[], None] | None = None, rt: bool = False) -> FixedRateLoop:
         """Steps on wall-clock deadlines for ``seconds``; the service's stats get the real lateness."""
         spin = (self.cfg.loop.spin_us if spin_us is None else spin_us) * 1e-6
 
@@ -154,7 +155,13 @@ class LockstepRunner:
                 on_cycle()
 
         loop = FixedRateLoop(body, WallClock(spin), 1.0 / self.period, self.service.stats)
-        loop.run(duration=seconds)
+        if rt:
+            prepare_thread(self.cfg.loop.rt_priority, self.cfg.loop.lock_memory, quiet=True)
+        try:
+            loop.run(duration=seconds)
+        finally:
+            if rt:
+                restore_thread()
         return loop
 
     def close(self) -> None:
