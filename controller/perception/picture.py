@@ -1,7 +1,7 @@
 """The low-rate monitoring picture of the C-obstacle: packed, compressed occupancy and occlusion bits.
 
 Payload on ``softarm/<robot>/perception/occupancy`` (docs/depth-wire.md, "occupancy picture"):
-a 32-byte little-endian header then zlib(packbits(occupied) + packbits(occluded)), C order.
+a 36-byte little-endian header then zlib(packbits(occupied) + packbits(occluded)), C order.
 """
 
 from __future__ import annotations
