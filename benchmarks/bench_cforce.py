@@ -4,7 +4,9 @@ An ellipsoid C-obstacle (a person beside the arm, ~5 % of the C-space) sways at 
 at 30 Hz; q moves slowly 0.05-0.25 rad from its boundary, so a few hundred to a few thousand cells are within
 the radius. Reported per method: the per-cycle call with the snapshot already
 prepared (what the loop pays when perception calls ``prepare``), the per-snapshot ``prepare`` cost, and the
-worst cycle when the loop prepares lazily itself. Writes benchmarks/cforce.json.
+worst cycle when the loop prepares lazily itself. Wall-clock percentiles include preemption by other
+processes on a busy machine; ``cpu_*`` (thread CPU time per call) is the compute cost itself.
+Writes benchmarks/cforce.json.
 
     /tmp/venv/bin/python benchmarks/bench_cforce.py [--cycles 2000]
 """
@@ -47,7 +49,7 @@ def bench(grid: int, method: str, cycles: int) -> dict[str, float]:
     sway = [np.array([0.1 * np.sin(np.pi * k / CAMERA_HZ), 0.0, 0.0]) for k in range(frames)]
     snaps = [ellipsoid(axes, c0 + sway[k], semi, k / CAMERA_HZ, k) for k in range(frames)]
     cfg = CForceConfig(method=method)
-    out: dict[str, list[float]] = {"cycle": [], "prepare": [], "lazy": []}
+    out: dict[str, list[float]] = {"cycle": [], "cpu": [], "prepare": [], "lazy": []}
     near_cells = []
     for mode in ("prepared", "lazy"):
         cf = make_cforce(cfg)
@@ -60,9 +62,11 @@ def bench(grid: int, method: str, cycles: int) -> dict[str, float]:
             if mode == "prepared":
                 t0 = time.perf_counter_ns()
                 cf.prepare(s)
+                c1 = time.thread_time_ns()
                 t1 = time.perf_counter_ns()
                 cf(s, q, qd, t)
                 t2 = time.perf_counter_ns()
+                out["cpu"].append((time.thread_time_ns() - c1) / 1e3)
                 out["cycle"].append((t2 - t1) / 1e3)
                 if i == 0 or int((i - 1) / RATE_HZ * CAMERA_HZ) != k:
                     out["prepare"].append((t1 - t0) / 1e3)
@@ -74,6 +78,7 @@ def bench(grid: int, method: str, cycles: int) -> dict[str, float]:
     return {
         "cycle_p50_us": pct(out["cycle"], 50), "cycle_p99_us": pct(out["cycle"], 99),
         "cycle_max_us": max(out["cycle"]),
+        "cpu_p50_us": pct(out["cpu"], 50), "cpu_p99_us": pct(out["cpu"], 99),
         "prepare_p50_us": pct(out["prepare"], 50), "prepare_max_us": max(out["prepare"]),
         "lazy_cycle_p99_us": pct(out["lazy"], 99), "lazy_cycle_max_us": max(out["lazy"]),
         "cells_within_radius_mean": float(np.mean(near_cells)),
@@ -98,7 +103,8 @@ def main() -> None:
         for method in ("rs", "cog", "rel", "md", "pd"):
             per[method] = bench(grid, method, args.cycles)
             r = per[method]
-            print(f"{grid}^3 {method:3s} cycle p50 {r['cycle_p50_us']:6.1f} p99 {r['cycle_p99_us']:6.1f} us | "
+            print(f"{grid}^3 {method:3s} cycle p50 {r['cycle_p50_us']:6.1f} p99 {r['cycle_p99_us']:6.1f} us "
+                  f"(cpu p50 {r['cpu_p50_us']:5.1f} p99 {r['cpu_p99_us']:6.1f}) | "
                   f"prepare p50 {r['prepare_p50_us']:7.1f} us | lazy p99 {r['lazy_cycle_p99_us']:6.1f} "
                   f"max {r['lazy_cycle_max_us']:7.1f} us | near cells {r['cells_within_radius_mean']:.0f}")
         res["grids"][f"{grid}^3"] = per  # type: ignore[index]
