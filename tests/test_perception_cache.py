@@ -44,3 +44,19 @@ def test_cache_is_reused_then_stale_and_corrupt_files_are_rebuilt(tmp_path: Path
     n = len(said)
     load_or_build(stale_cfg, say=said.append)
     assert len(said) == n  # valid again after the rebuild
+
+
+def test_precompute_command_builds_then_reuses(tmp_path: Path, capsys: object) -> None:
+    import yaml
+
+    from controller.config import dump_config
+    from softarm.cli import main
+
+    cfg = small_config(grid=8, width=48, cache_dir=str(tmp_path / "cache"))
+    f = tmp_path / "c.yaml"
+    f.write_text(yaml.safe_dump(yaml.safe_load(dump_config(cfg))))
+    assert main(["precompute", "--config", str(f)]) == 0
+    assert cache_path(cfg).exists()
+    mtime = cache_path(cfg).stat().st_mtime_ns
+    assert main(["precompute", "--config", str(f)]) == 0
+    assert cache_path(cfg).stat().st_mtime_ns == mtime  # valid cache: not rebuilt

@@ -87,3 +87,22 @@ def test_no_missed_collision_cells_against_exact_geometry(mapper: CObstacleMappe
     print(f"\nexact-geometry check: {truly} colliding cells, {false_pos} false positives "
           f"({100 * rate:.1f} % of occupied cells)")
     assert truly > 0
+
+
+def test_oblique_camera_fast_update_equals_dense_eq2() -> None:
+    from dataclasses import replace
+
+    cfg = small_config(grid=12, width=64)
+    cfg = replace(cfg, camera=replace(cfg.camera, position_m=(0.9, 0.8, 1.3), look_at_m=(0.0, 0.3, 0.0)))
+    geom, cam = geometry_from_config(cfg)
+    mapper = CObstacleMapper(build_index(geom, cam), geom, cam, cfg.perception, cfg.camera)
+    sim = SimDepthCamera(cfg.camera, geom.arm, Scene())
+    rng = np.random.default_rng(21)
+    for _ in range(3):
+        sim.scene = _random_scene(rng)
+        q = rng.uniform(-1, 1, 3)
+        depth = sim.render_metres(q).astype(np.float32)
+        snap = mapper.update(depth, q)
+        occ, occl = bruteforce(mapper, mapper.obstacle_map(depth, q).depth)
+        assert np.array_equal(snap.occupied, occ)
+        assert snap.occluded is not None and np.array_equal(snap.occluded, occl)
