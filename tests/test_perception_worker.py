@@ -79,7 +79,8 @@ def test_round_trip_publisher_to_worker_snapshot(listener: tuple[Any, str]) -> N
         pub_session.close()
 
 
-def test_camera_command_publishes_sim_frames(listener: tuple[Any, str], tmp_path: Path) -> None:
+@pytest.mark.parametrize("source", ["sim", "file"])
+def test_camera_command_publishes_frames(listener: tuple[Any, str], tmp_path: Path, source: str) -> None:
     session, ep = listener
     cfg = small_config(grid=16, width=80, cache_dir=str(tmp_path))
     cfg_file = tmp_path / "cfg.yaml"
@@ -90,8 +91,13 @@ def test_camera_command_publishes_sim_frames(listener: tuple[Any, str], tmp_path
     worker = PerceptionWorker(cfg, session=session, q_source=lambda: Q, index=build_index(geom, cam))
     worker.start()
     try:
-        proc = subprocess.run([sys.executable, "-m", "softarm", "camera", "--config", str(cfg_file), "--source", "sim",
-                               "--scene", "beside", "--rate", "20", "--frames", "10", "--connect", ep],
+        src = "sim"
+        if source == "file":
+            sim = SimDepthCamera(cfg.camera, ArmModel.from_config(cfg.robot), preset("beside"))
+            np.save(tmp_path / "rec.npy", np.stack([sim.render_counts(Q) for _ in range(3)]))
+            src = f"file:{tmp_path / 'rec.npy'}"
+        proc = subprocess.run([sys.executable, "-m", "softarm", "camera", "--config", str(cfg_file), "--source", src,
+                               "--scene", "beside", "--rate", "20", "--frames", "10", "--loop", "--connect", ep],
                               capture_output=True, text=True, timeout=120)
         assert proc.returncode == 0, proc.stderr
         assert _wait(lambda: worker.stats()["frames_processed"] >= 1)
