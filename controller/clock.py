@@ -21,7 +21,8 @@ class Clock(Protocol):
 
 
 class WallClock:
-    """``perf_counter`` time; sleeps to ``spin_s`` before the deadline and busy-waits the rest.
+    """``time.monotonic`` (CLOCK_MONOTONIC, ns resolution on Linux — the base perception and the simulated
+    boards stamp with too, so snapshot ages are meaningful); sleeps to ``spin_s`` before the deadline and busy-waits the rest.
 
     A plain sleep wakes ~90 µs late on this VM (p99 ~220 µs); spinning the last 100-200 µs buys
     single-digit microsecond lateness for one core's worth of busy-waiting per cycle tail (DESIGN.md §6).
@@ -31,13 +32,13 @@ class WallClock:
         self.spin_s = max(0.0, spin_s)
 
     def now(self) -> float:
-        return time.perf_counter()
+        return time.monotonic()
 
     def sleep_until(self, deadline: float) -> None:
-        remaining = deadline - time.perf_counter() - self.spin_s
+        remaining = deadline - time.monotonic() - self.spin_s
         if remaining > 0:
             time.sleep(remaining)
-        while time.perf_counter() < deadline:
+        while time.monotonic() < deadline:
             pass
 
 

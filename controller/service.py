@@ -109,7 +109,11 @@ class ControllerService:
         self.supervisor = Supervisor(SupervisorLimits(
             feedback_timeout_s=self.layout.feedback_timeout_s, joint_limits=self.arm.limits,
             overrun_fault_count=cfg.loop.overrun_fault_count))
-        self.cforce: CForce = cforce if cforce is not None else NoCForce()
+        if cforce is None:  # no perception: the free-motion controller alone; with one: the configured method
+            from .cforce import make_cforce
+
+            cforce = make_cforce(cfg.cforce) if perception is not None else NoCForce()
+        self.cforce: CForce = cforce
         self.stiffness: StiffnessPolicy = stiffness if stiffness is not None else \
             make_stiffness_policy(cfg.stiffness, cfg.pressure.pt_max_bar, self.period)
         self.perception: SnapshotSource | None = perception
@@ -285,6 +289,10 @@ class ControllerService:
             stiffness_pct=self.pt * (100.0 / self.cfg.pressure.pt_max_bar), saturated=self.saturated,
             policy=str(self.stiffness.name), cforce=str(self.cforce.name), cobstacle_age_s=self.cobstacle_age,
             lateness_us=float(st.lateness[i]) * 1e6, compute_us=float(st.compute[i]) * 1e6, overruns=st.overruns))
+
+    def joint_state(self) -> FloatArray:
+        """A copy of the estimated q (e.g. the ``q_source`` of a perception worker's self-filter)."""
+        return self.estimator.q.copy()
 
     # ------------------------------------------------------------------ status (any thread)
     def status(self) -> dict[str, Any]:
