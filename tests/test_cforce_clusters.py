@@ -113,9 +113,14 @@ def test_eq4_manipulator_moving_towards_cluster_adds_repulsion() -> None:
 
 @pytest.mark.parametrize("method", ["cog", "rel"])
 def test_cluster_cforce_end_to_end_and_once_per_snapshot(method: str, monkeypatch: pytest.MonkeyPatch) -> None:
-    calls = []
+    calls: list[int] = []
     real = moving.analyse
-    monkeypatch.setattr(moving, "analyse", lambda s, p, g: calls.append(s.seq) or real(s, p, g))
+
+    def counted(s: CObstacleSnapshot, p: object, g: float) -> object:
+        calls.append(s.seq)
+        return real(s, p, g)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(moving, "analyse", counted)
     cfg = CForceConfig(method=method, ks=0.0, k=2.0, radius_rad=0.6, max_force_nm=(100.0,) * 3)
     cf = make_cforce(cfg)
     q, qd = np.zeros(2), np.array([0.2, 0.0])

@@ -168,3 +168,8 @@ def analyse(snapshot: CObstacleSnapshot, prev: ClusterSet | None, gate: float) -
         seen = m > 0
         vel[seen] = (cog[seen] - prev.cog[m[seen] - 1]) / (snapshot.stamp - prev.stamp)
     return ClusterSet(labels, n, cog, vel, snapshot.stamp, snapshot.seq)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the labeller before the loop starts."""
+    label_with_cogs(np.ones((2, 2), dtype=bool))

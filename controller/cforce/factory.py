@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from controller.config.cforce import CForceConfig
 
+from . import clusters, kernel
 from .base import CForce, Limits, NoCForce
 from .derivative import DerivativeCForce
 from .distance import make_distance
@@ -15,12 +16,18 @@ METHODS = ("none", "rs", "cog", "rel", "md", "pd")
 
 
 def make_cforce(cfg: CForceConfig) -> CForce:
-    """The C-Force of ``cfg.method``; works for any C-space dimension (the clamp uses the first N limits)."""
+    """The C-Force of ``cfg.method``; works for any C-space dimension (the clamp uses the first N limits).
+
+    Compiles (or loads from cache) the kernels it needs here, at construction, not in the first loop cycle.
+    """
     d = make_distance(cfg.distance_fn, cfg.shift_rad, cfg.d_min_rad)
     lim = Limits(cfg.max_force_nm)
     m = cfg.method
     if m == "none":
         return NoCForce()
+    kernel.warm_up()
+    if m in ("cog", "rel"):
+        clusters.warm_up()
     if m == "rs":
         return StaticCForce(cfg.ks, cfg.radius_rad, d, lim)
     if m in ("cog", "rel"):

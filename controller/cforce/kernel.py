@@ -170,3 +170,16 @@ def local_stats(g: Grid, q: FloatArray, radius: float, ks: float, d: DistanceSpe
     out, hits = _scan(g.occ, g.shape, g.axes2d, q, labels, par)
     n = q.size
     return LocalStats(out[:n], out[n:2 * n], out[2 * n:3 * n], int(out[3 * n]), hits)
+
+
+_warm = False
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the scan now, so the first loop cycle does not pay for it."""
+    global _warm
+    if _warm:
+        return
+    s = CObstacleSnapshot(np.ones((3, 3), dtype=bool), (np.arange(3.0), np.arange(3.0)), 0.0)
+    local_stats(Grid.of(s), np.array([0.5, 0.5]), 1.0, 1.0, DistanceSpec("linear"))
+    _warm = True

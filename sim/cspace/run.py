@@ -61,7 +61,7 @@ def run_method(sc: Scenario, method: str) -> Run:
     snap: CObstacleSnapshot | None = None
     collided, reached = False, None
     for k in range(steps + 1):
-        t = k * sc.dt_s
+        t = round(k * sc.dt_s, 9)
         if k % every == 0:
             snap = sc.obstacle.rasterise(axes2, t, seq=k // every)
             upd.append(t)
