@@ -184,6 +184,50 @@ def _run_thread(cfg_path: str | None, rate: float, seconds: float, subscriber: b
         return fig
 
 
+def null_bus_cycle_us(cycles: int = 5000) -> dict[str, Any]:
+    """The loop body's own cost in ``running`` (estimator, supervisor, control, codecs, E2E), without any
+    bus transport: a bus whose send is a no-op and whose feedback is injected — the figure a fast
+    transport (socketcan) would approach."""
+    import can
+    import numpy as np
+
+    from controller.config import load_config
+    from controller.service import ControllerService
+    from controller.supervisor import State
+    from drivers.can.link import EncoderReading, PressureReading
+
+    class NullBus(can.BusABC):
+        def __init__(self) -> None:
+            super().__init__(channel="null")
+
+        def send(self, msg: can.Message, timeout: float | None = None) -> None:
+            return None
+
+        def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+            return None, False
+
+    bus = NullBus()
+    svc = ControllerService(load_config(), bus)
+    link = svc.link
+    for b in link.boards.values():
+        b.state, b.alive, b.last_seen = 0x05, True, 1e9
+    svc.supervisor.state = State.RUNNING
+    svc.trajectory.move_to(np.array([0.5, 0.5, 0.5]), 0.0)
+    out = np.zeros(cycles)
+    for i in range(cycles):
+        t = i * 0.001
+        link.encoder = EncoderReading((0.1 + 1e-4 * i, 0.2, 0.3), t, 0)
+        link.pressure = [PressureReading(2.5, 2.5, t, 0)] * 3
+        for b in link.boards.values():
+            b.last_seen = t
+        t0 = time.perf_counter()
+        svc.cycle(t)
+        out[i] = time.perf_counter() - t0
+    bus.shutdown()
+    return {"p50": round(float(np.percentile(out, 50)) * 1e6, 2), "p99": round(float(np.percentile(out, 99)) * 1e6, 2),
+            "state": svc.supervisor.state.value}
+
+
 def run(args: argparse.Namespace) -> int:
     if args.worker_status:
         return _worker(args)
@@ -211,7 +255,10 @@ def run(args: argparse.Namespace) -> int:
                   f"{comp['p50']}/{comp['p99']} µs  overruns {fig['overruns']} ({fig['overruns_per_min']}/min)  "
                   f"state {fig['final_state']} ({fig['final_reason']})"
                   + (f"  received {fig['subscriber_received']}" if sub else ""), flush=True)
+    null = null_bus_cycle_us()
+    print(f"  loop body without bus transport (null bus, running): p50 {null['p50']} µs, p99 {null['p99']} µs")
     doc = {"benchmark": "loop", "mode": mode, "seconds_per_run": args.seconds, "runs": runs,
+           "body_without_transport_us": null,
            "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform()},
            "command": "softarm bench loop" + "".join(f" --rate {r:g}" for r in (args.rate or []))
                       + f" --seconds {args.seconds:g} --json",
