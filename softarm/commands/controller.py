@@ -56,6 +56,9 @@ def run(args: argparse.Namespace) -> int:
           f"p50/p99/p99.9 {lp['lateness_us']['p50']}/{lp['lateness_us']['p99']}/{lp['lateness_us']['p999']} µs, "
           f"compute p50/p99 {lp['compute_us']['p50']}/{lp['compute_us']['p99']} µs, {lp['overruns']} overruns; "
           f"rt {status['rt']}", flush=True)
+    if status["state"] == "waiting_for_boards":
+        print("controller: no boards answered on the bus. Locally, run `softarm sim plant` on a bus both processes "
+              "share (here: udp_multicast inside a network namespace, see docs/control.md).", flush=True)
     if args.status_json:
         with open(args.status_json, "w", encoding="utf-8") as f:
             json.dump(status, f, indent=2)
