@@ -57,8 +57,11 @@ class CObstacleMapper:
         self.self_pad = perception.self_filter_pad_m
         self.self_tol = 3.0 * camera.noise_m + 2.0 * camera.depth_unit_m
         self.max_range = camera.max_range_m
+        # eps at the nearest depth an obstacle point within eps of the arm can have, plus sampling: a point of
+        # a capsule or of an obstacle is up to half a pixel diagonal from the nearest pixel centre that sees it
         base_depth = float(cam.to_camera(np.array([*geom.arm.base, 0.0]))[2])
-        self.margin_px = (self.eps * cam.fx / base_depth + 1.0, self.eps * cam.fy / base_depth + 1.0)
+        d = max(base_depth - float(geom.model_radius.max()) - self.eps, 1e-3)
+        self.margin_px = (self.eps * cam.fx / d + 1.5, self.eps * cam.fy / d + 1.5)
         self.kernel = disc_kernel(*self.margin_px)
         self.rays = cam.ray_dirs().reshape(-1, 3)
         self.shape = tuple(len(a) for a in geom.axes)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import sys
 import time
@@ -226,6 +227,48 @@ def _e2e(cfg: Any, frames: int = 90) -> dict[str, Any]:
                     "excludes the sensor's own latency (camera.latency_ms)"}
 
 
+def _accuracy(cfg: Any, grid: int = 32, trials: int = 20) -> dict[str, Any]:
+    """Against exact geometry: random spheres the camera sees, cells within eps of one (capsule-sphere
+    distance at the cell centre) must be occupied; the rest of the occupied cells are false positives."""
+    import numpy as np
+
+    from controller.perception.mapper import CObstacleMapper
+    from controller.perception.precompute import build_index, geometry_from_config
+    from sim.camera import SimDepthCamera
+    from sim.scene import Scene, Sphere, wall
+
+    c = _scaled(cfg, 160, 120, grid)
+    geom, cam = geometry_from_config(c)
+    mapper = CObstacleMapper(build_index(geom, cam), geom, cam, c.perception, c.camera)
+    arm = geom.arm
+    qs = np.stack(np.meshgrid(*geom.axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    th = np.cumsum(qs, axis=1)
+    steps = arm.lengths * np.stack([-np.sin(th), np.cos(th)], axis=-1).transpose(0, 2, 1)
+    joints = np.concatenate([np.broadcast_to(arm.base, (len(qs), 1, 2)),
+                             arm.base + np.cumsum(steps, axis=2).transpose(0, 2, 1)], axis=1)
+    a3 = np.concatenate([joints[:, :-1], np.zeros((len(qs), 3, 1))], axis=2)
+    b3 = np.concatenate([joints[:, 1:], np.zeros((len(qs), 3, 1))], axis=2)
+    rng = np.random.default_rng(5)
+    sim = SimDepthCamera(c.camera, arm, Scene())
+    truly = fp = missed = 0
+    for _ in range(trials):
+        ctr = np.array([rng.uniform(-0.5, 0.5), rng.uniform(0.0, 0.7), rng.uniform(-0.02, 0.1)])
+        r = float(rng.uniform(0.03, 0.12))
+        sim.scene = Scene([wall(-1.0), Sphere((float(ctr[0]), float(ctr[1]), float(ctr[2])), r)])
+        snap = mapper.update(sim.render_metres(None, noise=False).astype(np.float32))
+        w = b3 - a3
+        t = np.clip(np.einsum("nkj,nkj->nk", ctr - a3, w) / np.einsum("nkj,nkj->nk", w, w), 0, 1)
+        dist = np.linalg.norm(ctr - (a3 + t[..., None] * w), axis=2) - arm.widths / 2 - r
+        exact = (dist.min(axis=1) <= mapper.eps).reshape(snap.occupied.shape)
+        truly += int(exact.sum())
+        missed += int((exact & ~snap.occupied).sum())
+        fp += int((snap.occupied & ~exact).sum())
+    return {"grid": grid, "image": "160x120", "spheres": trials, "colliding_cells": truly, "missed_cells": missed,
+            "false_positive_cells": fp, "false_positive_rate": round(fp / max(fp + truly - missed, 1), 3),
+            "note": "false_positive_rate = false positives / occupied cells; spheres r 3-12 cm near the arm "
+                    "plane, noise-free, no arm in the image (nothing self-filtered)"}
+
+
 def run(args: argparse.Namespace) -> int:
     import platform
 
@@ -241,6 +284,7 @@ def run(args: argparse.Namespace) -> int:
     build_index(*geometry_from_config(small))
     jit_s = time.perf_counter() - t0
     out: dict[str, Any] = {"machine": f"{platform.machine()} {platform.python_version()}, numpy {np.__version__}",
+                           "load_average_at_start": [round(v, 2) for v in os.getloadavg()],
                            "command": "softarm bench cobstacle --json", "q0": list(Q0),
                            "jit_warmup_s": round(jit_s, 2), "cases": [], "precompute_all": [],
                            "method": {"bruteforce": "numpy dense eq. 2 per cell, per-cell depth maps precomputed, "
@@ -252,6 +296,8 @@ def run(args: argparse.Namespace) -> int:
         w, h = (int(v) for v in image.split("x"))
         for grid in args.grids:
             _case(cfg, grid, w, h, args.repeat, out)
+    out["accuracy"] = _accuracy(cfg)
+    print(f"accuracy: {out['accuracy']}", file=sys.stderr)
     goal = [p for p in out["precompute_all"] if p["grid"] == 64 and p["image"] == "160x120"]
     out["precompute"] = goal[0] if goal else out["precompute_all"][0]
     if not args.no_e2e:
