@@ -237,6 +237,7 @@ def plot_fig9(free: dict[str, Trace], task: Table1Task, out: Path) -> None:
     sel = first.t >= first.t_step - 0.2
     ax.plot(first.t[sel] - first.t_step, first.q_ref[sel], color="0.6", lw=1, ls=":", label="reference")
     ax.set_ylabel("q1 (rad)")
+    ax.set_xlim(-0.2, min(2.0, task.free_s))
     ax.set_title("Fig. 9: free step of joint 1 under each VST strategy (CF-VST: nothing in view, so MAX)")
     ax.legend(fontsize=8, ncol=3)
     ax.grid(True, lw=0.3)
