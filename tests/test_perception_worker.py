@@ -58,6 +58,7 @@ def test_round_trip_publisher_to_worker_snapshot(listener: tuple[Any, str]) -> N
         time.sleep(0.3)  # let the peers connect
         assert worker.vision_stale()
         pub.pub.put(b"garbage")  # refused, counted, harmless
+        assert _wait(lambda: worker.stats().get("rejected_truncated", 0) == 1)  # before a frame overwrites it
         for _ in range(5):
             pub.publish(sim.render_counts(Q))
             time.sleep(0.05)
