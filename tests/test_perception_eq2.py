@@ -106,3 +106,21 @@ def test_oblique_camera_fast_update_equals_dense_eq2() -> None:
         occ, occl = bruteforce(mapper, mapper.obstacle_map(depth, q).depth)
         assert np.array_equal(snap.occupied, occ)
         assert snap.occluded is not None and np.array_equal(snap.occluded, occl)
+
+
+def test_numpy_marker_equals_compiled_scan(mapper: CObstacleMapper) -> None:
+    from controller.perception.reference import NumpyMarker
+
+    nm = NumpyMarker(mapper)
+    rng = np.random.default_rng(9)
+    sim = SimDepthCamera(small_config().camera, mapper.geom.arm, Scene())
+    for name in ("beside", "between", "hand", None, None):
+        sim.scene = preset(name) if name else _random_scene(rng)
+        q = rng.uniform(-1, 1, 3)
+        depth = sim.render_metres(q).astype(np.float32)
+        tq, uq = mapper.thresholds(mapper.obstacle_map(depth, q).depth)
+        fast = mapper.mark(tq, uq)
+        occ, grey = nm.mark(tq, uq)
+        o_fast, o_np = mapper.combine(fast.occ), mapper.combine(occ)
+        assert np.array_equal(o_fast, o_np)
+        assert np.array_equal(mapper.combine(fast.grey) & ~o_fast, mapper.combine(grey) & ~o_np)

@@ -131,6 +131,7 @@ def _case(cfg: Any, grid: int, width: int, height: int, repeat: int, out: dict[s
     from controller.arm_model import ArmModel
     from controller.perception.mapper import CObstacleMapper
     from controller.perception.precompute import build_index, geometry_from_config
+    from controller.perception.reference import NumpyMarker
     from sim.camera import SimDepthCamera
     from sim.scene import preset
 
@@ -147,6 +148,7 @@ def _case(cfg: Any, grid: int, width: int, height: int, repeat: int, out: dict[s
     out["precompute_all"].append(pre)
     print(f"precompute {grid}^3 {width}x{height}: {build_s:.1f} s, {pre['memory_mb']} MB", file=sys.stderr)
     mapper = CObstacleMapper(index, geom, cam, c.perception, c.camera)
+    numpy_marker = NumpyMarker(mapper)
     arm = ArmModel.from_config(c.robot)
     q = np.asarray(Q0)
     rng = np.random.default_rng(0)
@@ -163,12 +165,22 @@ def _case(cfg: Any, grid: int, width: int, height: int, repeat: int, out: dict[s
             ms.append(1e3 * (time.perf_counter() - t))
         assert snap is not None
         o = mapper.obstacle_map(frames[0], q).depth
+        tq, uq = mapper.thresholds(o)
+        scan_ms, numpy_ms = [], []
+        for _ in range(10):
+            t = time.perf_counter()
+            mapper.mark(tq, uq)
+            scan_ms.append(1e3 * (time.perf_counter() - t))
+            t = time.perf_counter()
+            numpy_marker.mark(tq, uq)
+            numpy_ms.append(1e3 * (time.perf_counter() - t))
         cells = rng.choice(grid ** 3, size=48, replace=False)
         bf = _bruteforce_ms(mapper, o, cells)
         fc = _fcl_ms(mapper, o, cells[:16], rng)
         pct = _percentiles(ms)
         case: dict[str, Any] = {"grid": grid, "image": f"{width}x{height}", "scene": scene, "update_ms": pct,
                 "bruteforce_ms": round(bf, 1), "fcl_ms": None if fc is None else round(fc, 1),
+                "scan_ms": _percentiles(scan_ms)["p50"], "numpy_scan_ms": _percentiles(numpy_ms)["p50"],
                 "occupied_cells": int(snap.occupied.sum()),
                 "occluded_cells": int(snap.occluded.sum()) if snap.occluded is not None else 0,
                 "min_distance_m": snap.min_distance_m}
@@ -177,7 +189,8 @@ def _case(cfg: Any, grid: int, width: int, height: int, repeat: int, out: dict[s
         case["speedup_vs_fcl"] = round(fc / p50, 1) if fc and p50 else None
         out["cases"].append(case)
         print(f"  {scene:8s} update p50 {p50:7.2f} ms p99 {pct['p99']:7.2f} ms | brute force "
-              f"{bf:9.1f} ms | fcl {case['fcl_ms']} ms | occupied {case['occupied_cells']} occluded "
+              f"{bf:9.1f} ms | fcl {case['fcl_ms']} ms | scan {case['scan_ms']} numpy {case['numpy_scan_ms']} ms"
+              f" | occupied {case['occupied_cells']} occluded "
               f"{case['occluded_cells']}", file=sys.stderr)
 
 
@@ -289,6 +302,8 @@ def run(args: argparse.Namespace) -> int:
                            "jit_warmup_s": round(jit_s, 2), "cases": [], "precompute_all": [],
                            "method": {"bruteforce": "numpy dense eq. 2 per cell, per-cell depth maps precomputed, "
                                                     "timed on 48 random cells and extrapolated to the grid",
+                                      "scan_ms": "the compiled tile scan alone (p50 of 10); numpy_scan_ms: the "
+                                                  "same scan vectorised in numpy (reference.NumpyMarker)",
                                       "fcl": "python-fcl: 3 capsules per cell vs 10k obstacle points (spheres of "
                                              "radius eps, DynamicAABBTreeCollisionManager), timed on 16 random "
                                              "cells and extrapolated; null if python-fcl is not installed"}}
