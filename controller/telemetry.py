@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import math
 import threading
 from collections import deque
 from collections.abc import Callable
@@ -106,8 +107,9 @@ class StateSample:
     overruns: int
 
 
-def _r(a: FloatArray, nd: int = 5) -> list[float]:
-    return [round(float(x), nd) for x in a]
+def _r(a: FloatArray, nd: int = 5) -> list[float | None]:
+    """Rounded floats; NaN/inf (e.g. no pressure reading yet) become null so the payload is strict JSON."""
+    return [round(float(x), nd) if math.isfinite(x) else None for x in a]
 
 
 def encode_state(s: StateSample) -> bytes:
@@ -120,10 +122,10 @@ def encode_state(s: StateSample) -> bytes:
         "p_meas_ag": _r(s.p_meas_ag, 4), "p_meas_ant": _r(s.p_meas_ant, 4),
         "pt": _r(s.pt, 4), "stiffness_pct": _r(s.stiffness_pct, 2), "saturated": s.saturated,
         "policy": s.policy, "cforce": s.cforce,
-        "cobstacle_age_s": None if s.cobstacle_age_s != s.cobstacle_age_s else round(s.cobstacle_age_s, 4),
+        "cobstacle_age_s": round(s.cobstacle_age_s, 4) if math.isfinite(s.cobstacle_age_s) else None,
         "lateness_us": round(s.lateness_us, 1), "compute_us": round(s.compute_us, 1), "overruns": s.overruns,
     }
-    return json.dumps(doc, separators=(",", ":")).encode()
+    return json.dumps(doc, separators=(",", ":"), allow_nan=False).encode()
 
 
 def encode_loop(seq: int, t: float, summary: dict[str, Any], extra: dict[str, Any]) -> bytes:

@@ -33,5 +33,10 @@ def test_state_payload_roundtrip() -> None:
     doc = decode(encode_state(_sample()))
     assert doc["v"] == SCHEMA_VERSION and doc["seq"] == 7 and doc["state"] == "running"
     assert doc["q"] == [0.1, 0.2, 0.3] and doc["cobstacle_age_s"] is None and doc["saturated"] == 2
+    s = _sample()
+    s.p_meas_ag = np.array([np.nan, 1.0, np.inf])  # no reading yet: strict JSON null, never NaN
+    raw = encode_state(s)
+    assert b"NaN" not in raw and b"Infinity" not in raw
+    assert decode(raw)["p_meas_ag"] == [None, 1.0, None]
     with pytest.raises(ValueError, match="schema version"):
         decode(b'{"v": 99}')
