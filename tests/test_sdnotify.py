@@ -119,3 +119,28 @@ def test_a_stuck_loop_stops_the_pets_for_longer_than_watchdogsec() -> None:
             last_pet = t
     assert max(gaps) <= 0.5  # while running: well inside WatchdogSec
     assert last_pet <= 1.0 + g.max_cycle_age_s and t - last_pet > g.interval_s  # stuck: systemd fires
+
+
+def test_hooks_ready_once_boards_answer_then_status_and_watchdog(manager: tuple[str, socket.socket]) -> None:
+    from controller.systemd_hooks import SystemdHooks
+
+    path, s = manager
+    s.settimeout(0.3)
+    hooks = SystemdHooks(Notifier(env={"NOTIFY_SOCKET": path}), WatchdogGate(interval_s=0.4))
+    hooks.tick(0.0, "waiting_for_boards", "", 10, 0.0, 0)
+    assert _recv(s) == ["STATUS=waiting_for_boards; 10 cycles, 0 overruns"]  # no READY while boards are silent
+    hooks.tick(0.05, "waiting_for_boards", "", 35, 0.049, 0)
+    with pytest.raises(TimeoutError):
+        s.recv(4096)
+    hooks.tick(0.1, "ready", "boards operational", 60, 0.099, 0)
+    assert _recv(s) == ["READY=1", "STATUS=ready (boards operational); 60 cycles, 0 overruns"]
+    assert _recv(s) == ["WATCHDOG=1"]
+    hooks.tick(0.15, "ready", "boards operational", 85, 0.149, 0)   # same state, gate not due: silence
+    hooks.tick(0.2, "running", "move", 110, 0.199, 0)
+    assert _recv(s) == ["STATUS=running (move); 110 cycles, 0 overruns"]
+    assert _recv(s) == ["WATCHDOG=1"]
+    hooks.tick(0.3, "running", "move", 160, 0.1, 0)                  # loop stalled: no pet
+    with pytest.raises(TimeoutError):
+        s.recv(4096)
+    hooks.stopping()
+    assert _recv(s) == ["STOPPING=1", "STATUS=stopping: valves to safe pressures"]
