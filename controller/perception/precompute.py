@@ -22,6 +22,7 @@ import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,11 +32,11 @@ from controller.config import Config
 
 from .arm_depth import ArmGeometry
 from .camera_model import PinholeCamera
-from .index_build import count_groups, count_tiles, fill_groups, fill_tiles
+from .index_build import count_tiles, fill_tiles
 
 log = logging.getLogger(__name__)
 
-FORMAT = 3
+FORMAT = 4
 CHUNK = 8192
 Progress = Callable[[int, int], None]
 """progress(done, total) in poses, summed over links and both passes."""
@@ -139,11 +140,14 @@ def build_index(geom: ArmGeometry, cam: PinholeCamera, progress: Progress | None
     done = 0
     cam_args = (cam.position, cam.rotation, cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height, tile)
     counts = [np.zeros(tiles, dtype=np.int64) for _ in segs]
+    gcounts = [np.zeros(tiles, dtype=np.int64) for _ in segs]
     fmax = tmax = 0.0
     for link, s in enumerate(segs):
         r = float(geom.model_radius[link])
+        last = np.full(tiles, -1, dtype=np.int64)
         for k in range(0, s.shape[0], CHUNK):
-            f, t = count_tiles(*cam_args, np.ascontiguousarray(s[k:k + CHUNK]), r, counts[link])
+            f, t = count_tiles(*cam_args, np.ascontiguousarray(s[k:k + CHUNK]), r, k, counts[link], gcounts[link],
+                               last)
             fmax, tmax = max(fmax, f), max(tmax, t)
             done += min(CHUNK, s.shape[0] - k)
             if progress:
@@ -155,33 +159,27 @@ def build_index(geom: ArmGeometry, cam: PinholeCamera, progress: Progress | None
         r = float(geom.model_radius[link])
         eptr = np.zeros(tiles + 1, dtype=np.int64)
         np.cumsum(counts[link], out=eptr[1:])
-        n = int(eptr[-1])
-        ecfg = np.empty(n, dtype=np.uint32)
-        epix = np.empty(n, dtype=np.uint8)
-        efar = np.empty(n, dtype=np.uint16)
-        ethick = np.empty(n, dtype=np.uint8)
-        cursor = eptr[:-1].copy()
+        gptr = np.zeros(tiles + 1, dtype=np.int64)
+        np.cumsum(gcounts[link], out=gptr[1:])
+        n, ng = int(eptr[-1]), int(gptr[-1])
+        e: dict[str, Any] = {"epix": np.empty(n, dtype=np.uint8), "efar": np.empty(n, dtype=np.uint16),
+             "ethick": np.empty(n, dtype=np.uint8)}
+        g: dict[str, Any] = {"gcfg": np.empty(ng, dtype=np.uint32), "gcnt": np.empty(ng, dtype=np.uint8),
+             **{name: np.empty(ng, dtype=np.uint16) for name in ("gfmin", "gfmax", "gnmin", "gnmax")}}
+        tb = {"tmaxfar": np.full(tiles, -1, dtype=np.int64), "tminfar": np.full(tiles, 1 << 40, dtype=np.int64),
+              "tminnear": np.full(tiles, 1 << 40, dtype=np.int64), "tmaxnear": np.full(tiles, -1, dtype=np.int64)}
+        cursor, gcursor = eptr[:-1].copy(), gptr[:-1].copy()
+        last = np.full(tiles, -1, dtype=np.int64)
         for k in range(0, s.shape[0], CHUNK):
-            fill_tiles(*cam_args, np.ascontiguousarray(s[k:k + CHUNK]), r, k, cursor, ecfg, epix, efar, ethick,
-                       unit, tscale)
+            fill_tiles(*cam_args, np.ascontiguousarray(s[k:k + CHUNK]), r, k, cursor, gcursor, last,
+                       e["epix"], e["efar"], e["ethick"], g["gcfg"], g["gcnt"], g["gfmin"], g["gfmax"], g["gnmin"],
+                       g["gnmax"], tb["tmaxfar"], tb["tminfar"], tb["tminnear"], tb["tmaxnear"], unit, tscale)
             done += min(CHUNK, s.shape[0] - k)
             if progress:
                 progress(done, total)
-        gcount = np.zeros(tiles, dtype=np.int64)
-        count_groups(eptr, ecfg, gcount)
-        gptr = np.zeros(tiles + 1, dtype=np.int64)
-        np.cumsum(gcount, out=gptr[1:])
-        ng = int(gptr[-1])
-        g = {name: np.empty(ng, dtype=np.uint16) for name in ("gfmin", "gfmax", "gnmin", "gnmax")}
-        gcfg = np.empty(ng, dtype=np.uint32)
-        gcnt = np.empty(ng, dtype=np.uint8)
-        tb = {name: np.empty(tiles, dtype=np.int64) for name in ("tmaxfar", "tminfar", "tminnear", "tmaxnear")}
-        fill_groups(eptr, ecfg, efar, ethick, tscale, gptr, gcfg, gcnt, g["gfmin"], g["gfmax"], g["gnmin"],
-                    g["gnmax"], tb["tmaxfar"], tb["tminfar"], tb["tminnear"], tb["tmaxnear"])
-        del ecfg
-        links.append(LinkIndex(eptr, epix, efar, ethick, gptr, gcfg, gcnt, g["gfmin"], g["gfmax"], g["gnmin"],
-                               g["gnmax"], tb["tmaxfar"], tb["tminfar"], tb["tminnear"], tb["tmaxnear"],
-                               s.shape[0]))
+        links.append(LinkIndex(eptr, e["epix"], e["efar"], e["ethick"], gptr, g["gcfg"], g["gcnt"], g["gfmin"],
+                               g["gfmax"], g["gnmin"], g["gnmax"], tb["tmaxfar"], tb["tminfar"], tb["tminnear"],
+                               tb["tmaxnear"], s.shape[0]))
     return ArmDepthIndex(cache_key(geom, cam), geom.grid, cam.width, cam.height, tile, unit, tscale, tuple(links))
 
 
