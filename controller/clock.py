@@ -22,7 +22,8 @@ class Clock(Protocol):
 
 class WallClock:
     """``time.monotonic`` (CLOCK_MONOTONIC, ns resolution on Linux — the base perception and the simulated
-    boards stamp with too, so snapshot ages are meaningful); sleeps to ``spin_s`` before the deadline and busy-waits the rest.
+    boards stamp with too, so snapshot ages are meaningful); sleeps to ``spin_s`` before the deadline and
+    busy-waits the rest.
 
     A plain sleep wakes ~90 µs late on this VM (p99 ~220 µs); spinning the last 100-200 µs buys
     single-digit microsecond lateness for one core's worth of busy-waiting per cycle tail (DESIGN.md §6).
