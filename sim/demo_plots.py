@@ -38,7 +38,13 @@ def write_plots(out: Path, rec: CycleRecorder, lateness_us: NDArray[np.float64],
         ax.set_ylim(-lim[j] - 0.1, lim[j] + 0.1)
         ax.set_ylabel(f"q{j + 1} (rad)")
         ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", ncol=3, fontsize=8)
+    axes[-1].legend(loc="lower right", ncol=3, fontsize=8)
+    for i, tr in enumerate(summary.get("targets", [])):
+        for ax in axes:
+            ax.axvline(tr["t_cmd_s"], color="0.5", lw=0.6, alpha=0.6)
+        label = f"T{i + 1}" + (f" {tr['stiffness_policy']}" if tr.get("stiffness_policy", "max") != "max" else "")
+        axes[0].annotate(label, xy=(tr["t_cmd_s"], 1.0), xycoords=("data", "axes fraction"), xytext=(3, -12),
+                         textcoords="offset points", fontsize=8, color="0.3")
     axes[-1].set_xlabel("time (s)")
     fig.suptitle("Joint angles vs reference (Arimoto PD + gravity compensation)")
     fig.tight_layout()

@@ -45,13 +45,14 @@ class TargetResult:
     settling_time_s: float | None
     duration_s: float
     max_error_rad: float
+    t_cmd_s: float = 0.0
 
     def as_dict(self) -> dict[str, Any]:
         return {"q_target": [round(x, 4) for x in self.q_target], "q_start": [round(x, 4) for x in self.q_start],
                 "reached": self.reached, "final_error_rad": round(self.final_error_rad, 5),
                 "overshoot_pct": round(self.overshoot_pct, 2),
                 "settling_time_s": None if self.settling_time_s is None else round(self.settling_time_s, 3),
-                "duration_s": round(self.duration_s, 3)}
+                "duration_s": round(self.duration_s, 3), "t_cmd_s": round(self.t_cmd_s, 3)}
 
 
 def evaluate_segment(t: FloatArray, q: FloatArray, q_start: FloatArray, q_target: FloatArray, tol: float,
@@ -74,7 +75,7 @@ def evaluate_segment(t: FloatArray, q: FloatArray, q_start: FloatArray, q_target
         settle = None
     final = float(err[-1])
     return TargetResult(q_target.tolist(), q_start.tolist(), final < tol, final, over, settle,
-                        float(t[-1] - t_cmd), float(np.max(err)))
+                        float(t[-1] - t_cmd), float(np.max(err)), t_cmd)
 
 
 class LockstepRunner:
