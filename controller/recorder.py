@@ -72,7 +72,7 @@ def depth_message(payload: bytes) -> tuple[bytes, dict[str, str], int] | None:
     msg = {"timestamp": {"sec": sec, "nsec": int(round((frame.stamp - sec) * 1e9)) % 1_000_000_000},
            "frame_id": frame.camera, "width": frame.width, "height": frame.height, "encoding": "16UC1",
            "step": 2 * frame.width, "data": base64.b64encode(frame.counts.astype("<u2").tobytes()).decode()}
-    meta = {"depth_unit_m": repr(frame.depth_unit_m), "camera": frame.camera}
+    meta = {"depth_unit_m": format(frame.depth_unit_m, ".7g"), "camera": frame.camera}  # a float32 on the wire
     return json.dumps(msg, separators=(",", ":")).encode(), meta, int(frame.stamp * 1e9)
 
 

@@ -193,3 +193,29 @@ def test_record_command_writes_a_finished_file(tmp_path: Path) -> None:
     assert len(seqs) >= 100 and seqs == list(range(seqs[0], seqs[0] + len(seqs)))
     raw = [json.loads(m.data) for _, ch, m in msgs if ch.topic.endswith("#raw")]
     assert all(r["key"] == "softarm/arm1/cmd/move" for r in raw)
+
+
+def test_depth_frames_become_foxglove_raw_images(tmp_path: Path) -> None:
+    import base64
+
+    from mcap.reader import make_reader
+
+    from drivers.camera.wire import DepthFrame, encode_frame
+
+    counts = (np.arange(12 * 16, dtype=np.uint16) * 7).reshape(12, 16)
+    frame = DepthFrame("cam0", 5, 1_700_000_000.25, 0.001, counts)
+    out = tmp_path / "depth.mcap"
+    rec = McapRecorder(out)
+    rec.write("softarm/arm1/camera/cam0/depth", encode_frame(frame), log_time_ns=1)
+    rec.write("softarm/arm1/camera/cam0/depth", b"SADF broken", log_time_ns=2)
+    rec.close()
+    with open(out, "rb") as f:
+        msgs = list(make_reader(f).iter_messages())
+    (sch, ch, m), (sch2, ch2, _) = msgs
+    assert sch is not None and sch.name == "foxglove.RawImage" and ch.metadata["depth_unit_m"] == "0.001"
+    img = _strict(m.data)
+    assert (img["width"], img["height"], img["encoding"], img["step"]) == (16, 12, "16UC1", 32)
+    assert img["timestamp"] == {"sec": 1_700_000_000, "nsec": 250_000_000}
+    assert m.publish_time == 1_700_000_000_250_000_000
+    np.testing.assert_array_equal(np.frombuffer(base64.b64decode(img["data"]), "<u2").reshape(12, 16), counts)
+    assert sch2 is not None and sch2.name == "softarm.RawPayload" and ch2.topic.endswith("#raw")
