@@ -68,12 +68,13 @@ def depth_message(payload: bytes) -> tuple[bytes, dict[str, str], int] | None:
     frame, _ = decode_frame(payload)
     if frame is None:
         return None
-    sec = int(frame.stamp)
-    msg = {"timestamp": {"sec": sec, "nsec": int(round((frame.stamp - sec) * 1e9)) % 1_000_000_000},
+    ns = int(round(frame.stamp * 1e6)) * 1000  # a float64 Unix time is good to about a microsecond
+    sec, nsec = divmod(ns, 1_000_000_000)
+    msg = {"timestamp": {"sec": sec, "nsec": nsec},
            "frame_id": frame.camera, "width": frame.width, "height": frame.height, "encoding": "16UC1",
            "step": 2 * frame.width, "data": base64.b64encode(frame.counts.astype("<u2").tobytes()).decode()}
     meta = {"depth_unit_m": format(frame.depth_unit_m, ".7g"), "camera": frame.camera}  # a float32 on the wire
-    return json.dumps(msg, separators=(",", ":")).encode(), meta, int(frame.stamp * 1e9)
+    return json.dumps(msg, separators=(",", ":")).encode(), meta, ns
 
 
 class McapRecorder:
