@@ -42,3 +42,15 @@ def multicast_netns(prefix: str = "softarm") -> Iterator[str]:
 
 def in_netns(name: str, argv: Sequence[str]) -> list[str]:
     return ["ip", "netns", "exec", name, *argv]
+
+
+def fifo_prefix(priority: int) -> list[str]:
+    """``chrt -f PRIORITY`` when it works here (root with CAP_SYS_NICE), else nothing: the simulated boards
+    stand in for hardware with its own CPU, so a loaded host should not make them miss their watchdog."""
+    if shutil.which("chrt") is None:
+        return []
+    try:
+        ok = subprocess.run(["chrt", "-f", str(priority), "true"], capture_output=True, timeout=5).returncode == 0
+    except (OSError, subprocess.SubprocessError):
+        ok = False
+    return ["chrt", "-f", str(priority)] if ok else []

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -20,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from drivers.zenoh_session import free_tcp_port
-from sim.netns import in_netns, multicast_netns, netns_problem
+from sim.netns import fifo_prefix, in_netns, multicast_netns, netns_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGET = [0.4, -0.3, 0.25]
@@ -47,9 +46,9 @@ def test_plant_controller_and_zenoh_client_in_three_processes(tmp_path: Path) ->
     procs: list[subprocess.Popen[str]] = []
     with multicast_netns("softarm-e2e") as ns:
         try:
-            plant_cmd = [py, "-m", "softarm", "sim", "plant", "--config", str(conf), "--duration", "40"]
-            if shutil.which("chrt"):  # the boards stand in for hardware: a starved plant trips its own watchdog
-                plant_cmd = ["chrt", "-f", "70", *plant_cmd]
+            # the boards stand in for hardware: a starved plant process would trip its own watchdog
+            plant_cmd = [*fifo_prefix(70), py, "-m", "softarm", "sim", "plant", "--config", str(conf),
+                         "--duration", "40"]
             plant = subprocess.Popen(in_netns(ns, plant_cmd),
                                      cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
             procs.append(plant)

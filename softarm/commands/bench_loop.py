@@ -17,7 +17,6 @@ import argparse
 import json
 import os
 import platform
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -99,7 +98,7 @@ def _figures(status: dict[str, Any], seconds: float) -> dict[str, Any]:
 
 def _run_netns(cfg_path: str, rate: float, seconds: float, subscriber: bool) -> dict[str, Any]:
     from drivers.zenoh_session import free_tcp_port
-    from sim.netns import in_netns, multicast_netns
+    from sim.netns import fifo_prefix, in_netns, multicast_netns
 
     py = sys.executable
     with tempfile.TemporaryDirectory() as td, multicast_netns("softarm-bench") as ns:
@@ -111,8 +110,7 @@ def _run_netns(cfg_path: str, rate: float, seconds: float, subscriber: bool) -> 
         procs: list[subprocess.Popen[bytes]] = []
         try:
             plant = [py, "-m", "softarm", "sim", "plant", "--config", str(conf), "--duration", str(seconds + 6)]
-            if shutil.which("chrt"):  # the boards stand in for hardware with its own CPU: keep them on time
-                plant = ["chrt", "-f", str(PLANT_PRIORITY), *plant]
+            plant = [*fifo_prefix(PLANT_PRIORITY), *plant]
             procs.append(subprocess.Popen(in_netns(ns, plant),
                                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
             time.sleep(1.0)
