@@ -93,11 +93,12 @@ class CObstacleMapper:
         decided = 0
         g = self.geom.grid
         for link, li in enumerate(ix.links):
-            # a pose whose coarser link is occupied is occupied: pre-set it so the scan skips it
-            o = np.zeros((g,) * (link + 1), dtype=np.uint8)
-            for k, parent in enumerate(occ):
-                o |= parent.reshape((g,) * (k + 1) + (1,) * (link - k))
-            o = o.reshape(-1)
+            # a pose whose coarser link is occupied is occupied: pre-set it so the scan skips it (the previous
+            # link's array already holds all coarser ones, so the last array is the final occupancy)
+            if occ:
+                o = np.repeat(occ[-1], g)
+            else:
+                o = np.zeros(li.poses, dtype=np.uint8)
             gr = np.zeros(li.poses, dtype=np.uint8)
             decided += _scan(li.eptr, li.epix, li.efar, li.ethick, li.gptr, li.gcfg, li.gcnt, li.gfmin, li.gfmax,
                              li.gnmin, li.gnmax, li.tmaxfar, li.tminfar, li.tminnear, li.tmaxnear, ix.tscale,
@@ -136,7 +137,7 @@ class CObstacleMapper:
         om = self.obstacle_map(depth_m, q)
         tq, uq = self.thresholds(om.depth)
         marks = self.mark(tq, uq)
-        occ = self.combine(marks.occ)
+        occ = marks.occ[-1].reshape(self.shape).view(np.bool_)  # holds the coarser links (see mark)
         has_grey = any(g.any() for g in marks.grey)
         occluded = self.combine(marks.grey) & ~occ if has_grey else np.zeros_like(occ)
         d_euc, gap = self.distance(om, q)
