@@ -92,13 +92,10 @@ class CObstacleMapper:
         grey: list[U8] = []
         decided = 0
         g = self.geom.grid
-        for link, li in enumerate(ix.links):
+        for li in ix.links:
             # a pose whose coarser link is occupied is occupied: pre-set it so the scan skips it (the previous
             # link's array already holds all coarser ones, so the last array is the final occupancy)
-            if occ:
-                o = np.repeat(occ[-1], g)
-            else:
-                o = np.zeros(li.poses, dtype=np.uint8)
+            o = np.repeat(occ[-1], g) if occ else np.zeros(li.poses, dtype=np.uint8)
             gr = np.zeros(li.poses, dtype=np.uint8)
             decided += _scan(li.eptr, li.epix, li.efar, li.ethick, li.gptr, li.gcfg, li.gcnt, li.gfmin, li.gfmax,
                              li.gnmin, li.gnmax, li.tmaxfar, li.tminfar, li.tminnear, li.tmaxnear, ix.tscale,
