@@ -1,0 +1,268 @@
+"""One hand-approach run: a point-to-point task while a simulated human hand/forearm enters the workspace.
+
+The hand and forearm are compliant plant obstacles with the ISO/TS 15066 effective masses and stiffnesses
+(DESIGN.md §9); their kinematic mounts move along a straight line at a given speed, dwell, and go back. The
+controller learns of them only through the simulated depth camera (``sim.vision_lockstep``), the C-Force is
+applied (avoidance on) and the stiffness policy sees it. Used by ``softarm experiment hand`` (Fig. 12) and
+by the scenario suite.
+
+ISO/TS 15066 check per body region that was touched: the transient limit applies to the peak within
+``TRANSIENT_S`` of the first touch, the quasi-static limit to everything after that (a clamp).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.cforce.factory import make_cforce
+from controller.config import Config
+from sim.lockstep import LockstepRunner
+from sim.plant.arm import SoftArmPlant
+from sim.plant.contact import Obstacle, ObstacleSpec
+from sim.scene import room
+from sim.vision_lockstep import SimVision, plant_scene
+
+from .arm_common import policy_for
+
+FloatArray = NDArray[np.float64]
+
+#: ISO/TS 15066 (DESIGN.md §9): transient / quasi-static force (N), effective mass (kg), stiffness (N/m)
+ISO: dict[str, dict[str, float]] = {
+    "hand": {"transient_n": 280.0, "quasi_static_n": 140.0, "mass_kg": 0.6, "stiffness_npm": 75e3},
+    "forearm": {"transient_n": 320.0, "quasi_static_n": 160.0, "mass_kg": 2.0, "stiffness_npm": 40e3},
+    "chest": {"transient_n": 280.0, "quasi_static_n": 140.0, "mass_kg": 40.0, "stiffness_npm": 25e3},
+}
+TRANSIENT_S = 0.5
+HAND_RADIUS_M = 0.045
+FOREARM_RADIUS_M = 0.04
+FOREARM_HALF_M = 0.12
+#: stiffness policies the hand runs compare: name -> (policy, min %, max %)
+POLICIES: dict[str, tuple[str, float, float]] = {
+    "MAX": ("max", 30.0, 100.0),
+    "CF-VST": ("cf_vst", 30.0, 100.0),
+    "combined": ("combined", 30.0, 100.0),
+}
+
+
+@dataclass(frozen=True)
+class HandScenario:
+    q_a: tuple[float, float, float] = (0.6, 0.2, 0.1)
+    q_b: tuple[float, float, float] = (-0.6, -0.2, -0.1)
+    t_move_s: float = 1.3
+    hand_from: tuple[float, float] = (0.75, 0.48)
+    hand_to: tuple[float, float] = (0.16, 0.48)
+    speed_mps: float = 0.5
+    t_enter_s: float = 0.0
+    dwell_s: float = 2.0
+    region: str = "hand"
+    """'hand': a hand with its forearm behind it; 'forearm': a forearm alone, broadside to its motion."""
+    duration_s: float = 7.0
+    seed: int = 1
+
+    def direction(self) -> FloatArray:
+        d = np.subtract(self.hand_to, self.hand_from)
+        return np.asarray(d / np.linalg.norm(d), dtype=float)
+
+    def travel_s(self) -> float:
+        return float(np.linalg.norm(np.subtract(self.hand_to, self.hand_from))) / self.speed_mps
+
+    def mount(self, t: float) -> tuple[FloatArray, FloatArray]:
+        """Lead point of the hand/forearm and its velocity at t: in, dwell, out."""
+        p0, p1 = np.asarray(self.hand_from, dtype=float), np.asarray(self.hand_to, dtype=float)
+        d, T = self.direction(), self.travel_s()
+        t1 = self.t_enter_s
+        if t < t1:
+            return p0, np.zeros(2)
+        if t < t1 + T:
+            return p0 + d * self.speed_mps * (t - t1), d * self.speed_mps
+        if t < t1 + T + self.dwell_s:
+            return p1, np.zeros(2)
+        if t < t1 + 2 * T + self.dwell_s:
+            return p1 - d * self.speed_mps * (t - t1 - T - self.dwell_s), -d * self.speed_mps
+        return p0, np.zeros(2)
+
+
+@dataclass
+class BodyPart:
+    region: str
+    obstacle: Obstacle
+    offset: FloatArray  # from the lead point to this body's centre
+    angle: float
+
+
+def _bodies(plant: SoftArmPlant, sc: HandScenario) -> list[BodyPart]:
+    d = sc.direction()
+    ang = math.atan2(d[1], d[0])
+    p0 = np.asarray(sc.hand_from, dtype=float)
+    parts: list[BodyPart] = []
+    if sc.region == "hand":
+        iso, iso_f = ISO["hand"], ISO["forearm"]
+        hand = plant.add_obstacle(ObstacleSpec("circle", HAND_RADIUS_M, 0.0, (float(p0[0]), float(p0[1])), 0.0,
+                                               iso["mass_kg"], iso["stiffness_npm"], 50.0))
+        parts.append(BodyPart("hand", hand, np.zeros(2), 0.0))
+        off = -d * (HAND_RADIUS_M + FOREARM_HALF_M + 0.01)
+        c = p0 + off
+        fore = plant.add_obstacle(ObstacleSpec("capsule", FOREARM_RADIUS_M, FOREARM_HALF_M, (float(c[0]), float(c[1])),
+                                               ang, iso_f["mass_kg"], iso_f["stiffness_npm"], 80.0))
+        parts.append(BodyPart("forearm", fore, off, ang))
+    elif sc.region == "forearm":
+        iso_f = ISO["forearm"]
+        fore = plant.add_obstacle(ObstacleSpec("capsule", FOREARM_RADIUS_M, FOREARM_HALF_M + 0.03,
+                                               (float(p0[0]), float(p0[1])), ang + math.pi / 2, iso_f["mass_kg"],
+                                               iso_f["stiffness_npm"], 80.0))
+        parts.append(BodyPart("forearm", fore, np.zeros(2), ang + math.pi / 2))
+    else:
+        raise ValueError(f"region must be 'hand' or 'forearm', got {sc.region!r}")
+    return parts
+
+
+def _seg_dist(p: FloatArray, q: FloatArray, a: FloatArray, b: FloatArray) -> float:
+    """Distance between 2-D segments pq and ab (they do not cross in our use; endpoints + projections)."""
+    def pt_seg(x: FloatArray, s0: FloatArray, s1: FloatArray) -> float:
+        v = s1 - s0
+        den = float(v @ v)
+        u = 0.0 if den == 0.0 else min(1.0, max(0.0, float((x - s0) @ v) / den))
+        return float(np.linalg.norm(x - (s0 + u * v)))
+
+    return min(pt_seg(p, a, b), pt_seg(q, a, b), pt_seg(a, p, q), pt_seg(b, p, q))
+
+
+def clearance(plant: SoftArmPlant, parts: list[BodyPart]) -> float:
+    """True surface-to-surface distance (m) between the arm's links and the body parts (negative: overlap)."""
+    pts = plant.joint_positions()
+    radii = plant.arm.widths / 2.0
+    best = math.inf
+    for part in parts:
+        ob = part.obstacle
+        c = np.asarray(ob.position_m)
+        if ob.spec.kind == "circle":
+            a = b = c
+        else:
+            ang = ob.body.angle
+            h = ob.spec.half_length_m * np.array([math.cos(ang), math.sin(ang)])
+            a, b = c - h, c + h
+        for i in range(len(radii)):
+            d = _seg_dist(pts[i], pts[i + 1], a, b) - radii[i] - ob.spec.radius_m
+            best = min(best, d)
+    return best
+
+
+@dataclass
+class HandRun:
+    scenario: HandScenario
+    method: str
+    policy: str
+    t: FloatArray
+    q: FloatArray
+    f_r: FloatArray
+    pt_pct: FloatArray
+    clearance_m: FloatArray
+    force_n: dict[str, tuple[FloatArray, FloatArray]]
+    estimated_distance: list[tuple[float, float | None]]
+    frames: int
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+
+def iso_check(parts: dict[str, tuple[FloatArray, FloatArray]], threshold_n: float = 1.0) -> dict[str, Any]:
+    """Per touched region: transient peak (first TRANSIENT_S), quasi-static peak (after), within limits."""
+    out: dict[str, Any] = {}
+    for region, (t, f) in parts.items():
+        idx = np.flatnonzero(f > threshold_n)
+        if idx.size == 0:
+            continue
+        t0 = float(t[idx[0]])
+        early = f[(t >= t0) & (t <= t0 + TRANSIENT_S)]
+        late = f[t > t0 + TRANSIENT_S]
+        lim = ISO[region]
+        tr, qs = float(early.max()), float(late.max()) if late.size else 0.0
+        out[region] = {"first_contact_s": t0, "transient_peak_n": tr, "quasi_static_peak_n": qs,
+                       "transient_limit_n": lim["transient_n"], "quasi_static_limit_n": lim["quasi_static_n"],
+                       "within_limits": bool(tr <= lim["transient_n"] and qs <= lim["quasi_static_n"])}
+    return out
+
+
+def hand_config(cfg: Config, method: str, ks: float = 0.1,
+                max_force_nm: tuple[float, ...] = (40.0, 20.0, 8.0)) -> Config:
+    """The experiment's C-Force: ``method`` and a clamp that lets F_R balance the Arimoto PD (kp * 0.67 rad)."""
+    return replace(cfg, cforce=replace(cfg.cforce, method=method, ks=ks, max_force_nm=max_force_nm))
+
+
+def run_hand(cfg: Config, sc: HandScenario, method: str, policy: str, index: Any, *, keep_trace: bool = True,
+             tol_rad: float = 0.05) -> HandRun:
+    """Run one scenario; ``cfg`` must already carry the experiment grid (``experiment_config``)."""
+    cfg = hand_config(cfg, method)
+    pol, lo, hi = POLICIES[policy]
+    period = 1.0 / cfg.loop.rate_hz
+    plant = SoftArmPlant(cfg, seed=sc.seed, q0=sc.q_a)
+    parts = _bodies(plant, sc)
+    runner = LockstepRunner(cfg, plant=plant, cforce=make_cforce(cfg.cforce),
+                            stiffness=policy_for(cfg, pol, lo, hi, period), record_s=sc.duration_s + 1.0)
+    vision = SimVision(cfg, plant_scene(plant, room()), lambda: plant.q, lambda: runner.service.estimator.q,
+                       seed=sc.seed, index=index)
+    runner.service.perception = vision
+    clear: list[float] = []
+
+    def move_hand(t: float) -> None:
+        p, v = sc.mount(t)
+        for part in parts:
+            c = p + part.offset
+            part.obstacle.move_to((float(c[0]), float(c[1])), (float(v[0]), float(v[1])), part.angle)
+
+    runner.hooks.append(move_hand)
+    runner.hooks.append(vision.hook)
+    runner.hooks.append(lambda _t: clear.append(clearance(plant, parts)))
+    try:
+        runner.start()
+        runner.service.move_to(np.asarray(sc.q_a))
+        while runner.t < sc.t_move_s:
+            runner.step()
+        runner.service.move_to(np.asarray(sc.q_b))
+        while runner.t < sc.duration_s:
+            runner.step()
+        rec = runner.recorder
+        t = rec.series("t").copy()
+        n = len(t)
+        cl = np.asarray(clear[-n:]) if len(clear) >= n else np.concatenate([np.full(n - len(clear), np.inf), clear])
+        forces = {p.region: p.obstacle.history.arrays() for p in parts}
+        run = HandRun(sc, method, policy, t, rec.series("q").copy(), rec.series("f_r").copy(),
+                      rec.series("pt").copy() * (100.0 / cfg.pressure.pt_max_bar), cl, forces,
+                      [(e["t"], e["min_distance_m"]) for e in vision.log], vision.processed)
+        run.metrics = hand_metrics(run, np.asarray(sc.q_b), tol_rad)
+        if not keep_trace:
+            run.force_n = {}
+        return run
+    finally:
+        runner.close()
+
+
+def hand_metrics(run: HandRun, q_b: FloatArray, tol: float) -> dict[str, Any]:
+    peak = {k: float(f.max()) if f.size else 0.0 for k, (_t, f) in run.force_n.items()}
+    impulse = {}
+    for k, (t, f) in run.force_n.items():
+        impulse[k] = float(np.sum(0.5 * (f[1:] + f[:-1]) * np.diff(t))) if t.size > 1 else 0.0
+    contact = any(v > 1.0 for v in peak.values())
+    err = np.max(np.abs(run.q - q_b), axis=1)
+    after = np.flatnonzero((run.t >= run.scenario.t_move_s) & (err < tol))
+    iso = iso_check(run.force_n)
+    return {
+        "contact": contact,
+        "min_clearance_m": float(np.min(run.clearance_m)),
+        "peak_force_n": max(peak.values()) if peak else 0.0,
+        "impulse_ns": sum(impulse.values()),
+        "peak_force_by_region_n": peak,
+        "iso": iso,
+        "within_iso": all(v["within_limits"] for v in iso.values()),
+        "time_to_target_s": float(run.t[after[0]] - run.scenario.t_move_s) if after.size else None,
+        "max_f_r_nm": [float(x) for x in np.max(np.abs(run.f_r), axis=0)],
+        "min_stiffness_pct": float(np.min(run.pt_pct[run.t >= run.scenario.t_move_s])),
+        "camera_frames": run.frames,
+    }
+
+
+def scenario_dict(sc: HandScenario) -> dict[str, Any]:
+    return asdict(sc)
