@@ -33,6 +33,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .supervisor import State
+
 log = logging.getLogger(__name__)
 
 SLACK_S = 2.0
@@ -250,3 +252,32 @@ def _atomic_write(path: Path, write: Any) -> None:
             os.fsync(fd)
         finally:
             os.close(fd)
+
+
+class ServiceTap:
+    """Feeds a :class:`FlightRecorder` from a ``ControllerService`` at the end of each cycle and triggers it
+    when the supervisor enters one of ``trigger_states`` (default: fault).
+
+    Reads the service's working arrays by name (estimator, trajectory, tau, f_r, p_cmd_*, p_meas_*, pt);
+    the one call the loop makes is :meth:`after_cycle`.
+    """
+
+    def __init__(self, recorder: FlightRecorder, service: Any,
+                 trigger_states: Sequence[State] = (State.FAULT,)) -> None:
+        self.recorder = recorder
+        self.service = service
+        self.codes = {st: i for i, st in enumerate(State)}  # the order ControllerService's STATE_CODES uses
+        self.trigger_states = frozenset(trigger_states)
+        self._last: State | None = None
+        if not recorder.state_names:
+            recorder.state_names = [st.value for st in State]
+
+    def after_cycle(self, now: float) -> None:
+        s = self.service
+        st = s.supervisor.state
+        self.recorder.record(now, self.codes[st], s.estimator.q, s.estimator.qd, s.trajectory.q_ref, s.tau, s.f_r,
+                             s.p_cmd_ag, s.p_cmd_ant, s.p_meas_ag, s.p_meas_ant, s.pt)
+        if st is not self._last:
+            if st in self.trigger_states and self._last is not None:
+                self.recorder.trigger(f"{st.value}: {s.supervisor.reason}", now)
+            self._last = st

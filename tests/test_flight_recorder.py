@@ -140,3 +140,46 @@ def test_zero_post_window_dumps_at_once(tmp_path: Path, post_s: float) -> None:
     np.testing.assert_array_equal(data["index"], np.arange(200, 300))
     assert side["complete"] is True
     fr.close()
+
+
+def test_lockstep_fault_dump_from_the_real_service(tmp_path: Path) -> None:
+    """The service's own arrays through ServiceTap: a silent encoder board → fault → one dump around it."""
+    from controller.config import load_config
+    from controller.flight_recorder import ServiceTap
+    from controller.supervisor import State
+    from sim.lockstep import LockstepRunner
+
+    cfg = load_config()
+    r = LockstepRunner(cfg, record_s=5.0)
+    try:
+        svc = r.service
+        fr = FlightRecorder(tmp_path, r.service.rate_hz, pre_s=0.5, post_s=0.2)
+        tap = ServiceTap(fr, svc)
+        inner = svc.cycle
+
+        def cycle(now: float) -> None:
+            inner(now)
+            tap.after_cycle(now)
+
+        svc.cycle = cycle  # type: ignore[method-assign]  # what the lead wires into ControllerService.cycle
+        r.start()
+        r.move((0.3, -0.2, 0.1), hold_s=0.3)
+        assert svc.supervisor.state == State.RUNNING
+        r.boards.faults(cfg.boards.encoder_node_id).silent = True
+        assert r.wait_state(State.FAULT, 1.0)
+        r.run(0.3)
+        assert fr.flush(5.0) and len(fr.dumps) == 1
+        data, side = _load(fr.dumps[0])
+    finally:
+        r.close()
+    assert side["complete"] is True and side["reason"].startswith("fault: encoder feedback stale")
+    idx = data["index"]
+    np.testing.assert_array_equal(idx, np.arange(idx[0], idx[0] + fr.pre + fr.post))
+    names = side["state_names"]
+    states = [names[c] for c in data["state"]]
+    k = states.index("fault")
+    assert k == fr.pre - 1 and set(states[:k]) == {"running"} and set(states[k:]) == {"fault"}
+    safe = np.array([v.safe_pressure_bar for v in cfg.boards.valve])
+    np.testing.assert_allclose(data["p_cmd"][k:, 0], np.broadcast_to(safe[:, 0], (len(states) - k, 3)))
+    np.testing.assert_allclose(data["p_cmd"][k:, 1], np.broadcast_to(safe[:, 1], (len(states) - k, 3)))
+    assert np.all(np.diff(data["t"]) > 0)
