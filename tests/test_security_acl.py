@@ -150,3 +150,23 @@ def test_only_the_camera_identity_may_publish_depth(rig: tuple[Controller, dict[
     assert _wait(lambda: len(ctl.depth) >= 1)
     time.sleep(0.3)
     assert ctl.depth == [b"real frame"]
+
+
+def test_a_viewer_recorder_records_telemetry_and_liveliness(rig: tuple[Controller, dict[str, Peer]],
+                                                           tmp_path: Path) -> None:
+    """softarm record with viewer credentials: its wide softarm/<robot>/** subscription is allowed."""
+    from controller.recorder import McapRecorder, ZenohCapture, read_messages
+
+    ctl, peers = rig
+    rec = McapRecorder(tmp_path / "viewer.mcap")
+    cap = ZenohCapture(peers["viewer"].session, ROBOT, rec)
+    time.sleep(0.5)
+    for i in range(10):
+        ctl.pub.put(f'{{"v":1,"seq":{i}}}'.encode())
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline and rec.counts[K["state"]] < 10:
+        cap.pump(0.1)
+    cap.close()
+    rec.close()
+    topics = [t for t, _, _ in read_messages(tmp_path / "viewer.mcap")]
+    assert topics.count(K["state"]) == 10 and K["alive"] in topics
