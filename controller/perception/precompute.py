@@ -121,10 +121,7 @@ class ArmDepthIndex:
 
 def tile_size(cam: PinholeCamera) -> int:
     """4 px tiles up to 160x120 (a link is ~4 px wide there), 8 px above, so a tile holds ~1 link width."""
-    env = os.environ.get("SOFTARM_TILE")
-    if env:
-        return int(env)
-    return 4 if cam.pixels <= 160 * 120 else 8
+    return 4 if cam.pixels <= 160 * 120 else 8  # a power of two (the scan relies on it)
 
 
 def cache_key(geom: ArmGeometry, cam: PinholeCamera) -> str:

@@ -40,21 +40,29 @@ def tile_bounds(tq: NDArray[np.int64], uq: NDArray[np.int64], width: int, height
                 umax: NDArray[np.int64]) -> None:
     """Per tile: range of the per-pixel thresholds T and U (over the tile's pixels inside the image)."""
     tw = (width + tile - 1) // tile
-    tmin[:] = np.iinfo(np.int64).max
-    umin[:] = np.iinfo(np.int64).max
-    tmax[:] = np.iinfo(np.int64).min
-    umax[:] = np.iinfo(np.int64).min
-    for v in range(height):
-        row = (v // tile) * tw
-        for u in range(width):
-            b = row + u // tile
-            p = v * width + u
-            t = tq[p]
-            w = uq[p]
-            tmin[b] = min(tmin[b], t)
-            tmax[b] = max(tmax[b], t)
-            umin[b] = min(umin[b], w)
-            umax[b] = max(umax[b], w)
+    th = (height + tile - 1) // tile
+    big = np.iinfo(np.int64).max
+    for ty in range(th):
+        v0 = ty * tile
+        v1 = min(v0 + tile, height)
+        for tx in range(tw):
+            u0 = tx * tile
+            u1 = min(u0 + tile, width)
+            t_lo, t_hi, u_lo, u_hi = big, -big, big, -big
+            for v in range(v0, v1):
+                row = v * width
+                for u in range(u0, u1):
+                    t = tq[row + u]
+                    w = uq[row + u]
+                    t_lo = min(t_lo, t)
+                    t_hi = max(t_hi, t)
+                    u_lo = min(u_lo, w)
+                    u_hi = max(u_hi, w)
+            b = ty * tw + tx
+            tmin[b] = t_lo
+            tmax[b] = t_hi
+            umin[b] = u_lo
+            umax[b] = u_hi
 
 
 @njit(cache=True)
@@ -76,6 +84,10 @@ def scan_tiles(eptr: NDArray[np.int64], epix: NDArray[np.uint8], efar: NDArray[n
     Returns the number of groups that needed a decision.
     """
     tw = (width + tile - 1) // tile
+    shift = 0
+    while (1 << shift) < tile:
+        shift += 1
+    mask = tile - 1  # tiles are powers of two: pixel-in-tile -> (row, col) by shift and mask, not division
     decided = 0
     rest = np.empty(eptr.shape[0] - 1, dtype=np.int64)
     nrest = 0
@@ -125,7 +137,7 @@ def scan_tiles(eptr: NDArray[np.int64], epix: NDArray[np.uint8], efar: NDArray[n
                     continue
             for k in range(j, j + cnt):
                 lp = np.int64(epix[k])
-                p = (by + lp // tile) * width + bx + lp % tile
+                p = (by + (lp >> shift)) * width + bx + (lp & mask)
                 f = np.int64(efar[k])
                 if f >= tq[p]:
                     if max(f - np.int64(ethick[k]) * tscale, 0) <= uq[p]:
