@@ -89,12 +89,13 @@ def plot_hand(cfg: Config, case: str, runs: dict[str, HandRun], out: Path) -> No
     from matplotlib.patches import Circle
 
     arm = ArmModel.from_config(cfg.robot)
-    fig = plt.figure(figsize=(13, 8.5))
-    gs = fig.add_gridspec(3, 2, width_ratios=[1.0, 1.25])
+    fig = plt.figure(figsize=(13, 10))
+    gs = fig.add_gridspec(4, 2, width_ratios=[1.0, 1.25])
     axw = fig.add_subplot(gs[:, 0])
     axd = fig.add_subplot(gs[0, 1])
     axf = fig.add_subplot(gs[1, 1], sharex=axd)
-    axc = fig.add_subplot(gs[2, 1], sharex=axd)
+    axs = fig.add_subplot(gs[2, 1], sharex=axd)
+    axc = fig.add_subplot(gs[3, 1], sharex=axd)
     ref = runs.get("CF-VST") or next(iter(runs.values()))
     sc = ref.scenario
     # workspace: the CF-VST arm every 0.25 s, coloured by time, and the hand's lead point at those times
@@ -125,9 +126,10 @@ def plot_hand(cfg: Config, case: str, runs: dict[str, HandRun], out: Path) -> No
         axd.plot(r.t, np.minimum(r.clearance_m, 1.0) * 100, color=c, lw=1.3, label=f"{pol}: true")
         est = np.array([(t, d) for t, d in r.estimated_distance if d is not None])
         if est.size and pol == "CF-VST":
-            axd.plot(est[:, 0], np.minimum(est[:, 1], 1.0) * 100, ".", color=c, ms=3, label="camera estimate")
+            axd.plot(est[:, 0], np.minimum(est[:, 1], 1.0) * 100, ".", color=c, ms=3,
+                     label="camera: nearest seen obstacle (table too)")
         axf.plot(r.t, np.abs(r.f_r[:, 0]), color=c, lw=1.2, label=f"{pol} |F_R,1|")
-        axf.plot(r.t, r.pt_pct[:, 0] / 100.0 * 40.0, color=c, lw=0.8, ls=":")
+        axs.plot(r.t, r.pt_pct[:, 0], color=c, lw=1.0, label=pol)
         for region, (tf, f) in r.force_n.items():
             if f.size and f.max() > 1.0:
                 axc.plot(tf, f, color=c, lw=1.2, ls="-" if region == "hand" else "--",
@@ -137,8 +139,12 @@ def plot_hand(cfg: Config, case: str, runs: dict[str, HandRun], out: Path) -> No
     axd.set_ylim(-1, 40)
     axd.legend(fontsize=7, ncol=2)
     axd.grid(True, lw=0.3)
-    axf.set_ylabel("|F_R,1| (Nm); dotted: stiffness (40 = 100 %)")
+    axf.set_ylabel("|F_R,1| (Nm)")
     axf.legend(fontsize=7)
+    axs.set_ylabel("stiffness j1 (%)")
+    axs.set_ylim(0, 105)
+    axs.grid(True, lw=0.3)
+    axs.legend(fontsize=7)
     axf.grid(True, lw=0.3)
     axc.axhline(ISO["hand"]["transient_n"], color="red", lw=0.8, ls="--")
     axc.text(0.02, ISO["hand"]["transient_n"] + 5, "ISO/TS 15066 hand transient 280 N", fontsize=7, color="red")
