@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -107,6 +108,49 @@ class MuscleModel:
         p_ant = pt - p_ag_c
         achieved = self.radius * (p_ag_c * c_ag - p_ant * c_ant)
         return ActuatorCommand(p_ag_c, p_ant, achieved, np.abs(p_ag_c - p_ag) > 1e-12)
+
+    @cached_property
+    def _scalars(self) -> tuple[list[float], float, float, float, float, float, float, float, float, float, float]:
+        lo, hi = self.pt_limits()
+        return ([float(r) for r in self.radius], self.area * PA_PER_BAR, self.a, self.b, self.k, self.eps0, self.l0,
+                1.0 / self.k, self.p_max_bar, lo, hi)
+
+    def command_into(self, q: FloatArray, tau_nm: FloatArray, pt_bar: FloatArray, p_ag_out: FloatArray,
+                     p_ant_out: FloatArray, torque_out: FloatArray) -> int:
+        """:meth:`command` for the loop: the same arithmetic in the same order on Python floats (no numpy
+        temporaries, ~5x cheaper for 3 joints), written into preallocated arrays; returns the saturation bits
+        (bit j: joint j's torque yielded). NaN propagates as in :meth:`command`."""
+        radius, ab, a, b, k, eps0, l0, e_hi, p_max, lo, hi = self._scalars
+        qs, taus, pts = q.tolist(), tau_nm.tolist(), pt_bar.tolist()
+        bits = 0
+        for j, r in enumerate(radius):
+            pt = pts[j]
+            pt = lo if pt < lo else (hi if pt > hi else pt)
+            d = r * qs[j] / l0
+            e = eps0 + d
+            e = 0.0 if e < 0.0 else (e_hi if e > e_hi else e)
+            u = 1.0 - k * e
+            c_ag = ab * (a * (u * u) - b)
+            c_ag = 0.0 if c_ag < 0.0 else c_ag
+            e = eps0 - d
+            e = 0.0 if e < 0.0 else (e_hi if e > e_hi else e)
+            u = 1.0 - k * e
+            c_ant = ab * (a * (u * u) - b)
+            c_ant = 0.0 if c_ant < 0.0 else c_ant
+            denom = c_ag + c_ant
+            denom = 1e-9 if denom < 1e-9 else denom
+            p_ag = (taus[j] / r + pt * c_ant) / denom
+            p_lo = pt - p_max
+            p_lo = 0.0 if p_lo < 0.0 else p_lo
+            p_hi = pt if pt < p_max else p_max
+            p_c = p_lo if p_ag < p_lo else (p_hi if p_ag > p_hi else p_ag)
+            p_ant = pt - p_c
+            p_ag_out[j] = p_c
+            p_ant_out[j] = p_ant
+            torque_out[j] = r * (p_c * c_ag - p_ant * c_ant)
+            if abs(p_c - p_ag) > 1e-12:
+                bits |= 1 << j
+        return bits
 
     def stiffness_pct(self, pt_bar: FloatArray) -> FloatArray:
         return 100.0 * np.asarray(pt_bar, dtype=float) / self.pt_max_bar

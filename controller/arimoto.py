@@ -7,6 +7,8 @@ gains (tuned in lock-step on the simulated plant, see docs/control.md).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -30,6 +32,12 @@ class ArimotoController:
         outboard = np.concatenate([np.cumsum(m[::-1])[::-1][1:], [0.0]])
         self._gc = -arm.gravity * (L * outboard + 0.5 * m * L)
         self._theta = np.zeros(arm.n)
+        # the loop's path (:meth:`torque`) works on Python floats: the same arithmetic as the vector form
+        # above without a dozen numpy temporaries per cycle (tests hold the two bitwise equal)
+        self._gc_l = [float(x) for x in self._gc]
+        self._kp_l = [float(x) for x in np.broadcast_to(self.kp, (arm.n,))]
+        self._kd_l = [float(x) for x in np.broadcast_to(self.kd, (arm.n,))]
+        self._g_l = [0.0] * arm.n
 
     def gravity_torque(self, q: FloatArray) -> FloatArray:
         np.cumsum(q, out=self._theta)
@@ -38,12 +46,31 @@ class ArimotoController:
         self.gravity[:] = np.cumsum(self._theta[::-1])[::-1]
         return self.gravity
 
-    def torque(self, q: FloatArray, qd: FloatArray, q_ref: FloatArray) -> FloatArray:
-        """tau_C (Nm) into ``self.tau`` (returned; copy it if you keep it past the next call)."""
+    def torque_vector(self, q: FloatArray, qd: FloatArray, q_ref: FloatArray) -> FloatArray:
+        """The numpy reference of :meth:`torque` (same result, bit for bit)."""
         if self.gravity_compensation:
             self.gravity_torque(q)
         np.subtract(q_ref, q, out=self.tau)
         self.tau *= self.kp
         self.tau -= self.kd * qd
         self.tau += self.gravity
+        return self.tau
+
+    def torque(self, q: FloatArray, qd: FloatArray, q_ref: FloatArray) -> FloatArray:
+        """tau_C (Nm) into ``self.tau`` (returned; copy it if you keep it past the next call)."""
+        qs, qds, refs = q.tolist(), qd.tolist(), q_ref.tolist()
+        g = self._g_l
+        if self.gravity_compensation:
+            th = 0.0
+            for j, gc in enumerate(self._gc_l):
+                th += qs[j]
+                g[j] = math.sin(th) * gc
+            acc = 0.0
+            for j in range(len(g) - 1, -1, -1):
+                acc += g[j]
+                g[j] = acc
+        kp, kd, tau, grav = self._kp_l, self._kd_l, self.tau, self.gravity
+        for j, gj in enumerate(g):  # element stores: a list into a slice costs 5x more
+            grav[j] = gj
+            tau[j] = (refs[j] - qs[j]) * kp[j] - kd[j] * qds[j] + gj
         return self.tau

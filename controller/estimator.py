@@ -45,10 +45,13 @@ class JointEstimator:
             self._stamp = stamp
             return True
         dt = stamp - self._stamp
-        np.subtract(q_meas, self.q, out=self._raw)
-        self._raw /= dt
         alpha = 1.0 - math.exp(-self.w * dt)
-        self.qd += alpha * (self._raw - self.qd)
-        self.q[:] = q_meas
+        # Python floats (the vector form allocates a temporary per operation): same arithmetic, same order
+        qm = q_meas.tolist() if isinstance(q_meas, np.ndarray) else [float(x) for x in q_meas]
+        q, qd = self.q.tolist(), self.qd.tolist()
+        out_qd, out_q = self.qd, self.q  # element stores: a list into a slice costs 5x more
+        for j, (m, p, v) in enumerate(zip(qm, q, qd, strict=True)):
+            out_qd[j] = v + alpha * ((m - p) / dt - v)
+            out_q[j] = m
         self._stamp = stamp
         return True

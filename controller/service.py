@@ -262,11 +262,9 @@ class ControllerService:
         self.f_r[:] = self.cforce(snap, q, qd, now)
         np.add(self.tau_c, self.f_r, out=self.tau)
         self.pt[:] = self.stiffness.total_pressure(qd, self.f_r)
-        cmd = self.muscles.command(q, self.tau, self.pt)
-        self.p_cmd_ag[:] = cmd.p_ag_bar
-        self.p_cmd_ant[:] = cmd.p_ant_bar
-        self.tau_achieved[:] = cmd.torque_nm
-        self.saturated = int(np.dot(cmd.saturated, (1, 2, 4)))
+        # MuscleModel.command's scalar twin, straight into the working arrays (bitwise the same result)
+        self.saturated = self.muscles.command_into(q, self.tau, self.pt, self.p_cmd_ag, self.p_cmd_ant,
+                                                   self.tau_achieved)
 
     def _values(self) -> dict[str, FloatArray]:
         return {"q": self.estimator.q, "qd": self.estimator.qd, "q_ref": self.trajectory.q_ref,

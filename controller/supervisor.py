@@ -58,6 +58,7 @@ class SupervisorLimits:
 class Supervisor:
     def __init__(self, limits: SupervisorLimits) -> None:
         self.limits = limits
+        self._bounds = (np.asarray(limits.joint_limits, dtype=float) + limits.limit_margin_rad).tolist()
         self.state = State.INIT
         self.reason = ""
         self.since = 0.0
@@ -108,10 +109,9 @@ class Supervisor:
         if not h.pressure_age_s <= lim.feedback_timeout_s:
             return f"pressure feedback stale ({h.pressure_age_s * 1e3:.1f} ms)"
         if self.state == State.RUNNING:
-            over = np.abs(h.q) > lim.joint_limits + lim.limit_margin_rad
-            if np.any(over):
-                j = int(np.argmax(over))
-                return f"joint {j + 1} at {h.q[j]:+.3f} rad beyond limit ±{lim.joint_limits[j]:.3f}"
+            for j, (x, bound) in enumerate(zip(h.q.tolist(), self._bounds, strict=False)):
+                if abs(x) > bound:
+                    return f"joint {j + 1} at {x:+.3f} rad beyond limit ±{lim.joint_limits[j]:.3f}"
         if h.consecutive_overruns >= lim.overrun_fault_count:
             return f"{h.consecutive_overruns} consecutive loop overruns"
         return ""
