@@ -7,7 +7,6 @@ C-space grid (24^3), the free-run length and the impulse window (1.5 s instead o
 from __future__ import annotations
 
 import json
-from pathlib import Path
 from typing import Any
 
 import pytest

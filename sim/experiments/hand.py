@@ -29,6 +29,7 @@ from sim.vision_lockstep import build_index, experiment_config
 from .arm_common import write_json
 from .hand_scenario import ISO, POLICIES, HandRun, HandScenario, run_hand, scenario_dict
 
+
 def strike_scenario(q_a: tuple[float, float, float] = (0.6, 0.2, 0.1), speed_mps: float = 2.0,
                     start_m: float = 0.40, press_m: float = 0.06) -> HandScenario:
     """A hand that strikes link 2 of the arm waiting at ``q_a`` from ``start_m`` away (perpendicular, from the
@@ -68,8 +69,9 @@ def run_hand_experiment(out_dir: Path, cfg: Config | None = None, *, method: str
             runs[pol] = run_hand(cfg, sc, method, pol, index)
             m = runs[pol].metrics
             if progress:
-                progress(f"{case:4s} {pol:8s} contact={m['contact']!s:5s} min clearance {m['min_clearance_m']*100:6.1f} cm"
-                         f"  peak {m['peak_force_n']:6.1f} N  impulse {m['impulse_ns']:5.2f} N s  "
+                progress(f"{case:4s} {pol:8s} contact={m['contact']!s:5s} "
+                         f"min clearance {m['min_clearance_m'] * 100:6.1f} cm  peak {m['peak_force_n']:6.1f} N  "
+                         f"impulse {m['impulse_ns']:5.2f} N s  "
                          f"ISO ok={m['within_iso']}  time to target {m['time_to_target_s']}")
         doc["cases"][case] = {"scenario": scenario_dict(sc), "policies": {k: r.metrics for k, r in runs.items()}}
         if plots:
