@@ -8,6 +8,9 @@ systemd every call is a no-op (``Notifier`` without ``$NOTIFY_SOCKET``).
 
 from __future__ import annotations
 
+import time
+from typing import Any
+
 from .sdnotify import Notifier, watchdog_interval
 from .watchdog import WatchdogGate
 
@@ -37,6 +40,14 @@ class SystemdHooks:
             self._status = text
         if self.ready and self.gate is not None and self.gate.check(now, last_cycle_t, overruns, healthy):
             self.notifier.watchdog()
+
+    def tick_service(self, service: Any, now: float | None = None, healthy: bool = True) -> None:
+        """:meth:`tick` from a ``ControllerService`` (``now``: the loop's clock, ``WallClock`` = monotonic)."""
+        st = service.stats
+        if self.gate is not None:
+            self.gate.rate_hz = float(service.rate_hz)
+        self.tick(time.monotonic() if now is None else now, str(service.supervisor.state.value),
+                  str(service.supervisor.reason), int(st.cycles), st.last_wake, int(st.overruns), healthy)
 
     def stopping(self, text: str = "stopping: valves to safe pressures") -> None:
         self.notifier.stopping(text)

@@ -94,7 +94,8 @@ def test_watchdog_interval_from_environment() -> None:
 
 
 def test_gate_pets_only_a_healthy_loop_that_keeps_its_deadlines() -> None:
-    g = WatchdogGate(interval_s=2.0, max_cycle_age_s=0.1, max_overruns_per_check=2)
+    # 10 Hz: a 0.5 s window holds 5 cycles, half of them (2) may overrun
+    g = WatchdogGate(interval_s=2.0, max_cycle_age_s=0.1, rate_hz=10.0, max_overrun_fraction=0.5)
     assert g.check_period_s == 0.5
     assert not g.check(0.0, None, 0, True) and "not run" in g.reason
     assert g.check(0.5, 0.499, 0, True) and g.reason == ""
