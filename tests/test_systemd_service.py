@@ -44,7 +44,8 @@ stop_hooks.set()
 hooks.stopping()
 stop_plant.set()
 plant.join(3.0)
-print("final", status["state"], status["loop"]["cycles"], status["loop"]["overruns"], dict(hooks.gate.withheld_by), hooks.gate.pets, flush=True)
+print("final", status["state"], status["loop"]["cycles"], status["loop"]["overruns"],
+      dict(hooks.gate.withheld_by), hooks.gate.pets, flush=True)
 """
 
 
