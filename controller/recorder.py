@@ -8,7 +8,7 @@ seeking reader (and Foxglove's fast path) wants, but the records are all there i
 :func:`recover` rewrites what it could read into a finished, indexed file.
 
 Payloads are stored as they are published, except that non-standard JSON (``NaN``/``Infinity``, which
-Python emits for a missing pressure reading) is rewritten with ``null`` so any JSON parser (Foxglove's)
+``json.dumps`` emits for a float NaN; older telemetry did) is rewritten with ``null`` so any JSON parser (Foxglove's)
 reads it, anything that is not a JSON object goes to ``softarm.RawPayload`` (base64), and depth frames
 (``--depth``) become ``foxglove.RawImage`` (16UC1, counts; ``depth_unit_m`` in the channel metadata).
 """
