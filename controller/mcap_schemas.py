@@ -3,6 +3,8 @@ other MCAP tools know each topic's fields. One schema per key kind; :func:`schem
 
 from __future__ import annotations
 
+import dataclasses
+import json
 from typing import Any
 
 _NUM = {"type": "number"}
@@ -20,14 +22,50 @@ def _obj(title: str, props: dict[str, Any], required: list[str] | None = None,
 STATE_VECTORS = ("q", "qd", "q_ref", "q_target", "tau_c", "f_r", "tau", "tau_achieved", "p_cmd_ag", "p_cmd_ant",
                  "p_meas_ag", "p_meas_ant", "pt", "stiffness_pct")
 
-STATE = _obj("softarm.telemetry.State", {
+STATE_TYPED: dict[str, Any] = {
     "v": {"const": 1}, "seq": {"type": "integer"}, "t": _NUM, "cycle": {"type": "integer"},
     "state": {"type": "string", "enum": ["init", "waiting_for_boards", "ready", "running", "safe_stop", "fault"]},
     "reason": {"type": "string"},
     **{k: _VEC for k in STATE_VECTORS},
     "saturated": {"type": "integer"}, "policy": {"type": "string"}, "cforce": {"type": "string"},
     "cobstacle_age_s": _NUM_OR_NULL, "lateness_us": _NUM, "compute_us": _NUM, "overruns": {"type": "integer"},
-}, required=["v", "seq", "t", "state", "q"])
+}
+
+
+def _infer(v: Any) -> dict[str, Any]:
+    if isinstance(v, bool):
+        return {"type": ["boolean", "null"]}
+    if isinstance(v, (int, float)):
+        return _NUM_OR_NULL
+    if isinstance(v, str):
+        return {"type": ["string", "null"]}
+    if isinstance(v, list):
+        return _VEC
+    return {}  # null in the example: any type
+
+
+def _state_fields_from_code() -> dict[str, Any]:
+    """Fields of the payload the running code encodes, so a field added to StateSample shows up in the schema
+    without an edit here (typed loosely; the hand-typed ones above win)."""
+    try:
+        import numpy as np
+
+        from .telemetry import StateSample, encode_state
+
+        kw: dict[str, Any] = {}
+        for f in dataclasses.fields(StateSample):
+            if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING:
+                continue
+            t = str(f.type)
+            kw[f.name] = np.zeros(3) if "Array" in t else {"int": 0, "float": 0.0, "str": "", "bool": False}.get(t)
+        doc = json.loads(encode_state(StateSample(**kw)))
+    except Exception:  # noqa: BLE001 - a schema is a convenience; never stop a recording over it
+        return {}
+    return {k: _infer(v) for k, v in doc.items()}
+
+
+STATE = _obj("softarm.telemetry.State", {**_state_fields_from_code(), **STATE_TYPED},
+             required=["v", "seq", "t", "state", "q"])
 
 LOOP = _obj("softarm.telemetry.Loop", {
     "v": {"const": 1}, "seq": {"type": "integer"}, "t": _NUM, "rate_hz": _NUM, "cycles": {"type": "integer"},

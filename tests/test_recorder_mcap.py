@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from controller.mcap_schemas import LOOP, STATE
+from controller.mcap_schemas import LOOP, STATE, STATE_TYPED
 from controller.recorder import McapRecorder, read_messages, recover, to_json_message
 from controller.telemetry import StateSample, encode_loop, encode_state
 from drivers.zenoh_session import free_tcp_port
@@ -73,7 +73,8 @@ def _env() -> dict[str, str]:
 
 def test_schemas_cover_the_telemetry_payloads() -> None:
     state = json.loads(encode_state(_sample(1)))
-    assert set(state) == set(STATE["properties"])
+    assert set(state) <= set(STATE["properties"])   # every field published has a schema entry
+    assert set(STATE_TYPED) <= set(state)            # and the hand-typed ones still exist
     loop = json.loads(encode_loop(1, 0.0, {"rate_hz": 500.0}, {"state": "ready"}))
     assert set(loop) <= set(LOOP["properties"])
 
