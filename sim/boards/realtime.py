@@ -29,6 +29,7 @@ log = logging.getLogger(__name__)
 
 LOG_SUFFIXES = (".asc", ".blf", ".log", ".csv")
 MAX_STEP_S = 0.02
+Setup = Callable[[SimBoards, PlantIO, threading.Lock, can.BusABC], Callable[[], None] | None]
 
 
 @dataclass
@@ -71,8 +72,12 @@ def _plant_loop(plant: PlantIO, lock: threading.Lock, period: float, stop: threa
 
 def run_realtime(cfg: Config, *, duration: float | None = None, log_path: str | Path | None = None,
                  plant_factory: Callable[[Config], PlantIO] = default_plant,
-                 stop: threading.Event | None = None, bus_kwargs: dict[str, object] | None = None) -> RunSummary:
-    """Run until ``duration`` seconds passed, ``stop`` is set, or Ctrl-C; the log is closed cleanly."""
+                 stop: threading.Event | None = None, bus_kwargs: dict[str, object] | None = None,
+                 setup: Setup | None = None) -> RunSummary:
+    """Run until ``duration`` seconds passed, ``stop`` is set, or Ctrl-C; the log is closed cleanly.
+
+    ``setup(boards, plant, lock, bus)`` runs once before the loops start (e.g. the fault-injection channel
+    of sim/fault_control.py); whatever it returns is called at shutdown, before the bus closes."""
     if log_path is not None and Path(log_path).suffix.lower() not in LOG_SUFFIXES:
         raise ValueError(f"--log {log_path}: use one of {', '.join(LOG_SUFFIXES)}")
     stop = stop or threading.Event()
@@ -87,6 +92,7 @@ def run_realtime(cfg: Config, *, duration: float | None = None, log_path: str | 
         notifier = can.Notifier(log_bus, [can.Logger(str(log_path))], timeout=0.05)
     boards = SimBoards(bus, plant, layout)
     lock = threading.Lock()
+    cleanup = setup(boards, plant, lock, bus) if setup is not None else None
     summary = RunSummary()
     period = 1.0 / cfg.plant.physics_rate_hz
     plant_thread = threading.Thread(target=_plant_loop, args=(plant, lock, period, stop, summary),
@@ -117,6 +123,8 @@ def run_realtime(cfg: Config, *, duration: float | None = None, log_path: str | 
         summary.wall_s = time.monotonic() - t0
         summary.plant_time_s = plant.time
         summary.board_counters = dict(boards.counters)
+        if cleanup is not None:
+            cleanup()
         time.sleep(0.05)  # let the logger see the last frames
         if notifier is not None:
             notifier.stop()  # stops (flushes and closes) the logger too

@@ -11,6 +11,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop after S seconds of wall-clock time (default: run until Ctrl-C)")
     parser.add_argument("--log", metavar="FILE", default=None,
                         help="record every frame on the bus; format by extension: .asc, .blf, .log, .csv")
+    parser.add_argument("--fault-listen", action="append", default=None, metavar="EP",
+                        help="accept fault-injection commands on Zenoh key softarm/<robot>/sim/fault, listening "
+                             "on EP (e.g. tcp/127.0.0.1:7448; repeatable; docs/faults.md)")
+    parser.add_argument("--fault-connect", action="append", default=None, metavar="EP",
+                        help="as --fault-listen, connecting to EP instead")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -27,7 +32,12 @@ def run(args: argparse.Namespace) -> int:
     print(f"sim plant: boards {[v.node_id for v in cfg.boards.valve]} + encoder {cfg.boards.encoder_node_id} "
           f"on {cfg.bus.interface} '{cfg.bus.channel}', physics {cfg.plant.physics_rate_hz:g} Hz"
           + (f", logging to {args.log}" if args.log else ""), flush=True)
-    s = run_realtime(cfg, duration=args.duration, log_path=args.log)
+    setup = None
+    if args.fault_listen or args.fault_connect:
+        from sim.fault_control import fault_setup
+
+        setup = fault_setup(cfg.zenoh.robot, args.fault_listen or [], args.fault_connect or [])
+    s = run_realtime(cfg, duration=args.duration, log_path=args.log, setup=setup)
     print(f"sim plant: {s.wall_s:.2f} s wall, plant time {s.plant_time_s:.2f} s, {s.plant_steps} plant steps "
           f"({s.plant_stalls} stalls), {s.frames_handled} frames handled, board counters {s.board_counters}")
     return 0
