@@ -101,6 +101,8 @@ control:
   - 6.0
   velocity_filter_hz: 40.0
   target_tolerance_rad: 0.02
+  stall_timeout_s: 2.0
+  stall_progress_rad: 0.01
 zenoh:
   robot: arm1
   mode: peer
@@ -133,6 +135,9 @@ camera:
   invalid_fraction: 0.01
   max_range_m: 4.0
 perception:
+  enabled: false
+  stale_speed_scale: 0.5
+  stale_stiffness: v_vst
   grid: 32
   eps_m: 0.03
   self_filter_pad_m: 0.02
@@ -155,6 +160,8 @@ cforce:
   d_min_rad: 0.01
   track_gate_rad: 0.5
   approach_only: false
+  normalise_cells: true
+  reference_grid: 32
 stiffness:
   policy: max
   constant_pct: 100.0

@@ -30,7 +30,12 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
                 bus: Any = None, session: Any = None, telemetry: bool = True,
                 on_started: Callable[[ControllerService], None] | None = None,
                 stop: threading.Event | None = None) -> dict[str, Any]:
-    """Run until ``duration`` elapses, ``stop`` is set, or SIGINT/SIGTERM; returns the final status."""
+    """Run until ``duration`` elapses, ``stop`` is set, or SIGINT/SIGTERM; returns the final status.
+
+    With ``perception.enabled`` the perception worker (controller.vision.PreparingWorker) subscribes to the
+    camera's depth key, self-filters at ``svc.joint_state()``, prepares each snapshot for the C-Force on its
+    own thread and is plugged in as ``svc.perception``; the occupancy picture goes out at
+    ``perception.monitor_rate_hz`` when telemetry is on."""
     from drivers.zenoh_session import open_session
 
     from .remote import RemoteInterface
@@ -38,11 +43,27 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
     own_bus = bus is None
     if bus is None:
         bus = open_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate)
-    svc = ControllerService(cfg, bus, rate_hz=rate_hz)
-    own_session = session is None and telemetry
+    vision = cfg.perception.enabled
+    cforce = None
+    if vision:  # the configured C-Force with K_S normalised to the perception grid (built before the loop)
+        from .cforce import make_cforce
+
+        cforce = make_cforce(cfg.cforce, cells_per_axis=cfg.perception.grid)
+    svc = ControllerService(cfg, bus, rate_hz=rate_hz, cforce=cforce)
+    own_session = session is None and (telemetry or vision)
     if own_session:
         z = cfg.zenoh
         session = open_session(mode=z.mode, listen=z.listen, connect=z.connect, config_file=z.config_file or None)
+    worker = None
+    if vision:
+        from .vision import service_worker
+
+        log.info("perception: loading the arm depth index (grid %d^3; built and cached on first use)",
+                 cfg.perception.grid)
+        worker = service_worker(cfg, svc, session, publish_picture=telemetry)
+        svc.perception = worker
+        worker.start()
+        log.info("perception: subscribed to %s", worker.key)
     pub_prio = max(1, cfg.loop.rt_priority - 10) if cfg.loop.rt_priority > 0 else 0
     remote = RemoteInterface(svc, session, publisher_rt_priority=pub_prio) if session is not None else None
     loop = FixedRateLoop(svc.cycle, WallClock(cfg.loop.spin_us * 1e-6), svc.rate_hz, svc.stats)
@@ -84,6 +105,8 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
         sys.setswitchinterval(old_switch)
         for sig, h in old_handlers:
             signal.signal(sig, h)
+        if worker is not None:
+            worker.stop()
         status = svc.status()
         status["wall_s"] = round(time.monotonic() - t0, 3)
         status["rt"] = rt_box[0].as_dict() if rt_box else {}

@@ -9,7 +9,13 @@ send setpoints → SYNC → every ``zenoh.telemetry_decimation`` cycles a sample
 
 Plug-ins, each a plain reference the loop reads every cycle (swap it from any thread):
 ``cforce`` (``controller.cforce.CForce``), ``stiffness`` (``StiffnessPolicy``), ``perception`` (anything with
-``latest() -> CObstacleSnapshot | None``, or None).
+``latest() -> CObstacleSnapshot | None``, or None; with a ``vision_stale(now) -> bool`` too, the service
+falls back while it is True: F_R = 0, P_t from V-VST, the reference's speed limit times
+``perception.stale_speed_scale`` — docs/supervisor.md).
+
+Progress watch: no progress toward the target for ``control.stall_timeout_s`` while F_R != 0 sets
+``stalled`` to "balance" (repulsion balances the attractor) or "boundary" (pushed against a joint limit),
+the paper's two undesired equilibria; reported in telemetry and status, cleared by progress or a new move.
 """
 
 from __future__ import annotations
@@ -112,11 +118,26 @@ class ControllerService:
         if cforce is None:  # no perception: the free-motion controller alone; with one: the configured method
             from .cforce import make_cforce
 
-            cforce = make_cforce(cfg.cforce) if perception is not None else NoCForce()
+            cforce = make_cforce(cfg.cforce, cells_per_axis=cfg.perception.grid) if perception is not None \
+                else NoCForce()
         self.cforce: CForce = cforce
         self.stiffness: StiffnessPolicy = stiffness if stiffness is not None else \
             make_stiffness_policy(cfg.stiffness, cfg.pressure.pt_max_bar, self.period)
         self.perception: SnapshotSource | None = perception
+        # vision-stale fallback (any source with vision_stale(now)); the reference's nominal speed limits
+        self.vision_stale = False
+        self.vision_events: deque[tuple[float, bool]] = deque(maxlen=32)
+        self.speed_scale = 1.0
+        self._vmax0 = self.trajectory.vmax.copy()
+        self._fallback: StiffnessPolicy = make_stiffness_policy(replace(cfg.stiffness, policy="v_vst"),
+                                                                cfg.pressure.pt_max_bar, self.period)
+        self._snap: CObstacleSnapshot | None = None
+        # progress watch (stall detection)
+        self.stalled = ""
+        self.stall_since = math.nan
+        self._best_err = math.inf
+        self._progress_t = 0.0
+        self._near_limit = (self.arm.limits - 0.05).tolist()
         self.stats = LoopStats(self.rate_hz)
         self.recorder = recorder
         # queues between the loop and the non-real-time world
@@ -168,6 +189,7 @@ class ControllerService:
                 if sup.state == State.READY:
                     self.trajectory.hold(self.estimator.q, now)
                 self.trajectory.move_to(cmd.args["q"], now)
+                self._best_err, self._progress_t, self.stalled = math.inf, now, ""
             return ok, why
         if cmd.op == "stop":
             return sup.request_stop(now)
@@ -225,6 +247,8 @@ class ControllerService:
                 slot.ok, slot.reason, slot.state = ok, why, state
                 slot.event.set()
             self.replies.put(reply_payload(cmd.op, ok, why, cmd.id, state))
+        if self.perception is not None:
+            self._watch_vision(now)
         sup = self.supervisor
         state = sup.step(self.health, now)
         if state == State.WAITING_FOR_BOARDS and now >= self._nmt_due:
@@ -258,13 +282,49 @@ class ControllerService:
         q_ref = self.trajectory.update(now)
         self.tau_c[:] = self.controller.torque(q, qd, q_ref)
         snap = self.perception.latest() if self.perception is not None else None
+        self._snap = snap
         self.cobstacle_age = snap.age(now) if snap is not None else math.nan
-        self.f_r[:] = self.cforce(snap, q, qd, now)
+        if self.vision_stale:
+            self.f_r[:] = 0.0  # a C-obstacle from frames that stopped coming is not trusted
+        else:
+            self.f_r[:] = self.cforce(snap, q, qd, now)
         np.add(self.tau_c, self.f_r, out=self.tau)
-        self.pt[:] = self.stiffness.total_pressure(qd, self.f_r)
+        self.pt[:] = self.active_policy.total_pressure(qd, self.f_r)
+        self._watch_progress(now, q)
         # MuscleModel.command's scalar twin, straight into the working arrays (bitwise the same result)
         self.saturated = self.muscles.command_into(q, self.tau, self.pt, self.p_cmd_ag, self.p_cmd_ant,
                                                    self.tau_achieved)
+
+    def _watch_vision(self, now: float) -> None:
+        """Enter/leave the vision-stale fallback on the source's flag (sources without one never go stale)."""
+        fn = getattr(self.perception, "vision_stale", None)
+        stale = bool(fn(now)) if fn is not None else False
+        if stale == self.vision_stale:
+            return
+        self.vision_stale = stale
+        self.vision_events.append((now, stale))
+        self.speed_scale = self.cfg.perception.stale_speed_scale if stale else 1.0
+        np.multiply(self._vmax0, self.speed_scale, out=self.trajectory.vmax)
+        tr = self.trajectory
+        if not tr.done(now):  # re-plan the segment under way with the new limit (position continuous)
+            tr.move_to(tr.target.copy(), now)
+
+    def _watch_progress(self, now: float, q: FloatArray) -> None:
+        """Stall = no progress (``control.stall_progress_rad``) toward the target for ``stall_timeout_s``
+        while a C-Force acts; the timer restarts whenever F_R is zero or progress is made."""
+        c = self.cfg.control
+        qs = q.tolist()
+        err = max(abs(a - b) for a, b in zip(qs, self.trajectory.target.tolist(), strict=True))
+        acting = any(f != 0.0 for f in self.f_r.tolist())
+        if not acting or err <= c.target_tolerance_rad or err < self._best_err - c.stall_progress_rad:
+            self._best_err = err
+            self._progress_t = now
+            if self.stalled:
+                self.stalled, self.stall_since = "", math.nan
+        elif not self.stalled and now - self._progress_t >= c.stall_timeout_s:
+            at_limit = any(abs(x) >= lim for x, lim in zip(qs, self._near_limit, strict=True))
+            self.stalled = "boundary" if at_limit else "balance"
+            self.stall_since = self._progress_t
 
     def _values(self) -> dict[str, FloatArray]:
         return {"q": self.estimator.q, "qd": self.estimator.qd, "q_ref": self.trajectory.q_ref,
@@ -280,19 +340,49 @@ class ControllerService:
         st = self.stats
         i = (st.cycles - 1) % st.capacity if st.cycles else 0
         self.seq += 1
-        v = {k: a.copy() for k, a in self._values().items()}
+        v: dict[str, Any] = {k: a.copy() for k, a in self._values().items()}
+        snap = self._snap if self.supervisor.state == State.RUNNING else (
+            self.perception.latest() if self.perception is not None else None)
+        vis: dict[str, Any] = {}
+        if snap is not None:
+            ss = snap.stats
+            vis = {"min_distance_m": math.nan if snap.min_distance_m is None else float(snap.min_distance_m),
+                   "occupied_cells": int(ss.get("occupied_cells", -1)),  # -1: not reported (null)
+                   "occluded_cells": int(ss.get("occluded_cells", -1)),
+                   "perception_update_ms": float(ss.get("update_ms", math.nan)),
+                   "perception_e2e_ms": float(ss.get("e2e_ms", math.nan))}
+            if self.supervisor.state != State.RUNNING:
+                self.cobstacle_age = snap.age(now)
         self.telemetry.put(StateSample(
             seq=self.seq, t=now, cycle=self.cycle_count, state=self.supervisor.state.value,
             reason=self.supervisor.reason, **v,
             stiffness_pct=self.pt * (100.0 / self.cfg.pressure.pt_max_bar), saturated=self.saturated,
-            policy=str(self.stiffness.name), cforce=str(self.cforce.name), cobstacle_age_s=self.cobstacle_age,
-            lateness_us=float(st.lateness[i]) * 1e6, compute_us=float(st.compute[i]) * 1e6, overruns=st.overruns))
+            policy=str(self.active_policy.name), cforce=str(self.cforce.name), cobstacle_age_s=self.cobstacle_age,
+            lateness_us=float(st.lateness[i]) * 1e6, compute_us=float(st.compute[i]) * 1e6, overruns=st.overruns,
+            vision_stale=self.vision_stale, speed_scale=self.speed_scale, stall=self.stalled, **vis))
+
+    @property
+    def active_policy(self) -> StiffnessPolicy:
+        """The policy P_t comes from now: the configured one, or V-VST while vision is stale."""
+        if self.vision_stale and self.cfg.perception.stale_stiffness == "v_vst":
+            return self._fallback
+        return self.stiffness
 
     def joint_state(self) -> FloatArray:
         """A copy of the estimated q (e.g. the ``q_source`` of a perception worker's self-filter)."""
         return self.estimator.q.copy()
 
     # ------------------------------------------------------------------ status (any thread)
+    def vision_status(self) -> dict[str, Any]:
+        src = self.perception
+        out: dict[str, Any] = {"attached": src is not None, "stale": self.vision_stale,
+                               "speed_scale": self.speed_scale,
+                               "events": [{"t": round(t, 4), "stale": s} for t, s in list(self.vision_events)]}
+        stats = getattr(src, "stats", None)
+        if callable(stats):
+            out["perception"] = {k: (round(v, 4) if math.isfinite(v) else None) for k, v in stats().items()}
+        return out
+
     def status(self) -> dict[str, Any]:
         link = self.link
         return {
@@ -308,6 +398,10 @@ class ControllerService:
             "q": [round(float(x), 5) for x in self.estimator.q],
             "q_target": [round(float(x), 5) for x in self.trajectory.target],
             "policy": str(self.stiffness.name), "cforce": str(self.cforce.name),
+            "vision": self.vision_status(),
+            "stall": {"kind": self.stalled or None,
+                      "since": None if math.isnan(self.stall_since) else round(self.stall_since, 4),
+                      "timeout_s": self.cfg.control.stall_timeout_s},
             "rate_hz": self.rate_hz,
             "telemetry": {"queued": self.telemetry.put_count, "dropped": self.telemetry.dropped},
             "loop": self.stats.summary(),

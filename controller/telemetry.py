@@ -105,11 +105,24 @@ class StateSample:
     lateness_us: float
     compute_us: float
     overruns: int
+    # perception and progress (added in schema 1: older producers leave the defaults)
+    vision_stale: bool = False
+    speed_scale: float = 1.0
+    stall: str = ""                  # "", "balance" or "boundary"
+    min_distance_m: float = math.nan
+    occupied_cells: int = -1         # -1: no snapshot / not reported
+    occluded_cells: int = -1
+    perception_update_ms: float = math.nan
+    perception_e2e_ms: float = math.nan
 
 
 def _r(a: FloatArray, nd: int = 5) -> list[float | None]:
     """Rounded floats; NaN/inf (e.g. no pressure reading yet) become null so the payload is strict JSON."""
     return [round(float(x), nd) if math.isfinite(x) else None for x in a]
+
+
+def _f(x: float, nd: int) -> float | None:
+    return round(x, nd) if math.isfinite(x) else None
 
 
 def encode_state(s: StateSample) -> bytes:
@@ -124,6 +137,11 @@ def encode_state(s: StateSample) -> bytes:
         "policy": s.policy, "cforce": s.cforce,
         "cobstacle_age_s": round(s.cobstacle_age_s, 4) if math.isfinite(s.cobstacle_age_s) else None,
         "lateness_us": round(s.lateness_us, 1), "compute_us": round(s.compute_us, 1), "overruns": s.overruns,
+        "vision_stale": s.vision_stale, "speed_scale": round(s.speed_scale, 3), "stall": s.stall or None,
+        "min_distance_m": _f(s.min_distance_m, 4),
+        "occupied_cells": s.occupied_cells if s.occupied_cells >= 0 else None,
+        "occluded_cells": s.occluded_cells if s.occluded_cells >= 0 else None,
+        "perception_update_ms": _f(s.perception_update_ms, 3), "perception_e2e_ms": _f(s.perception_e2e_ms, 3),
     }
     return json.dumps(doc, separators=(",", ":"), allow_nan=False).encode()
 

@@ -50,7 +50,9 @@ class SnapshotPair:
 
     def update(self, snapshot: CObstacleSnapshot) -> Grid:
         cur, prev = self._pair
-        if cur is not None and cur.snapshot is snapshot:
+        if cur is not None and (cur.snapshot is snapshot or (prev is not None and prev.snapshot is snapshot)):
+            # the second case: the loop still holds the snapshot the perception thread has just moved past
+            # (prepare ran between the loop's latest() and its call); the newer pair serves it, history stays
             return cur
         new = Grid.of(snapshot)
         if same_update(cur, snapshot):

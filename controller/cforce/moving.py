@@ -64,6 +64,7 @@ class ClusterCForce:
         self.gate, self.relative, self.approach_only = gate, relative, approach_only
         self.name = "rel" if relative else "cog"
         self._prep: _Prepared | None = None
+        self._prev: _Prepared | None = None  # the one before _prep (a loop call racing a prepare uses it)
 
     def prepare(self, snapshot: CObstacleSnapshot) -> None:
         """Label and track the clusters of a new snapshot (idempotent; may run off the loop thread: the result
@@ -73,6 +74,7 @@ class ClusterCForce:
             return
         before = None if cur is None else (cur.before if same_update(cur.grid, snapshot) else cur.clusters)
         cl = analyse(snapshot, before, self.gate)
+        self._prev = cur
         self._prep = _Prepared(Grid.of(snapshot), cl, np.ascontiguousarray(cl.labels, dtype=np.int32).reshape(-1),
                                before)
 
@@ -80,8 +82,14 @@ class ClusterCForce:
         q = np.asarray(q, dtype=float)
         if snapshot is None:
             return np.zeros(q.size)
-        self.prepare(snapshot)
         p = self._prep
+        if p is None or p.grid.snapshot is not snapshot:
+            prev = self._prev
+            if prev is not None and prev.grid.snapshot is snapshot and p is not None and p.before is prev.clusters:
+                p = prev  # prepared for the next snapshot meanwhile (perception thread): this one is still valid
+            else:
+                self.prepare(snapshot)
+                p = self._prep
         assert p is not None
         st = local_stats(p.grid, q, self.radius, self.ks, self.d, p.flat_labels, p.clusters.count)
         f = st.f_rs
@@ -92,7 +100,7 @@ class ClusterCForce:
         return clamp(f, self.limits(q.size))
 
     def reset(self) -> None:
-        self._prep = None
+        self._prep = self._prev = None
 
     @property
     def clusters(self) -> ClusterSet | None:

@@ -22,6 +22,10 @@ class CForceConfig:
     track_gate_rad: float = spec(0.5, lo=0.0, hi=10.0, unit="rad",
                                  doc="max COG jump matched as the same cluster between snapshots")
     approach_only: bool = spec(False, doc="moving-obstacle terms ignore receding obstacles (paper: signed)")
+    normalise_cells: bool = spec(True, doc="scale K_S by the cell volume relative to reference_grid, so the "
+                                           "force does not change with perception.grid")
+    reference_grid: int = spec(32, lo=2, hi=1024, doc="grid (cells per axis over the joint limits) at which "
+                                                      "K_S is taken as given")
 
 
 @dataclass(frozen=True)

@@ -27,3 +27,7 @@ class ControlConfig:
     max_accel_radps2: tuple[float, ...] = spec([4.0, 5.0, 6.0], lo=0.01, hi=200.0, length=3)
     velocity_filter_hz: float = spec(40.0, lo=1.0, hi=500.0, unit="Hz")
     target_tolerance_rad: float = spec(0.02, lo=0.001, hi=0.5, unit="rad")
+    stall_timeout_s: float = spec(2.0, lo=0.1, hi=60.0, unit="s",
+                                  doc="no progress toward the target for this long while F_R != 0: 'stalled'")
+    stall_progress_rad: float = spec(0.01, lo=1e-4, hi=0.5, unit="rad",
+                                     doc="the distance to the target must shrink by this much to count as progress")

@@ -30,6 +30,11 @@ class CameraConfig:
 
 @dataclass(frozen=True)
 class PerceptionConfig:
+    enabled: bool = spec(False, doc="softarm controller runs the perception worker on the camera's depth key")
+    stale_speed_scale: float = spec(0.5, lo=0.05, hi=1.0,
+                                    doc="vision stale: the reference's joint speed limits times this")
+    stale_stiffness: str = spec("v_vst", choices=["v_vst", "keep"],
+                                doc="vision stale: P_t from V-VST (F_R = 0), or keep the configured policy")
     grid: int = spec(32, lo=8, hi=128, doc="C-space cells per joint axis")
     eps_m: float = spec(0.03, lo=0.0, hi=0.5, unit="m", doc="safety margin of eq. 2")
     self_filter_pad_m: float = spec(0.02, lo=0.0, hi=0.3, unit="m")
