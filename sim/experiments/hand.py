@@ -40,7 +40,7 @@ def strike_scenario(q_a: tuple[float, float, float] = (0.6, 0.2, 0.1), speed_mps
     n = np.array([np.cos(th), np.sin(th)])  # perpendicular to link 2, on its upper side
     touch = 0.045 + 0.02
     return HandScenario(q_a=q_a, hand_from=tuple(mid + n * start_m), hand_to=tuple(mid + n * (touch - press_m)),
-                        speed_mps=speed_mps, t_enter_s=0.5, dwell_s=1.0, t_move_s=2.5, duration_s=5.0)
+                        speed_mps=speed_mps, t_enter_s=0.5, dwell_s=1.0, t_move_s=2.5, duration_s=5.0, exit_m=0.5)
 
 
 CASES: dict[str, HandScenario] = {

@@ -63,6 +63,8 @@ class HandScenario:
     """'hand': a hand with its forearm behind it; 'forearm': a forearm alone, broadside to its motion."""
     duration_s: float = 7.0
     seed: int = 1
+    exit_m: float = 0.0
+    """After going back to ``hand_from`` the hand keeps going this far along the same line (out of the way)."""
 
     def direction(self) -> FloatArray:
         d = np.subtract(self.hand_to, self.hand_from)
@@ -84,7 +86,10 @@ class HandScenario:
             return p1, np.zeros(2)
         if t < t1 + 2 * T + self.dwell_s:
             return p1 - d * self.speed_mps * (t - t1 - T - self.dwell_s), -d * self.speed_mps
-        return p0, np.zeros(2)
+        gone = self.speed_mps * (t - t1 - 2 * T - self.dwell_s)
+        if gone < self.exit_m:
+            return p0 - d * gone, -d * self.speed_mps
+        return p0 - d * self.exit_m, np.zeros(2)
 
 
 @dataclass
