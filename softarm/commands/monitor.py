@@ -1,8 +1,10 @@
 """``softarm monitor [--json] [--count N] [--connect EP]``: live telemetry of a running controller.
 
-A separate Zenoh peer (never the controller's process): subscribes to ``softarm/<robot>/telemetry/*`` and
-``cmd/reply`` and either redraws a terminal view (~10 Hz) or, with ``--json``, prints one JSON object per
-received message (the payload of docs/telemetry.md plus ``"key"``) — handy for scripts and tests.
+A separate Zenoh peer (never the controller's process): subscribes to ``softarm/<robot>/telemetry/*``,
+``cmd/reply`` and the C-obstacle picture (``perception/occupancy``) and either redraws a terminal view
+(~10 Hz: joints, F_R, min distance, occupied/occluded cells, vision-stale and stall flags, and the picture as
+a q1-q2 projection) or, with ``--json``, prints one JSON object per received message (the payload of
+docs/telemetry.md plus ``"key"``; a picture as its header and cell counts) — handy for scripts and tests.
 """
 
 from __future__ import annotations
@@ -25,8 +27,25 @@ def _fmt(v: list[float] | None, w: int = 8, nd: int = 3) -> str:
     return " ".join(f"{x:+{w}.{nd}f}" for x in v) if v else "-"
 
 
+def _n(v: Any, fmt: str, unit: str = "") -> str:
+    return "-" if v is None else f"{v:{fmt}}{unit}"
+
+
+def picture_summary(buf: bytes) -> dict[str, Any]:
+    """A picture payload as JSON-able facts (header, cell counts, the q1-q2 projection as strings)."""
+    from controller.perception.picture import decode_picture
+
+    pic = decode_picture(buf)
+    occ, occl = pic.slices(axis=2) if pic.occupied.ndim == 3 else (pic.occupied, pic.occluded)
+    rows = []
+    for i in range(occ.shape[0] - 1, -1, -1):  # q1 upwards, q2 to the right
+        rows.append("".join("#" if occ[i, j] else ("." if occl[i, j] else " ") for j in range(occ.shape[1])))
+    return {"seq": pic.seq, "stamp": pic.stamp, "min_distance_m": pic.min_distance_m, "grid": list(pic.occupied.shape),
+            "occupied_cells": int(pic.occupied.sum()), "occluded_cells": int(pic.occluded.sum()), "rows": rows}
+
+
 def render(state: dict[str, Any] | None, loop: dict[str, Any] | None, reply: dict[str, Any] | None,
-           counts: dict[str, int]) -> str:
+           counts: dict[str, int], picture: dict[str, Any] | None = None) -> str:
     lines = ["softarm monitor — Ctrl-C to quit", ""]
     if state is None:
         lines.append("waiting for telemetry ...")
@@ -48,7 +67,20 @@ def render(state: dict[str, Any] | None, loop: dict[str, Any] | None, reply: dic
             f"{'p_ant cmd/meas':14s}{_fmt(state['p_cmd_ant'])}  /{_fmt(state['p_meas_ant'])} bar",
             f"{'P_t (bar)':14s}{_fmt(state['pt'])}",
             f"{'stiffness %':14s}{_fmt(state['stiffness_pct'], nd=1)}",
+            "",
+            f"perception: min distance {_n(state.get('min_distance_m'), '.3f', ' m')}   occupied "
+            f"{_n(state.get('occupied_cells'), 'd')}   occluded {_n(state.get('occluded_cells'), 'd')} cells   "
+            f"frame age {_n(state.get('cobstacle_age_s'), '.3f', ' s')}   update "
+            f"{_n(state.get('perception_update_ms'), '.2f', ' ms')}   capture->snapshot "
+            f"{_n(state.get('perception_e2e_ms'), '.1f', ' ms')}",
+            f"vision {'STALE (fallback: F_R = 0, slower)' if state.get('vision_stale') else 'ok'}   speed x"
+            f"{_n(state.get('speed_scale'), 'g')}   stall {state.get('stall') or 'no'}",
         ]
+    if picture is not None:
+        lines += ["", f"C-obstacle picture seq {picture['seq']} grid {picture['grid']} (q1 up, q2 right; "
+                      f"# occupied, . occluded): {picture['occupied_cells']} occupied, "
+                      f"{picture['occluded_cells']} occluded"]
+        lines += ["  |" + r + "|" for r in picture["rows"]]
     if loop is not None:
         lat, comp = loop["lateness_us"], loop["compute_us"]
         lines += ["", f"loop {loop['rate_hz']:g} Hz  cycles {loop['cycles']}  lateness p50/p99/p99.9/max "
@@ -57,7 +89,8 @@ def render(state: dict[str, Any] | None, loop: dict[str, Any] | None, reply: dic
                       f"{loop.get('telemetry_dropped', 0)}"]
     if reply is not None:
         lines += ["", f"last command reply: {reply.get('op')} ok={reply.get('ok')} {reply.get('reason') or ''}"]
-    lines += ["", f"received: {counts['state']} state, {counts['loop']} loop, {counts['reply']} replies"]
+    lines += ["", f"received: {counts['state']} state, {counts['loop']} loop, {counts['reply']} replies, "
+                  f"{counts.get('picture', 0)} pictures"]
     return "\n".join(lines)
 
 
@@ -69,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     from controller.config import load_config
+    from controller.perception.picture import picture_key
     from controller.telemetry import keys
     from drivers.zenoh_session import open_session
 
@@ -83,10 +117,12 @@ def run(args: argparse.Namespace) -> int:
         with contextlib.suppress(queue.Full):  # a slow terminal drops, never blocks Zenoh
             inbox.put_nowait((str(sample.key_expr), sample.payload.to_bytes()))
 
+    pic_key = picture_key(robot)
     subs = [session.declare_subscriber(f"softarm/{robot}/telemetry/*", on_sample),
-            session.declare_subscriber(k["reply"], on_sample)]
-    counts = {"state": 0, "loop": 0, "reply": 0}
-    last: dict[str, dict[str, Any] | None] = {"state": None, "loop": None, "reply": None}
+            session.declare_subscriber(k["reply"], on_sample),
+            session.declare_subscriber(pic_key, on_sample)]
+    counts = {"state": 0, "loop": 0, "reply": 0, "picture": 0}
+    last: dict[str, dict[str, Any] | None] = {"state": None, "loop": None, "reply": None, "picture": None}
     printed = 0
     t_end = time.monotonic() + args.timeout if args.timeout else None
     next_draw = 0.0
@@ -102,8 +138,14 @@ def run(args: argparse.Namespace) -> int:
             if key:
                 kind = "reply" if key.endswith("cmd/reply") else key.rsplit("/", 1)[-1]
                 try:
-                    doc = json.loads(payload)
-                except ValueError:
+                    if key == pic_key:
+                        kind = "picture"
+                        doc = picture_summary(payload)
+                        if args.json:
+                            doc.pop("rows")
+                    else:
+                        doc = json.loads(payload)
+                except Exception:  # noqa: BLE001 - a malformed payload is skipped, never fatal
                     continue
                 if kind in counts:
                     counts[kind] += 1
@@ -114,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
             now = time.monotonic()
             if not args.json and now >= next_draw:
                 next_draw = now + 0.1
-                view = render(last["state"], last["loop"], last["reply"], counts)
+                view = render(last["state"], last["loop"], last["reply"], counts, last["picture"])
                 sys.stdout.write(("\x1b[H\x1b[2J" if tty else "\n") + view + "\n")
                 sys.stdout.flush()
     except KeyboardInterrupt:
