@@ -64,7 +64,7 @@ def main() -> int:
             payload = bytes.fromhex(req["hex"]) if "hex" in req else (
                 req["payload"].encode() if req.get("payload") is not None else None)
             out = []
-            for r in session.get(req["key"], payload=payload, timeout=req.get("timeout", 3.0)):
+            for r in session.get(req["key"], payload=payload, timeout=req.get("get_timeout", 3.0)):
                 if r.ok is not None:
                     raw = r.ok.payload.to_bytes()
                     try:
@@ -77,7 +77,7 @@ def main() -> int:
                 session.put(req["key"], bytes.fromhex(h))
             return {"ok": True}
         if op == "wait":
-            pred, after, t_end = req.get("pred", {}), req.get("after_seq", -1), time.monotonic() + req["timeout"]
+            pred, after, t_end = req.get("pred", {}), req.get("after_seq", -1), time.monotonic() + req["wait_s"]
             with cond:
                 while True:
                     for s in samples:
