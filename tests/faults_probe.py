@@ -54,9 +54,13 @@ def main() -> int:
             session.declare_subscriber(f"{root}/telemetry/loop", on_loop)]
 
     def match(s: dict[str, Any], pred: dict[str, Any]) -> bool:
-        if "state" in pred and s["state"] != pred["state"]:
-            return False
-        return not ("reason" in pred and pred["reason"] not in (s["reason"] or ""))
+        for k, v in pred.items():
+            if k == "reason":
+                if v not in (s["reason"] or ""):
+                    return False
+            elif s.get(k) != v:
+                return False
+        return True
 
     def handle(req: dict[str, Any]) -> dict[str, Any]:
         op = req["op"]

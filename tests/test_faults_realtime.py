@@ -301,3 +301,284 @@ def test_encoder_bad_crc(rig: Rig) -> None:
 
 def test_valve_frozen_counter(rig: Rig) -> None:
     _silent_like(rig, "valve_j1", "frozen_counter", "pressure feedback stale", "counter_repeat", TARGETS[1])
+
+
+def _err(cls: int, d1: int = 0) -> dict[str, Any]:
+    """A socketcan-style error frame: class bits in the id, controller detail in data[1]."""
+    return {"id": cls, "data": bytes([0, d1, 0, 0, 0, 0, 0, 0]).hex(), "error_frame": True}
+
+
+def test_error_frames_then_bus_off(rig: Rig) -> None:
+    rig.ensure_running(TARGETS[0])
+    before = rig.status()["bus_counters"]
+    seq0 = rig.last_seq()
+    rig.fault({"frames": [_err(0x004, 0x0C)] * 5})  # controller problem: error warning (rx + tx)
+    time.sleep(0.3)
+    st = rig.status()
+    n_err = st["bus_counters"]["error_frame"] - before["error_frame"]
+    assert n_err >= 1 and st["state"] == "running", (n_err, st["state"], st["reason"])
+    inj = rig.fault({"frames": [_err(0x040)]})  # bus-off
+    rig.wait(state="fault", timeout=3.0, after_seq=seq0)
+    t_fault, why = rig.transition("fault", inj["t_mono"])
+    assert "bus-off" in why, why
+    cycles = (t_fault - inj["t_mono"]) * 1e3 / PERIOD_MS
+    assert cycles <= 2 + SLACK_CYCLES, cycles
+    rig.fault({"frames": [_err(0x100)]})  # controller restarted: bus-off cleared
+    time.sleep(0.1)
+    t_reset = time.monotonic()
+    assert rig.cmd("reset")["ok"]
+    rig.wait(state="ready", timeout=5.0, after_seq=rig.last_seq())
+    t_ready, _ = rig.transition("ready", t_reset)
+    window = rig.samples(seq0 - 1)
+    assert gaps(window) == []
+    assert_safe_samples(window)
+    record("error frames / bus-off", warning_frames_counted=n_err, state_after_warnings="running",
+           detect_cycles=round(cycles, 1), detect_ms=round(cycles * PERIOD_MS, 1), reason=why,
+           reset_to_ready_ms=round((t_ready - t_reset) * 1e3, 1))
+
+
+def test_boards_stall_100ms(rig: Rig) -> None:
+    """The boards (and plant) freeze for 100 ms: nothing answered, nothing sent."""
+    rig.ensure_running(TARGETS[1])
+    seq0 = rig.last_seq()
+    inj = rig.fault({"stall_ms": 100})
+    rig.wait(state="fault", timeout=3.0, after_seq=seq0)
+    t_fault, why = rig.transition("fault", inj["t_mono"])
+    assert "feedback stale" in why, why
+    cycles = (t_fault - inj["t_mono"]) * 1e3 / PERIOD_MS
+    assert cycles <= math.ceil(20.0 / PERIOD_MS) + 2 + SLACK_CYCLES, cycles
+    time.sleep(0.2)
+    t_reset = time.monotonic()
+    assert rig.cmd("reset")["ok"]
+    rig.wait(state="ready", timeout=5.0, after_seq=rig.last_seq())
+    t_ready, _ = rig.transition("ready", t_reset)
+    window = rig.samples(seq0 - 1)
+    assert gaps(window) == []
+    assert_safe_samples(window)
+    record("boards stall 100 ms", detect_cycles=round(cycles, 1), detect_ms=round(cycles * PERIOD_MS, 1),
+           reason=why, reset_to_ready_ms=round((t_ready - t_reset) * 1e3, 1))
+
+
+def _stop_controller(rig: Rig, seconds: float) -> tuple[float, float]:
+    pid = rig.procs["controller"].pid  # ip netns exec execs: this is the controller itself
+    t0 = time.monotonic()
+    os.kill(pid, signal.SIGSTOP)
+    time.sleep(seconds)
+    t1 = time.monotonic()
+    os.kill(pid, signal.SIGCONT)
+    return t0, t1
+
+
+@pytest.mark.parametrize("stall_ms", [30, 100])
+def test_vm_stall(rig: Rig, stall_ms: int) -> None:
+    """SIGSTOP/SIGCONT of the controller: overruns counted, skip-ahead (no burst), state consistent. Below
+    the boards' watchdog (50 ms) the arm rides through; above it the boards latch SAFE and the supervisor
+    faults on their EMCY in the first cycle after the stall."""
+    rig.ensure_running(TARGETS[stall_ms == 100])
+    lp0 = rig.status()["loop"]
+    seq0 = rig.last_seq()
+    t_stop, t_cont = _stop_controller(rig, stall_ms / 1000.0)
+    time.sleep(0.5)
+    st = rig.status()
+    lp1 = st["loop"]
+    overruns, missed = lp1["overruns"] - lp0["overruns"], lp1["missed_periods"] - lp0["missed_periods"]
+    stopped_cycles = (t_cont - t_stop) * 1e3 / PERIOD_MS
+    assert overruns >= 1 and missed >= stopped_cycles - 3, (overruns, missed, stopped_cycles)
+    assert lp1["lateness_us"]["max"] >= 0.8 * stall_ms * 1e3, lp1["lateness_us"]
+    window = rig.samples(seq0 - 1)
+    assert gaps(window) == [], gaps(window)
+    assert_safe_samples(window)
+    # skip-ahead: cycle numbers keep their decimation step, time jumps once by about the stall
+    cyc = [s["cycle"] for s in window]
+    assert all(b - a == 10 for a, b in zip(cyc, cyc[1:], strict=False)), cyc
+    dt = max(b["t"] - a["t"] for a, b in zip(window, window[1:], strict=False))
+    assert dt >= 0.8 * stall_ms / 1000.0, dt
+    dq = max(abs(x - y) for a, b in zip(window, window[1:], strict=False) for x, y in zip(a["q"], b["q"], strict=True))
+    assert dq < 0.1, dq
+    out: dict[str, Any] = {"stopped_ms": round((t_cont - t_stop) * 1e3, 1), "overruns": overruns,
+                           "missed_periods": missed, "max_sample_dt_ms": round(dt * 1e3, 1)}
+    if stall_ms < 50:
+        assert st["state"] == "running", (st["state"], st["reason"])
+        out["state"] = "running"
+    else:
+        assert st["state"] == "fault" and "EMCY error 0x01" in st["reason"] or "OPERATIONAL" in st["reason"], st
+        t_fault, why = rig.transition("fault", t_stop)
+        after = (t_fault - t_cont) * 1e3 / PERIOD_MS
+        t_reset = time.monotonic()
+        assert rig.cmd("reset")["ok"]
+        rig.wait(state="ready", timeout=5.0, after_seq=rig.last_seq())
+        t_ready, _ = rig.transition("ready", t_reset)
+        out.update(state="fault", reason=why, detect_cycles_after_resume=round(after, 1),
+                   reset_to_ready_ms=round((t_ready - t_reset) * 1e3, 1))
+    record(f"controller stall {stall_ms} ms", **out)
+
+
+def test_camera_frames_stop(rig: Rig) -> None:
+    """Frames stop (camera process stopped): vision-stale fallback — F_R = 0, V-VST, the reference slowed
+    — without a fault; frames return: back to normal."""
+    rig.ensure_running(TARGETS[0])
+    st = rig.status()
+    assert st["vision"]["attached"] and st["vision"]["stale"] is False, st["vision"]
+    cam = rig.procs["camera"].pid
+    seq0 = rig.last_seq()
+    t_stop = time.monotonic()
+    os.kill(cam, signal.SIGSTOP)
+    try:
+        rig.wait(vision_stale=True, timeout=3.0, after_seq=seq0)
+        st = rig.status()
+        assert st["state"] == "running" and st["vision"]["speed_scale"] == pytest.approx(0.5), st["vision"]
+        ev = [e for e in st["vision"]["events"] if e["stale"] and e["t"] >= t_stop - 1e-3]
+        assert ev, st["vision"]
+        detect_ms = (ev[0]["t"] - t_stop) * 1e3
+        rep = rig.cmd("move", {"q": TARGETS[1]})  # still commandable, at the lower speed limit
+        assert rep["ok"], rep
+        time.sleep(0.2)
+    finally:
+        t_cont = time.monotonic()
+        os.kill(cam, signal.SIGCONT)
+    seq1 = rig.last_seq()
+    rig.wait(vision_stale=False, timeout=3.0, after_seq=seq1)
+    st = rig.status()
+    back = [e for e in st["vision"]["events"] if not e["stale"] and e["t"] >= t_cont - 1e-3]
+    assert back and st["vision"]["speed_scale"] == 1.0 and st["state"] == "running", st["vision"]
+    window = rig.samples(seq0 - 1)
+    assert gaps(window) == []
+    assert_safe_samples(window)
+    assert all(s["state"] == "running" for s in window), {s["state"] for s in window}
+    record("camera frames stop", detect_ms=round(detect_ms, 1), detect_cycles=round(detect_ms / PERIOD_MS, 1),
+           stale_after_ms=250, state="running (fallback)", recover_ms=round((back[0]["t"] - t_cont) * 1e3, 1))
+
+
+def _rand(rng: random.Random, n: int) -> list[str]:
+    return [rng.randbytes(rng.randrange(1, 300)).hex() for _ in range(n)]
+
+
+def test_garbage_on_command_and_depth_keys(rig: Rig) -> None:
+    rig.ensure_running(TARGETS[1])
+    rng = random.Random(3)
+    seq0 = rig.last_seq()
+    t0 = rig.status()["transitions"][-1]["t"]
+    loop0 = rig.probe.rpc(op="since", seq=10**9)["loop"]
+    per0 = rig.status()["vision"]["perception"]
+    n = 0
+    for key in ("cmd/move", "cmd/stiffness", "cmd/bogus"):
+        bad = [*_rand(rng, 20), b'{"q": [9, 9, 9]}'.hex(), b'{"q": [1e999, 0, 0]}'.hex(), b'[]'.hex(),
+               b'{"policy": "nope"}'.hex(), b'{"q": [0, 0, 0], "x": 1}'.hex()]
+        rig.probe.rpc(op="put", key=f"softarm/arm1/{key}", hex_list=bad)
+        n += len(bad)
+    replies = [rig.get("softarm/arm1/cmd/move", rng.randbytes(64))[0] for _ in range(3)]
+    assert all(r["ok"] is False and r["reason"] for r in replies), replies
+    depth = [*_rand(rng, 15), (b"SADF\x01\x00\x34\x00" + bytes(60)).hex(), b"SADF".hex()]
+    rig.probe.rpc(op="put", key="softarm/arm1/camera/cam0/depth", hex_list=depth)
+    time.sleep(1.3)  # telemetry/loop is 1 Hz
+    loop1 = rig.probe.rpc(op="since", seq=10**9)["loop"]
+    st = rig.status()
+    rejected = loop1["commands_rejected"] - loop0["commands_rejected"]
+    assert rejected >= n + len(replies) - 2, (rejected, n)  # every one refused (a put may be lost, not accepted)
+    per1 = st["vision"]["perception"]
+    depth_rej = per1["frames_rejected"] - per0["frames_rejected"]
+    assert depth_rej >= 1, (per0, per1)  # one-slot input: a newer frame may overwrite a garbage one unread
+    assert st["state"] == "running" and st["transitions"][-1]["t"] == t0, st["transitions"][-3:]
+    assert st["vision"]["stale"] is False
+    window = rig.samples(seq0 - 1)
+    assert gaps(window) == []
+    assert_safe_samples(window)
+    record("garbage on cmd and depth keys", commands_sent=n + len(replies), commands_rejected=rejected,
+           depth_sent=len(depth), depth_rejected=depth_rej,
+           depth_reasons={k: v - per0.get(k, 0) for k, v in per1.items() if k.startswith("rejected_")},
+           state="running, no transition")
+
+
+def _wait_count(p: Probe, n: int, timeout: float) -> float:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if p.rpc(op="count")["n"] >= n:
+            return time.monotonic() - t0
+        time.sleep(0.02)
+    raise AssertionError(f"subscriber got fewer than {n} samples in {timeout} s")
+
+
+def test_zenoh_peer_goes_away_and_comes_back(rig: Rig) -> None:
+    rig.ensure_running(TARGETS[0])
+    seq0 = rig.last_seq()
+    first = Probe(rig.ns, [rig.ctl_ep])
+    rig.extra.append(first)
+    t_first = _wait_count(first, 5, 5.0)
+    first.close(kill=True)  # gone without a goodbye
+    time.sleep(0.5)
+    t_start = time.monotonic()
+    again = Probe(rig.ns, [rig.ctl_ep])
+    rig.extra.append(again)
+    t_again = _wait_count(again, 5, 5.0) + (time.monotonic() - t_start) * 0  # time to 5 samples
+    again.close()
+    rig.assert_alive()
+    st = rig.status()
+    assert st["state"] == "running", st["reason"]
+    window = rig.samples(seq0 - 1)
+    assert gaps(window) == []
+    record("zenoh peer away and back", first_5_samples_s=round(t_first, 2), again_5_samples_s=round(t_again, 2),
+           main_probe_gaps=0, state="running")
+
+
+def test_stalled_telemetry_subscriber(rig: Rig) -> None:
+    """A subscriber whose callback sleeps 200 ms per sample: the loop and the other subscribers don't care."""
+    rig.ensure_running(TARGETS[1])
+
+    def window_stats(seconds: float) -> dict[str, Any]:
+        seq = rig.last_seq()
+        d0 = rig.status()["telemetry"]["dropped"]
+        time.sleep(seconds)
+        w = rig.samples(seq)
+        lat = np.array([s["lateness_us"] for s in w])
+        return {"overruns_per_s": (w[-1]["overruns"] - w[0]["overruns"]) / seconds,
+                "lateness_p99_us": round(float(np.percentile(lat, 99)), 1), "gaps": len(gaps(w)),
+                "queue_dropped": rig.status()["telemetry"]["dropped"] - d0, "n": len(w)}
+
+    base = window_stats(2.0)
+    slow = Probe(rig.ns, [rig.ctl_ep], sleep_ms=200)
+    rig.extra.append(slow)
+    try:
+        during = window_stats(3.0)
+        slow_n = slow.rpc(op="count", timeout=30)["n"]
+    finally:
+        slow.close(kill=True)
+    assert during["gaps"] == 0 and during["queue_dropped"] == 0, during
+    assert during["overruns_per_s"] <= 2 * base["overruns_per_s"] + 2, (base, during)
+    assert rig.status()["state"] == "running"
+    record("stalled telemetry subscriber", baseline=base, during=during, slow_subscriber_received=slow_n,
+           published_during=during["n"])
+
+
+def test_fuzz_can_and_zenoh_at_running_service(rig: Rig) -> None:
+    """Random CAN frames and random Zenoh payloads for ~2 s at the running service: it stays up, the drop
+    counters by reason rise, no exception escapes, valves stay within limits, the state is a defined one."""
+    rig.ensure_running(TARGETS[0])
+    before = rig.status()["bus_counters"]
+    seq0 = rig.last_seq()
+    fz = [PY, "-m", "sim.fuzz"]
+    can_p = subprocess.Popen(in_netns(rig.ns, [*fz, "can", "--config", str(rig.conf), "--count", "3000",
+                                               "--rate", "1500", "--seed", "7"]),
+                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    z_p = subprocess.Popen(in_netns(rig.ns, [*fz, "zenoh", "--connect", rig.ctl_ep, "--count", "600", "--rate",
+                                             "300", "--seed", "7"]),
+                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    c_out, c_err = can_p.communicate(timeout=30)
+    z_out, z_err = z_p.communicate(timeout=30)
+    assert can_p.returncode == 0 and z_p.returncode == 0, (c_err[-2000:], z_err[-2000:])
+    can_stats, z_stats = json.loads(c_out.strip().splitlines()[-1]), json.loads(z_out.strip().splitlines()[-1])
+    time.sleep(0.3)
+    rig.assert_alive()
+    st = rig.status()
+    delta = {k: st["bus_counters"][k] - before[k] for k in ("crc", "wrong_length", "unexpected_id", "counter_repeat",
+                                                              "rx_ok", "fault_frames")}
+    for k in ("crc", "wrong_length", "unexpected_id"):
+        assert delta[k] > 0, delta
+    assert st["state"] in STATES
+    window = rig.samples(seq0 - 1)
+    assert_safe_samples(window)
+    states = sorted({s["state"] for s in window})
+    trans = [t for t in st["transitions"] if t["t"] >= window[0]["t"]]
+    rig.ensure_running(TARGETS[1])  # and it still works afterwards
+    record("fuzz", can_sent=can_stats["sent"], can_crc_valid_by_chance=can_stats["crc_valid"],
+           zenoh_sent=z_stats["sent"], counters=delta, states_seen=states,
+           transitions=[(t["state"], t["reason"]) for t in trans], gaps=len(gaps(window)))
