@@ -222,8 +222,9 @@ class ControllerService:
             ev = link.faults[-1] if link.faults else None
             if ev is not None and self.supervisor.state in (State.READY, State.RUNNING):
                 h.faulted_board = f"{self._names.get(ev.node_id, ev.node_id)} (EMCY error 0x{ev.error_code:02x})"
-        if link.health.bus_off:
-            h.faulted_board = "bus (bus-off)"
+        bh = link.health
+        if not bh.ok:  # bus-off from an error frame, or the interface's own state (e.g. ERROR on PCAN/Kvaser)
+            h.faulted_board = "bus (bus-off)" if bh.bus_off else f"bus (interface state {bh.interface_state})"
         h.encoder_age_s = link.encoder_age(now)
         h.pressure_age_s = max(link.pressure_age(j, now) for j in range(self.arm.n))
         h.consecutive_overruns = self.stats.consecutive_overruns
