@@ -264,7 +264,8 @@ def hand_metrics(run: HandRun, q_b: FloatArray, tol: float) -> dict[str, Any]:
         "within_iso": all(v["within_limits"] for v in iso.values()),
         "time_to_target_s": float(run.t[after[0]] - run.scenario.t_move_s) if after.size else None,
         "max_f_r_nm": [float(x) for x in np.max(np.abs(run.f_r), axis=0)],
-        "min_stiffness_pct": float(np.min(run.pt_pct[run.t >= run.scenario.t_move_s])),
+        "min_stiffness_pct": float(np.min(run.pt_pct[run.t >= max(0.3, min(run.scenario.t_move_s,
+                                                                         run.scenario.t_enter_s))])),
         "camera_frames": run.frames,
     }
 
