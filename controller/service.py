@@ -50,6 +50,7 @@ from .trajectory import PointToPoint
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
 NMT_RETRY_S = 0.25  # while waiting for boards, NMT START is repeated this often
+NEAR_LIMIT_RAD = 0.03  # a stall this close to a joint limit is the 'boundary' equilibrium
 
 
 class SnapshotSource(Protocol):
@@ -137,7 +138,9 @@ class ControllerService:
         self.stall_since = math.nan
         self._best_err = math.inf
         self._progress_t = 0.0
-        self._near_limit = (self.arm.limits - 0.05).tolist()
+        self._near_limit = (self.arm.limits - NEAR_LIMIT_RAD).tolist()
+        self._acting = False  # F_R != 0 in the previous cycle
+        self._q_att = np.zeros(n)  # the leashed attractor point
         self.stats = LoopStats(self.rate_hz)
         self.recorder = recorder
         # queues between the loop and the non-real-time world
@@ -281,6 +284,17 @@ class ControllerService:
         est = self.estimator
         q, qd = est.q, est.qd
         q_ref = self.trajectory.update(now)
+        leash = self.cfg.control.cforce_leash_rad
+        if leash > 0.0 and self._acting:
+            # the attractor the C-Force must hold against is Kp times this error: scaled to <= leash (same
+            # direction) so F_R can deflect the arm instead of the moving reference dragging it through
+            e = [a - b for a, b in zip(q_ref.tolist(), q.tolist(), strict=True)]
+            m = max(abs(x) for x in e)
+            if m > leash:
+                s = leash / m
+                for j, x in enumerate(e):
+                    self._q_att[j] = q[j] + x * s
+                q_ref = self._q_att
         self.tau_c[:] = self.controller.torque(q, qd, q_ref)
         snap = self.perception.latest() if self.perception is not None else None
         self._snap = snap
@@ -316,7 +330,7 @@ class ControllerService:
         c = self.cfg.control
         qs = q.tolist()
         err = max(abs(a - b) for a, b in zip(qs, self.trajectory.target.tolist(), strict=True))
-        acting = any(f != 0.0 for f in self.f_r.tolist())
+        acting = self._acting = any(f != 0.0 for f in self.f_r.tolist())
         if not acting or err <= c.target_tolerance_rad or err < self._best_err - c.stall_progress_rad:
             self._best_err = err
             self._progress_t = now

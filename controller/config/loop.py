@@ -29,5 +29,8 @@ class ControlConfig:
     target_tolerance_rad: float = spec(0.02, lo=0.001, hi=0.5, unit="rad")
     stall_timeout_s: float = spec(2.0, lo=0.1, hi=60.0, unit="s",
                                   doc="no progress toward the target for this long while F_R != 0: 'stalled'")
+    cforce_leash_rad: float = spec(0.0, lo=0.0, hi=2.0, unit="rad",
+                                   doc="while F_R != 0 the PD error q_ref - q is scaled down to at most this "
+                                       "(0 = off): the attractor stays within what F_R can hold")
     stall_progress_rad: float = spec(0.01, lo=1e-4, hi=0.5, unit="rad",
                                      doc="the distance to the target must shrink by this much to count as progress")
