@@ -121,9 +121,52 @@ def run_suite(out_dir: Path, seeds: int, cfg: Config | None = None, *, first_see
            "summary": summarise(rows), "scenarios": [asdict(s) for s in scenarios], "runs": rows,
            "wall_s": round(time.perf_counter() - t0, 1), "workers": workers}
     out_dir.mkdir(parents=True, exist_ok=True)
+    plot_suite(doc, out_dir / "suite.png")
+    doc["figures"] = ["suite.png"]
     write_json(out_dir / "results.json", doc)
     (out_dir / "summary.md").write_text(summary_markdown(doc), encoding="utf-8")
     return doc
+
+
+def plot_suite(doc: dict[str, Any], out: Path) -> None:
+    """Per method/policy: shares (no contact, within ISO, reached) and, per run, peak force vs hand speed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    summ = doc["summary"]
+    names = list(summ)
+    speeds = {s["seed"]: s["speed_mps"] for s in doc["scenarios"]}
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(13, 4.8), width_ratios=[1, 1.3])
+    x = np.arange(len(names))
+    w = 0.27
+    for k, (key, label, c) in enumerate([("share_no_contact", "no contact", "tab:green"),
+                                         ("share_within_iso", "within ISO/TS 15066", "tab:blue"),
+                                         ("share_reached", "target reached", "0.5")]):
+        ax.bar(x + (k - 1) * w, [100 * summ[n][key] for n in names], w, label=label, color=c)
+    ax.set_xticks(x, names, rotation=20, fontsize=8)
+    ax.set_ylabel("% of runs")
+    ax.set_ylim(0, 105)
+    ax.legend(fontsize=8, loc="lower right")
+    ax.grid(True, axis="y", lw=0.3)
+    ax.set_title(f"{len(speeds)} seeded hand approaches")
+    cmap = plt.get_cmap("tab10")
+    for i, n in enumerate(names):
+        method, policy = n.split("/")
+        rs = [r for r in doc["runs"] if r["method"] == method and r["policy"] == policy and r["contact"]]
+        ax2.scatter([speeds[r["seed"]] for r in rs], [r["peak_force_n"] for r in rs], s=14, color=cmap(i),
+                    label=f"{n} ({len(rs)} contacts)", alpha=0.7)
+    ax2.axhline(280, color="red", lw=0.8, ls="--")
+    ax2.text(0.01, 285, "hand transient limit 280 N", color="red", fontsize=7, transform=ax2.get_yaxis_transform())
+    ax2.set_xlim(*SPEED_RANGE)
+    ax2.set_xlabel("hand speed (m/s)")
+    ax2.set_ylabel("peak contact force (N), runs with contact")
+    ax2.grid(True, lw=0.3)
+    ax2.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
 
 
 def summary_markdown(doc: dict[str, Any]) -> str:
