@@ -45,6 +45,9 @@ def run(args: argparse.Namespace) -> int:
     rate = args.rate or cfg.loop.rate_hz
     print(f"controller: {rate:g} Hz on {cfg.bus.interface} '{cfg.bus.channel}', robot '{z.robot}', "
           f"zenoh listen {list(z.listen)} connect {list(z.connect)}", flush=True)
+    if cfg.perception.enabled:
+        print(f"controller: perception on: camera '{cfg.camera.name}', grid {cfg.perception.grid}^3, C-Force "
+              f"'{cfg.cforce.method}' (the arm depth index is built and cached on first use)", flush=True)
 
     def started(svc: object) -> None:
         print("controller: loop started (Ctrl-C to stop)", flush=True)
@@ -56,6 +59,12 @@ def run(args: argparse.Namespace) -> int:
           f"p50/p99/p99.9 {lp['lateness_us']['p50']}/{lp['lateness_us']['p99']}/{lp['lateness_us']['p999']} µs, "
           f"compute p50/p99 {lp['compute_us']['p50']}/{lp['compute_us']['p99']} µs, {lp['overruns']} overruns; "
           f"rt {status['rt']}", flush=True)
+    vis = status.get("vision", {})
+    if vis.get("attached"):
+        per = vis.get("perception", {})
+        print(f"controller: perception {int(per.get('frames_processed') or 0)} frames processed, "
+              f"{int(per.get('frames_rejected') or 0)} rejected; vision stale at the end: {vis.get('stale')}",
+              flush=True)
     if status["state"] == "waiting_for_boards":
         print("controller: no boards answered on the bus. Locally, run `softarm sim plant` on a bus both processes "
               "share (here: udp_multicast inside a network namespace, see docs/control.md).", flush=True)
