@@ -121,3 +121,41 @@ def test_monitor_shows_perception_and_picture(rig: Any, capsys: pytest.CaptureFi
     view = render(states[-1], None, None, {"state": 1, "loop": 0, "reply": 0}, pic)
     assert "min distance" in view and "occupied" in view and "F_R (Nm)" in view
     assert sum(row.count("#") for row in pic["rows"]) > 0 and "#" in view
+
+
+def test_run_service_starts_the_worker_when_enabled(rig: Any) -> None:
+    from controller.realtime import run_service
+    from drivers.camera.publisher import DepthPublisher
+    from drivers.can import open_bus
+
+    cfg, _index, cam = rig
+    cfg = replace(cfg, perception=replace(cfg.perception, enabled=True))
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    session = open_session(listen=[ep], connect=[])
+    bus = open_bus("virtual", f"svc-perception-{time.monotonic_ns()}", cfg.bus.bitrate)
+    pub_session = open_session(connect=[ep])
+    pub = DepthPublisher(pub_session, cfg.zenoh.robot, cfg.camera.name, cfg.camera.depth_unit_m)
+    seen: dict[str, Any] = {}
+
+    def started(svc: Any) -> None:
+        seen["svc"] = svc
+
+        def feed() -> None:
+            time.sleep(0.3)
+            for _ in range(10):
+                pub.publish(cam.render_counts(Q))
+                time.sleep(0.05)
+
+        threading.Thread(target=feed, daemon=True).start()
+
+    try:
+        status = run_service(cfg, duration=2.0, bus=bus, session=session, on_started=started)
+    finally:
+        pub.close()
+        pub_session.close()
+        session.close()
+        bus.shutdown()
+    svc = seen["svc"]
+    assert svc.cforce.name == "cog" and svc.perception is not None
+    assert status["vision"]["attached"] and status["vision"]["perception"]["frames_processed"] >= 1
+    assert svc.perception.latest() is not None
