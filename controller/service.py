@@ -210,15 +210,20 @@ class ControllerService:
     # ------------------------------------------------------------------ the loop body
     def _fill_health(self, now: float) -> None:
         link, h = self.link, self.health
-        h.boards_seen = all(b.state is not None for b in link.boards.values())
-        h.boards_operational = link.all_operational()
-        h.faulted_board = ""
-        h.heartbeat_lost = ""
+        # one pass over the boards (was: all(), BoardLink.all_operational(), a loop): same results
+        seen = operational = True
+        faulted = lost = ""
         for node, b in link.boards.items():
-            if b.state == BoardState.FAULT:
-                h.faulted_board = self._names.get(node, str(node))
-            if b.state is not None and not b.alive:
-                h.heartbeat_lost = self._names.get(node, str(node))
+            st = b.state
+            if st is None:
+                seen = False
+            if not (b.alive and st == BoardState.OPERATIONAL):
+                operational = False
+            if st == BoardState.FAULT:
+                faulted = self._names.get(node, str(node))
+            if st is not None and not b.alive:
+                lost = self._names.get(node, str(node))
+        h.boards_seen, h.boards_operational, h.faulted_board, h.heartbeat_lost = seen, operational, faulted, lost
         nf = link.counters["fault_frames"]
         if nf != self._fault_frames_seen:
             self._fault_frames_seen = nf
@@ -229,7 +234,12 @@ class ControllerService:
         if not bh.ok:  # bus-off from an error frame, or the interface's own state (e.g. ERROR on PCAN/Kvaser)
             h.faulted_board = "bus (bus-off)" if bh.bus_off else f"bus (interface state {bh.interface_state})"
         h.encoder_age_s = link.encoder_age(now)
-        h.pressure_age_s = max(link.pressure_age(j, now) for j in range(self.arm.n))
+        age = -math.inf
+        for pr in link.pressure:
+            a = math.inf if pr is None else now - pr.rx_time
+            if a > age:
+                age = a
+        h.pressure_age_s = age  # = max over joints of link.pressure_age(j, now)
         h.consecutive_overruns = self.stats.consecutive_overruns
 
     def cycle(self, now: float) -> None:
@@ -327,11 +337,16 @@ class ControllerService:
     def _watch_progress(self, now: float, q: FloatArray) -> None:
         """Stall = no progress (``control.stall_progress_rad``) toward the target for ``stall_timeout_s``
         while a C-Force acts; the timer restarts whenever F_R is zero or progress is made."""
+        acting = self._acting = any(self.f_r.tolist())
+        if not acting:  # free motion (the common case): restart the watch, nothing else to compute
+            self._best_err, self._progress_t = math.inf, now
+            if self.stalled:
+                self.stalled, self.stall_since = "", math.nan
+            return
         c = self.cfg.control
         qs = q.tolist()
         err = max(abs(a - b) for a, b in zip(qs, self.trajectory.target.tolist(), strict=True))
-        acting = self._acting = any(f != 0.0 for f in self.f_r.tolist())
-        if not acting or err <= c.target_tolerance_rad or err < self._best_err - c.stall_progress_rad:
+        if err <= c.target_tolerance_rad or err < self._best_err - c.stall_progress_rad:
             self._best_err = err
             self._progress_t = now
             if self.stalled:
