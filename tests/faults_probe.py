@@ -79,6 +79,7 @@ def main() -> int:
         if op == "put":
             for h in req["hex_list"] if "hex_list" in req else [req["hex"]]:
                 session.put(req["key"], bytes.fromhex(h))
+                time.sleep(req.get("interval_s", 0.0))
             return {"ok": True}
         if op == "wait":
             pred, after, t_end = req.get("pred", {}), req.get("after_seq", -1), time.monotonic() + req["wait_s"]
