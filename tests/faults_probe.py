@@ -55,7 +55,10 @@ def main() -> int:
 
     def match(s: dict[str, Any], pred: dict[str, Any]) -> bool:
         for k, v in pred.items():
-            if k == "reason":
+            if k == "state_in":
+                if s["state"] not in v:
+                    return False
+            elif k == "reason":
                 if v not in (s["reason"] or ""):
                     return False
             elif s.get(k) != v:

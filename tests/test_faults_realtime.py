@@ -291,7 +291,8 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
         r = Rig(ns, tmp_path_factory.mktemp("faults"))
         try:
             t0 = time.monotonic()
-            r.wait(state="ready", timeout=60.0)
+            r.wait(state_in=["ready", "running", "fault"], timeout=60.0)  # boards answered (perhaps a
+            r.ensure_running(TARGETS[0])                                   # load fault since: reset)
             print(f"\nrig ready after {time.monotonic() - t0:.1f} s", flush=True)
             yield r
         finally:
