@@ -22,9 +22,10 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import os
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 import can
@@ -177,6 +178,30 @@ class FaultControl:
         return n
 
 
+@contextlib.contextmanager
+def _ordinary_scheduling() -> Iterator[None]:
+    """SCHED_OTHER for the calling thread while the block runs (threads created inside inherit it).
+
+    ``softarm sim plant`` may run under ``chrt -f`` so the simulated boards keep their deadlines; a Zenoh
+    runtime started from such a thread would run its I/O threads at the boards' priority, and a busy one
+    (a peer joining, a congested link) then delays the board loop on its core."""
+    try:
+        policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    except (AttributeError, OSError):
+        yield
+        return
+    changed = policy != os.SCHED_OTHER
+    if changed:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    try:
+        yield
+    finally:
+        if changed:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, policy, param)
+
+
 def frame_from_doc(f: Any) -> can.Message:
     """``{"id": int, "data": hex, "error_frame": bool, "extended": bool}`` → a python-can Message."""
     if not isinstance(f, dict) or not isinstance(f.get("id"), int):
@@ -200,7 +225,8 @@ class ZenohFaultChannel:
 
         self.control = control
         self.key = fault_key(robot)
-        self.session = open_session(listen=list(listen), connect=list(connect))
+        with _ordinary_scheduling():  # Zenoh's threads inherit it: never compete with the FIFO board loop
+            self.session = open_session(listen=list(listen), connect=list(connect))
         self._q = self.session.declare_queryable(self.key, self._on_query)
         self._sub = self.session.declare_subscriber(self.key, self._on_put)
 

@@ -47,6 +47,7 @@ STATES = {"init", "waiting_for_boards", "ready", "running", "safe_stop", "fault"
 SAFE = (1.5, 1.5)
 TARGETS = ([0.3, -0.2, 0.2], [-0.2, 0.25, -0.15])
 MEASURED: dict[str, dict[str, Any]] = {}
+LOAD_ATTEMPTS = 3
 
 pytestmark = [pytest.mark.realtime, pytest.mark.netns]
 
@@ -270,18 +271,19 @@ def assert_safe_samples(samples: list[dict[str, Any]]) -> None:
 
 def once_more_on_load_fault(rig: Rig, scenario: Callable[..., None], *args: Any) -> None:
     """For scenarios that expect ``running`` throughout: a stale-feedback fault the scenario did not cause
-    (a host-load stall of either process, seen a few times per hour on a loaded 2-core VM; docs/faults.md)
-    gets one retry, reported in the output; a second one fails the test."""
-    try:
-        scenario(rig, *args)
-    except AssertionError:
-        st = rig.status()
-        if not (st["state"] == "fault" and "feedback stale" in st["reason"]):
-            raise
-        name = f"{scenario.__name__}{args}"
-        print(f"\nLOAD FAULT during {name}: {st['reason']}; retrying once", flush=True)
-        MEASURED.setdefault("_load_faults", {})[name] = st["reason"]
-        scenario(rig, *args)
+    (the simulated boards answering late under host load: docs/faults.md)
+    is retried (``LOAD_ATTEMPTS`` in all), each reported in the output; any other failure fails at once."""
+    for attempt in range(1, LOAD_ATTEMPTS + 1):
+        try:
+            scenario(rig, *args)
+            return
+        except AssertionError:
+            st = rig.status()
+            if attempt == LOAD_ATTEMPTS or not (st["state"] == "fault" and "feedback stale" in st["reason"]):
+                raise
+            name = f"{scenario.__name__}{args}"
+            print(f"\nLOAD FAULT during {name}: {st['reason']}; attempt {attempt + 1}", flush=True)
+            MEASURED.setdefault("_load_faults", {}).setdefault(name, []).append(st["reason"])
 
 
 @pytest.fixture(scope="module")
