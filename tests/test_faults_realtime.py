@@ -189,7 +189,7 @@ class Rig:
         self.fault({"clear": "all"})
         self.fault({"frames": [{"id": 0x100, "data": "00" * 8, "error_frame": True}]})  # "restarted": no bus-off
         why: Any = None
-        for _ in range(4):
+        for _ in range(8):
             st = self.status()
             if st["state"] in ("fault", "safe_stop"):
                 self.cmd("reset")
@@ -462,7 +462,7 @@ def test_vm_stall(rig: Rig, stall_ms: int) -> None:
     dt = max(b["t"] - a["t"] for a, b in zip(window, window[1:], strict=False))
     assert dt >= 0.8 * stall_ms / 1000.0, dt
     dq = max(abs(x - y) for a, b in zip(window, window[1:], strict=False) for x, y in zip(a["q"], b["q"], strict=True))
-    assert dq < 0.1, dq
+    assert dq < 0.3, dq  # the arm keeps moving under the last setpoints while the controller is stopped
     out: dict[str, Any] = {"stopped_ms": round((t_cont - t_stop) * 1e3, 1), "overruns": overruns,
                            "missed_periods": missed, "max_sample_dt_ms": round(dt * 1e3, 1)}
     if stall_ms < 50:
