@@ -19,9 +19,11 @@ from drivers.can import NmtCommand, open_bus
 
 from .clock import WallClock
 from .config import Config
+from .flight_recorder import FlightRecorder, ServiceTap
 from .loop import FixedRateLoop
 from .rt import RtReport, prepare_thread, restore_thread
 from .service import ControllerService
+from .systemd_hooks import SystemdHooks
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +52,9 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
 
         cforce = make_cforce(cfg.cforce, cells_per_axis=cfg.perception.grid)
     svc = ControllerService(cfg, bus, rate_hz=rate_hz, cforce=cforce)
+    if cfg.flight_recorder.enabled:
+        svc.flight = ServiceTap(FlightRecorder.from_config(cfg.flight_recorder, svc.rate_hz, svc.arm.n), svc)
+    hooks = SystemdHooks()  # READY / STATUS / WATCHDOG / STOPPING; a no-op outside systemd
     own_session = session is None and (telemetry or vision)
     if own_session:
         z = cfg.zenoh
@@ -94,11 +99,15 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
         on_started(svc)
     try:
         while th.is_alive():
+            hooks.tick_service(svc)
             if stop.wait(0.1):
+                hooks.stopping()
                 loop.stop()
                 break
         th.join(timeout=5.0)
     finally:
+        if not stop.is_set():
+            hooks.stopping()
         # leave the valves at their safe pressures and the boards stopped
         svc.link.send_setpoints(svc.safe_ag.tolist(), svc.safe_ant.tolist())
         svc.link.send_nmt(NmtCommand.STOP)
@@ -107,6 +116,8 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
             signal.signal(sig, h)
         if worker is not None:
             worker.stop()
+        if svc.flight is not None:
+            svc.flight.recorder.close()
         status = svc.status()
         status["wall_s"] = round(time.monotonic() - t0, 3)
         status["rt"] = rt_box[0].as_dict() if rt_box else {}

@@ -41,6 +41,7 @@ from .cobstacle import CObstacleSnapshot
 from .commands import Command, reply_payload
 from .config import Config
 from .estimator import JointEstimator
+from .flight_recorder import ServiceTap
 from .loop import LoopStats
 from .stiffness import StiffnessPolicy, make_stiffness_policy
 from .supervisor import Health, State, Supervisor, SupervisorLimits
@@ -143,6 +144,7 @@ class ControllerService:
         self._q_att = np.zeros(n)  # the leashed attractor point
         self.stats = LoopStats(self.rate_hz)
         self.recorder = recorder
+        self.flight: ServiceTap | None = None  # the flight recorder tap, set by run_service (never lock-step)
         # queues between the loop and the non-real-time world
         self.commands: deque[tuple[Command, ReplySlot | None]] = deque(maxlen=64)
         self.telemetry: DropOldestQueue[StateSample] = DropOldestQueue(cfg.zenoh.telemetry_queue)
@@ -286,6 +288,8 @@ class ControllerService:
             link.send_sync()
         if self.recorder is not None:
             self._record(now)
+        if self.flight is not None:
+            self.flight.after_cycle(now)
         if self.cycle_count % self.decimation == 0:
             self._sample(now)
         self.cycle_count += 1

@@ -1,6 +1,6 @@
 """The real service in real time talking to a stand-in systemd: READY after the boards answer, WATCHDOG
-while the loop runs, STOPPING at the end — SystemdHooks ticked from a side thread, as the service's main
-thread will (a subprocess: the loop thread asks for real-time settings that should not leak into pytest)."""
+while the loop runs, STOPPING at the end — all sent by run_service's own SystemdHooks from its main thread
+(a subprocess: the loop thread asks for real-time settings that should not leak into pytest)."""
 
 from __future__ import annotations
 
@@ -20,32 +20,19 @@ import os, sys, threading, time
 from dataclasses import replace
 from controller.config import load_config, with_overrides
 from controller.realtime import run_service
-from controller.sdnotify import Notifier
-from controller.systemd_hooks import SystemdHooks
-from controller.watchdog import WatchdogGate
 from sim.boards.realtime import run_realtime
 
 cfg = load_config()
 cfg = with_overrides(cfg, bus=replace(cfg.bus, interface="virtual", channel=f"notify-{os.getpid()}"),
                      loop=replace(cfg.loop, rt_priority=0, lock_memory=False))
-hooks = SystemdHooks(Notifier(), WatchdogGate(interval_s=0.8))
-stop_plant, stop_hooks = threading.Event(), threading.Event()
+stop_plant = threading.Event()
 plant = threading.Thread(target=run_realtime, args=(cfg,), kwargs={"stop": stop_plant}, daemon=True)
 plant.start()
 time.sleep(0.2)
-
-def ticker(svc):
-    while not stop_hooks.wait(0.05):
-        hooks.tick_service(svc)
-
-status = run_service(cfg, duration=float(sys.argv[1]), telemetry=False,
-                     on_started=lambda svc: threading.Thread(target=ticker, args=(svc,), daemon=True).start())
-stop_hooks.set()
-hooks.stopping()
+status = run_service(cfg, duration=float(sys.argv[1]), telemetry=False)
 stop_plant.set()
 plant.join(3.0)
-print("final", status["state"], status["loop"]["cycles"], status["loop"]["overruns"],
-      dict(hooks.gate.withheld_by), hooks.gate.pets, flush=True)
+print("final", status["state"], status["loop"]["cycles"], status["loop"]["overruns"], flush=True)
 """
 
 

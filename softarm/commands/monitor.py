@@ -110,7 +110,8 @@ def run(args: argparse.Namespace) -> int:
     robot = args.robot or cfg.zenoh.robot
     k = keys(robot)
     connect = args.connect if args.connect is not None else list(cfg.zenoh.connect)
-    session = open_session(mode="peer", connect=connect)
+    # the operator's zenoh config (credentials, TLS) applies to the monitor too; endpoints stay explicit
+    session = open_session(mode="peer", connect=connect, config_file=cfg.zenoh.config_file or None)
     inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=10000)
 
     def on_sample(sample: Any) -> None:
