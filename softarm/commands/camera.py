@@ -21,6 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scene", default="hand", help="sim source: empty | beside | between | hand")
     parser.add_argument("--q", type=float, nargs=3, default=[0.3, -0.4, 0.5], metavar=("Q1", "Q2", "Q3"),
                         help="sim source: the arm's fixed configuration (rad)")
+    parser.add_argument("--truth", action="store_true",
+                        help="sim source: render the arm and hand where the plant process says they are "
+                             "(its sim_truth channel, sim/truth.py) instead of the fixed --q and --scene")
     parser.add_argument("--frames", type=int, default=0, help="stop after N frames (0 = run until interrupted)")
     parser.add_argument("--connect", action="append", default=None, help="Zenoh endpoint to connect to")
     parser.add_argument("--listen", action="append", default=None, help="Zenoh endpoint to listen on")
@@ -39,8 +42,29 @@ def run(args: argparse.Namespace) -> int:
     rate = args.rate or cam.rate_hz
     latency = cam.latency_ms / 1e3
     frames: Iterator[np.ndarray]
+    z = cfg.zenoh
+    session = None
+    truth = None
+    if args.truth:  # the truth subscriber needs the session before the frames start
+        session = open_session(mode=z.mode, listen=args.listen if args.listen is not None else z.listen,
+                               connect=args.connect if args.connect is not None else z.connect,
+                               config_file=z.config_file or None)
     try:
-        if args.source == "sim":
+        if args.source == "sim" and args.truth:
+            from controller.arm_model import ArmModel
+            from sim.camera import SimDepthCamera
+            from sim.truth import TruthScene
+
+            truth = TruthScene(session, z.robot, args.q)
+            simcam = SimDepthCamera(cam, ArmModel.from_config(cfg.robot), truth.scene(), seed=cfg.plant.seed)
+
+            def truth_frames() -> Iterator[np.ndarray]:
+                while True:
+                    simcam.scene = truth.scene()
+                    yield simcam.render_counts(truth.q())
+
+            frames = truth_frames()
+        elif args.source == "sim":
             from controller.arm_model import ArmModel
             from sim.camera import SimDepthCamera
             from sim.scene import preset
@@ -57,14 +81,18 @@ def run(args: argparse.Namespace) -> int:
             latency = 0.0
         else:
             print(f"softarm camera: unknown source {args.source!r} (sim, file:PATH, device:SPEC)", file=sys.stderr)
+            if session is not None:
+                session.close()
             return 2
     except (SourceError, ValueError) as exc:
         print(f"softarm camera: {exc}", file=sys.stderr)
+        if session is not None:
+            session.close()
         return 2
-    z = cfg.zenoh
-    session = open_session(mode=z.mode, listen=args.listen if args.listen is not None else z.listen,
-                           connect=args.connect if args.connect is not None else z.connect,
-                           config_file=z.config_file or None)
+    if session is None:
+        session = open_session(mode=z.mode, listen=args.listen if args.listen is not None else z.listen,
+                               connect=args.connect if args.connect is not None else z.connect,
+                               config_file=z.config_file or None)
     pub = DepthPublisher(session, z.robot, cam.name, cam.depth_unit_m)
     print(f"softarm camera: {args.source} -> {pub.key} at {rate:g} Hz", file=sys.stderr)
     delay: collections.deque[tuple[float, float, np.ndarray]] = collections.deque()
@@ -101,6 +129,8 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(max(0.0, due - time.monotonic()))
             pub.publish(counts, stamp)
     finally:
+        if truth is not None:
+            truth.close()
         pub.close()
         session.close()
     print(f"softarm camera: published {pub.seq} frames", file=sys.stderr)

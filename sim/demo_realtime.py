@@ -1,0 +1,241 @@
+"""``softarm demo --mode realtime``: the Fig. 12 hand scenario in real time across processes, with a report.
+
+Processes (each ``sys.executable -m ...``, stdout/stderr in ``OUT/logs``):
+
+- ``netns`` (root with ``ip netns``): plant + boards (``sim.demo_node plant``), the controller service
+  (``softarm controller``, perception on), the camera driver (``softarm camera --source sim --truth``), the
+  monitor (``softarm monitor --json``) and the director (``sim.demo_node director``), all inside a network
+  namespace made for the run (CAN over ``udp_multicast`` on its loopback; deleted afterwards, also on
+  failure or Ctrl-C).
+- ``threads`` (otherwise): plant + boards and the controller service in one process on the ``virtual`` bus
+  (``sim.demo_node rig``, separate threads on the wall clock); camera, monitor and director as above.
+
+Zenoh: the controller listens on a free ``tcp/127.0.0.1`` port, everything else connects to it. The hand
+lives in the plant process; the camera renders from the plant's truth channel (sim/truth.py). The report is
+built from what the monitor recorded (controller telemetry + the plant's truth), the controller's final
+status and the director's log.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controller.config import Config, dump_config
+
+ROOT = Path(__file__).resolve().parents[1]
+MULTICAST_GROUP = "239.74.163.43"
+PHYSICS_HZ = 1000.0
+MAX_VELOCITY = (0.4, 0.4, 0.4)  # rad/s (default 1.0, 1.2, 1.5)
+SELF_FILTER_PAD_M = 0.04  # default 0.02
+FEEDBACK_TIMEOUT_MS = 50.0
+GRID = 32  # perception grid as in the lock-step Fig. 12 experiment
+GRID_THREADS = 24  # ~40 % of the mapping time of 32^3
+
+
+def choose_processes(requested: str) -> tuple[str, str]:
+    """``(mode, why)``: ``netns`` when a namespace can be made here, else ``threads``."""
+    from sim.netns import netns_problem
+
+    if requested == "threads":
+        return "threads", "requested with --processes threads"
+    problem = netns_problem()
+    if problem is None:
+        try:
+            ok = subprocess.run(["ip", "netns", "list"], capture_output=True, timeout=10).returncode == 0
+        except (OSError, subprocess.SubprocessError):
+            ok = False
+        problem = None if ok else "'ip netns' does not work here"
+    if problem is None:
+        return "netns", "root and 'ip netns' work: every part its own process, CAN over udp_multicast in a " \
+                        "namespace made for this run"
+    if requested == "netns":
+        raise RuntimeError(f"--processes netns: {problem}")
+    return "threads", f"{problem}: plant + controller share one process on the virtual bus (python-can " \
+                      "'virtual' is in-process only); camera and monitor are separate processes"
+
+
+def demo_config(cfg: Config, mode: str, listen: str) -> Config:
+    """The demo's config: perception on, the hand experiment's C-Force, CF-VST 30-100 %, 1 kHz physics."""
+    from sim.experiments.hand_scenario import hand_config
+
+    cfg = hand_config(cfg, "md")
+    bus = replace(cfg.bus, interface="udp_multicast", channel=MULTICAST_GROUP) if mode == "netns" else \
+        replace(cfg.bus, interface="virtual", channel=f"softarm-demo-{time.monotonic_ns()}")
+    # 1 kHz physics (the default 2 kHz with a compliant hand and forearm costs more than real time on 2 cores)
+    # The real-time perception worker removes the arm's own pixels at the q of *processing* time, ~80-100 ms
+    # after capture: at full speed the arm's trailing pixels then map as a ghost C-obstacle at q. Slower
+    # moves and a wider self-filter pad keep that lag inside the pad (see docs/experiments.md).
+    ctl = replace(cfg.control, max_velocity_radps=MAX_VELOCITY, max_accel_radps2=(2.0, 2.0, 2.0))
+    # threads mode: plant, boards, loop and perception share one GIL, so a coarser perception grid
+    per = replace(cfg.perception, enabled=True, grid=GRID if mode == "netns" else GRID_THREADS,
+                  self_filter_pad_m=SELF_FILTER_PAD_M)
+    # a shared 2-core host: the controller's GIL is also the perception worker's, so allow 50 ms (default 20)
+    # without encoder feedback before the supervisor faults
+    boards = replace(cfg.boards, feedback_timeout_ms=FEEDBACK_TIMEOUT_MS)
+    plant = replace(cfg.plant, physics_rate_hz=PHYSICS_HZ)
+    return replace(cfg, bus=bus, boards=boards, control=ctl, plant=plant, perception=per,
+                   stiffness=replace(cfg.stiffness, policy="cf_vst", min_pct=30.0, max_pct=100.0),
+                   zenoh=replace(cfg.zenoh, listen=(listen,), connect=()))
+
+
+class Procs:
+    """The processes this run started; stopped by pid (SIGINT, then SIGTERM, then SIGKILL), always."""
+
+    def __init__(self, logs: Path, wrap: Callable[[list[str]], list[str]]) -> None:
+        self.logs, self.wrap = logs, wrap
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+
+    def start(self, name: str, argv: list[str], stdout: Path | None = None,
+              prefix: list[str] | None = None) -> subprocess.Popen[bytes]:
+        out = open(stdout or self.logs / f"{name}.out", "wb")  # noqa: SIM115 - closed with the process
+        err = open(self.logs / f"{name}.err", "wb")  # noqa: SIM115
+        p = subprocess.Popen(self.wrap([*(prefix or []), sys.executable, *argv]), cwd=ROOT, stdout=out, stderr=err)
+        out.close()
+        err.close()
+        self.procs[name] = p
+        return p
+
+    def stop(self, name: str, timeout: float = 10.0) -> int | None:
+        p = self.procs.get(name)
+        if p is None:
+            return None
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            if p.poll() is not None:
+                break
+            with contextlib.suppress(ProcessLookupError):
+                p.send_signal(sig)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(timeout if sig != signal.SIGKILL else 5.0)
+        return p.returncode
+
+    def stop_all(self) -> dict[str, int | None]:
+        return {name: self.stop(name) for name in list(self.procs)}
+
+
+@contextlib.contextmanager
+def _namespace(mode: str) -> Iterator[Callable[[list[str]], list[str]]]:
+    if mode != "netns":
+        yield lambda argv: argv
+        return
+    from sim.netns import in_netns, multicast_netns
+
+    with multicast_netns("softarm-demo") as ns:
+        yield lambda argv: in_netns(ns, argv)
+
+
+def run_realtime_demo(base: Config, out: Path, *, processes: str = "auto",
+                      progress: Callable[[str], None] = print) -> dict[str, Any]:
+    from drivers.zenoh_session import free_tcp_port
+    from sim.demo_node import END_AT_S, PLANT_RT_PRIORITY
+    from sim.netns import fifo_prefix
+    from sim.vision_lockstep import build_index
+
+    t_wall = time.monotonic()
+    out.mkdir(parents=True, exist_ok=True)
+    logs = out / "logs"
+    logs.mkdir(exist_ok=True)
+    mode, why = choose_processes(processes)
+    progress(f"demo: real-time mode '{mode}': {why}")
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"  # the controller listens here
+    tep = ep
+    while tep == ep:
+        tep = f"tcp/127.0.0.1:{free_tcp_port()}"  # the plant's truth channel listens here
+    eps = ["--connect", ep, "--connect", tep]
+    cfg = demo_config(base, mode, ep)
+    ctl_conf, cli_conf = out / "demo-controller.yaml", out / "demo-clients.yaml"
+    ctl_conf.write_text(dump_config(cfg))
+    cli_conf.write_text(dump_config(replace(cfg, zenoh=replace(cfg.zenoh, listen=(), connect=(ep, tep)))))
+    t_idx = time.monotonic()
+    build_index(cfg)  # the controller's perception loads it from the cache (built here once, with a message)
+    progress(f"demo: arm depth index for the perception grid {cfg.perception.grid}^3 ready "
+             f"({time.monotonic() - t_idx:.1f} s)")
+    status_file, plant_file = logs / "controller-status.json", logs / "plant-status.json"
+    director_file, telemetry_file = logs / "director.json", out / "telemetry.jsonl"
+    for f in (status_file, plant_file, director_file, telemetry_file):
+        f.unlink(missing_ok=True)
+    safety = END_AT_S + 40.0
+    rcs: dict[str, int | None] = {}
+    director_rc: int | None = None
+    interrupted = False
+    with _namespace(mode) as wrap:
+        procs = Procs(logs, wrap)
+        try:
+            if mode == "netns":
+                procs.start("controller", ["-m", "softarm", "controller", "--config", str(ctl_conf),
+                                           "--duration", str(safety), "--status-json", str(status_file)])
+                procs.start("plant", ["-m", "sim.demo_node", "plant", "--config", str(ctl_conf), "--truth-listen",
+                                      tep, "--duration", str(safety), "--status-json", str(plant_file)],
+                            prefix=fifo_prefix(PLANT_RT_PRIORITY))
+            else:
+                procs.start("rig", ["-m", "sim.demo_node", "rig", "--config", str(ctl_conf), "--truth-listen",
+                                    tep, "--duration", str(safety), "--status-json", str(status_file)])
+            procs.start("monitor", ["-m", "softarm", "monitor", "--config", str(cli_conf), "--json", *eps,
+                                    "--timeout", str(safety)], stdout=telemetry_file)
+            procs.start("camera", ["-m", "softarm", "camera", "--config", str(cli_conf), "--source", "sim",
+                                   "--truth", *eps])
+            progress(f"demo: started {', '.join(f'{n} (pid {p.pid})' for n, p in procs.procs.items())}; "
+                     f"Zenoh: controller {ep}, plant truth {tep}")
+            d = procs.start("director", ["-m", "sim.demo_node", "director", "--config", str(cli_conf), *eps,
+                                         "--duration", "20", "--out", str(director_file)])
+            t_next = time.monotonic() + 2.0
+            while d.poll() is None:
+                if time.monotonic() > t_wall + safety + 20:
+                    progress("demo: the director overran; stopping")
+                    break
+                dead = [n for n, p in procs.procs.items() if p.poll() is not None and n != "director"]
+                if dead:
+                    progress(f"demo: {', '.join(dead)} exited early; stopping (see {logs})")
+                    break
+                if time.monotonic() >= t_next:
+                    t_next += 2.0
+                    progress(f"demo: running ... {_telemetry_lines(telemetry_file)} telemetry messages so far")
+                time.sleep(0.1)
+            director_rc = d.poll()
+        except KeyboardInterrupt:
+            interrupted = True
+            progress("demo: interrupted; stopping every process")
+        finally:
+            for name in ("director", "camera", "controller", "rig", "plant", "monitor"):
+                if name in procs.procs:
+                    rcs[name] = procs.stop(name)
+            pids = {n: p.pid for n, p in procs.procs.items()}
+    progress(f"demo: all processes stopped (exit codes {rcs}); building the report")
+    if interrupted:
+        raise KeyboardInterrupt
+    from sim.demo_report import build_report
+
+    return build_report(out, cfg, mode=mode, why=why, rcs=rcs, pids=pids, director_rc=director_rc,
+                        wall_s=time.monotonic() - t_wall)
+
+
+def _telemetry_lines(path: Path) -> int:
+    try:
+        with open(path, "rb") as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return 0
+
+
+def load_jsonl(path: Path) -> list[dict[str, Any]]:
+    docs = []
+    with contextlib.suppress(OSError), open(path, encoding="utf-8") as f:
+        for line in f:
+            with contextlib.suppress(ValueError):
+                docs.append(json.loads(line))
+    return docs
+
+
+def series(docs: list[dict[str, Any]], key: str) -> np.ndarray:
+    return np.array([[np.nan if x is None else x for x in d[key]] if isinstance(d[key], list) else
+                     (np.nan if d[key] is None else d[key]) for d in docs], dtype=float)

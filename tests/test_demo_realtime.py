@@ -1,0 +1,91 @@
+"""``softarm demo --mode realtime``: the hand scenario in real time across processes, summary contents.
+
+The threads variant (plant + controller in one process on the virtual bus; camera, monitor and director as
+their own processes over loopback Zenoh) runs everywhere. The netns variant (every part its own process,
+CAN over udp_multicast in a namespace the demo makes) needs root and is timing-sensitive on a loaded 2-core
+host, so it only runs with SOFTARM_DEMO_NETNS=1. Whether the arm avoids the hand is not asserted (the
+report states it honestly); that every process ran and the report is built from their data is.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from sim.netns import netns_problem
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(out: Path, processes: str) -> tuple[int, dict[str, Any]]:
+    r = subprocess.run([sys.executable, "-m", "softarm", "demo", "--mode", "realtime", "--processes", processes,
+                        "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=90)
+    assert (out / "summary.json").exists(), r.stdout[-3000:] + r.stderr[-3000:]
+    assert f"real-time mode '{processes}'" in r.stdout, r.stdout[-2000:]
+    return r.returncode, json.loads((out / "summary.json").read_text())
+
+
+def _check(rc: int, s: dict[str, Any], out: Path, names: set[str]) -> None:
+    assert set(s["processes"]) == names
+    for name, p in s["processes"].items():
+        assert isinstance(p["pid"], int) and p["pid"] > 0, (name, p)
+    for name in names - {"camera"}:  # the camera driver is stopped by SIGINT (exit 130 is normal)
+        assert s["processes"][name]["exit_code"] == 0, (name, s["processes"], s["director"])
+    assert s["director"]["ok"] is True, s["director"]
+    tel = s["telemetry"]
+    assert tel["received_state"] > 200 and tel["received_truth"] > 100 and tel["received_loop"] >= 2, tel
+    assert tel["time_offset_s"] is not None
+    refused = [c for c in s["commands"] if c["reply"].get("ok") is False and c["payload"].get("id") == "demo-bad"]
+    assert refused and "joint limit" in refused[0]["reply"]["reason"]
+    assert len(s["targets"]) == 2
+    for t in s["targets"]:
+        assert set(t) >= {"q_target", "reached", "final_error_rad", "overshoot_pct", "settling_time_s", "accepted"}
+    report = (out / "report.md").read_text()
+    if s["supervisor"]["final_state"] == "fault":  # honest failure (e.g. a load fault): reported, exit code 1
+        assert rc == 1 and not s["all_reached"]
+        assert s["supervisor"]["reason"] and s["supervisor"]["reason"] in report
+    else:
+        assert all(t["accepted"] for t in s["targets"])
+        assert rc == (0 if s["all_reached"] else 1)  # a missed target is reported, and the exit code says so
+    h = s["hand"]
+    assert isinstance(h["contact"], bool) and isinstance(h["within_iso"], bool)
+    assert h["min_clearance_m"] is not None and h["min_clearance_m"] < 0.5  # the hand did come close
+    assert h["peak_force_n"] >= 0.0 and (h["contact"] == (h["peak_force_n"] > 1.0))
+    assert h["contact"] == bool(h["iso"])
+    assert h["camera_frames_processed"] > 30  # the controller saw the camera's frames
+    lp = s["loop"]
+    assert lp["rate_hz"] == 500.0 and lp["cycles"] > 2000
+    assert set(lp["lateness_us"]) >= {"p50", "p99", "p999", "max"}
+    for png in ("hand_timeline.png", "hand_workspace.png"):
+        assert (out / png).stat().st_size > 10_000
+    assert "## The hand" in report and "hand_timeline.png" in report and s["mode"] in report
+
+
+@pytest.mark.realtime
+def test_realtime_demo_threads_mode(tmp_path: Path) -> None:
+    out = tmp_path / "rt"
+    rc, s = _run(out, "threads")
+    assert s["mode"] == "realtime/threads"
+    _check(rc, s, out, {"rig", "camera", "monitor", "director"})
+
+
+@pytest.mark.realtime
+@pytest.mark.netns
+def test_realtime_demo_netns_mode(tmp_path: Path) -> None:
+    if os.environ.get("SOFTARM_DEMO_NETNS") != "1":
+        pytest.skip("netns demo: timing-sensitive on a loaded 2-core host (load faults); set SOFTARM_DEMO_NETNS=1")
+    problem = netns_problem()
+    if problem:
+        pytest.skip("netns demo " + problem)
+    out = tmp_path / "ns"
+    rc, s = _run(out, "netns")
+    assert s["mode"] == "realtime/netns"
+    _check(rc, s, out, {"controller", "plant", "camera", "monitor", "director"})
+    assert not [n for n in os.listdir("/var/run/netns") if n.startswith("softarm-demo")] \
+        if os.path.isdir("/var/run/netns") else True
