@@ -106,7 +106,7 @@ class Procs:
         self.procs[name] = p
         return p
 
-    def stop(self, name: str, timeout: float = 10.0) -> int | None:
+    def stop(self, name: str, timeout: float = 5.0) -> int | None:
         p = self.procs.get(name)
         if p is None:
             return None

@@ -152,8 +152,16 @@ def write_realtime_report(path: Path, s: dict[str, Any], plots: list[str]) -> No
               "## Telemetry", "",
               f"Recorded by the monitor process: {s['telemetry']['received_state']} state, "
               f"{s['telemetry']['received_loop']} loop, {s['telemetry']['received_truth']} plant-truth samples, "
-              f"{s['telemetry']['received_pictures']} C-obstacle pictures. Controller time aligned to the scenario "
-              f"clock by {s['telemetry']['time_offset_s']} s (first move's send time).", ""]
+              f"{s['telemetry']['received_pictures']} C-obstacle pictures. Controller time (CLOCK_MONOTONIC) minus "
+              f"scenario time: {s['telemetry']['time_offset_s']} s (the scenario start).", "",
+              "## Known limitation", "",
+              "The real-time perception worker removes the arm's own pixels at the configuration of *processing* "
+              "time (`svc.joint_state()`), 60 ms camera latency plus transport and mapping after the frame was "
+              "taken; the lock-step experiment removes them at capture time. Once the arm moves fast (e.g. pushed "
+              "by F_R), its trailing pixels map as a ghost C-obstacle right at q, F_R saturates and keeps the arm "
+              "moving after the hand has left. Seen in this demo as thousands of occupied cells and |F_R| at its "
+              "clamp while the true clearance is tens of cm. Fix belongs in the worker (q at the frame's stamp "
+              "from a q history).", ""]
     for c in s["commands"]:
         lines.append(f"- `cmd/{c['op']}` {json.dumps(c['payload'])} → ok={c['reply'].get('ok')} "
                      f"{c['reply'].get('reason') or ''}")
