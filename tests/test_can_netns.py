@@ -41,6 +41,7 @@ def _ip(*args: str) -> None:
     subprocess.run(["ip", *args], check=True, capture_output=True, timeout=10)
 
 
+@pytest.mark.realtime
 @pytest.mark.netns
 def test_boards_and_controller_in_two_processes_over_udp_multicast() -> None:
     _need_root()

@@ -142,6 +142,7 @@ def test_cli_rejects_unknown_log_format_and_bad_duration(capsys: pytest.CaptureF
     assert "--duration" in capsys.readouterr().out
 
 
+@pytest.mark.realtime
 def test_cli_runs_the_real_plant_briefly(tmp_path: Path) -> None:
     """`softarm sim plant` end to end with the pymunk plant: boards answer a controller on the bus."""
     pytest.importorskip("pymunk")
