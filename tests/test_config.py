@@ -51,3 +51,10 @@ def test_partial_file_keeps_other_defaults(tmp_path: Path) -> None:
     cfg = load_config(f)
     assert cfg.loop.rate_hz == 1000.0
     assert cfg.bus.bitrate == Config().bus.bitrate
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "config" / "examples").glob("*.yaml")), ids=lambda p: p.name)
+def test_shipped_examples_pass_check_config(path: Path) -> None:
+    from softarm.cli import main
+
+    assert main(["check-config", str(path)]) == 0
