@@ -41,6 +41,7 @@ SELF_FILTER_PAD_M = 0.04  # default 0.02
 FEEDBACK_TIMEOUT_MS = 50.0
 GRID = 32  # perception grid as in the lock-step Fig. 12 experiment
 GRID_THREADS = 24  # ~40 % of the mapping time of 32^3
+CAMERA_HZ_THREADS = 15.0
 
 
 def choose_processes(requested: str) -> tuple[str, str]:
@@ -84,6 +85,8 @@ def demo_config(cfg: Config, mode: str, listen: str) -> Config:
     # without encoder feedback before the supervisor faults
     boards = replace(cfg.boards, feedback_timeout_ms=FEEDBACK_TIMEOUT_MS)
     plant = replace(cfg.plant, physics_rate_hz=PHYSICS_HZ)
+    if mode != "netns":  # one GIL for plant, boards, loop and perception: half the frames to map
+        cfg = replace(cfg, camera=replace(cfg.camera, rate_hz=CAMERA_HZ_THREADS))
     return replace(cfg, bus=bus, boards=boards, control=ctl, plant=plant, perception=per,
                    stiffness=replace(cfg.stiffness, policy="cf_vst", min_pct=30.0, max_pct=100.0),
                    zenoh=replace(cfg.zenoh, listen=(listen,), connect=()))

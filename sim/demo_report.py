@@ -87,6 +87,9 @@ def build_report(out: Path, cfg: Config, *, mode: str, why: str, rcs: dict[str, 
         "hand": {
             "scenario": "Fig. 12 slow hand: 0.5 m/s into the arm's path, dwell 2 s, leaves",
             "speed_mps": sc.speed_mps, "region": sc.region,
+            "camera_rate_hz": cfg.camera.rate_hz, "camera_latency_ms": cfg.camera.latency_ms,
+            "perception_grid": cfg.perception.grid, "physics_rate_hz": cfg.plant.physics_rate_hz,
+            "feedback_timeout_ms": cfg.boards.feedback_timeout_ms,
             "min_clearance_m": float(clear.min()) if clear.size else None,
             "min_estimated_distance_m": float(min(est)) if est else None,
             "contact": bool(peak > 1.0), "peak_force_n": peak, "iso": iso,
@@ -136,7 +139,9 @@ def write_realtime_report(path: Path, s: dict[str, Any], plots: list[str]) -> No
         lines.append(f"| - | no target evaluated (director: {s['director']}) | | | | | | |")
     iso = "; ".join(f"{r}: transient {v['transient_peak_n']:.0f}/{v['transient_limit_n']:.0f} N, quasi-static "
                     f"{v['quasi_static_peak_n']:.0f}/{v['quasi_static_limit_n']:.0f} N" for r, v in h["iso"].items())
-    lines += ["", "## The hand", "", h["scenario"] + ".", "",
+    lines += ["", "## The hand", "", h["scenario"] + f". Camera {h['camera_rate_hz']:g} Hz, "
+              f"{h['camera_latency_ms']:g} ms latency; perception grid {h['perception_grid']}^3; physics "
+              f"{h['physics_rate_hz']:g} Hz; encoder feedback timeout {h['feedback_timeout_ms']:g} ms.", "",
               f"- true minimum clearance arm–hand/forearm: {_cm(h['min_clearance_m'])}; nearest obstacle the "
               f"camera-fed C-obstacle reported: {_cm(h['min_estimated_distance_m'])} (the table counts too)",
               f"- contact: {'YES' if h['contact'] else 'no'}; peak contact force {h['peak_force_n']:.1f} N",
