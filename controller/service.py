@@ -145,6 +145,10 @@ class ControllerService:
         self.stats = LoopStats(self.rate_hz)
         self.recorder = recorder
         self.flight: ServiceTap | None = None  # the flight recorder tap, set by run_service (never lock-step)
+        # ~1 s of (t, q) so perception can self-filter at a frame's capture time (joint_state_at)
+        hist = max(16, int(self.rate_hz))
+        self._q_hist_t = np.full(hist, -math.inf)
+        self._q_hist = np.zeros((hist, n))
         # queues between the loop and the non-real-time world
         self.commands: deque[tuple[Command, ReplySlot | None]] = deque(maxlen=64)
         self.telemetry: DropOldestQueue[StateSample] = DropOldestQueue(cfg.zenoh.telemetry_queue)
@@ -286,6 +290,9 @@ class ControllerService:
         if state != State.INIT:
             link.send_setpoints(self.p_cmd_ag.tolist(), self.p_cmd_ant.tolist())
             link.send_sync()
+        i = self.cycle_count % self._q_hist_t.size
+        self._q_hist[i] = self.estimator.q
+        self._q_hist_t[i] = now
         if self.recorder is not None:
             self._record(now)
         if self.flight is not None:
@@ -405,6 +412,22 @@ class ControllerService:
     def joint_state(self) -> FloatArray:
         """A copy of the estimated q (e.g. the ``q_source`` of a perception worker's self-filter)."""
         return self.estimator.q.copy()
+
+    def joint_state_at(self, t: float) -> FloatArray:
+        """The estimated q of the newest cycle at or before ``t`` (loop clock), from ~1 s of history; the
+        oldest entry when ``t`` is older, the current q when there is no history yet. Any thread."""
+        for _ in range(3):
+            ts = self._q_hist_t.copy()
+            valid = np.isfinite(ts)
+            if not valid.any():
+                break
+            before = valid & (ts <= t)
+            j = int(np.argmax(np.where(before, ts, -math.inf))) if before.any() else \
+                int(np.argmin(np.where(valid, ts, math.inf)))
+            q = self._q_hist[j].copy()
+            if self._q_hist_t[j] == ts[j]:  # not overwritten by the loop while we copied it
+                return q
+        return self.joint_state()
 
     # ------------------------------------------------------------------ status (any thread)
     def vision_status(self) -> dict[str, Any]:

@@ -55,7 +55,7 @@ def service_worker(cfg: Config, service: Any, session: Any, *, publish_picture: 
     def prepare(s: CObstacleSnapshot) -> None:
         service.cforce.prepare(s)
 
-    return PreparingWorker(cfg, prepare, session=session, q_source=service.joint_state,
+    return PreparingWorker(cfg, prepare, session=session, q_source=service.joint_state, q_at=service.joint_state_at,
                            publish_picture=publish_picture, **kw)
 
 

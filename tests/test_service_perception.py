@@ -159,3 +159,24 @@ def test_run_service_starts_the_worker_when_enabled(rig: Any) -> None:
     assert svc.cforce.name == "cog" and svc.perception is not None
     assert status["vision"]["attached"] and status["vision"]["perception"]["frames_processed"] >= 1
     assert svc.perception.latest() is not None
+
+
+def test_joint_state_at_returns_the_q_of_the_cycle_at_or_before_a_time() -> None:
+    """Perception self-filters at a frame's capture time: the service keeps ~1 s of (t, q) history."""
+    import can
+
+    from controller.config import Config
+    from controller.service import ControllerService
+
+    bus = can.Bus(interface="virtual", channel="q-history-test")
+    try:
+        svc = ControllerService(Config(), bus)
+        np.testing.assert_array_equal(svc.joint_state_at(5.0), svc.joint_state())  # no history yet
+        for k in range(20):
+            svc.estimator.q[:] = [0.01 * k, -0.02 * k, 0.0]
+            svc.cycle(k * 0.002)
+        np.testing.assert_allclose(svc.joint_state_at(0.0101), [0.05, -0.10, 0.0])  # cycle 5 at t = 0.010
+        np.testing.assert_allclose(svc.joint_state_at(-1.0), [0.0, 0.0, 0.0])  # older than history: oldest
+        np.testing.assert_allclose(svc.joint_state_at(9.0), [0.19, -0.38, 0.0])  # newest
+    finally:
+        bus.shutdown()

@@ -34,17 +34,22 @@ from .precompute import ArmDepthIndex, geometry_from_config, load_or_build
 
 log = logging.getLogger(__name__)
 QSource = Callable[[], NDArray[np.float64] | None]
+QAtSource = Callable[[float], NDArray[np.float64] | None]
 
 
 class PerceptionWorker:
     def __init__(self, cfg: Config, *, session: Any = None, q_source: QSource | None = None,
                  index: ArmDepthIndex | None = None, clock: Callable[[], float] = time.monotonic,
-                 publish_picture: bool = False) -> None:
+                 publish_picture: bool = False, q_at: QAtSource | None = None) -> None:
         """``session``: an open Zenoh session to subscribe with (None: frames only via :meth:`submit`).
-        ``q_source``: the configuration at capture time (None: no self-filter, no distance estimate)."""
+        ``q_source``: the configuration now (None: no self-filter, no distance estimate).
+        ``q_at``: the configuration at a time on ``clock`` — preferred, because the arm keeps moving during the
+        camera's latency and self-filtering at the processing-time q leaves its trailing pixels as a ghost
+        C-obstacle right at q."""
         self.cfg = cfg
         self.session = session
         self.q_source = q_source
+        self.q_at = q_at
         self.clock = clock
         geom, cam = geometry_from_config(cfg)
         self.mapper = CObstacleMapper(index if index is not None else load_or_build(cfg), geom, cam, cfg.perception,
@@ -136,9 +141,13 @@ class PerceptionWorker:
         frame = self.decoder.decode(item) if isinstance(item, (bytes, bytearray, memoryview)) else item
         if frame is None:
             return None
-        q = self.q_source() if self.q_source is not None else None
         now_clock, now_wall = self.clock(), time.time()
         stamp = now_clock - (now_wall - frame.stamp)  # capture time on our clock
+        q: NDArray[np.float64] | None = None
+        if self.q_at is not None:
+            q = self.q_at(stamp)  # self-filter where the arm was when the frame was taken
+        elif self.q_source is not None:
+            q = self.q_source()
         snap = self.mapper.update(frame.metres(), q, stamp=stamp, seq=frame.seq)
         e2e = (time.time() - frame.stamp) * 1e3
         snap = CObstacleSnapshot(snap.occupied, snap.axes, snap.stamp, snap.seq, snap.occluded, snap.min_distance_m,
