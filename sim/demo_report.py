@@ -159,14 +159,11 @@ def write_realtime_report(path: Path, s: dict[str, Any], plots: list[str]) -> No
               f"{s['telemetry']['received_loop']} loop, {s['telemetry']['received_truth']} plant-truth samples, "
               f"{s['telemetry']['received_pictures']} C-obstacle pictures. Controller time (CLOCK_MONOTONIC) minus "
               f"scenario time: {s['telemetry']['time_offset_s']} s (the scenario start).", "",
-              "## Known limitation", "",
-              "The real-time perception worker removes the arm's own pixels at the configuration of *processing* "
-              "time (`svc.joint_state()`), 60 ms camera latency plus transport and mapping after the frame was "
-              "taken; the lock-step experiment removes them at capture time. Once the arm moves fast (e.g. pushed "
-              "by F_R), its trailing pixels map as a ghost C-obstacle right at q, F_R saturates and keeps the arm "
-              "moving after the hand has left. Seen in this demo as thousands of occupied cells and |F_R| at its "
-              "clamp while the true clearance is tens of cm. Fix belongs in the worker (q at the frame's stamp "
-              "from a q history).", ""]
+              "## Self-filter timing", "",
+              "The perception worker removes the arm's own pixels at the configuration the loop estimated when "
+              "the frame was *captured* (`ControllerService.joint_state_at(stamp)`, ~1 s of q history), not when "
+              "it is processed 60+ ms later; otherwise a moving arm's trailing pixels map as a ghost C-obstacle "
+              "right at q. The perceived nearest obstacle includes the table under the arm.", ""]
     for c in s["commands"]:
         lines.append(f"- `cmd/{c['op']}` {json.dumps(c['payload'])} → ok={c['reply'].get('ok')} "
                      f"{c['reply'].get('reason') or ''}")
