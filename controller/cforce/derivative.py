@@ -12,9 +12,8 @@ import numpy as np
 
 from controller.cobstacle import CObstacleSnapshot
 
-from .base import FloatArray, Limits, clamp
-from .distance import DistanceSpec
-from .history import SnapshotPair
+from .base import FloatArray, clamp
+from .history import SnapshotRateCForce
 from .kernel import local_stats
 
 
@@ -28,31 +27,16 @@ def pd_term(f_prev: FloatArray, f_cur: FloatArray, dt: float, k: float, approach
     return np.asarray(term, dtype=float)
 
 
-class DerivativeCForce:
+class DerivativeCForce(SnapshotRateCForce):
     name = "pd"
-
-    def __init__(self, ks: float, k: float, radius: float, d: DistanceSpec, limits: Limits,
-                 approach_only: bool = False) -> None:
-        self.ks, self.k, self.radius, self.d, self.limits = ks, k, radius, d, limits
-        self.approach_only = approach_only
-        self.history = SnapshotPair()
-
-    def prepare(self, snapshot: CObstacleSnapshot) -> None:
-        self.history.update(snapshot)
 
     def __call__(self, snapshot: CObstacleSnapshot | None, q: FloatArray, qd: FloatArray, t: float) -> FloatArray:
         q = np.asarray(q, dtype=float)
         if snapshot is None:
             return np.zeros(q.size)
-        self.history.update(snapshot)
-        cur, prev = self.history.pair()
-        assert cur is not None
-        dt = 0.0 if prev is None else cur.snapshot.stamp - prev.snapshot.stamp
+        cur, prev, dt = self.updates(snapshot)
         f = local_stats(cur, q, self.radius, self.ks, self.d).f_rs
         if prev is not None:
             f_prev = local_stats(prev, q, self.radius, self.ks, self.d).f_rs
             f = f + pd_term(f_prev, f, dt, self.k, self.approach_only)
         return clamp(f, self.limits(q.size))
-
-    def reset(self) -> None:
-        self.history.reset()

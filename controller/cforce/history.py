@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from controller.cobstacle import CObstacleSnapshot
 
-from .base import snapshot_key
+from .base import Limits, snapshot_key
+from .distance import DistanceSpec
 from .kernel import Grid
 
 
@@ -77,3 +78,33 @@ class SnapshotPair:
 
     def reset(self) -> None:
         self._pair = (None, None)
+
+
+class SnapshotRateCForce:
+    """What MD and PD share: gains, and the newest and previous perception update with the time between them.
+
+    Both compare the current snapshot with the previous one at the *current* q, so their extra term is an
+    obstacle-motion rate over the snapshot interval, zero for a static obstacle and free of per-cycle kicks.
+    """
+
+    name = ""
+
+    def __init__(self, ks: float, k: float, radius: float, d: DistanceSpec, limits: Limits,
+                 approach_only: bool = False) -> None:
+        self.ks, self.k, self.radius, self.d, self.limits = ks, k, radius, d, limits
+        self.approach_only = approach_only
+        self.history = SnapshotPair()
+
+    def prepare(self, snapshot: CObstacleSnapshot) -> None:
+        self.history.update(snapshot)
+
+    def reset(self) -> None:
+        self.history.reset()
+
+    def updates(self, snapshot: CObstacleSnapshot) -> tuple[Grid, Grid | None, float]:
+        """(current, previous or None, seconds between their stamps) after taking ``snapshot`` in."""
+        self.history.update(snapshot)
+        cur, prev = self.history.pair()  # one tuple: never a half-shifted pair
+        assert cur is not None
+        dt = 0.0 if prev is None else cur.snapshot.stamp - prev.snapshot.stamp
+        return cur, prev, dt

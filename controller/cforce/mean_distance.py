@@ -18,9 +18,8 @@ import numpy as np
 
 from controller.cobstacle import CObstacleSnapshot
 
-from .base import FloatArray, Limits, clamp
-from .distance import DistanceSpec
-from .history import SnapshotPair
+from .base import FloatArray, clamp
+from .history import SnapshotRateCForce
 from .kernel import local_stats
 from .neighbourhood import Neighbourhood
 
@@ -53,26 +52,14 @@ def md_term(d_prev: FloatArray, d_cur: FloatArray, v: FloatArray, dt: float, k: 
     return np.asarray(k * s * v, dtype=float)
 
 
-class MeanDistanceCForce:
+class MeanDistanceCForce(SnapshotRateCForce):
     name = "md"
-
-    def __init__(self, ks: float, k: float, radius: float, d: DistanceSpec, limits: Limits,
-                 approach_only: bool = False) -> None:
-        self.ks, self.k, self.radius, self.d, self.limits = ks, k, radius, d, limits
-        self.approach_only = approach_only
-        self.history = SnapshotPair()
-
-    def prepare(self, snapshot: CObstacleSnapshot) -> None:
-        self.history.update(snapshot)
 
     def __call__(self, snapshot: CObstacleSnapshot | None, q: FloatArray, qd: FloatArray, t: float) -> FloatArray:
         q = np.asarray(q, dtype=float)
         if snapshot is None:
             return np.zeros(q.size)
-        self.history.update(snapshot)
-        cur, prev = self.history.pair()
-        assert cur is not None
-        dt = 0.0 if prev is None else cur.snapshot.stamp - prev.snapshot.stamp
+        cur, prev, dt = self.updates(snapshot)
         st = local_stats(cur, q, self.radius, self.ks, self.d)
         f = st.f_rs
         if prev is not None and st.n_cells:
@@ -82,6 +69,3 @@ class MeanDistanceCForce:
                 f = f + md_term(sp.sum_offsets / sp.n_cells, st.sum_offsets / st.n_cells, v, dt, self.k,
                                 self.approach_only)
         return clamp(f, self.limits(q.size))
-
-    def reset(self) -> None:
-        self.history.reset()
