@@ -12,6 +12,7 @@ import subprocess
 import uuid
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from typing import Any
 
 
 def netns_problem() -> str | None:
@@ -38,6 +39,17 @@ def multicast_netns(prefix: str = "softarm") -> Iterator[str]:
         yield name
     finally:
         subprocess.run(["ip", "netns", "del", name], capture_output=True, timeout=10)
+
+
+def stop_processes(procs: Sequence[subprocess.Popen[Any]], grace_s: float = 5.0) -> None:
+    """SIGTERM every process still running, SIGKILL one that outlives ``grace_s``: never leave one behind."""
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+            try:
+                p.wait(grace_s)
+            except subprocess.TimeoutExpired:
+                p.kill()
 
 
 def in_netns(name: str, argv: Sequence[str]) -> list[str]:

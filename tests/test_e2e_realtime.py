@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from drivers.zenoh_session import free_tcp_port
-from sim.netns import fifo_prefix, in_netns, multicast_netns, netns_problem
+from sim.netns import fifo_prefix, in_netns, multicast_netns, netns_problem, stop_processes
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGET = [0.4, -0.3, 0.25]
@@ -63,13 +63,7 @@ def test_plant_controller_and_zenoh_client_in_three_processes(tmp_path: Path) ->
             ctl.send_signal(signal.SIGTERM)  # ip netns exec execs the command: this is the controller
             c_out, c_err = ctl.communicate(timeout=20)
         finally:
-            for p in procs:
-                if p.poll() is None:
-                    p.terminate()
-                    try:
-                        p.wait(5)
-                    except subprocess.TimeoutExpired:
-                        p.kill()
+            stop_processes(procs)
     assert client.returncode == 0, client.stderr
     seen = json.loads(client.stdout.strip().splitlines()[-1])
     assert ctl.returncode == 0, c_err[-3000:]

@@ -98,7 +98,7 @@ def _figures(status: dict[str, Any], seconds: float) -> dict[str, Any]:
 
 def _run_netns(cfg_path: str, rate: float, seconds: float, subscriber: bool) -> dict[str, Any]:
     from drivers.zenoh_session import free_tcp_port
-    from sim.netns import fifo_prefix, in_netns, multicast_netns
+    from sim.netns import fifo_prefix, in_netns, multicast_netns, stop_processes
 
     py = sys.executable
     with tempfile.TemporaryDirectory() as td, multicast_netns("softarm-bench") as ns:
@@ -135,13 +135,7 @@ def _run_netns(cfg_path: str, rate: float, seconds: float, subscriber: bool) -> 
                 received = sum(1 for line in out.splitlines() if b"telemetry/state" in line)
             status = json.loads(status_file.read_text())
         finally:
-            for p in procs:
-                if p.poll() is None:
-                    p.terminate()
-                    try:
-                        p.wait(5)
-                    except subprocess.TimeoutExpired:
-                        p.kill()
+            stop_processes(procs)
     fig = _figures(status, seconds)
     fig["subscriber_received"] = received if subscriber else None
     return fig
