@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from .raycast import capsule_bbox, capsule_interval
+from .raycast import capsule_bbox, capsule_interval, pixel_ray
 
 
 @njit(cache=True)
@@ -35,12 +35,8 @@ def count_tiles(pos: NDArray[np.float64], rot: NDArray[np.float64], fx: float, f
         c = first + k
         u0, u1, v0, v1 = capsule_bbox(pos, rot, fx, fy, cx, cy, width, height, a, b, r)
         for v in range(v0, v1):
-            yn = (v - cy) / fy
             for u in range(u0, u1):
-                xn = (u - cx) / fx
-                dx = rot[0, 0] * xn + rot[0, 1] * yn + rot[0, 2]
-                dy = rot[1, 0] * xn + rot[1, 1] * yn + rot[1, 2]
-                dz = rot[2, 0] * xn + rot[2, 1] * yn + rot[2, 2]
+                dx, dy, dz = pixel_ray(rot, fx, fy, cx, cy, u, v)
                 t0, t1 = capsule_interval(pos[0], pos[1], pos[2], dx, dy, dz, a[0], a[1], a[2], b[0], b[1], b[2], r)
                 if t0 <= t1 and t1 > 0.0:
                     bt = (v // tile) * tw + u // tile
@@ -71,12 +67,8 @@ def fill_tiles(pos: NDArray[np.float64], rot: NDArray[np.float64], fx: float, fy
         c = first + k
         u0, u1, v0, v1 = capsule_bbox(pos, rot, fx, fy, cx, cy, width, height, a, b, r)
         for v in range(v0, v1):
-            yn = (v - cy) / fy
             for u in range(u0, u1):
-                xn = (u - cx) / fx
-                dx = rot[0, 0] * xn + rot[0, 1] * yn + rot[0, 2]
-                dy = rot[1, 0] * xn + rot[1, 1] * yn + rot[1, 2]
-                dz = rot[2, 0] * xn + rot[2, 1] * yn + rot[2, 2]
+                dx, dy, dz = pixel_ray(rot, fx, fy, cx, cy, u, v)
                 t0, t1 = capsule_interval(pos[0], pos[1], pos[2], dx, dy, dz, a[0], a[1], a[2], b[0], b[1], b[2], r)
                 if t0 <= t1 and t1 > 0.0:
                     t0 = max(t0, 0.0)

@@ -107,6 +107,16 @@ def capsule_bbox(pos: NDArray[np.float64], rot: NDArray[np.float64], fx: float, 
     return u0, u1, v0, v1
 
 
+@njit(cache=True, inline="always")
+def pixel_ray(rot: NDArray[np.float64], fx: float, fy: float, cx: float, cy: float, u: int,
+              v: int) -> tuple[float, float, float]:
+    """World direction of pixel (u, v)'s ray, scaled so its optical-axis component is 1 (t = depth)."""
+    xn = (u - cx) / fx
+    yn = (v - cy) / fy
+    return (rot[0, 0] * xn + rot[0, 1] * yn + rot[0, 2], rot[1, 0] * xn + rot[1, 1] * yn + rot[1, 2],
+            rot[2, 0] * xn + rot[2, 1] * yn + rot[2, 2])
+
+
 @njit(cache=True)
 def render_capsules(pos: NDArray[np.float64], rot: NDArray[np.float64], fx: float, fy: float, cx: float, cy: float,
                     width: int, height: int, segs: NDArray[np.float64], radii: NDArray[np.float64],
@@ -117,12 +127,8 @@ def render_capsules(pos: NDArray[np.float64], rot: NDArray[np.float64], fx: floa
         b = segs[k, 1]
         u0, u1, v0, v1 = capsule_bbox(pos, rot, fx, fy, cx, cy, width, height, a, b, radii[k])
         for v in range(v0, v1):
-            yn = (v - cy) / fy
             for u in range(u0, u1):
-                xn = (u - cx) / fx
-                dx = rot[0, 0] * xn + rot[0, 1] * yn + rot[0, 2]
-                dy = rot[1, 0] * xn + rot[1, 1] * yn + rot[1, 2]
-                dz = rot[2, 0] * xn + rot[2, 1] * yn + rot[2, 2]
+                dx, dy, dz = pixel_ray(rot, fx, fy, cx, cy, u, v)
                 t0, t1 = capsule_interval(pos[0], pos[1], pos[2], dx, dy, dz,
                                           a[0], a[1], a[2], b[0], b[1], b[2], radii[k])
                 if t0 <= t1 and t1 > 0.0:
