@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "precompute": ("softarm.commands.precompute", "build the cached arm depth maps for C-obstacle mapping"),
     "record": ("softarm.commands.record", "record telemetry to an MCAP file"),
     "sim plant": ("softarm.commands.sim_plant", "run the simulated boards and plant on the configured bus"),
+    "sim canhub": ("softarm.commands.sim_canhub", "a CAN bus for processes on this host: the udp_hub medium"),
     "experiment fig7": ("softarm.commands.experiment_fig7", "paper Fig. 7: static C-obstacle, 2-D C-space"),
     "experiment fig8": ("softarm.commands.experiment_fig8", "paper Fig. 8: moving C-obstacle, 2-D C-space"),
     "experiment table1": ("softarm.commands.experiment_table1", "paper Table I, Fig. 9-10: VST impact tests"),

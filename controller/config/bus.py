@@ -9,10 +9,20 @@ from .schema import ConfigError, spec
 
 @dataclass(frozen=True)
 class BusConfig:
-    interface: str = spec("virtual", choices=["virtual", "udp_multicast", "socketcan"])
-    channel: str = spec("softarm", doc="virtual channel name, socketcan ifname (can0/vcan0) or udp group")
+    interface: str = spec("virtual", choices=["virtual", "udp_hub", "udp_multicast", "socketcan"])
+    channel: str = spec("softarm", doc="virtual channel name, socketcan ifname (can0/vcan0), udp_hub HOST:PORT "
+                                       "or udp_multicast group")
     bitrate: int = spec(1_000_000, choices=[125_000, 250_000, 500_000, 1_000_000], unit="bit/s")
     load_budget: float = spec(0.75, lo=0.05, hi=1.0, doc="refuse configurations whose worst-case load exceeds it")
+
+    def validate(self) -> None:
+        if self.interface == "udp_hub":
+            from drivers.can.udp_hub import parse_endpoint
+
+            try:
+                parse_endpoint(self.channel)
+            except ValueError as e:
+                raise ConfigError(str(e)) from None
 
 
 @dataclass(frozen=True)

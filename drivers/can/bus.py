@@ -1,4 +1,4 @@
-"""Opening the configured python-can bus, the same way for virtual, udp_multicast and socketcan.
+"""Opening the configured python-can bus, the same way for virtual, udp_hub, udp_multicast and socketcan.
 
 ``udp_multicast`` delivers every frame a process sends back to that process (multicast loopback, which
 must stay on for other processes on the same host); :class:`EchoFilterBus` drops those echoes so a node
@@ -16,7 +16,7 @@ import can
 
 log = logging.getLogger(__name__)
 
-INTERFACES = ("virtual", "udp_multicast", "socketcan")
+INTERFACES = ("virtual", "udp_hub", "udp_multicast", "socketcan")
 DEFAULT_UDP_GROUP = "239.74.163.2"  # python-can's UdpMulticastBus.DEFAULT_GROUP_IPv4
 
 
@@ -93,13 +93,19 @@ def _udp_group(channel: str) -> str:
 def open_bus(interface: str, channel: str, bitrate: int, **kw: Any) -> can.BusABC:
     """A classic-CAN python-can bus on ``interface``/``channel``.
 
-    ``virtual``: in-process, channel = any name (give each test its own). ``udp_multicast``: channel = a
+    ``virtual``: in-process, channel = any name (give each test its own). ``udp_hub``: channel =
+    ``HOST:PORT`` of a :class:`~drivers.can.udp_hub.CanHub` (``softarm canhub``), across processes without
+    root or multicast. ``udp_multicast``: channel = a
     multicast group (a non-address name maps to python-can's default group), own echoes dropped, extra
     ``port``/``hop_limit`` pass through. ``socketcan``: channel = ifname (can0, vcan0); the bit rate belongs
     to ``ip link set can0 type can bitrate N`` and is only checked against the config by the operator.
     """
     if interface == "virtual":
         return can.Bus(interface="virtual", channel=channel, receive_own_messages=False, **kw)
+    if interface == "udp_hub":
+        from .udp_hub import UdpHubBus
+
+        return UdpHubBus(channel, **kw)
     if interface == "udp_multicast":
         inner = can.Bus(interface="udp_multicast", channel=_udp_group(channel), fd=False, **kw)
         return EchoFilterBus(inner)

@@ -1,8 +1,9 @@
-"""Across two processes on ``udp_multicast`` inside a network namespace this test creates and deletes
-(DESIGN.md §10): the simulated boards in one process, a BoardLink controller in the other.
+"""Across two processes: the simulated boards in one, a BoardLink controller in the other, on
+``udp_multicast`` inside a network namespace this test creates and deletes (DESIGN.md §10), and on
+``udp_hub`` through a :class:`~drivers.can.udp_hub.CanHub` on 127.0.0.1 (no root needed).
 
-Needs root for ``ip netns``; skipped with the reason otherwise, except under CI=true, where it fails.
-Run as a script (``--role boards|controller``) it is one of the two processes.
+The netns variant needs root for ``ip netns``; skipped with the reason otherwise, except under CI=true,
+where it fails. Run as a script (``--role boards|controller [--hub HOST:PORT]``) it is one of the processes.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import sys
 import time
 import uuid
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -75,18 +77,58 @@ def test_boards_and_controller_in_two_processes_over_udp_multicast() -> None:
         subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=10)
     assert ns not in subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
 
+    _check_exchange(boards, ctrl)
+    assert ctrl["echoes_dropped"] > 500  # the controller's own SYNC/commands came back and were dropped
+
+
+def _check_exchange(boards: dict[str, Any], ctrl: dict[str, Any]) -> None:
     assert ctrl["operational"], ctrl
     assert ctrl["q"] == pytest.approx(list(Q), abs=1e-4)
     assert [x for pr in ctrl["pressures"] for x in pr] == pytest.approx([2.0, 1.0, 2.5, 0.5, 1.0, 2.0], abs=2e-4)
     c = ctrl["counters"]
     assert c["rx_ok"] > 500 and c["crc"] == 0 and c["wrong_length"] == 0
-    assert c["unexpected_id"] == 0  # the controller's own SYNC/commands came back and were dropped as echoes
-    assert ctrl["echoes_dropped"] > 500
+    assert c["unexpected_id"] == 0  # a node never hears its own frames
     assert boards["cmd_ok"] > 500 and boards["crc"] == 0 and boards["sync"] > 200
     assert boards["watchdog_trips"] == 3  # the controller left first: each valve board went safe
 
 
-def _role_boards(seconds: float) -> None:
+@pytest.mark.realtime
+def test_boards_and_controller_in_two_processes_over_udp_hub() -> None:
+    from drivers.can.udp_hub import CanHub
+
+    script = str(Path(__file__).resolve())
+    procs: list[subprocess.Popen[str]] = []
+    with CanHub("127.0.0.1:0") as hub:
+        def start(role: str, seconds: float) -> subprocess.Popen[str]:
+            return subprocess.Popen([sys.executable, script, "--role", role, "--seconds", str(seconds),
+                                     "--hub", hub.channel], cwd=ROOT, stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE, text=True)
+        try:
+            procs.append(start("boards", 8.0))
+            time.sleep(0.5)
+            procs.append(start("controller", 3.0))
+            outs = [p.communicate(timeout=60) for p in procs]
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+                    p.wait(5)
+        stats = hub.stats()
+    for p, (_, err) in zip(procs, outs, strict=True):
+        assert p.returncode == 0, err
+    boards = json.loads(outs[0][0].strip().splitlines()[-1])
+    ctrl = json.loads(outs[1][0].strip().splitlines()[-1])
+    _check_exchange(boards, ctrl)
+    assert ctrl["echoes_dropped"] is None  # nothing to filter: the hub never sends a node its own frames
+    assert stats["nodes_joined"] == 2 and stats["nodes_left"] == 2 and stats["bad_datagrams"] == 0
+    assert stats["frames_forwarded"] >= ctrl["counters"]["rx_ok"] + boards["cmd_ok"]
+
+
+def _bus_cfg(hub: str | None) -> dict[str, Any]:
+    return {"interface": "udp_hub", "channel": hub} if hub else {"interface": "udp_multicast", "channel": GROUP}
+
+
+def _role_boards(seconds: float, hub: str | None) -> None:
     from controller.config import config_from_dict
     from sim.boards.fake_plant import FakePlant
     from sim.boards.realtime import run_realtime
@@ -96,18 +138,18 @@ def _role_boards(seconds: float) -> None:
         fp.q = list(Q)
         return fp
 
-    cfg = config_from_dict({"bus": {"interface": "udp_multicast", "channel": GROUP}})
-    s = run_realtime(cfg, duration=seconds, plant_factory=plant, bus_kwargs={"port": PORT})
+    cfg = config_from_dict({"bus": _bus_cfg(hub)})
+    s = run_realtime(cfg, duration=seconds, plant_factory=plant, bus_kwargs={} if hub else {"port": PORT})
     print(json.dumps(s.board_counters))
 
 
-def _role_controller(seconds: float) -> None:
+def _role_controller(seconds: float, hub: str | None) -> None:
     from controller.boards_layout import layout_from_config
     from controller.config import config_from_dict
     from drivers.can import BoardLink, BoardState, EchoFilterBus, NmtCommand, open_bus
 
-    cfg = config_from_dict({"bus": {"interface": "udp_multicast", "channel": GROUP}})
-    bus = open_bus("udp_multicast", GROUP, cfg.bus.bitrate, port=PORT)
+    cfg = config_from_dict({"bus": _bus_cfg(hub)})
+    bus = open_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate, **({} if hub else {"port": PORT}))
     link = BoardLink(bus, layout_from_config(cfg))
     period = 1.0 / 250.0
     t0 = time.monotonic()
@@ -126,13 +168,13 @@ def _role_controller(seconds: float) -> None:
         time.sleep(max(0.0, nxt - time.monotonic()))
     time.sleep(0.02)
     link.poll(time.monotonic())
-    assert isinstance(bus, EchoFilterBus)
+    assert isinstance(bus, EchoFilterBus) != bool(hub)
     print(json.dumps({
         "operational": operational and link.all_operational(),
         "q": list(link.encoder.q) if link.encoder else None,
         "pressures": [[pr.p_ag_bar, pr.p_ant_bar] if pr else None for pr in link.pressure],
         "counters": link.counters,
-        "echoes_dropped": bus.echoes_dropped,
+        "echoes_dropped": bus.echoes_dropped if isinstance(bus, EchoFilterBus) else None,
     }))
     bus.shutdown()
 
@@ -141,5 +183,6 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--role", choices=["boards", "controller"], required=True)
     ap.add_argument("--seconds", type=float, required=True)
+    ap.add_argument("--hub", default=None, help="udp_hub HOST:PORT (default: udp_multicast in the netns)")
     a = ap.parse_args()
-    (_role_boards if a.role == "boards" else _role_controller)(a.seconds)
+    (_role_boards if a.role == "boards" else _role_controller)(a.seconds, a.hub)

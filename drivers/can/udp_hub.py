@@ -1,0 +1,295 @@
+"""CAN over unicast UDP through a hub on loopback: a shared bus across processes without root or multicast.
+
+A CAN bus is one medium every node hears. ``virtual`` is that medium inside one process; ``udp_multicast``
+needs a namespace with a multicast route (DESIGN.md §10); SocketCAN needs ``vcan``. :class:`CanHub` is the
+medium as one UDP socket on ``127.0.0.1``: every datagram a node sends reaches every *other* registered node,
+in the order the hub received them, so a node never hears itself (as on CAN with own-message receive off).
+
+:class:`UdpHubBus` is the python-can node. Its socket is *connected* to the hub, so the kernel drops
+datagrams from anyone else and reports a hub that is not there as ``ConnectionRefusedError`` (raised as
+``can.CanOperationError``). It registers with a HELLO and repeats it while idle; the hub forgets a node
+that has been silent for :data:`NODE_TIMEOUT_S` or that said BYE. Timestamps are the receiver's clock
+at ``recv`` (as SocketCAN's kernel receive stamp would be), so nothing depends on clocks agreeing.
+
+Datagram (little-endian, :data:`HEADER`): version u8, kind u8 (frame / hello / bye), flags u8
+(extended, remote, error, fd, brs, esi), length u8, arbitration id u32, then ``length`` data bytes.
+Anything else is dropped and counted, never raised.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ipaddress
+import logging
+import select
+import socket
+import struct
+import threading
+import time
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import can
+
+log = logging.getLogger(__name__)
+
+VERSION = 1
+HEADER = struct.Struct("<BBBBI")
+KIND_FRAME, KIND_HELLO, KIND_BYE = 0, 1, 2
+F_EXTENDED, F_REMOTE, F_ERROR, F_FD, F_BRS, F_ESI = 1, 2, 4, 8, 16, 32
+MAX_DATA = 64
+HELLO_PERIOD_S = 0.5
+NODE_TIMEOUT_S = 5.0
+DEFAULT_HUB = "127.0.0.1:47400"
+
+
+def parse_endpoint(channel: str, *, any_port: bool = False) -> tuple[str, int]:
+    """``"HOST:PORT"`` with a numeric IPv4 host (the hub is a loopback service) -> ``(host, port)``;
+    ``any_port`` also accepts port 0 (let the kernel choose, for a hub)."""
+    host, sep, port_s = channel.rpartition(":")
+    if not sep:
+        raise ValueError(f"udp_hub channel {channel!r}: must be HOST:PORT, e.g. {DEFAULT_HUB}")
+    try:
+        ipaddress.IPv4Address(host)
+        port = int(port_s)
+    except ValueError:
+        raise ValueError(f"udp_hub channel {channel!r}: HOST must be an IPv4 address and PORT a number, "
+                         f"e.g. {DEFAULT_HUB}") from None
+    if not (0 if any_port else 1) <= port <= 65535:
+        raise ValueError(f"udp_hub channel {channel!r}: port {port} is outside 1..65535")
+    return host, port
+
+
+def encode_frame(msg: can.Message) -> bytes:
+    data = bytes(msg.data)
+    if len(data) > MAX_DATA:
+        raise ValueError(f"CAN frame with {len(data)} data bytes: at most {MAX_DATA}")
+    flags = ((F_EXTENDED if msg.is_extended_id else 0) | (F_REMOTE if msg.is_remote_frame else 0)
+             | (F_ERROR if msg.is_error_frame else 0) | (F_FD if msg.is_fd else 0)
+             | (F_BRS if msg.bitrate_switch else 0) | (F_ESI if msg.error_state_indicator else 0))
+    length = msg.dlc if msg.is_remote_frame else len(data)
+    return HEADER.pack(VERSION, KIND_FRAME, flags, length, msg.arbitration_id) + data
+
+
+def _control(kind: int) -> bytes:
+    return HEADER.pack(VERSION, kind, 0, 0, 0)
+
+
+HELLO, BYE = _control(KIND_HELLO), _control(KIND_BYE)
+
+
+def datagram_kind(buf: bytes) -> int | None:
+    """The kind of a well-formed datagram, ``None`` for anything the hub or a node must drop."""
+    if len(buf) < HEADER.size:
+        return None
+    version, kind, flags, length, can_id = HEADER.unpack_from(buf)
+    if version != VERSION or kind not in (KIND_FRAME, KIND_HELLO, KIND_BYE):
+        return None
+    if kind != KIND_FRAME:
+        return kind if len(buf) == HEADER.size else None
+    n_data = 0 if flags & F_REMOTE else length
+    if flags & ~0x3F or length > MAX_DATA or len(buf) != HEADER.size + n_data:
+        return None
+    if can_id > (0x1FFFFFFF if flags & F_EXTENDED else 0x7FF):
+        return None
+    return kind
+
+
+def decode_frame(buf: bytes, timestamp: float, channel: str) -> can.Message | None:
+    """The frame in a datagram, or ``None`` when it is malformed or not a frame."""
+    if datagram_kind(buf) != KIND_FRAME:
+        return None
+    _v, _k, flags, length, can_id = HEADER.unpack_from(buf)
+    remote = bool(flags & F_REMOTE)
+    return can.Message(timestamp=timestamp, arbitration_id=can_id, is_extended_id=bool(flags & F_EXTENDED),
+                       is_remote_frame=remote, is_error_frame=bool(flags & F_ERROR), is_fd=bool(flags & F_FD),
+                       bitrate_switch=bool(flags & F_BRS), error_state_indicator=bool(flags & F_ESI),
+                       dlc=length, data=None if remote else buf[HEADER.size:], channel=channel,
+                       check=False)
+
+
+class UdpHubBus(can.BusABC):
+    """A python-can node on a :class:`CanHub` (``open_bus("udp_hub", "127.0.0.1:PORT", ...)``)."""
+
+    def __init__(self, channel: str = DEFAULT_HUB, **kwargs: Any) -> None:
+        self._hub = parse_endpoint(channel)
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._sock.bind((self._hub[0], 0))
+            self._sock.connect(self._hub)
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        except OSError:
+            self._sock.close()
+            raise
+        self._sock.setblocking(False)
+        self._last_tx = 0.0
+        self.bad_datagrams = 0
+        self.channel_info = f"udp_hub {channel} (node {self._sock.getsockname()[1]})"
+        super().__init__(channel=channel, **kwargs)
+        self._hello()
+
+    def _hello(self) -> None:
+        self._tx(HELLO)
+
+    def _tx(self, buf: bytes) -> None:
+        try:
+            self._sock.send(buf)
+        except ConnectionRefusedError as e:
+            raise can.CanOperationError(f"{self.channel_info}: no hub is listening") from e
+        except BlockingIOError as e:
+            raise can.CanOperationError(f"{self.channel_info}: send buffer full") from e
+        except OSError as e:
+            raise can.CanOperationError(f"{self.channel_info}: {e}") from e
+        self._last_tx = time.monotonic()
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        try:
+            buf = encode_frame(msg)
+        except ValueError as e:
+            raise can.CanOperationError(str(e)) from e
+        self._tx(buf)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            try:
+                buf = self._sock.recv(HEADER.size + MAX_DATA + 1)
+            except BlockingIOError:
+                buf = b""
+            except ConnectionRefusedError:  # the hub went away; keep calling HELLO until it is back
+                buf = b""
+            if buf:
+                msg = decode_frame(buf, time.time(), self._hub_name)
+                if msg is not None:
+                    return msg, False
+                self.bad_datagrams += 1
+                continue
+            now = time.monotonic()
+            if now - self._last_tx >= HELLO_PERIOD_S:
+                with contextlib.suppress(can.CanOperationError):
+                    self._hello()
+            if deadline is not None and now >= deadline:
+                return None, False
+            wait = HELLO_PERIOD_S if deadline is None else min(HELLO_PERIOD_S, deadline - now)
+            select.select([self._sock], [], [], max(0.0, wait))
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        """This node's own UDP address (what the hub sends to)."""
+        host, port = self._sock.getsockname()
+        return str(host), int(port)
+
+    @property
+    def _hub_name(self) -> str:
+        return f"{self._hub[0]}:{self._hub[1]}"
+
+    def fileno(self) -> int:
+        return self._sock.fileno()
+
+    def shutdown(self) -> None:
+        if self._sock.fileno() >= 0:
+            with contextlib.suppress(OSError):
+                self._sock.send(BYE)
+            self._sock.close()
+        super().shutdown()
+
+
+@dataclass
+class HubCounters:
+    datagrams: int = 0
+    frames_forwarded: int = 0
+    bad_datagrams: int = 0
+    send_errors: int = 0
+    nodes_joined: int = 0
+    nodes_left: int = 0
+    nodes_timed_out: int = 0
+
+
+class CanHub:
+    """The shared medium: forwards every frame to every other node, in arrival order.
+
+    ``CanHub("127.0.0.1:0")`` picks a free port (see :attr:`channel`). :meth:`serve` blocks until
+    :meth:`stop`; :meth:`start` runs it on a daemon thread. One thread, one socket: order is kept.
+    """
+
+    def __init__(self, listen: str = DEFAULT_HUB) -> None:
+        host, port = parse_endpoint(listen, any_port=True)
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._sock.bind((host, port))
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        except OSError:
+            self._sock.close()
+            raise
+        self.address: tuple[str, int] = self._sock.getsockname()
+        self.channel = f"{self.address[0]}:{self.address[1]}"
+        self.counters = HubCounters()
+        self._nodes: dict[tuple[str, int], float] = {}
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def stats(self) -> dict[str, int]:
+        """The counters and how many nodes are registered now (a snapshot; safe from any thread)."""
+        return {**asdict(self.counters), "nodes_now": len(self._nodes)}
+
+    def start(self) -> CanHub:
+        self._thread = threading.Thread(target=self.serve, name=f"softarm-canhub-{self.address[1]}", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self._sock.close()
+
+    def __enter__(self) -> CanHub:
+        return self.start()
+
+    def __exit__(self, *_exc: object) -> None:
+        self.stop()
+
+    def serve(self) -> None:
+        sock, nodes, c = self._sock, self._nodes, self.counters
+        last_sweep = time.monotonic()
+        while not self._stop.is_set():
+            ready, _, _ = select.select([sock], [], [], 0.2)
+            now = time.monotonic()
+            if now - last_sweep >= 1.0:
+                last_sweep = now
+                for addr in [a for a, t in nodes.items() if now - t > NODE_TIMEOUT_S]:
+                    del nodes[addr]
+                    c.nodes_timed_out += 1
+                    log.info("canhub %s: node %s silent for %.0f s, forgotten", self.channel, addr, NODE_TIMEOUT_S)
+            if not ready:
+                continue
+            for _ in range(256):  # drain what is queued, then look at the stop flag again
+                try:
+                    buf, addr = sock.recvfrom(HEADER.size + MAX_DATA + 1, socket.MSG_DONTWAIT)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:  # ICMP errors from a node that went away surface here on Linux
+                    c.send_errors += 1
+                    continue
+                c.datagrams += 1
+                kind = datagram_kind(buf)
+                if kind is None:
+                    c.bad_datagrams += 1
+                    continue
+                if kind == KIND_BYE:
+                    if nodes.pop(addr, None) is not None:
+                        c.nodes_left += 1
+                    continue
+                if addr not in nodes:
+                    c.nodes_joined += 1
+                    log.info("canhub %s: node %s joined", self.channel, addr)
+                nodes[addr] = now
+                if kind != KIND_FRAME:
+                    continue
+                for other in nodes:
+                    if other != addr:
+                        try:
+                            sock.sendto(buf, other)
+                            c.frames_forwarded += 1
+                        except OSError:
+                            c.send_errors += 1
