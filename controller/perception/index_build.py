@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from .raycast import capsule_bbox, capsule_interval, pixel_ray
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def count_tiles(pos: NDArray[np.float64], rot: NDArray[np.float64], fx: float, fy: float, cx: float, cy: float,
                 width: int, height: int, tile: int, segs: NDArray[np.float64], r: float, first: int,
                 counts: NDArray[np.int64], gcounts: NDArray[np.int64], last: NDArray[np.int64]) -> tuple[float, float]:
@@ -49,7 +49,7 @@ def count_tiles(pos: NDArray[np.float64], rot: NDArray[np.float64], fx: float, f
     return fmax, tmax
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def fill_tiles(pos: NDArray[np.float64], rot: NDArray[np.float64], fx: float, fy: float, cx: float, cy: float,
                width: int, height: int, tile: int, segs: NDArray[np.float64], r: float, first: int,
                cursor: NDArray[np.int64], gcursor: NDArray[np.int64], last: NDArray[np.int64],

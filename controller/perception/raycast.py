@@ -22,7 +22,7 @@ from .camera_model import PinholeCamera
 INF = np.inf
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _sphere(ox: float, oy: float, oz: float, dx: float, dy: float, dz: float, cx: float, cy: float, cz: float,
             r: float, dd: float) -> tuple[float, float]:
     px, py, pz = ox - cx, oy - cy, oz - cz
@@ -35,7 +35,7 @@ def _sphere(ox: float, oy: float, oz: float, dx: float, dy: float, dz: float, cx
     return (-b - s) / dd, (-b + s) / dd
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def capsule_interval(ox: float, oy: float, oz: float, dx: float, dy: float, dz: float,
                      ax: float, ay: float, az: float, bx: float, by: float, bz: float,
                      r: float) -> tuple[float, float]:
@@ -78,7 +78,7 @@ def capsule_interval(ox: float, oy: float, oz: float, dx: float, dy: float, dz: 
     return t0, t1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def capsule_bbox(pos: NDArray[np.float64], rot: NDArray[np.float64], fx: float, fy: float, cx: float, cy: float,
                  width: int, height: int, a: NDArray[np.float64], b: NDArray[np.float64],
                  r: float) -> tuple[int, int, int, int]:
@@ -107,7 +107,7 @@ def capsule_bbox(pos: NDArray[np.float64], rot: NDArray[np.float64], fx: float, 
     return u0, u1, v0, v1
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def pixel_ray(rot: NDArray[np.float64], fx: float, fy: float, cx: float, cy: float, u: int,
               v: int) -> tuple[float, float, float]:
     """World direction of pixel (u, v)'s ray, scaled so its optical-axis component is 1 (t = depth)."""
@@ -117,7 +117,7 @@ def pixel_ray(rot: NDArray[np.float64], fx: float, fy: float, cx: float, cy: flo
             rot[2, 0] * xn + rot[2, 1] * yn + rot[2, 2])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def render_capsules(pos: NDArray[np.float64], rot: NDArray[np.float64], fx: float, fy: float, cx: float, cy: float,
                     width: int, height: int, segs: NDArray[np.float64], radii: NDArray[np.float64],
                     near: NDArray[np.float64], far: NDArray[np.float64]) -> None:

@@ -14,7 +14,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def thresholds(o: NDArray[np.float32], eps: float, tau: float, unit: float, tq: NDArray[np.int64],
                uq: NDArray[np.int64]) -> None:
     """Per pixel, in far counts: eq. 2 holds where far >= tq; the arm is inside the obstacle where near <= uq.
@@ -34,7 +34,7 @@ def thresholds(o: NDArray[np.float32], eps: float, tau: float, unit: float, tq: 
             uq[p] = -(1 << 40)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def tile_bounds(tq: NDArray[np.int64], uq: NDArray[np.int64], width: int, height: int, tile: int,
                 tmin: NDArray[np.int64], tmax: NDArray[np.int64], umin: NDArray[np.int64],
                 umax: NDArray[np.int64]) -> None:
@@ -65,7 +65,7 @@ def tile_bounds(tq: NDArray[np.int64], uq: NDArray[np.int64], width: int, height
             umax[b] = u_hi
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def scan_tiles(eptr: NDArray[np.int64], epix: NDArray[np.uint8], efar: NDArray[np.uint16],
                ethick: NDArray[np.uint8], gptr: NDArray[np.int64], gcfg: NDArray[np.uint32],
                gcnt: NDArray[np.uint8], gfmin: NDArray[np.uint16], gfmax: NDArray[np.uint16],
@@ -148,7 +148,7 @@ def scan_tiles(eptr: NDArray[np.int64], epix: NDArray[np.uint8], efar: NDArray[n
     return decided
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def min_distance(points: NDArray[np.float64], segs: NDArray[np.float64], radii: NDArray[np.float64]) -> float:
     """Smallest distance from any point to any capsule surface (negative inside); inf for no points."""
     best = np.inf
@@ -167,7 +167,7 @@ def min_distance(points: NDArray[np.float64], segs: NDArray[np.float64], radii: 
     return best
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def min_distance_pixels(depth: NDArray[np.float32], rays: NDArray[np.float64], pos: NDArray[np.float64],
                         segs: NDArray[np.float64], radii: NDArray[np.float64]) -> float:
     """Smallest distance from the back-projected obstacle pixels (finite, > 0) to the capsules' surfaces."""
