@@ -103,6 +103,7 @@ control:
   target_tolerance_rad: 0.02
   stall_timeout_s: 2.0
   cforce_leash_rad: 0.0
+  cforce_damping: 0.0
   stall_progress_rad: 0.01
 zenoh:
   robot: arm1

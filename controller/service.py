@@ -36,7 +36,7 @@ from .actuator import MuscleModel
 from .arimoto import ArimotoController
 from .arm_model import ArmModel
 from .boards_layout import layout_from_config
-from .cforce.base import CForce, NoCForce
+from .cforce.base import CForce, NoCForce, force_limits
 from .cobstacle import CObstacleSnapshot
 from .commands import Command, reply_payload
 from .config import Config
@@ -165,6 +165,9 @@ class ControllerService:
         self.tau_c = np.zeros(n)
         self.f_r = np.zeros(n)
         self.tau = np.zeros(n)
+        self._damp_beta = cfg.control.cforce_damping
+        self._damp_w = [math.sqrt(k) for k in cfg.control.kd_nms_per_rad[:n]] if self._damp_beta > 0.0 else None
+        self._force_lim = force_limits(cfg.cforce.max_force_nm, n).tolist()
         self.tau_achieved = np.zeros(n)
         self.pt = self.safe_ag + self.safe_ant
         self.saturated = 0
@@ -325,6 +328,8 @@ class ControllerService:
         else:
             self.f_r[:] = self.cforce(snap, q, qd, now)
         np.add(self.tau_c, self.f_r, out=self.tau)
+        if self._damp_w is not None:
+            self._damp_along_repulsion(qd)
         self.pt[:] = self.active_policy.total_pressure(qd, self.f_r)
         self._watch_progress(now, q)
         # MuscleModel.command's scalar twin, straight into the working arrays (bitwise the same result)
@@ -344,6 +349,21 @@ class ControllerService:
         tr = self.trajectory
         if not tr.done(now):  # re-plan the segment under way with the new limit (position continuous)
             tr.move_to(tr.target.copy(), now)
+
+    def _damp_along_repulsion(self, qd: FloatArray) -> None:
+        """Adds -beta W^1/2 n n^T W^1/2 qd to tau while F_R acts (n = F_R/|F_R|, W = Kd): dissipation along
+        the repulsion only, so the arm does not bounce off the steep field and back in (control.cforce_damping).
+        The sum with F_R keeps within cforce.max_force_nm."""
+        fr = self.f_r.tolist()
+        norm = math.sqrt(sum(x * x for x in fr))
+        if norm == 0.0:
+            return
+        w, lim = self._damp_w, self._force_lim
+        assert w is not None
+        a = sum(wj * (x / norm) * v for wj, x, v in zip(w, fr, qd.tolist(), strict=True))
+        for j, x in enumerate(fr):
+            total = max(-lim[j], min(lim[j], x - self._damp_beta * w[j] * (x / norm) * a))
+            self.tau[j] += total - x
 
     def _watch_progress(self, now: float, q: FloatArray) -> None:
         """Stall = no progress (``control.stall_progress_rad``) toward the target for ``stall_timeout_s``

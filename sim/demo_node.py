@@ -2,13 +2,10 @@
 
 - ``plant``: the simulated boards + plant in real time (``run_realtime``) with the hand of the demo scenario
   and the truth channel (sim/truth.py); the arm starts where the scenario starts.
-- ``rig``: the same plant *and* the controller service (``controller.realtime.run_service``, perception on)
-  in one process on the in-process ``virtual`` bus, in separate threads on the wall clock — the mode for
-  machines where a network namespace (and so a shared ``udp_multicast`` bus) cannot be made.
 - ``director``: the scenario's timeline over Zenoh: waits for the controller, starts the scenario clock,
   sends the moves at their times (plus one out-of-limit move to show the refusal), writes what happened.
 
-SIGTERM/SIGINT stop ``plant`` and ``rig`` cleanly (boards stopped, sessions closed, status written).
+SIGTERM/SIGINT stop ``plant`` cleanly (boards stopped, sessions closed, status written).
 """
 
 from __future__ import annotations
@@ -67,37 +64,6 @@ def run_plant(cfg: Any, args: argparse.Namespace) -> int:
     print(f"sim plant: {json.dumps(doc)}", flush=True)
     if args.status_json:
         Path(args.status_json).write_text(json.dumps(doc, indent=2))
-    return 0
-
-
-def run_rig(cfg: Any, args: argparse.Namespace) -> int:
-    from controller.realtime import run_service
-    from sim.boards.realtime import RunSummary, run_realtime
-
-    stop = threading.Event()
-    plant_stop = threading.Event()
-    _stop_on_signals(stop)
-    box: list[RunSummary] = []
-    th = threading.Thread(target=lambda: box.append(run_realtime(cfg, stop=plant_stop,
-                                                                 **_plant_kwargs(cfg, args.truth_listen))),
-                          name="softarm-sim-plant", daemon=True)
-    th.start()
-    time.sleep(0.3)  # the boards boot before the controller looks for them
-    try:
-        status = run_service(cfg, duration=args.duration, stop=stop,
-                             on_started=lambda _svc: print("rig: controller loop started", flush=True))
-    finally:
-        plant_stop.set()
-        th.join(timeout=5.0)
-    if box:
-        s = box[0]
-        status["plant"] = {"wall_s": round(s.wall_s, 3), "plant_time_s": round(s.plant_time_s, 3),
-                           "plant_steps": s.plant_steps, "plant_stalls": s.plant_stalls,
-                           "frames_handled": s.frames_handled}
-    print(f"rig: stopped in state {status['state']} ({status['reason']}), {status['loop']['cycles']} cycles",
-          flush=True)
-    if args.status_json:
-        Path(args.status_json).write_text(json.dumps(status, indent=2, default=str))
     return 0
 
 
@@ -181,10 +147,10 @@ def run_director(cfg: Any, args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m sim.demo_node")
-    p.add_argument("role", choices=["plant", "rig", "director"])
+    p.add_argument("role", choices=["plant", "director"])
     p.add_argument("--config", required=True)
     p.add_argument("--connect", action="append", default=[], help="director: Zenoh endpoint to connect to")
-    p.add_argument("--truth-listen", action="append", default=[], help="plant/rig: the truth channel's endpoint")
+    p.add_argument("--truth-listen", action="append", default=[], help="plant: the truth channel's endpoint")
     p.add_argument("--duration", type=float, default=60.0, help="safety stop (s)")
     p.add_argument("--status-json", default=None)
     p.add_argument("--out", default="director.json")
@@ -192,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     from controller.config import load_config
 
     cfg = load_config(args.config)
-    role = {"plant": run_plant, "rig": run_rig, "director": run_director}[args.role]
+    role = {"plant": run_plant, "director": run_director}[args.role]
     return role(cfg, args)
 
 

@@ -7,8 +7,9 @@ Processes (each ``sys.executable -m ...``, stdout/stderr in ``OUT/logs``):
   monitor (``softarm monitor --json``) and the director (``sim.demo_node director``), all inside a network
   namespace made for the run (CAN over ``udp_multicast`` on its loopback; deleted afterwards, also on
   failure or Ctrl-C).
-- ``threads`` (otherwise): plant + boards and the controller service in one process on the ``virtual`` bus
-  (``sim.demo_node rig``, separate threads on the wall clock); camera, monitor and director as above.
+- ``hub`` (the default; no root needed): the same processes, CAN through ``softarm sim canhub`` — the
+  ``udp_hub`` medium (drivers/can/udp_hub.py), one more process bound to ``127.0.0.1`` that forwards every
+  frame to every other node.
 
 Zenoh: the controller listens on a free ``tcp/127.0.0.1`` port, everything else connects to it. The hand
 lives in the plant process; the camera renders from the plant's truth channel (sim/truth.py). The report is
@@ -40,16 +41,18 @@ MAX_VELOCITY = (0.4, 0.4, 0.4)  # rad/s (default 1.0, 1.2, 1.5)
 SELF_FILTER_PAD_M = 0.04  # default 0.02
 FEEDBACK_TIMEOUT_MS = 50.0
 GRID = 32  # perception grid as in the lock-step Fig. 12 experiment
-GRID_THREADS = 24  # ~40 % of the mapping time of 32^3
-CAMERA_HZ_THREADS = 15.0
+HUB_RT_PRIORITY = 75  # above the plant's 70: the medium must not wait for the physics
 
 
 def choose_processes(requested: str) -> tuple[str, str]:
-    """``(mode, why)``: ``netns`` when a namespace can be made here, else ``threads``."""
+    """``(mode, why)``; ``netns`` only when asked for and possible here (it needs root and ``ip netns``)."""
+    if requested == "hub":
+        return "hub", "every part its own process; CAN through a udp_hub on 127.0.0.1 (softarm sim canhub), " \
+                      "which needs neither root nor multicast"
+    if requested != "netns":
+        raise ValueError(f"--processes {requested!r}: must be hub or netns")
     from sim.netns import netns_problem
 
-    if requested == "threads":
-        return "threads", "requested with --processes threads"
     problem = netns_problem()
     if problem is None:
         try:
@@ -57,36 +60,27 @@ def choose_processes(requested: str) -> tuple[str, str]:
         except (OSError, subprocess.SubprocessError):
             ok = False
         problem = None if ok else "'ip netns' does not work here"
-    if problem is None:
-        return "netns", "root and 'ip netns' work: every part its own process, CAN over udp_multicast in a " \
-                        "namespace made for this run"
-    if requested == "netns":
-        raise RuntimeError(f"--processes netns: {problem}")
-    return "threads", f"{problem}: plant + controller share one process on the virtual bus (python-can " \
-                      "'virtual' is in-process only); camera and monitor are separate processes"
+    if problem is not None:
+        raise RuntimeError(f"--processes netns: {problem} (the default --processes hub needs neither)")
+    return "netns", "every part its own process, CAN over udp_multicast in a namespace made for this run"
 
 
-def demo_config(cfg: Config, mode: str, listen: str) -> Config:
+def demo_config(cfg: Config, mode: str, listen: str, hub: str = "") -> Config:
     """The demo's config: perception on, the hand experiment's C-Force, CF-VST 30-100 %, 1 kHz physics."""
     from sim.experiments.hand_scenario import hand_config
 
     cfg = hand_config(cfg, "md")
     bus = replace(cfg.bus, interface="udp_multicast", channel=MULTICAST_GROUP) if mode == "netns" else \
-        replace(cfg.bus, interface="virtual", channel=f"softarm-demo-{time.monotonic_ns()}")
+        replace(cfg.bus, interface="udp_hub", channel=hub)
     # 1 kHz physics (the default 2 kHz with a compliant hand and forearm costs more than real time on 2 cores)
-    # The real-time perception worker removes the arm's own pixels at the q of *processing* time, ~80-100 ms
-    # after capture: at full speed the arm's trailing pixels then map as a ghost C-obstacle at q. Slower
-    # moves and a wider self-filter pad keep that lag inside the pad (see docs/experiments.md).
+    # Slower moves than the defaults keep the arm's motion during the camera's 60 ms latency small against
+    # the self-filter pad (the worker filters at the capture-time q; see docs/experiments.md).
     ctl = replace(cfg.control, max_velocity_radps=MAX_VELOCITY, max_accel_radps2=(2.0, 2.0, 2.0))
-    # threads mode: plant, boards, loop and perception share one GIL, so a coarser perception grid
-    per = replace(cfg.perception, enabled=True, grid=GRID if mode == "netns" else GRID_THREADS,
-                  self_filter_pad_m=SELF_FILTER_PAD_M)
+    per = replace(cfg.perception, enabled=True, grid=GRID, self_filter_pad_m=SELF_FILTER_PAD_M)
     # a shared 2-core host: the controller's GIL is also the perception worker's, so allow 50 ms (default 20)
     # without encoder feedback before the supervisor faults
     boards = replace(cfg.boards, feedback_timeout_ms=FEEDBACK_TIMEOUT_MS)
     plant = replace(cfg.plant, physics_rate_hz=PHYSICS_HZ)
-    if mode != "netns":  # one GIL for plant, boards, loop and perception: half the frames to map
-        cfg = replace(cfg, camera=replace(cfg.camera, rate_hz=CAMERA_HZ_THREADS))
     return replace(cfg, bus=bus, boards=boards, control=ctl, plant=plant, perception=per,
                    stiffness=replace(cfg.stiffness, policy="cf_vst", min_pct=30.0, max_pct=100.0),
                    zenoh=replace(cfg.zenoh, listen=(listen,), connect=()))
@@ -137,7 +131,7 @@ def _namespace(mode: str) -> Iterator[Callable[[list[str]], list[str]]]:
         yield lambda argv: in_netns(ns, argv)
 
 
-def run_realtime_demo(base: Config, out: Path, *, processes: str = "auto",
+def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
                       progress: Callable[[str], None] = print) -> dict[str, Any]:
     from drivers.zenoh_session import free_tcp_port
     from sim.demo_node import END_AT_S, PLANT_RT_PRIORITY
@@ -155,40 +149,43 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "auto",
     while tep == ep:
         tep = f"tcp/127.0.0.1:{free_tcp_port()}"  # the plant's truth channel listens here
     eps = ["--connect", ep, "--connect", tep]
-    cfg = demo_config(base, mode, ep)
     ctl_conf, cli_conf = out / "demo-controller.yaml", out / "demo-clients.yaml"
-    ctl_conf.write_text(dump_config(cfg))
-    cli_conf.write_text(dump_config(replace(cfg, zenoh=replace(cfg.zenoh, listen=(), connect=(ep, tep)))))
-    t_idx = time.monotonic()
-    build_index(cfg)  # the controller's perception loads it from the cache (built here once, with a message)
-    progress(f"demo: arm depth index for the perception grid {cfg.perception.grid}^3 ready "
-             f"({time.monotonic() - t_idx:.1f} s)")
     status_file, plant_file = logs / "controller-status.json", logs / "plant-status.json"
-    director_file, telemetry_file = logs / "director.json", out / "telemetry.jsonl"
-    for f in (status_file, plant_file, director_file, telemetry_file):
+    director_file, telemetry_file, hub_file = logs / "director.json", out / "telemetry.jsonl", logs / "canhub.out"
+    for f in (status_file, plant_file, director_file, telemetry_file, hub_file):
         f.unlink(missing_ok=True)
     safety = END_AT_S + 40.0
     rcs: dict[str, int | None] = {}
+    pids: dict[str, int] = {}
     director_rc: int | None = None
     interrupted = False
+    cfg = demo_config(base, mode, ep)
     with _namespace(mode) as wrap:
         procs = Procs(logs, wrap)
         try:
-            if mode == "netns":
-                procs.start("controller", ["-m", "softarm", "controller", "--config", str(ctl_conf),
-                                           "--duration", str(safety), "--status-json", str(status_file)])
-                procs.start("plant", ["-m", "sim.demo_node", "plant", "--config", str(ctl_conf), "--truth-listen",
-                                      tep, "--duration", str(safety), "--status-json", str(plant_file)],
-                            prefix=fifo_prefix(PLANT_RT_PRIORITY))
-            else:
-                procs.start("rig", ["-m", "sim.demo_node", "rig", "--config", str(ctl_conf), "--truth-listen",
-                                    tep, "--duration", str(safety), "--status-json", str(status_file)])
+            hub = ""
+            if mode == "hub":
+                procs.start("canhub", ["-m", "softarm", "sim", "canhub", "--listen", "127.0.0.1:0", "--stats", "0"],
+                            prefix=fifo_prefix(HUB_RT_PRIORITY))
+                hub = _await_hub(procs.procs["canhub"], hub_file)
+            cfg = demo_config(base, mode, ep, hub)
+            ctl_conf.write_text(dump_config(cfg))
+            cli_conf.write_text(dump_config(replace(cfg, zenoh=replace(cfg.zenoh, listen=(), connect=(ep, tep)))))
+            t_idx = time.monotonic()
+            build_index(cfg)  # the controller's perception loads it from the cache (built here once, with a message)
+            progress(f"demo: arm depth index for the perception grid {cfg.perception.grid}^3 ready "
+                     f"({time.monotonic() - t_idx:.1f} s)")
+            procs.start("controller", ["-m", "softarm", "controller", "--config", str(ctl_conf),
+                                       "--duration", str(safety), "--status-json", str(status_file)])
+            procs.start("plant", ["-m", "sim.demo_node", "plant", "--config", str(ctl_conf), "--truth-listen",
+                                  tep, "--duration", str(safety), "--status-json", str(plant_file)],
+                        prefix=fifo_prefix(PLANT_RT_PRIORITY))
             procs.start("monitor", ["-m", "softarm", "monitor", "--config", str(cli_conf), "--json", *eps,
                                     "--timeout", str(safety)], stdout=telemetry_file)
             procs.start("camera", ["-m", "softarm", "camera", "--config", str(cli_conf), "--source", "sim",
                                    "--truth", *eps])
             progress(f"demo: started {', '.join(f'{n} (pid {p.pid})' for n, p in procs.procs.items())}; "
-                     f"Zenoh: controller {ep}, plant truth {tep}")
+                     f"Zenoh: controller {ep}, plant truth {tep}" + (f"; CAN hub udp {hub}" if hub else ""))
             d = procs.start("director", ["-m", "sim.demo_node", "director", "--config", str(cli_conf), *eps,
                                          "--duration", "20", "--out", str(director_file)])
             t_next = time.monotonic() + 2.0
@@ -209,7 +206,7 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "auto",
             interrupted = True
             progress("demo: interrupted; stopping every process")
         finally:
-            for name in ("director", "camera", "controller", "rig", "plant", "monitor"):
+            for name in ("director", "camera", "controller", "plant", "monitor", "canhub"):
                 if name in procs.procs:
                     rcs[name] = procs.stop(name)
             pids = {n: p.pid for n, p in procs.procs.items()}
@@ -220,6 +217,20 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "auto",
 
     return build_report(out, cfg, mode=mode, why=why, rcs=rcs, pids=pids, director_rc=director_rc,
                         wall_s=time.monotonic() - t_wall)
+
+
+def _await_hub(proc: subprocess.Popen[bytes], stdout: Path, timeout: float = 20.0) -> str:
+    """The ``HOST:PORT`` the hub process bound (it prints it once listening)."""
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        with contextlib.suppress(OSError):
+            for line in stdout.read_text(encoding="utf-8", errors="replace").splitlines():
+                if line.startswith("canhub: listening on "):
+                    return line.split()[3]
+        if proc.poll() is not None:
+            raise RuntimeError(f"the CAN hub exited with code {proc.returncode} before listening (see {stdout})")
+        time.sleep(0.05)
+    raise RuntimeError(f"the CAN hub did not report its address within {timeout:g} s (see {stdout})")
 
 
 def _telemetry_lines(path: Path) -> int:

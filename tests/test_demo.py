@@ -10,7 +10,7 @@ from softarm.cli import main
 
 def test_demo_writes_summary_report_and_plots(tmp_path: Path) -> None:
     out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), "--fast"]) == 0
+    assert main(["demo", "--mode", "lockstep", "--out", str(out), "--fast"]) == 0
     s = json.loads((out / "summary.json").read_text())
     assert len(s["targets"]) == 5 and s["all_reached"]
     for t in s["targets"]:
@@ -33,6 +33,6 @@ def test_demo_writes_summary_report_and_plots(tmp_path: Path) -> None:
 
 def test_demo_duration_budget_skips_targets(tmp_path: Path) -> None:
     out = tmp_path / "short"
-    assert main(["demo", "--out", str(out), "--fast", "--duration", "3"]) == 0
+    assert main(["demo", "--mode", "lockstep", "--out", str(out), "--fast", "--duration", "3"]) == 0
     s = json.loads((out / "summary.json").read_text())
     assert 1 <= len(s["targets"]) < 5

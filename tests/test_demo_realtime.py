@@ -1,10 +1,10 @@
-"""``softarm demo --mode realtime``: the hand scenario in real time across processes, summary contents.
+"""``softarm demo`` (the README's command): the hand scenario in real time across processes, summary contents.
 
-The threads variant (plant + controller in one process on the virtual bus; camera, monitor and director as
-their own processes over loopback Zenoh) runs everywhere. The netns variant (every part its own process,
-CAN over udp_multicast in a namespace the demo makes) needs root and is timing-sensitive on a loaded 2-core
-host, so it only runs with SOFTARM_DEMO_NETNS=1. Whether the arm avoids the hand is not asserted (the
-report states it honestly); that every process ran and the report is built from their data is.
+The default hub variant (every part its own process, CAN through ``softarm sim canhub`` on 127.0.0.1)
+runs everywhere, root or not. The netns variant (CAN over udp_multicast in a namespace the demo makes) needs
+root and only runs with SOFTARM_DEMO_NETNS=1. Whether the arm avoids the hand is not asserted (the report
+states it honestly, and a load fault on a busy host is possible); that every process ran, and that the
+report is built from their data, is.
 """
 
 from __future__ import annotations
@@ -23,11 +23,12 @@ from sim.netns import netns_problem
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _run(out: Path, processes: str) -> tuple[int, dict[str, Any]]:
-    r = subprocess.run([sys.executable, "-m", "softarm", "demo", "--mode", "realtime", "--processes", processes,
-                        "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=90)
+def _run(out: Path, processes: str | None) -> tuple[int, dict[str, Any]]:
+    extra = [] if processes is None else ["--processes", processes]
+    r = subprocess.run([sys.executable, "-m", "softarm", "demo", *extra, "--out", str(out)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
     assert (out / "summary.json").exists(), r.stdout[-3000:] + r.stderr[-3000:]
-    assert f"real-time mode '{processes}'" in r.stdout, r.stdout[-2000:]
+    assert f"real-time mode '{processes or 'hub'}'" in r.stdout, r.stdout[-2000:]
     return r.returncode, json.loads((out / "summary.json").read_text())
 
 
@@ -68,11 +69,11 @@ def _check(rc: int, s: dict[str, Any], out: Path, names: set[str]) -> None:
 
 
 @pytest.mark.realtime
-def test_realtime_demo_threads_mode(tmp_path: Path) -> None:
+def test_default_demo_runs_every_part_in_its_own_process(tmp_path: Path) -> None:
     out = tmp_path / "rt"
-    rc, s = _run(out, "threads")
-    assert s["mode"] == "realtime/threads"
-    _check(rc, s, out, {"rig", "camera", "monitor", "director"})
+    rc, s = _run(out, None)
+    assert s["mode"] == "realtime/hub"
+    _check(rc, s, out, {"canhub", "controller", "plant", "camera", "monitor", "director"})
 
 
 @pytest.mark.realtime

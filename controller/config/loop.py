@@ -32,5 +32,8 @@ class ControlConfig:
     cforce_leash_rad: float = spec(0.0, lo=0.0, hi=2.0, unit="rad",
                                    doc="while F_R != 0 the PD error q_ref - q is scaled down to at most this "
                                        "(0 = off): the attractor stays within what F_R can hold")
+    cforce_damping: float = spec(0.0, lo=0.0, hi=100.0,
+                                 doc="while F_R != 0, extra damping along F_R in units of Kd (0 = off): "
+                                     "-beta Kd^1/2 n n^T Kd^1/2 qd, so the arm does not bounce off the field")
     stall_progress_rad: float = spec(0.01, lo=1e-4, hi=0.5, unit="rad",
                                      doc="the distance to the target must shrink by this much to count as progress")

@@ -191,10 +191,18 @@ def iso_check(parts: dict[str, tuple[FloatArray, FloatArray]], threshold_n: floa
     return out
 
 
+#: extra damping along F_R, in units of Kd (control.cforce_damping): at 0 the slow hand's clearance under CF-VST
+#: is 0.5 cm (the arm bounces off the saturated field and back in); at 2 / 5 / 10 it is 9.0 / 12.0 / 11.0 cm
+#: (``softarm experiment hand --cases slow``, docs/experiments.md)
+CFORCE_DAMPING = 5.0
+
+
 def hand_config(cfg: Config, method: str, ks: float = 0.1,
-                max_force_nm: tuple[float, ...] = (40.0, 20.0, 8.0)) -> Config:
-    """The experiment's C-Force: ``method`` and a clamp that lets F_R balance the Arimoto PD (kp * 0.67 rad)."""
-    return replace(cfg, cforce=replace(cfg.cforce, method=method, ks=ks, max_force_nm=max_force_nm))
+                max_force_nm: tuple[float, ...] = (40.0, 20.0, 8.0), damping: float = CFORCE_DAMPING) -> Config:
+    """The experiment's C-Force: ``method``, a clamp that lets F_R balance the Arimoto PD (kp * 0.67 rad) and
+    damping along F_R."""
+    return replace(cfg, cforce=replace(cfg.cforce, method=method, ks=ks, max_force_nm=max_force_nm),
+                   control=replace(cfg.control, cforce_damping=damping))
 
 
 def run_hand(cfg: Config, sc: HandScenario, method: str, policy: str, index: Any, *, keep_trace: bool = True,

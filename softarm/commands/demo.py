@@ -1,4 +1,9 @@
-"""``softarm demo [--out DIR] [--duration S]``: the whole simulated system, a report and plots."""
+"""``softarm demo [--out DIR]``: the whole simulated system, a report and plots.
+
+Default: the Fig. 12 hand scenario in real time, every part its own process (plant + boards, CAN hub,
+controller with perception, camera driver, monitor, director). ``--mode lockstep``: five targets with
+plant and controller in one process on simulated time (no camera), the quick check of the loop alone.
+"""
 
 from __future__ import annotations
 
@@ -7,18 +12,18 @@ import argparse
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="demo-out", metavar="DIR", help="output directory (default demo-out)")
+    parser.add_argument("--mode", choices=["realtime", "lockstep"], default="realtime",
+                        help="realtime (default): the Fig. 12 hand scenario in real time across processes (plant, "
+                             "CAN hub, camera, controller, monitor); lockstep: five targets, plant + controller in "
+                             "one process on simulated time paced to the wall clock")
+    parser.add_argument("--processes", choices=["hub", "netns"], default="hub",
+                        help="realtime: hub (default: CAN through 'softarm sim canhub' on 127.0.0.1, no root "
+                             "needed) or netns (root: CAN over udp_multicast in a network namespace made for the "
+                             "run)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
-                        help="simulated-time budget; targets that do not fit are skipped (default: all)")
+                        help="lockstep: simulated-time budget; targets that do not fit are skipped (default: all)")
     parser.add_argument("--fast", action="store_true",
                         help="lockstep: do not pace to the wall clock (faster; loop lateness then means nothing)")
-    parser.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep",
-                        help="lockstep: five targets, plant + controller in one process on simulated time paced to "
-                             "the wall clock; realtime: the Fig. 12 hand scenario in real time across processes "
-                             "(plant, camera, controller, monitor)")
-    parser.add_argument("--processes", choices=["auto", "netns", "threads"], default="auto",
-                        help="realtime: netns (root: every part its own process, CAN over udp_multicast in a "
-                             "namespace made for the run), threads (plant + controller in one process on the "
-                             "virtual bus), auto (netns where possible)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -32,10 +37,18 @@ def run(args: argparse.Namespace) -> int:
         return 2
     cfg = load_config(args.config)
     out = Path(args.out)
+    if args.mode == "realtime" and (args.fast or args.duration is not None):
+        print("softarm demo: --fast and --duration apply to --mode lockstep; the real-time demo runs its "
+              "scenario's fixed timeline")
+        return 2
     if args.mode == "realtime":
         from sim.demo_realtime import run_realtime_demo
 
-        r = run_realtime_demo(cfg, out, processes=args.processes)
+        try:
+            r = run_realtime_demo(cfg, out, processes=args.processes)
+        except RuntimeError as e:
+            print(f"softarm demo: {e}")
+            return 2
         h = r["hand"]
         print(f"demo: {r['mode']}: {len(r['targets'])} targets, all reached: {r['all_reached']}; hand min clearance "
               f"{h['min_clearance_m']} m, contact {h['contact']}, peak {h['peak_force_n']:.1f} N, ISO ok "
