@@ -351,19 +351,26 @@ class ControllerService:
             tr.move_to(tr.target.copy(), now)
 
     def _damp_along_repulsion(self, qd: FloatArray) -> None:
-        """Adds -beta W^1/2 n n^T W^1/2 qd to tau while F_R acts (n = F_R/|F_R|, W = Kd): dissipation along
-        the repulsion only, so the arm does not bounce off the steep field and back in (control.cforce_damping).
-        The sum with F_R keeps within cforce.max_force_nm."""
+        """Adds d = -beta W^1/2 n n^T W^1/2 qd to tau while F_R acts (n = F_R/|F_R|, W = Kd): dissipation
+        along the repulsion only, so the arm does not bounce off the steep field and back in
+        (control.cforce_damping). d is scaled down (direction kept, so still dissipative) until every joint's
+        F_R + d stays within cforce.max_force_nm and keeps F_R's sign: it brakes, it never pulls inwards."""
         fr = self.f_r.tolist()
         norm = math.sqrt(sum(x * x for x in fr))
         if norm == 0.0:
             return
-        w, lim = self._damp_w, self._force_lim
+        w, lim, beta = self._damp_w, self._force_lim, self._damp_beta
         assert w is not None
         a = sum(wj * (x / norm) * v for wj, x, v in zip(w, fr, qd.tolist(), strict=True))
-        for j, x in enumerate(fr):
-            total = max(-lim[j], min(lim[j], x - self._damp_beta * w[j] * (x / norm) * a))
-            self.tau[j] += total - x
+        d = [-beta * wj * (x / norm) * a for wj, x in zip(w, fr, strict=True)]
+        alpha = 1.0
+        for x, dj, lj in zip(fr, d, lim, strict=True):
+            if dj == 0.0:
+                continue
+            bound = (lj if x > 0.0 else 0.0) if dj > 0.0 else (-lj if x < 0.0 else 0.0)
+            alpha = min(alpha, max(0.0, (bound - x) / dj))
+        for j, dj in enumerate(d):
+            self.tau[j] += alpha * dj
 
     def _watch_progress(self, now: float, q: FloatArray) -> None:
         """Stall = no progress (``control.stall_progress_rad``) toward the target for ``stall_timeout_s``

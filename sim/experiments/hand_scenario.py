@@ -191,9 +191,9 @@ def iso_check(parts: dict[str, tuple[FloatArray, FloatArray]], threshold_n: floa
     return out
 
 
-#: extra damping along F_R, in units of Kd (control.cforce_damping): at 0 the slow hand's clearance under CF-VST
-#: is 0.5 cm (the arm bounces off the saturated field and back in); at 2 / 5 / 10 it is 9.0 / 12.0 / 11.0 cm
-#: (``softarm experiment hand --cases slow``, docs/experiments.md)
+#: extra damping along F_R, in units of Kd (control.cforce_damping). The slow hand's minimum clearance at
+#: beta 0 / 2 / 5 / 10: CF-VST 0.5 / 8.0 / 10.7 / 12.0 cm, MAX 4.8 / 9.4 / 10.0 / 10.6 cm — at 0 the arm
+#: bounces off the saturated field and back in (lock-step, grid 32, md; docs/experiments.md)
 CFORCE_DAMPING = 5.0
 
 
