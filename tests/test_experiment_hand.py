@@ -35,9 +35,10 @@ def test_slow_hand_is_never_touched(hand: dict[str, Any]) -> None:
         assert m["camera_frames"] > 100
         assert max(m["max_f_r_nm"]) > 1.0, pol  # the camera saw the hand and the C-Force acted
         assert m["within_iso"], pol
-        if pol in ("MAX", "CF-VST"):
-            assert not m["contact"], pol
-            assert m["min_clearance_m"] > 0.0, pol
+        assert not m["contact"], pol
+        # with damping along F_R (hand_config) the arm keeps a margin, not a graze (~6 cm at 24^3 for all
+        # three policies; 0.5-4.8 cm at 32^3 and a 34 N graze under combined at 24^3 without it)
+        assert m["min_clearance_m"] > 0.03, pol
 
 
 def test_slow_hand_task_completes_after_it_leaves(hand: dict[str, Any]) -> None:
