@@ -41,7 +41,6 @@ MAX_VELOCITY = (0.4, 0.4, 0.4)  # rad/s (default 1.0, 1.2, 1.5)
 SELF_FILTER_PAD_M = 0.04  # default 0.02
 FEEDBACK_TIMEOUT_MS = 50.0
 GRID = 32  # perception grid as in the lock-step Fig. 12 experiment
-HUB_RT_PRIORITY = 75  # above the plant's 70: the medium must not wait for the physics
 
 
 def choose_processes(requested: str) -> tuple[str, str]:
@@ -135,6 +134,7 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
                       progress: Callable[[str], None] = print) -> dict[str, Any]:
     from drivers.zenoh_session import free_tcp_port
     from sim.demo_node import END_AT_S, PLANT_RT_PRIORITY
+    from sim.hub_process import HUB_RT_PRIORITY, await_hub_address, hub_args
     from sim.netns import fifo_prefix
     from sim.vision_lockstep import build_index
 
@@ -165,9 +165,8 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
         try:
             hub = ""
             if mode == "hub":
-                procs.start("canhub", ["-m", "softarm", "sim", "canhub", "--listen", "127.0.0.1:0", "--stats", "0"],
-                            prefix=fifo_prefix(HUB_RT_PRIORITY))
-                hub = _await_hub(procs.procs["canhub"], hub_file)
+                procs.start("canhub", hub_args(), prefix=fifo_prefix(HUB_RT_PRIORITY))
+                hub = await_hub_address(procs.procs["canhub"], hub_file)
             cfg = demo_config(base, mode, ep, hub)
             ctl_conf.write_text(dump_config(cfg))
             cli_conf.write_text(dump_config(replace(cfg, zenoh=replace(cfg.zenoh, listen=(), connect=(ep, tep)))))
@@ -217,20 +216,6 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
 
     return build_report(out, cfg, mode=mode, why=why, rcs=rcs, pids=pids, director_rc=director_rc,
                         wall_s=time.monotonic() - t_wall)
-
-
-def _await_hub(proc: subprocess.Popen[bytes], stdout: Path, timeout: float = 20.0) -> str:
-    """The ``HOST:PORT`` the hub process bound (it prints it once listening)."""
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        with contextlib.suppress(OSError):
-            for line in stdout.read_text(encoding="utf-8", errors="replace").splitlines():
-                if line.startswith("canhub: listening on "):
-                    return line.split()[3]
-        if proc.poll() is not None:
-            raise RuntimeError(f"the CAN hub exited with code {proc.returncode} before listening (see {stdout})")
-        time.sleep(0.05)
-    raise RuntimeError(f"the CAN hub did not report its address within {timeout:g} s (see {stdout})")
 
 
 def _telemetry_lines(path: Path) -> int:

@@ -1,11 +1,11 @@
 """``softarm bench loop [--rate HZ] [--seconds S] [--json [FILE]]``: the service loop in real time.
 
-The controller service runs on wall-clock time against the simulated plant *in another process*: as root,
-both processes (and, for the "with subscriber" runs, a ``softarm monitor --json`` peer) run inside a
-throw-away network namespace on ``udp_multicast`` (CAN) and ``tcp/127.0.0.1`` (Zenoh) — the same transport
-as the end-to-end test and the closest we get here to a robot PC (no shared GIL with the plant). Without
-root the plant runs in a thread of the controller's process on the in-process ``virtual`` bus (same code,
-but plant and loop then share one GIL, which costs lateness; the output says which mode ran).
+The controller service runs on wall-clock time against the simulated plant *in another process*
+(``--transport``): ``netns`` (root; the default where possible) runs both (and, for the "with subscriber"
+runs, a ``softarm monitor --json`` peer) inside a throw-away network namespace on ``udp_multicast``;
+``hub`` (the default otherwise) puts them on ``udp_hub`` through a ``softarm sim canhub`` process on
+127.0.0.1; ``thread`` runs the plant in a thread of the controller's process on the ``virtual`` bus (one
+GIL for both, which costs lateness). Zenoh is ``tcp/127.0.0.1``; the output says which transport ran.
 The simulated boards run SCHED_FIFO 70 (``chrt``, below the loop's 80): they stand in for hardware with its
 own CPU, and on a loaded 2-core host a starved plant process misses its own watchdog and faults the run.
 During each run the arm keeps moving through the demo targets, so every cycle does the full control work.
@@ -14,6 +14,7 @@ During each run the arm keeps moving through the demo targets, so every cycle do
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -35,6 +36,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=10.0, metavar="S", help="seconds per run (default 10)")
     parser.add_argument("--json", nargs="?", const="benchmarks/loop.json", default=None, metavar="FILE",
                         help="also write the figures as JSON (default FILE: benchmarks/loop.json)")
+    parser.add_argument("--transport", choices=["auto", "netns", "hub", "thread"], default="auto",
+                        help="CAN between plant and controller: netns (udp_multicast in a namespace, root), hub "
+                             "(udp_hub on 127.0.0.1), thread (plant inside the controller process, virtual bus); "
+                             "auto: netns where possible, else hub")
     parser.add_argument("--no-subscriber-runs", action="store_true", help="only the runs without a subscriber")
     parser.add_argument(WORKER_FLAG, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--worker-rate", type=float, default=500.0, help=argparse.SUPPRESS)
@@ -96,54 +101,65 @@ def _figures(status: dict[str, Any], seconds: float) -> dict[str, Any]:
             "telemetry": status.get("telemetry", {})}
 
 
-def _run_netns(cfg_path: str, rate: float, seconds: float, subscriber: bool) -> dict[str, Any]:
+def _run_procs(transport: str, cfg_path: str, rate: float, seconds: float, subscriber: bool) -> dict[str, Any]:
+    """Plant and controller as separate processes: ``netns`` (udp_multicast in a private namespace) or
+    ``hub`` (udp_hub through a ``softarm sim canhub`` process on 127.0.0.1)."""
     from drivers.zenoh_session import free_tcp_port
+    from sim.hub_process import HUB_RT_PRIORITY, await_hub_address, hub_args
     from sim.netns import fifo_prefix, in_netns, multicast_netns, stop_processes
 
     py = sys.executable
-    with tempfile.TemporaryDirectory() as td, multicast_netns("softarm-bench") as ns:
+    with contextlib.ExitStack() as stack:
+        td = stack.enter_context(tempfile.TemporaryDirectory())
+        if transport == "netns":
+            ns = stack.enter_context(multicast_netns("softarm-bench"))
+
+            def wrap(argv: list[str]) -> list[str]:
+                return in_netns(ns, argv)
+        else:
+            def wrap(argv: list[str]) -> list[str]:
+                return argv
+        procs: list[subprocess.Popen[bytes]] = []
+        stack.callback(stop_processes, procs)
+        bus = "  interface: udp_multicast\n  channel: 239.74.163.31\n"
+        if transport == "hub":
+            hub_out = Path(td) / "canhub.out"
+            with open(hub_out, "wb") as f:
+                procs.append(subprocess.Popen([*fifo_prefix(HUB_RT_PRIORITY), py, *hub_args()], stdout=f,
+                                              stderr=subprocess.DEVNULL))
+            bus = f"  interface: udp_hub\n  channel: \"{await_hub_address(procs[-1], hub_out)}\"\n"
         port = free_tcp_port()
         conf = Path(td) / "bench.yaml"
         base = Path(cfg_path).read_text() if cfg_path else ""
-        conf.write_text(base + "\n" + _overlay(port))
+        conf.write_text(base + f"\nbus:\n{bus}zenoh:\n  listen: [tcp/127.0.0.1:{port}]\n  connect: []\n")
         status_file = Path(td) / "status.json"
-        procs: list[subprocess.Popen[bytes]] = []
-        try:
-            plant = [py, "-m", "softarm", "sim", "plant", "--config", str(conf), "--duration", str(seconds + 6)]
-            plant = [*fifo_prefix(PLANT_PRIORITY), *plant]
-            procs.append(subprocess.Popen(in_netns(ns, plant),
-                                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
-            time.sleep(1.0)
-            ctl = subprocess.Popen(in_netns(ns, [py, "-m", "softarm", "bench", "loop", "--config", str(conf),
-                                                 "--seconds", str(seconds), "--worker-rate", str(rate),
-                                                 WORKER_FLAG, str(status_file)]),
-                                   stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-            procs.append(ctl)
-            mon = None
-            if subscriber:
-                time.sleep(0.5)
-                mon = subprocess.Popen(in_netns(ns, [py, "-m", "softarm", "monitor", "--json", "--connect",
-                                                     f"tcp/127.0.0.1:{port}", "--timeout", str(seconds + 2)]),
-                                       stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
-                procs.append(mon)
-            _, err = ctl.communicate(timeout=seconds + 60)
-            if ctl.returncode != 0:
-                raise RuntimeError(f"controller run failed: {err.decode()[-2000:]}")
-            received = 0
-            if mon is not None:
-                out, _ = mon.communicate(timeout=seconds + 10)
-                received = sum(1 for line in out.splitlines() if b"telemetry/state" in line)
-            status = json.loads(status_file.read_text())
-        finally:
-            stop_processes(procs)
+        plant = [py, "-m", "softarm", "sim", "plant", "--config", str(conf), "--duration", str(seconds + 6)]
+        plant = [*fifo_prefix(PLANT_PRIORITY), *plant]
+        procs.append(subprocess.Popen(wrap(plant), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
+        time.sleep(1.0)
+        ctl = subprocess.Popen(wrap([py, "-m", "softarm", "bench", "loop", "--config", str(conf),
+                                     "--seconds", str(seconds), "--worker-rate", str(rate),
+                                     WORKER_FLAG, str(status_file)]),
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        procs.append(ctl)
+        mon = None
+        if subscriber:
+            time.sleep(0.5)
+            mon = subprocess.Popen(wrap([py, "-m", "softarm", "monitor", "--json", "--connect",
+                                         f"tcp/127.0.0.1:{port}", "--timeout", str(seconds + 2)]),
+                                   stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+            procs.append(mon)
+        _, err = ctl.communicate(timeout=seconds + 60)
+        if ctl.returncode != 0:
+            raise RuntimeError(f"controller run failed: {err.decode()[-2000:]}")
+        received = 0
+        if mon is not None:
+            out, _ = mon.communicate(timeout=seconds + 10)
+            received = sum(1 for line in out.splitlines() if b"telemetry/state" in line)
+        status = json.loads(status_file.read_text())
     fig = _figures(status, seconds)
     fig["subscriber_received"] = received if subscriber else None
     return fig
-
-
-def _overlay(port: int) -> str:
-    return ("bus:\n  interface: udp_multicast\n  channel: 239.74.163.31\n"
-            f"zenoh:\n  listen: [tcp/127.0.0.1:{port}]\n  connect: []\n")
 
 
 def _run_thread(cfg_path: str | None, rate: float, seconds: float, subscriber: bool) -> dict[str, Any]:
@@ -229,16 +245,25 @@ def run(args: argparse.Namespace) -> int:
         print(f"softarm bench loop: --seconds {args.seconds}: must be > 0")
         return 2
     rates = args.rate or [500.0, 1000.0]
-    problem = netns_problem()
-    mode = ("separate processes: plant and controller on udp_multicast in a private network namespace, Zenoh "
-            "tcp/127.0.0.1" if problem is None else
-            f"plant in a thread of the controller process on the virtual bus ({problem})")
+    transport = args.transport
+    if transport == "auto":
+        transport = "netns" if netns_problem() is None else "hub"
+    elif transport == "netns" and (problem := netns_problem()) is not None:
+        print(f"softarm bench loop: --transport netns: {problem}")
+        return 2
+    mode = {"netns": "separate processes: plant and controller on udp_multicast in a private network namespace, "
+                     "Zenoh tcp/127.0.0.1",
+            "hub": "separate processes: plant and controller on udp_hub through a softarm sim canhub process on "
+                   "127.0.0.1, Zenoh tcp/127.0.0.1",
+            "thread": "plant in a thread of the controller process on the virtual bus"}[transport]
     print(f"bench loop: {mode}; {args.seconds:g} s per run", flush=True)
     runs = []
     for rate in rates:
         for sub in (False,) if args.no_subscriber_runs else (False, True):
-            fn = _run_netns if problem is None else _run_thread
-            fig = fn(args.config or "", rate, args.seconds, sub)
+            if transport == "thread":
+                fig = _run_thread(args.config or "", rate, args.seconds, sub)
+            else:
+                fig = _run_procs(transport, args.config or "", rate, args.seconds, sub)
             fig["subscriber"] = sub
             runs.append(fig)
             lat, comp = fig["lateness_us"], fig["compute_us"]
@@ -252,8 +277,9 @@ def run(args: argparse.Namespace) -> int:
     doc = {"benchmark": "loop", "mode": mode, "seconds_per_run": args.seconds, "runs": runs,
            "body_without_transport_us": null,
            "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform()},
+           "transport": transport,
            "command": "softarm bench loop" + "".join(f" --rate {r:g}" for r in (args.rate or []))
-                      + f" --seconds {args.seconds:g} --json",
+                      + f" --transport {transport} --seconds {args.seconds:g} --json",
            "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
