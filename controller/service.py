@@ -244,11 +244,11 @@ class ControllerService:
             h.faulted_board = "bus (bus-off)" if bh.bus_off else f"bus (interface state {bh.interface_state})"
         h.encoder_age_s = link.encoder_age(now)
         age = -math.inf
-        for pr in link.pressure:
-            a = math.inf if pr is None else now - pr.rx_time
+        for j in range(len(link.pressure)):
+            a = link.pressure_age(j, now)
             if a > age:
                 age = a
-        h.pressure_age_s = age  # = max over joints of link.pressure_age(j, now)
+        h.pressure_age_s = age
         h.consecutive_overruns = self.stats.consecutive_overruns
 
     def cycle(self, now: float) -> None:
@@ -292,7 +292,7 @@ class ControllerService:
                 self.trajectory.hold(self.estimator.q, now)
         if state != State.INIT:
             link.send_setpoints(self.p_cmd_ag.tolist(), self.p_cmd_ant.tolist())
-            link.send_sync()
+            link.send_sync(now)
         i = self.cycle_count % self._q_hist_t.size
         self._q_hist[i] = self.estimator.q
         self._q_hist_t[i] = now

@@ -205,6 +205,39 @@ def test_stale_feedback_and_lost_heartbeat(rig: Rig) -> None:
     assert link.pressure_age(1, rig.t) > 0.3 and link.pressure_age(0, rig.t) < 0.01
 
 
+def test_the_callers_own_stall_is_not_stale_feedback_but_a_silent_board_still_is(rig: Rig) -> None:
+    _start(rig)
+    link = rig.link
+
+    def cycles(n: int) -> None:  # as the service does it: SYNC stamped with the cycle's clock
+        for _ in range(n):
+            link.poll(rig.t)
+            link.send_setpoints([1.0, 2.0, 3.0], [0.5, 1.5, 2.5])
+            link.send_sync(rig.t)
+            rig.sim.process(rig.t)
+            rig.t += DT
+
+    cycles(10)
+    # the caller stalls 40 ms between its poll and its SYNC, then runs the next cycle at once: the answer to
+    # that SYNC is not in yet, and the newest feedback is from before the stall
+    link.poll(rig.t)
+    rig.t += 0.040
+    link.send_sync(rig.t)
+    rig.t += 0.0002
+    link.poll(rig.t)
+    assert link.encoder is not None and rig.t - link.encoder.rx_time > 0.04  # old, but no SYNC went unanswered
+    assert link.feedback_fresh(rig.t) and link.encoder_age(rig.t) < 0.001
+    assert link.counters["stale_encoder"] == 0 and link.counters["stale_pressure"] == 0
+    rig.sim.process(rig.t)
+    cycles(5)
+    rig.sim.faults(10).silent = True  # the encoder board dies while SYNCs keep going out
+    cycles(9)
+    assert link.feedback_fresh(rig.t)
+    cycles(3)  # 24 ms > the 20 ms timeout
+    assert not link.feedback_fresh(rig.t) and link.counters["stale_encoder"] == 1
+    assert link.encoder_age(rig.t) > 0.02
+
+
 def test_injected_bad_crc_and_frozen_counter_are_rejected(rig: Rig) -> None:
     _start(rig)
     rig.sim.faults(10).bad_crc = True

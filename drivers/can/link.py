@@ -132,6 +132,8 @@ class BoardLink:
         self._stale_p = [False] * n
         self._next_state_poll = -math.inf
         self._sync_counter = 0
+        self._last_sync_t = -math.inf
+        self._sync_resumed_t = -math.inf  # feedback is not "late" for time the caller sent no SYNC
         self._nmt = NmtCodec()
         self._tx = [_Tx(ValveCmdCodec(v.node_id), v.safe_pressure_bar) for v in layout.valve_by_joint]
         self._rx: dict[int, _Rx] = {}
@@ -147,8 +149,18 @@ class BoardLink:
         self._rx[codec.can_id] = _Rx(kind, index, codec.node_id, codec.seed, codec.dlc, codec._st.unpack)
 
     # ------------------------------------------------------------------ sending
-    def send_sync(self) -> None:
-        """SYNC: the boards sample and answer with feedback (encoder every SYNC, pressures every N-th)."""
+    def send_sync(self, now: float | None = None) -> None:
+        """SYNC: the boards sample and answer with feedback (encoder every SYNC, pressures every N-th).
+
+        With ``now`` (the caller's clock, as for :meth:`poll`): after a gap of more than a quarter of the
+        feedback timeout since the previous SYNC — the caller itself stalled, so the boards had nothing to
+        answer — feedback ages count from this SYNC, not from the last answer before the gap. A silent
+        board is still found within the timeout as long as SYNCs keep going out.
+        """
+        if now is not None:
+            if now - self._last_sync_t > 0.25 * self._timeout:
+                self._sync_resumed_t = now
+            self._last_sync_t = now
         self._sync_counter = (self._sync_counter + 1) & 0xFF
         self._send(p.SYNC_ID, bytes((self._sync_counter,)))
 
@@ -272,14 +284,14 @@ class BoardLink:
             h.error_warning = h.error_warning or bool(d1 & _CRTL_WARNING)
 
     def _check_timeouts(self, now: float) -> None:
-        limit = now - self._timeout
+        t = self._timeout
         enc = self.encoder
-        if not self._stale_enc and (enc is None or enc.rx_time < limit):
+        if not self._stale_enc and (enc is None or self._age(enc.rx_time, now) > t):
             self._stale_enc = True
             if enc is not None:
                 self.counters["stale_encoder"] += 1
         for j, pr in enumerate(self.pressure):
-            if not self._stale_p[j] and (pr is None or pr.rx_time < limit):
+            if not self._stale_p[j] and (pr is None or self._age(pr.rx_time, now) > t):
                 self._stale_p[j] = True
                 if pr is not None:
                     self.counters["stale_pressure"] += 1
@@ -294,20 +306,24 @@ class BoardLink:
                 self.health.interface_state = self.bus.state.name
 
     # ------------------------------------------------------------------ queries
+    def _age(self, rx_time: float, now: float) -> float:
+        return now - max(rx_time, self._sync_resumed_t)
+
     def encoder_age(self, now: float) -> float:
-        """Seconds since the newest valid encoder frame (inf before the first)."""
-        return math.inf if self.encoder is None else now - self.encoder.rx_time
+        """Seconds the newest valid encoder frame is overdue-relevant old: since it arrived, or since SYNC
+        resumed after the caller's own stall if that is later (see :meth:`send_sync`); inf before the first."""
+        return math.inf if self.encoder is None else self._age(self.encoder.rx_time, now)
 
     def pressure_age(self, joint: int, now: float) -> float:
         pr = self.pressure[joint]
-        return math.inf if pr is None else now - pr.rx_time
+        return math.inf if pr is None else self._age(pr.rx_time, now)
 
     def feedback_fresh(self, now: float) -> bool:
-        """Encoder and every joint's pressures are newer than ``feedback_timeout_s``."""
-        limit = now - self._timeout
-        if self.encoder is None or self.encoder.rx_time < limit:
+        """Encoder and every joint's pressures are younger than ``feedback_timeout_s`` (ages as above)."""
+        t = self._timeout
+        if not self.encoder_age(now) <= t:
             return False
-        return all(pr is not None and pr.rx_time >= limit for pr in self.pressure)
+        return all(self.pressure_age(j, now) <= t for j in range(len(self.pressure)))
 
     def all_operational(self) -> bool:
         """Every board alive and in OPERATIONAL state."""

@@ -195,14 +195,19 @@ def iso_check(parts: dict[str, tuple[FloatArray, FloatArray]], threshold_n: floa
 #: beta 0 / 2 / 5 / 10: CF-VST 0.5 / 8.0 / 10.7 / 12.0 cm, MAX 4.8 / 9.4 / 10.0 / 10.6 cm — at 0 the arm
 #: bounces off the saturated field and back in (lock-step, grid 32, md; docs/experiments.md)
 CFORCE_DAMPING = 5.0
+#: control.cforce_leash_rad: with damping 5, the slow hand's clearance at leash 0 / 0.08 / 0.15 rad is
+#: CF-VST 10.7 / 13.4 / 16.4 cm (MAX 10.0 / 16.8 / - cm); in real time (``softarm demo``) without it the
+#: arm, pinned between a growing PD pull and a saturated F_R, thrashed between the hand and its joint limit
+LEASH_RAD = 0.15
 
 
 def hand_config(cfg: Config, method: str, ks: float = 0.1,
-                max_force_nm: tuple[float, ...] = (40.0, 20.0, 8.0), damping: float = CFORCE_DAMPING) -> Config:
-    """The experiment's C-Force: ``method``, a clamp that lets F_R balance the Arimoto PD (kp * 0.67 rad) and
-    damping along F_R."""
+                max_force_nm: tuple[float, ...] = (40.0, 20.0, 8.0), damping: float = CFORCE_DAMPING,
+                leash_rad: float = LEASH_RAD) -> Config:
+    """The experiment's C-Force: ``method``, a clamp that lets F_R balance the Arimoto PD (kp * 0.67 rad),
+    damping along F_R and the leash on the PD attractor (docs/control.md)."""
     return replace(cfg, cforce=replace(cfg.cforce, method=method, ks=ks, max_force_nm=max_force_nm),
-                   control=replace(cfg.control, cforce_damping=damping))
+                   control=replace(cfg.control, cforce_damping=damping, cforce_leash_rad=leash_rad))
 
 
 def run_hand(cfg: Config, sc: HandScenario, method: str, policy: str, index: Any, *, keep_trace: bool = True,
