@@ -159,6 +159,7 @@ cforce:
   - 3.0
   - 1.0
   shift_rad: 0.05
+  taper: false
   d_min_rad: 0.01
   track_gate_rad: 0.5
   approach_only: false

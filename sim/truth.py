@@ -89,6 +89,17 @@ class TruthScene:
         doc = self.latest()
         return Scene([*room(), *body_shapes(doc["bodies"] if doc else [])])
 
+    def pose(self) -> tuple[np.ndarray, Scene, float]:
+        """q, scene and the Unix time they were true, all from one document: a frame rendered from them is
+        stamped with the time of the pose, not of the render (which can be a truth period or more later —
+        at 2 rad/s that alone moves the arm's image by centimetres against the controller's q history)."""
+        doc = self.latest()
+        if doc is None:
+            return self.q_default, Scene(list(room())), time.time()
+        t_mono = float(doc.get("t_mono", time.monotonic()))
+        stamp = time.time() - max(0.0, time.monotonic() - t_mono)
+        return np.asarray(doc["q"], dtype=float), Scene([*room(), *body_shapes(doc["bodies"])]), stamp
+
     def close(self) -> None:
         with contextlib.suppress(Exception):
             self._sub.undeclare()

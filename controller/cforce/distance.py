@@ -6,6 +6,10 @@
                                            grows without bound as q nears that inflated boundary)
 
 Every d is floored at ``d_min`` so the force stays finite at (or inside) the boundary.
+
+``taper``: each cell's K_S/d is also scaled by (1 - r/radius)^2, so a cell entering the C-Force radius
+starts at zero force instead of a step — with hundreds of cells a step at the radius is what the clamp
+turns into bang-bang F_R (and chatter) under camera noise. Off: the paper's plain sum.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ class DistanceSpec:
     kind: str
     shift: float = 0.0
     d_min: float = 1e-6
+    taper: bool = False
 
     @property
     def code(self) -> int:
@@ -42,7 +47,14 @@ class DistanceSpec:
         return np.maximum(r - self.shift, self.d_min)
 
 
-def make_distance(kind: str, shift: float = 0.0, d_min: float = 1e-6) -> DistanceSpec:
+    def window(self, r: FloatArray, radius: float) -> FloatArray | float:
+        """The taper's per-cell factor (1 without taper)."""
+        if not self.taper:
+            return 1.0
+        return np.asarray((1.0 - np.asarray(r, dtype=float) / radius) ** 2, dtype=float)
+
+
+def make_distance(kind: str, shift: float = 0.0, d_min: float = 1e-6, taper: bool = False) -> DistanceSpec:
     if kind not in KINDS:
         raise ValueError(f"unknown distance function {kind!r}: use linear, quadratic or shifted")
-    return DistanceSpec(kind, shift, d_min)
+    return DistanceSpec(kind, shift, d_min, taper)

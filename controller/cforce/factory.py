@@ -30,7 +30,7 @@ def make_cforce(cfg: CForceConfig, cells_per_axis: int | None = None, ndim: int 
     ``cells_per_axis`` (the perception grid; None: K_S as given) normalises K_S, see :func:`ks_for_grid`.
     Compiles (or loads from cache) the kernels it needs here, at construction, not in the first loop cycle.
     """
-    d = make_distance(cfg.distance_fn, cfg.shift_rad, cfg.d_min_rad)
+    d = make_distance(cfg.distance_fn, cfg.shift_rad, cfg.d_min_rad, cfg.taper)
     lim = Limits(cfg.max_force_nm)
     ks = ks_for_grid(cfg, cells_per_axis, ndim)
     m = cfg.method

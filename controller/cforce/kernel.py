@@ -55,10 +55,11 @@ def _scan(occ: NDArray[np.bool_], shape: NDArray[np.int64], axes2d: FloatArray, 
           labels: NDArray[np.int32], par: FloatArray) -> tuple[FloatArray, NDArray[np.bool_]]:
     """out = [F_RS (N), sum(q - C_i) (N), sum U_i (N), count]; hits[l] = a cell of label l is within radius.
 
-    par = [radius, K_S, distance kind code, shift, d_min, number of labels (0: no labels)]; packed because
-    every argument costs dispatch time.
+    par = [radius, K_S, distance kind code, shift, d_min, number of labels (0: no labels), taper (0/1)]; packed
+    because every argument costs dispatch time. With taper each cell's K_S/d is scaled by (1 - r/radius)^2.
     """
     radius, ks, kind, shift, d_min, n_labels = par[0], par[1], int(par[2]), par[3], par[4], int(par[5])
+    taper = par[6] > 0.0
     n = q.shape[0]
     out = np.zeros(3 * n + 1)
     hits = np.zeros(n_labels + 1, dtype=np.bool_)
@@ -105,6 +106,9 @@ def _scan(occ: NDArray[np.bool_], shape: NDArray[np.int64], axes2d: FloatArray, 
                     d = r - shift
                 d = max(d, d_min)
                 w = ks / (d * r)
+                if taper:
+                    c = 1.0 - r / radius
+                    w *= c * c
                 off[last] = o
                 for j in range(n):
                     out[j] += w * off[j]
@@ -166,7 +170,7 @@ def local_stats(g: Grid, q: FloatArray, radius: float, ks: float, d: DistanceSpe
         raise ValueError(f"snapshot is {g.shape.size}-D but q has {q.size} joints")
     if labels is None or n_labels == 0:
         labels, n_labels = _NO_LABELS, 0
-    par = np.array((radius, ks, d.code, d.shift, d.d_min, n_labels), dtype=np.float64)
+    par = np.array((radius, ks, d.code, d.shift, d.d_min, n_labels, 1.0 if d.taper else 0.0), dtype=np.float64)
     out, hits = _scan(g.occ, g.shape, g.axes2d, q, labels, par)
     n = q.size
     return LocalStats(out[:n], out[n:2 * n], out[2 * n:3 * n], int(out[3 * n]), hits)

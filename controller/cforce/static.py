@@ -19,16 +19,19 @@ from .kernel import local_stats
 from .neighbourhood import Neighbourhood, neighbourhood
 
 
-def f_rs_from(nb: Neighbourhood, ks: float, d: DistanceFn) -> FloatArray:
+def f_rs_from(nb: Neighbourhood, ks: float, d: DistanceFn, radius: float = 0.0) -> FloatArray:
+    """``radius``: the C-Force radius, needed only when ``d`` is a tapered :class:`DistanceSpec`."""
     if nb.count == 0:
         return np.zeros(nb.offsets.shape[1])
     w = ks / (d(nb.dist) * nb.dist)  # K_S/d times 1/||q-C|| to normalise q-C into U_i
+    if isinstance(d, DistanceSpec) and d.taper:
+        w = w * d.window(nb.dist, radius)
     return np.asarray(w @ nb.offsets, dtype=float)
 
 
 def repulsive_static(snapshot: CObstacleSnapshot, q: FloatArray, ks: float, radius: float, d: DistanceFn) -> FloatArray:
     """Unclamped F_RS of one snapshot at q (numpy reference implementation)."""
-    return f_rs_from(neighbourhood(snapshot, q, radius), ks, d)
+    return f_rs_from(neighbourhood(snapshot, q, radius), ks, d, radius)
 
 
 class StaticCForce:

@@ -18,6 +18,8 @@ class CForceConfig:
     max_force_nm: tuple[float, ...] = spec([6.0, 3.0, 1.0], lo=0.0, hi=1000.0, length=3,
                                            doc="clamp on |F_R,j|")
     shift_rad: float = spec(0.05, lo=0.0, hi=1.0, unit="rad", doc="clearance subtracted by the shifted d()")
+    taper: bool = spec(False, doc="scale each cell's K_S/d by (1 - r/radius_rad)^2: F_R rises from zero as "
+                                  "cells enter the radius instead of in a step (paper: off)")
     d_min_rad: float = spec(0.01, lo=1e-6, hi=1.0, unit="rad", doc="floor of d(): finite force at contact")
     track_gate_rad: float = spec(0.5, lo=0.0, hi=10.0, unit="rad",
                                  doc="max COG jump matched as the same cluster between snapshots")

@@ -201,12 +201,19 @@ CFORCE_DAMPING = 5.0
 LEASH_RAD = 0.15
 
 
-def hand_config(cfg: Config, method: str, ks: float = 0.1,
+#: cforce.taper with K_S 0.6 (untapered: 0.1): F_R no longer steps to the clamp as cells enter the radius.
+#: Slow hand, CF-VST (damping 5, leash 0.15): untapered K_S 0.1 -> 16.4 cm, F_R total variation 559 Nm,
+#: max 40 Nm (the clamp); tapered K_S 0.1 / 0.3 / 0.6 -> 8.6 / 11.5 / 13.3 cm, variation 75 / 126 / 184 Nm,
+#: max 9 / 13 / 14 Nm — smooth enough that the real-time demo stops chattering (docs/experiments.md)
+TAPER_KS = 0.6
+
+
+def hand_config(cfg: Config, method: str, ks: float = TAPER_KS,
                 max_force_nm: tuple[float, ...] = (40.0, 20.0, 8.0), damping: float = CFORCE_DAMPING,
-                leash_rad: float = LEASH_RAD) -> Config:
-    """The experiment's C-Force: ``method``, a clamp that lets F_R balance the Arimoto PD (kp * 0.67 rad),
-    damping along F_R and the leash on the PD attractor (docs/control.md)."""
-    return replace(cfg, cforce=replace(cfg.cforce, method=method, ks=ks, max_force_nm=max_force_nm),
+                leash_rad: float = LEASH_RAD, taper: bool = True) -> Config:
+    """The experiment's C-Force: ``method``, a tapered field, a clamp that lets F_R balance the Arimoto PD
+    (kp * 0.67 rad), damping along F_R and the leash on the PD attractor (docs/control.md)."""
+    return replace(cfg, cforce=replace(cfg.cforce, method=method, ks=ks, max_force_nm=max_force_nm, taper=taper),
                    control=replace(cfg.control, cforce_damping=damping, cforce_leash_rad=leash_rad))
 
 

@@ -42,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
     rate = args.rate or cam.rate_hz
     latency = cam.latency_ms / 1e3
     frames: Iterator[np.ndarray]
+    capture_stamp: list[float | None] = [None]  # set by a source that knows when its image was true
     z = cfg.zenoh
     session = None
     truth = None
@@ -60,8 +61,9 @@ def run(args: argparse.Namespace) -> int:
 
             def truth_frames() -> Iterator[np.ndarray]:
                 while True:
-                    simcam.scene = truth.scene()
-                    yield simcam.render_counts(truth.q())
+                    q, simcam.scene, stamp = truth.pose()
+                    capture_stamp[0] = stamp
+                    yield simcam.render_counts(q)
 
             frames = truth_frames()
         elif args.source == "sim":
@@ -117,7 +119,9 @@ def run(args: argparse.Namespace) -> int:
                     print(f"softarm camera: frame {counts.shape[1]}x{counts.shape[0]} is not the configured "
                           f"{cam.width}x{cam.height}", file=sys.stderr)
                     return 1
-                delay.append((now + latency, time.time(), counts))
+                stamp = capture_stamp[0] if capture_stamp[0] is not None else time.time()
+                # the configured latency runs from the capture (the pose's time), not from the render
+                delay.append((now + latency - max(0.0, time.time() - stamp), stamp, counts))
             while delay and delay[0][0] <= time.monotonic():
                 _, stamp, counts = delay.popleft()
                 pub.publish(counts, stamp)
