@@ -206,15 +206,20 @@ LEASH_RAD = 0.15
 #: max 40 Nm (the clamp); tapered K_S 0.1 / 0.3 / 0.6 -> 8.6 / 11.5 / 13.3 cm, variation 75 / 126 / 184 Nm,
 #: max 9 / 13 / 14 Nm — smooth enough that the real-time demo stops chattering (docs/experiments.md)
 TAPER_KS = 0.6
+#: stiffness.k2 (CF-VST, bar Nm) for the tapered field, whose F_R is small when a body first enters the radius:
+#: fast strike peak / impulse under CF-VST at K2 1 / 0.2 / 0.05: 464.9 / 458.8 / 458.8 N, 5.45 / 5.07 /
+#: 5.07 N s (MAX 465.2 N, 5.44 N s); the slow hand's clearance is 13.2-13.4 cm for all three
+CF_VST_K2 = 0.2
 
 
 def hand_config(cfg: Config, method: str, ks: float = TAPER_KS,
                 max_force_nm: tuple[float, ...] = (40.0, 20.0, 8.0), damping: float = CFORCE_DAMPING,
-                leash_rad: float = LEASH_RAD, taper: bool = True) -> Config:
+                leash_rad: float = LEASH_RAD, taper: bool = True, k2: float = CF_VST_K2) -> Config:
     """The experiment's C-Force: ``method``, a tapered field, a clamp that lets F_R balance the Arimoto PD
     (kp * 0.67 rad), damping along F_R and the leash on the PD attractor (docs/control.md)."""
     return replace(cfg, cforce=replace(cfg.cforce, method=method, ks=ks, max_force_nm=max_force_nm, taper=taper),
-                   control=replace(cfg.control, cforce_damping=damping, cforce_leash_rad=leash_rad))
+                   control=replace(cfg.control, cforce_damping=damping, cforce_leash_rad=leash_rad),
+                   stiffness=replace(cfg.stiffness, k2=k2))
 
 
 def run_hand(cfg: Config, sc: HandScenario, method: str, policy: str, index: Any, *, keep_trace: bool = True,
