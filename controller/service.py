@@ -43,6 +43,7 @@ from .config import Config
 from .estimator import JointEstimator
 from .flight_recorder import ServiceTap
 from .loop import LoopStats
+from .plausibility import MotionCheck
 from .stiffness import StiffnessPolicy, make_stiffness_policy
 from .supervisor import Health, State, Supervisor, SupervisorLimits
 from .telemetry import DropOldestQueue, StateSample
@@ -168,6 +169,8 @@ class ControllerService:
         self._damp_beta = cfg.control.cforce_damping
         self._damp_w = [math.sqrt(k) for k in cfg.control.kd_nms_per_rad[:n]] if self._damp_beta > 0.0 else None
         self._force_lim = force_limits(cfg.cforce.max_force_nm, n).tolist()
+        self.motion_check = MotionCheck(n, c.motion_check_s, c.motion_check_error_rad, c.motion_check_rad)
+        self._implausible = ""
         self.tau_achieved = np.zeros(n)
         self.pt = self.safe_ag + self.safe_ant
         self.saturated = 0
@@ -250,6 +253,7 @@ class ControllerService:
                 age = a
         h.pressure_age_s = age
         h.consecutive_overruns = self.stats.consecutive_overruns
+        h.implausible = self._implausible
 
     def cycle(self, now: float) -> None:
         link = self.link
@@ -288,6 +292,8 @@ class ControllerService:
             self.tau_achieved[:] = 0.0
             self.pt[:] = self.safe_ag + self.safe_ant
             self.saturated = 0
+            self.motion_check.reset()
+            self._implausible = ""
             if state != State.RUNNING:
                 self.trajectory.hold(self.estimator.q, now)
         if state != State.INIT:
@@ -308,6 +314,7 @@ class ControllerService:
         est = self.estimator
         q, qd = est.q, est.qd
         q_ref = self.trajectory.update(now)
+        q_ref_free = q_ref
         leash = self.cfg.control.cforce_leash_rad
         if leash > 0.0 and self._acting:
             # the attractor the C-Force must hold against is Kp times this error: scaled to <= leash (same
@@ -330,6 +337,10 @@ class ControllerService:
         np.add(self.tau_c, self.f_r, out=self.tau)
         if self._damp_w is not None:
             self._damp_along_repulsion(qd)
+        if self.motion_check.enabled:
+            qs = q.tolist()
+            self._implausible = self.motion_check.update(
+                now, qs, [a - b for a, b in zip(q_ref_free.tolist(), qs, strict=True)], any(self.f_r.tolist()))
         self.pt[:] = self.active_policy.total_pressure(qd, self.f_r)
         self._watch_progress(now, q)
         # MuscleModel.command's scalar twin, straight into the working arrays (bitwise the same result)

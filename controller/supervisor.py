@@ -45,6 +45,7 @@ class Health:
     pressure_age_s: float = math.inf   # the oldest of the valve boards' pressure feedback
     q: FloatArray = field(default_factory=lambda: np.zeros(3))
     consecutive_overruns: int = 0
+    implausible: str = ""              # controller.plausibility: a driven joint that does not move
 
 
 @dataclass(frozen=True)
@@ -109,6 +110,8 @@ class Supervisor:
         if not h.pressure_age_s <= lim.feedback_timeout_s:
             return f"pressure feedback stale ({h.pressure_age_s * 1e3:.1f} ms)"
         if self.state == State.RUNNING:
+            if h.implausible:
+                return h.implausible
             for j, (x, bound) in enumerate(zip(h.q.tolist(), self._bounds, strict=False)):
                 if abs(x) > bound:
                     return f"joint {j + 1} at {x:+.3f} rad beyond limit ±{lim.joint_limits[j]:.3f}"

@@ -35,5 +35,12 @@ class ControlConfig:
     cforce_damping: float = spec(0.0, lo=0.0, hi=100.0,
                                  doc="while F_R != 0, extra damping along F_R in units of Kd (0 = off): "
                                      "-beta Kd^1/2 n n^T Kd^1/2 qd, so the arm does not bounce off the field")
+    motion_check_s: float = spec(0.2, lo=0.0, hi=10.0, unit="s",
+                                 doc="a joint driven >= motion_check_error_rad from its reference with F_R = 0 "
+                                     "that moves < motion_check_rad for this long faults: stuck encoder or "
+                                     "blocked joint (0 = off)")
+    motion_check_error_rad: float = spec(0.05, lo=0.001, hi=1.0, unit="rad")
+    motion_check_rad: float = spec(3e-4, lo=1e-6, hi=0.1, unit="rad",
+                                   doc="what counts as motion: above encoder noise (3 counts of a 16-bit encoder)")
     stall_progress_rad: float = spec(0.01, lo=1e-4, hi=0.5, unit="rad",
                                      doc="the distance to the target must shrink by this much to count as progress")

@@ -25,7 +25,7 @@ from sim.lockstep import LockstepRunner
 from sim.plant.arm import SoftArmPlant
 
 from .arm_common import policy_for, write_json
-from .hand_scenario import hand_config
+from .hand_scenario import plain_cforce_config
 
 FloatArray = NDArray[np.float64]
 Vec3 = tuple[float, float, float]
@@ -78,7 +78,7 @@ def clearance(sc: Fig11Scenario, q: FloatArray, surf: FloatArray) -> FloatArray:
 def run_fig11(out_dir: Path, cfg: Config | None = None, sc: Fig11Scenario | None = None, plots: bool = True,
               progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     sc = sc or Fig11Scenario()
-    cfg = hand_config(cfg or load_config(), sc.method)
+    cfg = plain_cforce_config(cfg or load_config(), sc.method)
     t_wall = time.perf_counter()
     period = 1.0 / cfg.loop.rate_hz
     plant = SoftArmPlant(cfg, q0=sc.start)

@@ -212,12 +212,19 @@ TAPER_KS = 0.6
 CF_VST_K2 = 0.2
 
 
-def hand_config(cfg: Config, method: str, ks: float = TAPER_KS,
-                max_force_nm: tuple[float, ...] = (40.0, 20.0, 8.0), damping: float = CFORCE_DAMPING,
+def plain_cforce_config(cfg: Config, method: str, ks: float = 0.1,
+                        max_force_nm: tuple[float, ...] = (40.0, 20.0, 8.0)) -> Config:
+    """The paper's plain field at experiment strength: ``method``, K_S and a clamp that lets F_R balance the
+    Arimoto PD (kp * 0.67 rad); no taper, damping or leash (Fig. 11 shows the paper's equilibria with it)."""
+    return replace(cfg, cforce=replace(cfg.cforce, method=method, ks=ks, max_force_nm=max_force_nm))
+
+
+def hand_config(cfg: Config, method: str, ks: float = TAPER_KS, damping: float = CFORCE_DAMPING,
                 leash_rad: float = LEASH_RAD, taper: bool = True, k2: float = CF_VST_K2) -> Config:
-    """The experiment's C-Force: ``method``, a tapered field, a clamp that lets F_R balance the Arimoto PD
-    (kp * 0.67 rad), damping along F_R and the leash on the PD attractor (docs/control.md)."""
-    return replace(cfg, cforce=replace(cfg.cforce, method=method, ks=ks, max_force_nm=max_force_nm, taper=taper),
+    """The hand experiments' C-Force: :func:`plain_cforce_config` plus a tapered field, damping along F_R,
+    the leash on the PD attractor and CF-VST's K2 for the smaller tapered F_R (docs/control.md)."""
+    cfg = plain_cforce_config(cfg, method, ks)
+    return replace(cfg, cforce=replace(cfg.cforce, taper=taper),
                    control=replace(cfg.control, cforce_damping=damping, cforce_leash_rad=leash_rad),
                    stiffness=replace(cfg.stiffness, k2=k2))
 
