@@ -51,7 +51,7 @@ def test_stuck_encoder_is_detected(runner: LockstepRunner) -> None:
     assert sup.state == State.FAULT
     assert "joint 1 did not move" in sup.reason and "stuck encoder" in sup.reason
     fault_t = [t for t, st, _ in sup.transitions if st == State.FAULT][0]
-    assert fault_t - t0 < 0.4  # error builds up in ~0.05 s, then the 0.2 s window
+    assert fault_t - t0 < 0.5  # 0.36 s: the reference leads by 0.05 rad after ~0.16 s, then the 0.2 s window
     assert abs(float(r.plant.q[0])) < 0.5  # stopped well before the +1.0 rad stop (it was driven there before)
     assert np.allclose(r.service.p_cmd_ag, r.service.safe_ag) and np.allclose(r.service.p_cmd_ant, r.service.safe_ant)
 
