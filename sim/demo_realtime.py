@@ -39,7 +39,12 @@ MULTICAST_GROUP = "239.74.163.43"
 PHYSICS_HZ = 1000.0
 MAX_VELOCITY = (0.4, 0.4, 0.4)  # rad/s (default 1.0, 1.2, 1.5)
 SELF_FILTER_PAD_M = 0.04  # default 0.02
-FEEDBACK_TIMEOUT_MS = 50.0
+#: the demo runs on whatever PC the README is tried on (no PREEMPT_RT; a VM can stop a vCPU for tens of ms):
+#: feedback may be 100 ms old (default 20) and the boards' watchdog waits 100 ms (default 50) before either
+#: side calls it a fault. On this 2-vCPU VM a 50 ms timeout faulted about one run in four, with the plant's
+#: and the controller's SCHED_FIFO threads both 20-40 ms late at the same moments. The report states both.
+FEEDBACK_TIMEOUT_MS = 100.0
+WATCHDOG_TIMEOUT_MS = 100.0
 GRID = 32  # perception grid as in the lock-step Fig. 12 experiment
 
 
@@ -76,9 +81,7 @@ def demo_config(cfg: Config, mode: str, listen: str, hub: str = "") -> Config:
     # the self-filter pad (the worker filters at the capture-time q; see docs/experiments.md).
     ctl = replace(cfg.control, max_velocity_radps=MAX_VELOCITY, max_accel_radps2=(2.0, 2.0, 2.0))
     per = replace(cfg.perception, enabled=True, grid=GRID, self_filter_pad_m=SELF_FILTER_PAD_M)
-    # a shared 2-core host: the controller's GIL is also the perception worker's, so allow 50 ms (default 20)
-    # without encoder feedback before the supervisor faults
-    boards = replace(cfg.boards, feedback_timeout_ms=FEEDBACK_TIMEOUT_MS)
+    boards = replace(cfg.boards, feedback_timeout_ms=FEEDBACK_TIMEOUT_MS, watchdog_timeout_ms=WATCHDOG_TIMEOUT_MS)
     plant = replace(cfg.plant, physics_rate_hz=PHYSICS_HZ)
     return replace(cfg, bus=bus, boards=boards, control=ctl, plant=plant, perception=per,
                    stiffness=replace(cfg.stiffness, policy="cf_vst", min_pct=30.0, max_pct=100.0),

@@ -90,6 +90,7 @@ def build_report(out: Path, cfg: Config, *, mode: str, why: str, rcs: dict[str, 
             "camera_rate_hz": cfg.camera.rate_hz, "camera_latency_ms": cfg.camera.latency_ms,
             "perception_grid": cfg.perception.grid, "physics_rate_hz": cfg.plant.physics_rate_hz,
             "feedback_timeout_ms": cfg.boards.feedback_timeout_ms,
+            "watchdog_timeout_ms": cfg.boards.watchdog_timeout_ms,
             "min_clearance_m": float(clear.min()) if clear.size else None,
             "min_estimated_distance_m": float(min(est)) if est else None,
             "contact": bool(peak > 1.0), "peak_force_n": peak, "iso": iso,
@@ -141,7 +142,9 @@ def write_realtime_report(path: Path, s: dict[str, Any], plots: list[str]) -> No
                     f"{v['quasi_static_peak_n']:.0f}/{v['quasi_static_limit_n']:.0f} N" for r, v in h["iso"].items())
     lines += ["", "## The hand", "", h["scenario"] + f". Camera {h['camera_rate_hz']:g} Hz, "
               f"{h['camera_latency_ms']:g} ms latency; perception grid {h['perception_grid']}^3; physics "
-              f"{h['physics_rate_hz']:g} Hz; encoder feedback timeout {h['feedback_timeout_ms']:g} ms.", "",
+              f"{h['physics_rate_hz']:g} Hz; feedback timeout {h['feedback_timeout_ms']:g} ms, board watchdog "
+              f"{h['watchdog_timeout_ms']:g} ms (relaxed for a PC without a real-time kernel; defaults 20 / 50 ms).",
+              "",
               f"- true minimum clearance arm–hand/forearm: {_cm(h['min_clearance_m'])}; nearest obstacle the "
               f"camera-fed C-obstacle reported: {_cm(h['min_estimated_distance_m'])} (the table counts too)",
               f"- contact: {'YES' if h['contact'] else 'no'}; peak contact force {h['peak_force_n']:.1f} N",
