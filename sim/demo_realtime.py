@@ -41,8 +41,8 @@ MAX_VELOCITY = (0.4, 0.4, 0.4)  # rad/s (default 1.0, 1.2, 1.5)
 SELF_FILTER_PAD_M = 0.04  # default 0.02
 #: the demo runs on whatever PC the README is tried on (no PREEMPT_RT; a VM can stop a vCPU for tens of ms):
 #: feedback may be 100 ms old (default 20) and the boards' watchdog waits 100 ms (default 50) before either
-#: side calls it a fault. On this 2-vCPU VM a 50 ms timeout faulted about one run in four, with the plant's
-#: and the controller's SCHED_FIFO threads both 20-40 ms late at the same moments. The report states both.
+#: side calls it a fault. On this 2-vCPU VM 3 of 17 runs at 50 ms faulted (2 of them with other work running),
+#: with the plant's and the controller's SCHED_FIFO threads 20-40 ms late at once. The report states both.
 FEEDBACK_TIMEOUT_MS = 100.0
 WATCHDOG_TIMEOUT_MS = 100.0
 GRID = 32  # perception grid as in the lock-step Fig. 12 experiment
