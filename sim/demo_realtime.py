@@ -89,7 +89,8 @@ def demo_config(cfg: Config, mode: str, listen: str, hub: str = "") -> Config:
 
 
 class Procs:
-    """The processes this run started; stopped by pid (SIGINT, then SIGTERM, then SIGKILL), always."""
+    """The processes this run started; stopped by pid (SIGTERM, as systemd would, then SIGKILL), always.
+    Not SIGINT: a shell starts background jobs with SIGINT ignored, and their children inherit that."""
 
     def __init__(self, logs: Path, wrap: Callable[[list[str]], list[str]]) -> None:
         self.logs, self.wrap = logs, wrap
@@ -109,7 +110,7 @@ class Procs:
         p = self.procs.get(name)
         if p is None:
             return None
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        for sig in (signal.SIGTERM, signal.SIGKILL):
             if p.poll() is not None:
                 break
             with contextlib.suppress(ProcessLookupError):

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -65,6 +66,10 @@ def _command_parser(words: str, module_name: str, helptext: str) -> tuple[argpar
     return parser, module
 
 
+def _interrupt(_signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args_in = list(sys.argv[1:] if argv is None else argv)
     groups = _groups()
@@ -101,6 +106,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     from controller.config import ConfigError
 
+    # SIGTERM (systemd's stop, the demo's stop) is a Ctrl-C for every command: their KeyboardInterrupt and
+    # finally paths close sessions and flush files. Commands with their own handler (controller, record,
+    # sim plant, sim canhub) replace this one.
+    signal.signal(signal.SIGTERM, _interrupt)
     try:
         return int(module.run(args) or 0)  # type: ignore[attr-defined]
     except ConfigError as exc:

@@ -36,7 +36,7 @@ def _check(rc: int, s: dict[str, Any], out: Path, names: set[str]) -> None:
     assert set(s["processes"]) == names
     for name, p in s["processes"].items():
         assert isinstance(p["pid"], int) and p["pid"] > 0, (name, p)
-    for name in names - {"camera"}:  # the camera driver is stopped by SIGINT (exit 130 is normal)
+    for name in names:  # every part stops cleanly on the demo's SIGTERM
         assert s["processes"][name]["exit_code"] == 0, (name, s["processes"], s["director"])
     assert s["director"]["ok"] is True, s["director"]
     tel = s["telemetry"]

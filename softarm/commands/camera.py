@@ -132,6 +132,8 @@ def run(args: argparse.Namespace) -> int:
             due, stamp, counts = delay.popleft()
             time.sleep(max(0.0, due - time.monotonic()))
             pub.publish(counts, stamp)
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: a normal stop
+        print(f"softarm camera: stopped after {sent} frames", file=sys.stderr)
     finally:
         if truth is not None:
             truth.close()
