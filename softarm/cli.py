@@ -12,6 +12,7 @@ import importlib
 import logging
 import signal
 import sys
+import threading
 from collections.abc import Sequence
 
 # command words -> (module, one-line help)
@@ -109,7 +110,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     # SIGTERM (systemd's stop, the demo's stop) is a Ctrl-C for every command: their KeyboardInterrupt and
     # finally paths close sessions and flush files. Commands with their own handler (controller, record,
     # sim plant, sim canhub) replace this one.
-    signal.signal(signal.SIGTERM, _interrupt)
+    if threading.current_thread() is threading.main_thread():  # tests call main() from threads too
+        signal.signal(signal.SIGTERM, _interrupt)
     try:
         return int(module.run(args) or 0)  # type: ignore[attr-defined]
     except ConfigError as exc:
