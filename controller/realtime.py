@@ -66,6 +66,7 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
         log.info("perception: loading the arm depth index (grid %d^3; built and cached on first use)",
                  cfg.perception.grid)
         worker = service_worker(cfg, svc, session, publish_picture=telemetry)
+        log.info("perception: kernels ready in %.1f s (compiled on a fresh install, cached after)", worker.warm_up())
         svc.perception = worker
         worker.start()
         log.info("perception: subscribed to %s", worker.key)

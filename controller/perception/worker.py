@@ -76,6 +76,19 @@ class PerceptionWorker:
 
     # ------------------------------------------------------------------ lifecycle
 
+    def warm_up(self) -> float:
+        """Map one synthetic frame now (a plane at 1 m over the lower half, nothing above), so the per-frame
+        kernels are compiled or loaded from numba's cache before the loop runs: on a fresh machine the first
+        real frame would otherwise compile for seconds on the perception thread, holding the GIL the loop
+        needs. Returns the seconds it took; the snapshot is thrown away (the mapper keeps no state). The
+        C-Force's kernels are warmed by ``make_cforce``."""
+        t0 = time.perf_counter()
+        cam = self.cfg.camera
+        depth = np.full((cam.height, cam.width), np.nan)
+        depth[cam.height // 2:, :] = 1.0
+        self.mapper.update(depth, np.zeros(self.mapper.geom.arm.n), stamp=self.clock())
+        return time.perf_counter() - t0
+
     def start(self) -> None:
         if self._thread is not None:
             return
