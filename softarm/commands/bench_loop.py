@@ -101,9 +101,10 @@ def _figures(status: dict[str, Any], seconds: float) -> dict[str, Any]:
             "telemetry": status.get("telemetry", {})}
 
 
-def _run_procs(transport: str, cfg_path: str, rate: float, seconds: float, subscriber: bool) -> dict[str, Any]:
-    """Plant and controller as separate processes: ``netns`` (udp_multicast in a private namespace) or
-    ``hub`` (udp_hub through a ``softarm sim canhub`` process on 127.0.0.1)."""
+def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber: bool) -> dict[str, Any]:
+    """One run: ``netns`` (plant and controller processes on udp_multicast in a private namespace), ``hub``
+    (the same on udp_hub through a ``softarm sim canhub`` process on 127.0.0.1) or ``thread`` (the plant in
+    a thread of the controller process on the virtual bus)."""
     from drivers.zenoh_session import free_tcp_port
     from sim.hub_process import HUB_RT_PRIORITY, await_hub_address, hub_args
     from sim.netns import fifo_prefix, in_netns, multicast_netns, stop_processes
@@ -121,30 +122,32 @@ def _run_procs(transport: str, cfg_path: str, rate: float, seconds: float, subsc
                 return argv
         procs: list[subprocess.Popen[bytes]] = []
         stack.callback(stop_processes, procs)
-        bus = "  interface: udp_multicast\n  channel: 239.74.163.31\n"
+        bus = "bus:\n  interface: udp_multicast\n  channel: 239.74.163.31\n" if transport == "netns" else ""
         if transport == "hub":
             hub_out = Path(td) / "canhub.out"
             with open(hub_out, "wb") as f:
                 procs.append(subprocess.Popen([*fifo_prefix(HUB_RT_PRIORITY), py, *hub_args()], stdout=f,
                                               stderr=subprocess.DEVNULL))
-            bus = f"  interface: udp_hub\n  channel: \"{await_hub_address(procs[-1], hub_out)}\"\n"
+            bus = f"bus:\n  interface: udp_hub\n  channel: \"{await_hub_address(procs[-1], hub_out)}\"\n"
         port = free_tcp_port()
         conf = Path(td) / "bench.yaml"
         base = Path(cfg_path).read_text() if cfg_path else ""
-        conf.write_text(base + f"\nbus:\n{bus}zenoh:\n  listen: [tcp/127.0.0.1:{port}]\n  connect: []\n")
+        conf.write_text(base + f"\n{bus}zenoh:\n  listen: [tcp/127.0.0.1:{port}]\n  connect: []\n")
         status_file = Path(td) / "status.json"
-        plant = [py, "-m", "softarm", "sim", "plant", "--config", str(conf), "--duration", str(seconds + 6)]
-        plant = [*fifo_prefix(PLANT_PRIORITY), *plant]
-        procs.append(subprocess.Popen(wrap(plant), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
-        time.sleep(1.0)
-        ctl = subprocess.Popen(wrap([py, "-m", "softarm", "bench", "loop", "--config", str(conf),
-                                     "--seconds", str(seconds), "--worker-rate", str(rate),
-                                     WORKER_FLAG, str(status_file)]),
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        worker = [py, "-m", "softarm", "bench", "loop", "--config", str(conf), "--seconds", str(seconds),
+                  "--worker-rate", str(rate), WORKER_FLAG, str(status_file)]
+        if transport == "thread":
+            worker.append("--worker-thread-plant")
+        else:
+            plant = [*fifo_prefix(PLANT_PRIORITY), py, "-m", "softarm", "sim", "plant", "--config", str(conf),
+                     "--duration", str(seconds + 6)]
+            procs.append(subprocess.Popen(wrap(plant), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
+            time.sleep(1.0)
+        ctl = subprocess.Popen(wrap(worker), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         procs.append(ctl)
         mon = None
         if subscriber:
-            time.sleep(0.5)
+            time.sleep(1.0 if transport == "thread" else 0.5)
             mon = subprocess.Popen(wrap([py, "-m", "softarm", "monitor", "--json", "--connect",
                                          f"tcp/127.0.0.1:{port}", "--timeout", str(seconds + 2)]),
                                    stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
@@ -160,36 +163,6 @@ def _run_procs(transport: str, cfg_path: str, rate: float, seconds: float, subsc
     fig = _figures(status, seconds)
     fig["subscriber_received"] = received if subscriber else None
     return fig
-
-
-def _run_thread(cfg_path: str | None, rate: float, seconds: float, subscriber: bool) -> dict[str, Any]:
-    py = sys.executable
-    with tempfile.TemporaryDirectory() as td:
-        from drivers.zenoh_session import free_tcp_port
-
-        port = free_tcp_port()
-        conf = Path(td) / "bench.yaml"
-        base = Path(cfg_path).read_text() if cfg_path else ""
-        conf.write_text(base + f"\nzenoh:\n  listen: [tcp/127.0.0.1:{port}]\n  connect: []\n")
-        status_file = Path(td) / "status.json"
-        ctl = subprocess.Popen([py, "-m", "softarm", "bench", "loop", "--config", str(conf), "--seconds", str(seconds),
-                                "--worker-rate", str(rate), "--worker-thread-plant", WORKER_FLAG, str(status_file)],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        mon = None
-        if subscriber:
-            time.sleep(1.0)
-            mon = subprocess.Popen([py, "-m", "softarm", "monitor", "--json", "--connect", f"tcp/127.0.0.1:{port}",
-                                    "--timeout", str(seconds + 1)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
-        _, err = ctl.communicate(timeout=seconds + 60)
-        if ctl.returncode != 0:
-            raise RuntimeError(f"controller run failed: {err.decode()[-2000:]}")
-        received = 0
-        if mon is not None:
-            out, _ = mon.communicate(timeout=seconds + 10)
-            received = sum(1 for line in out.splitlines() if b"telemetry/state" in line)
-        fig = _figures(json.loads(status_file.read_text()), seconds)
-        fig["subscriber_received"] = received if subscriber else None
-        return fig
 
 
 def null_bus_cycle_us(cycles: int = 5000) -> dict[str, Any]:
@@ -260,10 +233,7 @@ def run(args: argparse.Namespace) -> int:
     runs = []
     for rate in rates:
         for sub in (False,) if args.no_subscriber_runs else (False, True):
-            if transport == "thread":
-                fig = _run_thread(args.config or "", rate, args.seconds, sub)
-            else:
-                fig = _run_procs(transport, args.config or "", rate, args.seconds, sub)
+            fig = _run(transport, args.config or "", rate, args.seconds, sub)
             fig["subscriber"] = sub
             runs.append(fig)
             lat, comp = fig["lateness_us"], fig["compute_us"]
