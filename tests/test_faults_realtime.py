@@ -311,6 +311,23 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
           f"missed {final['loop']['missed_periods']}, bus counters {final['bus_counters']}", flush=True)
 
 
+def _reset_to_ready_ms(rig: Rig) -> float:
+    """Send reset and wait for ``ready``; how long it took (ms)."""
+    t_reset = time.monotonic()
+    assert rig.cmd("reset")["ok"]
+    rig.wait(state="ready", timeout=5.0, after_seq=rig.last_seq())
+    t_ready, _ = rig.transition("ready", t_reset)
+    return round((t_ready - t_reset) * 1e3, 1)
+
+
+def _check_window(rig: Rig, seq0: int) -> list[dict[str, Any]]:
+    """Telemetry since ``seq0``: no gap in seq, and safe pressures in every non-running sample."""
+    window = rig.samples(seq0 - 1)
+    assert_seq(window)
+    assert_safe_samples(window)
+    return window
+
+
 def _silent_like(rig: Rig, board: str, fault: str, reason: str, counter: str | None, target: list[float]) -> None:
     rig.ensure_running(target)
     before = rig.status()["bus_counters"]
@@ -329,16 +346,11 @@ def _silent_like(rig: Rig, board: str, fault: str, reason: str, counter: str | N
     assert st["state"] == "fault", "a fault stays latched when the board comes back"
     if counter:
         assert st["bus_counters"][counter] > before[counter], (counter, before, st["bus_counters"])
-    t_reset = time.monotonic()
-    assert rig.cmd("reset")["ok"]
-    rig.wait(state="ready", timeout=5.0, after_seq=rig.last_seq())
-    t_ready, _ = rig.transition("ready", t_reset)
-    window = rig.samples(seq0 - 1)
-    assert_seq(window)
-    assert_safe_samples(window)
+    reset_ms = _reset_to_ready_ms(rig)
+    _check_window(rig, seq0)
     record(f"{board} {fault}", detect_cycles=round(cycles, 1), detect_ms=round(cycles * PERIOD_MS, 1),
            bound_cycles=bound, reason=why, first_fault_sample_seq=s["seq"],
-           reset_to_ready_ms=round((t_ready - t_reset) * 1e3, 1),
+           reset_to_ready_ms=reset_ms,
            **({counter: st["bus_counters"][counter] - before[counter]} if counter else {}))
 
 
@@ -387,16 +399,11 @@ def _error_frames_then_bus_off(rig: Rig) -> None:
     assert cycles <= 2 + SLACK_CYCLES, cycles
     rig.fault({"frames": [_err(0x100)]})  # controller restarted: bus-off cleared
     time.sleep(0.1)
-    t_reset = time.monotonic()
-    assert rig.cmd("reset")["ok"]
-    rig.wait(state="ready", timeout=5.0, after_seq=rig.last_seq())
-    t_ready, _ = rig.transition("ready", t_reset)
-    window = rig.samples(seq0 - 1)
-    assert_seq(window)
-    assert_safe_samples(window)
+    reset_ms = _reset_to_ready_ms(rig)
+    _check_window(rig, seq0)
     record("error frames / bus-off", warning_frames_counted=n_err, state_after_warnings="running",
            detect_cycles=round(cycles, 1), detect_ms=round(cycles * PERIOD_MS, 1), reason=why,
-           reset_to_ready_ms=round((t_ready - t_reset) * 1e3, 1))
+           reset_to_ready_ms=reset_ms)
 
 
 def test_boards_stall_100ms(rig: Rig) -> None:
@@ -414,15 +421,10 @@ def _boards_stall_100ms(rig: Rig) -> None:
     cycles = (t_fault - inj["t_mono"]) * 1e3 / PERIOD_MS
     assert cycles <= math.ceil(20.0 / PERIOD_MS) + 2 + SLACK_CYCLES, cycles
     time.sleep(0.2)
-    t_reset = time.monotonic()
-    assert rig.cmd("reset")["ok"]
-    rig.wait(state="ready", timeout=5.0, after_seq=rig.last_seq())
-    t_ready, _ = rig.transition("ready", t_reset)
-    window = rig.samples(seq0 - 1)
-    assert_seq(window)
-    assert_safe_samples(window)
+    reset_ms = _reset_to_ready_ms(rig)
+    _check_window(rig, seq0)
     record("boards stall 100 ms", detect_cycles=round(cycles, 1), detect_ms=round(cycles * PERIOD_MS, 1),
-           reason=why, reset_to_ready_ms=round((t_ready - t_reset) * 1e3, 1))
+           reason=why, reset_to_ready_ms=reset_ms)
 
 
 def _stop_controller(rig: Rig, seconds: float) -> tuple[float, float]:
@@ -453,9 +455,7 @@ def test_vm_stall(rig: Rig, stall_ms: int) -> None:
     # the stop lands in the sleep (lateness) or in the body (compute time), whichever was running
     worst = max(lp1["lateness_us"]["max"], lp1["compute_us"]["max"])
     assert worst >= 0.8 * stall_ms * 1e3, (lp1["lateness_us"], lp1["compute_us"])
-    window = rig.samples(seq0 - 1)
-    assert_seq(window)
-    assert_safe_samples(window)
+    window = _check_window(rig, seq0)
     # skip-ahead: cycle numbers keep their decimation step, time jumps once by about the stall
     cyc = [s["cycle"] for s in window]
     assert all(b - a == 10 for a, b in zip(cyc, cyc[1:], strict=False)), cyc
@@ -473,12 +473,8 @@ def test_vm_stall(rig: Rig, stall_ms: int) -> None:
         t_fault, why = rig.transition("fault", t_stop)
         # the detecting cycle is the first after SIGCONT; it may carry a `now` sampled just before the stop
         after = max(0.0, (t_fault - t_cont) * 1e3 / PERIOD_MS)
-        t_reset = time.monotonic()
-        assert rig.cmd("reset")["ok"]
-        rig.wait(state="ready", timeout=5.0, after_seq=rig.last_seq())
-        t_ready, _ = rig.transition("ready", t_reset)
         out.update(state="fault", reason=why, detect_cycles_after_resume=round(after, 1),
-                   reset_to_ready_ms=round((t_ready - t_reset) * 1e3, 1))
+                   reset_to_ready_ms=_reset_to_ready_ms(rig))
     record(f"controller stall {stall_ms} ms", **out)
 
 
