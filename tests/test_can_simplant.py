@@ -13,10 +13,11 @@ from pathlib import Path
 import can
 import cantools
 import pytest
+from board_driver import drive_boards
 
 from controller.boards_layout import layout_from_config
 from controller.config import Config, config_from_dict
-from drivers.can import BoardLink, BoardState, NmtCommand, open_bus
+from drivers.can import BoardLink, NmtCommand, open_bus
 from sim.boards.fake_plant import FakePlant
 from sim.boards.realtime import run_realtime
 
@@ -39,21 +40,7 @@ def _controller(cfg: Config, seconds: float, started: threading.Event) -> BoardL
     started.wait(5.0)
     time.sleep(0.05)
     link.send_nmt(NmtCommand.START)
-    period = 1.0 / cfg.loop.rate_hz
-    t0 = time.monotonic()
-    nxt = t0
-    while (now := time.monotonic()) - t0 < seconds:
-        link.poll(now)
-        if any(b.alive and b.state in (BoardState.INIT, BoardState.PRE_OPERATIONAL) for b in link.boards.values()):
-            link.send_nmt(NmtCommand.START)  # a board (re)booted after our START: start it again
-        link.send_setpoints([2.0, 2.5, 1.0], [1.0, 0.5, 2.0])
-        link.send_sync()
-        nxt += period
-        if nxt < now:
-            nxt = now + period
-        time.sleep(max(0.0, nxt - time.monotonic()))
-    time.sleep(0.02)
-    link.poll(time.monotonic())
+    drive_boards(link, seconds, 1.0 / cfg.loop.rate_hz)
     bus.shutdown()
     return link
 
@@ -161,6 +148,6 @@ def test_cli_runs_the_real_plant_briefly(tmp_path: Path) -> None:
     th.join(20.0)
     assert rc == [0]
     assert link.encoder is not None
-    q = link.encoder.q  # agonist > antagonist on joints 0, 1 and the reverse on joint 2 (setpoints above)
+    q = link.encoder.q  # agonist > antagonist on joints 0, 1 and the reverse on joint 2 (board_driver.SETPOINTS)
     assert q[0] > 0.1 and q[1] > 0.1 and q[2] < -0.1 and all(abs(x) < 1.05 for x in q)
     assert all(pr is not None for pr in link.pressure) and link.drops == 0

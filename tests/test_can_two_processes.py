@@ -144,30 +144,16 @@ def _role_boards(seconds: float, hub: str | None) -> None:
 
 
 def _role_controller(seconds: float, hub: str | None) -> None:
+    from board_driver import drive_boards
+
     from controller.boards_layout import layout_from_config
     from controller.config import config_from_dict
-    from drivers.can import BoardLink, BoardState, EchoFilterBus, NmtCommand, open_bus
+    from drivers.can import BoardLink, EchoFilterBus, open_bus
 
     cfg = config_from_dict({"bus": _bus_cfg(hub)})
     bus = open_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate, **({} if hub else {"port": PORT}))
     link = BoardLink(bus, layout_from_config(cfg))
-    period = 1.0 / 250.0
-    t0 = time.monotonic()
-    nxt = t0
-    operational = False
-    while (now := time.monotonic()) - t0 < seconds:
-        link.poll(now)
-        if any(b.alive and b.state in (BoardState.INIT, BoardState.PRE_OPERATIONAL) for b in link.boards.values()):
-            link.send_nmt(NmtCommand.START)
-        link.send_setpoints([2.0, 2.5, 1.0], [1.0, 0.5, 2.0])
-        link.send_sync()
-        operational = operational or (link.all_operational() and link.feedback_fresh(now))
-        nxt += period
-        if nxt < now:
-            nxt = now + period
-        time.sleep(max(0.0, nxt - time.monotonic()))
-    time.sleep(0.02)
-    link.poll(time.monotonic())
+    operational = drive_boards(link, seconds, 1.0 / 250.0)
     assert isinstance(bus, EchoFilterBus) != bool(hub)
     print(json.dumps({
         "operational": operational and link.all_operational(),
