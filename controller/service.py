@@ -337,12 +337,12 @@ class ControllerService:
         np.add(self.tau_c, self.f_r, out=self.tau)
         if self._damp_w is not None:
             self._damp_along_repulsion(qd)
+        self.pt[:] = self.active_policy.total_pressure(qd, self.f_r)
+        self._watch_progress(now, q)  # sets self._acting (F_R != 0) for this cycle
         if self.motion_check.enabled:
             qs = q.tolist()
             self._implausible = self.motion_check.update(
-                now, qs, [a - b for a, b in zip(q_ref_free.tolist(), qs, strict=True)], any(self.f_r.tolist()))
-        self.pt[:] = self.active_policy.total_pressure(qd, self.f_r)
-        self._watch_progress(now, q)
+                now, qs, [a - b for a, b in zip(q_ref_free.tolist(), qs, strict=True)], self._acting)
         # MuscleModel.command's scalar twin, straight into the working arrays (bitwise the same result)
         self.saturated = self.muscles.command_into(q, self.tau, self.pt, self.p_cmd_ag, self.p_cmd_ant,
                                                    self.tau_achieved)

@@ -163,7 +163,6 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
     pids: dict[str, int] = {}
     director_rc: int | None = None
     interrupted = False
-    cfg = demo_config(base, mode, ep)
     with _namespace(mode) as wrap:
         procs = Procs(logs, wrap)
         try:

@@ -59,7 +59,7 @@ def body_shapes(bodies: Sequence[dict[str, Any]]) -> list[Shape]:
 
 
 class TruthScene:
-    """Camera side: the latest truth document from Zenoh; ``q()`` and ``scene()`` for the renderer."""
+    """Camera side: the latest truth document from Zenoh; ``pose()`` (and ``scene()``) for the renderer."""
 
     def __init__(self, session: Any, robot: str, q_default: Sequence[float]) -> None:
         self._lock = threading.Lock()
@@ -81,13 +81,12 @@ class TruthScene:
         with self._lock:
             return self._doc
 
-    def q(self) -> np.ndarray:
-        doc = self.latest()
-        return np.asarray(doc["q"], dtype=float) if doc else self.q_default
+    @staticmethod
+    def _scene(doc: dict[str, Any] | None) -> Scene:
+        return Scene([*room(), *body_shapes(doc["bodies"] if doc else [])])
 
     def scene(self) -> Scene:
-        doc = self.latest()
-        return Scene([*room(), *body_shapes(doc["bodies"] if doc else [])])
+        return self._scene(self.latest())
 
     def pose(self) -> tuple[np.ndarray, Scene, float]:
         """q, scene and the Unix time they were true, all from one document: a frame rendered from them is
@@ -95,10 +94,10 @@ class TruthScene:
         at 2 rad/s that alone moves the arm's image by centimetres against the controller's q history)."""
         doc = self.latest()
         if doc is None:
-            return self.q_default, Scene(list(room())), time.time()
+            return self.q_default, self._scene(None), time.time()
         t_mono = float(doc.get("t_mono", time.monotonic()))
         stamp = time.time() - max(0.0, time.monotonic() - t_mono)
-        return np.asarray(doc["q"], dtype=float), Scene([*room(), *body_shapes(doc["bodies"])]), stamp
+        return np.asarray(doc["q"], dtype=float), self._scene(doc), stamp
 
     def close(self) -> None:
         with contextlib.suppress(Exception):

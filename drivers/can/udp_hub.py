@@ -113,6 +113,7 @@ class UdpHubBus(can.BusABC):
 
     def __init__(self, channel: str = DEFAULT_HUB, **kwargs: Any) -> None:
         self._hub = parse_endpoint(channel)
+        self.channel_name = f"{self._hub[0]}:{self._hub[1]}"  # every received frame carries it
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._sock.bind((self._hub[0], 0))
@@ -159,7 +160,7 @@ class UdpHubBus(can.BusABC):
             except ConnectionRefusedError:  # the hub went away; keep calling HELLO until it is back
                 buf = b""
             if buf:
-                msg = decode_frame(buf, time.time(), self._hub_name)
+                msg = decode_frame(buf, time.time(), self.channel_name)
                 if msg is not None:
                     return msg, False
                 self.bad_datagrams += 1
@@ -178,10 +179,6 @@ class UdpHubBus(can.BusABC):
         """This node's own UDP address (what the hub sends to)."""
         host, port = self._sock.getsockname()
         return str(host), int(port)
-
-    @property
-    def _hub_name(self) -> str:
-        return f"{self._hub[0]}:{self._hub[1]}"
 
     def fileno(self) -> int:
         return self._sock.fileno()
