@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import signal
 import subprocess
 import sys
 import time
@@ -107,20 +106,15 @@ class Procs:
         return p
 
     def stop(self, name: str, timeout: float = 5.0) -> int | None:
+        from sim.netns import stop_processes
+
         p = self.procs.get(name)
         if p is None:
             return None
-        for sig in (signal.SIGTERM, signal.SIGKILL):
-            if p.poll() is not None:
-                break
-            with contextlib.suppress(ProcessLookupError):
-                p.send_signal(sig)
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                p.wait(timeout if sig != signal.SIGKILL else 5.0)
+        stop_processes([p], timeout)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            p.wait(5.0)  # after a SIGKILL: reap it for its exit code
         return p.returncode
-
-    def stop_all(self) -> dict[str, int | None]:
-        return {name: self.stop(name) for name in list(self.procs)}
 
 
 @contextlib.contextmanager
