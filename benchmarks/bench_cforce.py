@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from controller.cforce import make_cforce, neighbourhood
-from controller.cobstacle import CObstacleSnapshot, grid_axes
 from controller.config.cforce import CForceConfig
+from controller.perception.cobstacle import CObstacleSnapshot, grid_axes
 
 RATE_HZ = 1000.0
 CAMERA_HZ = 30.0

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.flight_recorder import FlightRecorder
+from controller.service.flight_recorder import FlightRecorder
 
 
 def main() -> None:

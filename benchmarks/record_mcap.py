@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.recorder import McapRecorder
-from controller.telemetry import StateSample, encode_state
+from controller.service.telemetry import StateSample, encode_state
+from softarm.clients.recorder import McapRecorder
 
 
 def main() -> None:

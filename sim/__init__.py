@@ -1,1 +1,3 @@
-"""Simulated SoftArm: pymunk plant, CAN boards, scene and depth camera, C-space simulator, experiments."""
+"""Simulated SoftArm: plant, boards, scene and camera, lock-step runners, C-space simulator, experiments, demo, faults.
+Imports ``controller`` and ``drivers``, never ``softarm`` (docs/architecture.md has the map).
+"""

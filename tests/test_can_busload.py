@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from controller.boards_layout import layout_from_config
 from controller.config import load_config
+from controller.service.boards_layout import layout_from_config
 from drivers.can import BoardLayout, ValveBoardSpec, bus_load, frame_bits, max_rate_hz
 from softarm.cli import main
 

@@ -15,8 +15,8 @@ import cantools
 import pytest
 from board_driver import drive_boards
 
-from controller.boards_layout import layout_from_config
 from controller.config import Config, config_from_dict
+from controller.service.boards_layout import layout_from_config
 from drivers.can import BoardLink, NmtCommand, open_bus
 from sim.boards.fake_plant import FakePlant
 from sim.boards.realtime import run_realtime

@@ -146,8 +146,8 @@ def _role_boards(seconds: float, hub: str | None) -> None:
 def _role_controller(seconds: float, hub: str | None) -> None:
     from board_driver import drive_boards
 
-    from controller.boards_layout import layout_from_config
     from controller.config import config_from_dict
+    from controller.service.boards_layout import layout_from_config
     from drivers.can import BoardLink, EchoFilterBus, open_bus
 
     cfg = config_from_dict({"bus": _bus_cfg(hub)})

@@ -10,8 +10,8 @@ import pytest
 import controller.cforce.moving as moving
 from controller.cforce import analyse, cluster_term, label_components, make_cforce
 from controller.cforce.clusters import cluster_cogs
-from controller.cobstacle import CObstacleSnapshot
 from controller.config.cforce import CForceConfig
+from controller.perception.cobstacle import CObstacleSnapshot
 
 AX = np.round(np.arange(-10, 11) * 0.1, 12)
 

@@ -7,7 +7,7 @@ import pytest
 
 from controller.cforce import Grid, label_components, local_stats, make_distance, neighbourhood
 from controller.cforce.static import f_rs_from
-from controller.cobstacle import CObstacleSnapshot, grid_axes
+from controller.perception.cobstacle import CObstacleSnapshot, grid_axes
 
 
 @pytest.mark.parametrize("ndim", [1, 2, 3, 4])

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from controller.cforce import make_cforce, md_term, mean_direction, mean_distance, neighbourhood, pd_term
-from controller.cobstacle import CObstacleSnapshot
 from controller.config.cforce import CForceConfig
+from controller.perception.cobstacle import CObstacleSnapshot
 
 AX = np.round(np.arange(-10, 11) * 0.1, 12)
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from controller.cforce import make_cforce, make_distance, neighbourhood, repulsive_static
-from controller.cobstacle import CObstacleSnapshot, grid_axes
 from controller.config.cforce import CForceConfig
+from controller.perception.cobstacle import CObstacleSnapshot, grid_axes
 
 AX = np.round(np.arange(-10, 11) * 0.1, 12)  # cell centres -1.0 .. 1.0 step 0.1, includes 0
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.arimoto import ArimotoController
-from controller.arm_model import ArmModel
 from controller.config import load_config
-from controller.estimator import JointEstimator
-from controller.trajectory import PointToPoint
+from controller.control.arimoto import ArimotoController
+from controller.control.arm_model import ArmModel
+from controller.control.estimator import JointEstimator
+from controller.control.trajectory import PointToPoint
 
 
 def test_point_to_point_respects_limits_and_arrives_together() -> None:

@@ -6,11 +6,11 @@ import math
 
 import numpy as np
 
-from controller.actuator import MuscleModel
-from controller.arimoto import ArimotoController
-from controller.arm_model import ArmModel
 from controller.config import load_config
-from controller.estimator import JointEstimator
+from controller.control.actuator import MuscleModel
+from controller.control.arimoto import ArimotoController
+from controller.control.arm_model import ArmModel
+from controller.control.estimator import JointEstimator
 
 
 def test_muscle_command_into_equals_command() -> None:

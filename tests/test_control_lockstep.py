@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from controller.config import load_config
-from controller.supervisor import State
-from sim.demo import DEMO_TARGETS
-from sim.lockstep import LockstepRunner, TargetResult
+from controller.service.supervisor import State
+from sim.demo.lockstep import DEMO_TARGETS
+from sim.runners.lockstep import LockstepRunner, TargetResult
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +49,7 @@ def test_tracking_follows_reference_and_keeps_pressures_legal(
 
 
 def test_lower_stiffness_still_reaches_and_is_reported() -> None:
-    from controller.commands import Command
+    from controller.service.commands import Command
 
     r = LockstepRunner(load_config(), record_s=10.0)
     try:

@@ -8,9 +8,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.cforce import make_cforce
-from controller.cobstacle import CObstacleSnapshot, grid_axes
 from controller.config import load_config
-from sim.lockstep import LockstepRunner
+from controller.perception.cobstacle import CObstacleSnapshot, grid_axes
+from sim.runners.lockstep import LockstepRunner
 
 
 class StubPerception:

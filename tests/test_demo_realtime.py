@@ -18,7 +18,7 @@ from typing import Any
 
 import pytest
 
-from sim.netns import netns_problem
+from sim.procs.netns import netns_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 

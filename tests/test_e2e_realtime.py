@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from drivers.zenoh_session import free_tcp_port
-from sim.netns import fifo_prefix, in_netns, multicast_netns, netns_problem, stop_processes
+from sim.procs.netns import fifo_prefix, in_netns, multicast_netns, netns_problem, stop_processes
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGET = [0.4, -0.3, 0.25]

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from controller.arm_model import ArmModel
 from controller.config import load_config
+from controller.control.arm_model import ArmModel
 from sim.experiments.suite import SPEED_RANGE, draw_scenario, run_suite
 
 

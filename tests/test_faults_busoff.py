@@ -16,9 +16,9 @@ import can
 import pytest
 
 from controller.config import load_config
-from controller.supervisor import State
+from controller.service.supervisor import State
 from drivers.can.link import BoardLink
-from sim.lockstep import LockstepRunner
+from sim.runners.lockstep import LockstepRunner
 
 ERR_CRTL, ERR_BUSOFF, ERR_RESTARTED = 0x004, 0x040, 0x100
 
@@ -126,6 +126,6 @@ def test_bus_off_interface_state_faults(rig: Any) -> None:
 
 
 def _reset() -> Any:
-    from controller.commands import Command
+    from controller.service.commands import Command
 
     return Command("reset", {})

@@ -36,7 +36,7 @@ import numpy as np
 import pytest
 
 from drivers.zenoh_session import free_tcp_port
-from sim.netns import fifo_prefix, in_netns, multicast_netns, netns_problem
+from sim.procs.netns import fifo_prefix, in_netns, multicast_netns, netns_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -642,7 +642,7 @@ def test_fuzz_can_and_zenoh_at_running_service(rig: Rig) -> None:
     rig.ensure_running(TARGETS[0])
     before = rig.status()["bus_counters"]
     seq0 = rig.last_seq()
-    fz = [PY, "-m", "sim.fuzz"]
+    fz = [PY, "-m", "sim.faults.fuzz"]
     can_p = subprocess.Popen(in_netns(rig.ns, [*fz, "can", "--config", str(rig.conf), "--count", "3000",
                                                "--rate", "1500", "--seed", "7"]),
                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

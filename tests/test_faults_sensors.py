@@ -2,7 +2,7 @@
 
 A noisy pressure sensor is harmless: measured pressures are telemetry, not part of the control law. A
 stuck encoder's frames are valid (CRC, counter advancing), so the fieldbus checks pass; the motion check
-(controller/plausibility.py) sees a joint driven toward its reference that does not move at all and faults
+(controller/safety/plausibility.py) sees a joint driven toward its reference that does not move at all and faults
 before the joint reaches its mechanical stop.
 """
 
@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from controller.config import load_config
-from controller.supervisor import State
-from sim.lockstep import LockstepRunner
+from controller.service.supervisor import State
 from sim.plant.sensors import SensorFault
+from sim.runners.lockstep import LockstepRunner
 
 
 @pytest.fixture

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.flight_recorder import FlightRecorder
+from controller.service.flight_recorder import FlightRecorder
 
 RATE = 500.0
 
@@ -145,9 +145,9 @@ def test_zero_post_window_dumps_at_once(tmp_path: Path, post_s: float) -> None:
 def test_lockstep_fault_dump_from_the_real_service(tmp_path: Path) -> None:
     """The service's own arrays through ServiceTap: a silent encoder board → fault → one dump around it."""
     from controller.config import load_config
-    from controller.flight_recorder import ServiceTap
-    from controller.supervisor import State
-    from sim.lockstep import LockstepRunner
+    from controller.service.flight_recorder import ServiceTap
+    from controller.service.supervisor import State
+    from sim.runners.lockstep import LockstepRunner
 
     cfg = load_config()
     r = LockstepRunner(cfg, record_s=5.0)

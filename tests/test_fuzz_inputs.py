@@ -17,14 +17,14 @@ import can
 import numpy as np
 import pytest
 
-from controller.boards_layout import layout_from_config
-from controller.commands import Command, CommandValidator, Rejection
 from controller.config import load_config
-from controller.remote import stiffness_policy_names
+from controller.service.boards_layout import layout_from_config
+from controller.service.commands import Command, CommandValidator, Rejection
+from controller.service.remote import stiffness_policy_names
 from drivers.camera.wire import REASONS, DepthFrame, FrameDecoder, decode_frame, encode_frame
 from drivers.can.codec import EncoderFbCodec, HeartbeatCodec, PressureFbCodec
 from drivers.can.link import DROP_REASONS, BoardLink
-from sim.fuzz import FuzzStats, random_frames, random_payloads
+from sim.faults.fuzz import FuzzStats, random_frames, random_payloads
 
 LAYOUT = layout_from_config(load_config())
 

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from controller.cforce import make_cforce
-from controller.cobstacle import CObstacleSnapshot, grid_axes
 from controller.config import Config, load_config
-from controller.telemetry import decode, encode_state
-from sim.lockstep import LockstepRunner
+from controller.perception.cobstacle import CObstacleSnapshot, grid_axes
+from controller.service.telemetry import decode, encode_state
+from sim.runners.lockstep import LockstepRunner
 
 LEASH = 0.08
 

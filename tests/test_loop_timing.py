@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.clock import SimClock
-from controller.loop import FixedRateLoop, LoopStats, percentiles
+from controller.service.clock import SimClock
+from controller.service.loop import FixedRateLoop, LoopStats, percentiles
 
 
 def test_on_time_cycles_wake_on_the_grid() -> None:

@@ -6,11 +6,11 @@ from dataclasses import replace
 
 import numpy as np
 
-from controller.cobstacle import CObstacleSnapshot, grid_axes
 from controller.config import load_config
-from controller.telemetry import decode, encode_state
-from controller.vision import StaleAfter
-from sim.lockstep import LockstepRunner
+from controller.perception.cobstacle import CObstacleSnapshot, grid_axes
+from controller.perception.vision import StaleAfter
+from controller.service.telemetry import decode, encode_state
+from sim.runners.lockstep import LockstepRunner
 
 
 class FakeCamera:

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from controller.actuator import MuscleModel
-from controller.arm_model import ArmModel
 from controller.config import Config
+from controller.control.actuator import MuscleModel
+from controller.control.arm_model import ArmModel
 
 
 @pytest.fixture()

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 from perception_helpers import small_config
 
-from controller.arm_model import ArmModel
+from controller.control.arm_model import ArmModel
 from controller.perception.mapper import CObstacleMapper
 from controller.perception.precompute import build_index, geometry_from_config
 from controller.perception.reference import bruteforce
-from sim.camera import SimDepthCamera
-from sim.scene import Scene, Sphere, preset, room, wall
+from sim.scene.camera import SimDepthCamera
+from sim.scene.shapes import Scene, Sphere, preset, room, wall
 
 
 @pytest.fixture(scope="module")

@@ -9,8 +9,8 @@ from perception_helpers import small_config
 from controller.perception.arm_depth import render_arm
 from controller.perception.mapper import CObstacleMapper
 from controller.perception.precompute import build_index, geometry_from_config
-from sim.camera import SimDepthCamera
-from sim.scene import Scene, Sphere, wall
+from sim.scene.camera import SimDepthCamera
+from sim.scene.shapes import Scene, Sphere, wall
 
 
 @pytest.fixture(scope="module")

@@ -14,15 +14,15 @@ import pytest
 import yaml
 from perception_helpers import small_config
 
-from controller.arm_model import ArmModel
 from controller.config import dump_config
+from controller.control.arm_model import ArmModel
 from controller.perception.picture import decode_picture
 from controller.perception.precompute import build_index, geometry_from_config
 from controller.perception.worker import PerceptionWorker
 from drivers.camera.publisher import DepthPublisher
 from drivers.zenoh_session import free_tcp_port, open_session
-from sim.camera import SimDepthCamera
-from sim.scene import preset
+from sim.scene.camera import SimDepthCamera
+from sim.scene.shapes import preset
 
 Q = np.array([0.3, -0.4, 0.5])
 

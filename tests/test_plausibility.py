@@ -3,7 +3,7 @@ acting C-Force restart or clear it."""
 
 from __future__ import annotations
 
-from controller.plausibility import MotionCheck
+from controller.safety.plausibility import MotionCheck
 
 
 def _run(mc: MotionCheck, steps: int, dt: float, q: list[float], e: list[float], t0: float = 0.0,

@@ -15,10 +15,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from controller.mcap_schemas import LOOP, STATE, STATE_TYPED
-from controller.recorder import McapRecorder, read_messages, recover, to_json_message
-from controller.telemetry import StateSample, encode_loop, encode_state
+from controller.service.telemetry import StateSample, encode_loop, encode_state
 from drivers.zenoh_session import free_tcp_port
+from softarm.clients.mcap_schemas import LOOP, STATE, STATE_TYPED
+from softarm.clients.recorder import McapRecorder, read_messages, recover, to_json_message
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PUBLISHER = r"""
 import sys, time, zenoh
 import numpy as np
-from controller.telemetry import StateSample, encode_state, encode_loop, keys
+from controller.service.telemetry import StateSample, encode_state, encode_loop, keys
 from drivers.zenoh_session import open_session
 ep, seconds = sys.argv[1], float(sys.argv[2])
 k = keys("arm1")

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from controller.sdnotify import Notifier, watchdog_interval
-from controller.watchdog import WatchdogGate
+from controller.service.sdnotify import Notifier, watchdog_interval
+from controller.service.watchdog import WatchdogGate
 
 
 @pytest.fixture
@@ -75,7 +75,7 @@ def test_no_op_outside_systemd_and_no_exception_without_listener(tmp_path: Path)
 
 def test_a_child_process_notifies_like_a_service(manager: tuple[str, socket.socket]) -> None:
     path, s = manager
-    code = ("from controller.sdnotify import Notifier, watchdog_interval\n"
+    code = ("from controller.service.sdnotify import Notifier, watchdog_interval\n"
             "n = Notifier()\n"
             "n.ready('up'); n.notify(f'X_INTERVAL={watchdog_interval()}')\n")
     env = {**os.environ, "NOTIFY_SOCKET": path, "WATCHDOG_USEC": "2000000"}
@@ -123,7 +123,7 @@ def test_a_stuck_loop_stops_the_pets_for_longer_than_watchdogsec() -> None:
 
 
 def test_hooks_ready_once_boards_answer_then_status_and_watchdog(manager: tuple[str, socket.socket]) -> None:
-    from controller.systemd_hooks import SystemdHooks
+    from controller.service.systemd_hooks import SystemdHooks
 
     path, s = manager
     s.settimeout(0.3)

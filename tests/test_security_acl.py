@@ -1,7 +1,7 @@
 """Zenoh access control on the command keys with the shipped config (config/zenoh/controller-acl.json5).
 
 Real sessions on loopback: a listener standing in for the controller (the service's key layout from
-``controller.telemetry.keys``: telemetry publisher, cmd/* subscriber and queryable, status queryable,
+``controller.service.telemetry.keys``: telemetry publisher, cmd/* subscriber and queryable, status queryable,
 liveliness token, depth subscriber) and peers logging in as operator, viewer, camera, with a wrong
 password, and with none.
 """
@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 
-from controller.telemetry import keys
+from controller.service.telemetry import keys
 from drivers.zenoh_session import free_tcp_port, open_session
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -155,7 +155,7 @@ def test_only_the_camera_identity_may_publish_depth(rig: tuple[Controller, dict[
 def test_a_viewer_recorder_records_telemetry_and_liveliness(rig: tuple[Controller, dict[str, Peer]],
                                                            tmp_path: Path) -> None:
     """softarm record with viewer credentials: its wide softarm/<robot>/** subscription is allowed."""
-    from controller.recorder import McapRecorder, ZenohCapture, read_messages
+    from softarm.clients.recorder import McapRecorder, ZenohCapture, read_messages
 
     ctl, peers = rig
     rec = McapRecorder(tmp_path / "viewer.mcap")

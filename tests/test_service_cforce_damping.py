@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from controller.config import Config
-from controller.service import ControllerService
+from controller.service.service import ControllerService
 from drivers.can import open_bus
 
 

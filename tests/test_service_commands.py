@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.commands import Command, CommandValidator, Rejection
+from controller.service.commands import Command, CommandValidator, Rejection
 
 
 @pytest.fixture

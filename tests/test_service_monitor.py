@@ -9,9 +9,9 @@ import time
 import pytest
 
 from controller.config import load_config
-from controller.remote import RemoteInterface
+from controller.service.remote import RemoteInterface
 from drivers.zenoh_session import free_tcp_port, open_session
-from sim.lockstep import LockstepRunner
+from sim.runners.lockstep import LockstepRunner
 from softarm.cli import main
 from softarm.commands.monitor import render
 

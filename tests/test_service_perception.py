@@ -13,17 +13,17 @@ import numpy as np
 import pytest
 from perception_helpers import small_config
 
-from controller.arm_model import ArmModel
 from controller.cforce import make_cforce, moving
+from controller.control.arm_model import ArmModel
 from controller.perception.precompute import build_index, geometry_from_config
-from controller.remote import RemoteInterface
-from controller.telemetry import decode, encode_state
-from controller.vision import service_worker
+from controller.perception.vision import service_worker
+from controller.service.remote import RemoteInterface
+from controller.service.telemetry import decode, encode_state
 from drivers.camera.wire import DepthFrame
 from drivers.zenoh_session import free_tcp_port, open_session
-from sim.camera import SimDepthCamera
-from sim.lockstep import LockstepRunner
-from sim.scene import preset
+from sim.runners.lockstep import LockstepRunner
+from sim.scene.camera import SimDepthCamera
+from sim.scene.shapes import preset
 from softarm.cli import main
 from softarm.commands.monitor import render
 
@@ -124,7 +124,7 @@ def test_monitor_shows_perception_and_picture(rig: Any, capsys: pytest.CaptureFi
 
 
 def test_run_service_starts_the_worker_when_enabled(rig: Any) -> None:
-    from controller.realtime import run_service
+    from controller.service.realtime import run_service
     from drivers.camera.publisher import DepthPublisher
     from drivers.can import open_bus
 
@@ -166,7 +166,7 @@ def test_joint_state_at_returns_the_q_of_the_cycle_at_or_before_a_time() -> None
     import can
 
     from controller.config import Config
-    from controller.service import ControllerService
+    from controller.service.service import ControllerService
 
     bus = can.Bus(interface="virtual", channel="q-history-test")
     try:

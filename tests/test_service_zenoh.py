@@ -11,11 +11,11 @@ from typing import Any
 import pytest
 
 from controller.config import load_config
-from controller.remote import RemoteInterface
-from controller.supervisor import State
-from controller.telemetry import decode, keys
+from controller.service.remote import RemoteInterface
+from controller.service.supervisor import State
+from controller.service.telemetry import decode, keys
 from drivers.zenoh_session import free_tcp_port, open_session
-from sim.lockstep import LockstepRunner
+from sim.runners.lockstep import LockstepRunner
 
 
 class Rig:

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from sim.truth import TruthScene
+from sim.demo.truth import TruthScene
 
 
 class _Payload:

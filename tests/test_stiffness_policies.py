@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from controller.config.cforce import StiffnessConfig
-from controller.stiffness import (
+from controller.safety.stiffness import (
     CForceVST,
     CombinedVST,
     ConstantStiffness,

@@ -8,10 +8,10 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from controller.commands import Command
 from controller.config import load_config
-from controller.supervisor import State
-from sim.lockstep import LockstepRunner
+from controller.service.commands import Command
+from controller.service.supervisor import State
+from sim.runners.lockstep import LockstepRunner
 
 
 @pytest.fixture

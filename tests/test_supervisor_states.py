@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.supervisor import Health, State, Supervisor, SupervisorLimits
+from controller.service.supervisor import Health, State, Supervisor, SupervisorLimits
 
 
 def healthy() -> Health:

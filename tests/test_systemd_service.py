@@ -19,7 +19,7 @@ SCRIPT = r"""
 import os, sys, threading, time
 from dataclasses import replace
 from controller.config import load_config, with_overrides
-from controller.realtime import run_service
+from controller.service.realtime import run_service
 from sim.boards.realtime import run_realtime
 
 cfg = load_config()

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from controller.telemetry import SCHEMA_VERSION, DropOldestQueue, StateSample, decode, encode_state
+from controller.service.telemetry import SCHEMA_VERSION, DropOldestQueue, StateSample, decode, encode_state
 
 
 def test_drop_oldest_keeps_the_newest_and_counts() -> None:

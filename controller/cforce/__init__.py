@@ -4,16 +4,16 @@
 (F_R per joint, zeros without a snapshot). See docs/cforce.md for the formulas and sign conventions.
 """
 
-from .base import CForce, NoCForce, force_limits
-from .clusters import ClusterSet, analyse, label_components
-from .derivative import DerivativeCForce, pd_term
-from .distance import DistanceSpec, make_distance
-from .factory import METHODS, make_cforce
-from .kernel import Grid, LocalStats, local_stats
-from .mean_distance import MeanDistanceCForce, md_term, mean_direction, mean_distance
-from .moving import ClusterCForce, cluster_term
-from .neighbourhood import Neighbourhood, neighbourhood
-from .static import StaticCForce, f_rs_from, repulsive_static
+from controller.cforce.base import CForce, NoCForce, force_limits
+from controller.cforce.clusters import ClusterSet, analyse, label_components
+from controller.cforce.derivative import DerivativeCForce, pd_term
+from controller.cforce.distance import DistanceSpec, make_distance
+from controller.cforce.factory import METHODS, make_cforce
+from controller.cforce.kernel import Grid, LocalStats, local_stats
+from controller.cforce.mean_distance import MeanDistanceCForce, md_term, mean_direction, mean_distance
+from controller.cforce.moving import ClusterCForce, cluster_term
+from controller.cforce.neighbourhood import Neighbourhood, neighbourhood
+from controller.cforce.static import StaticCForce, f_rs_from, repulsive_static
 
 __all__ = [
     "METHODS", "CForce", "ClusterCForce", "ClusterSet", "DerivativeCForce", "DistanceSpec", "Grid", "LocalStats",

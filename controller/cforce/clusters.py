@@ -13,7 +13,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from controller.cobstacle import CObstacleSnapshot
+from controller.perception.cobstacle import CObstacleSnapshot
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int32]

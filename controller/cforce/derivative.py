@@ -10,11 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.cobstacle import CObstacleSnapshot
-
-from .base import FloatArray, clamp
-from .history import SnapshotRateCForce
-from .kernel import local_stats
+from controller.cforce.base import FloatArray, clamp
+from controller.cforce.history import SnapshotRateCForce
+from controller.cforce.kernel import local_stats
+from controller.perception.cobstacle import CObstacleSnapshot
 
 
 def pd_term(f_prev: FloatArray, f_cur: FloatArray, dt: float, k: float, approach_only: bool = False) -> FloatArray:

@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
+import controller.cforce.clusters as clusters
+import controller.cforce.kernel as kernel
+from controller.cforce.base import CForce, Limits, NoCForce
+from controller.cforce.derivative import DerivativeCForce
+from controller.cforce.distance import make_distance
+from controller.cforce.mean_distance import MeanDistanceCForce
+from controller.cforce.moving import ClusterCForce
+from controller.cforce.static import StaticCForce
 from controller.config.cforce import CForceConfig
-
-from . import clusters, kernel
-from .base import CForce, Limits, NoCForce
-from .derivative import DerivativeCForce
-from .distance import make_distance
-from .mean_distance import MeanDistanceCForce
-from .moving import ClusterCForce
-from .static import StaticCForce
 
 METHODS = ("none", "rs", "cog", "rel", "md", "pd")
 

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-from controller.cobstacle import CObstacleSnapshot
-
-from .base import Limits, snapshot_key
-from .distance import DistanceSpec
-from .kernel import Grid
+from controller.cforce.base import Limits, snapshot_key
+from controller.cforce.distance import DistanceSpec
+from controller.cforce.kernel import Grid
+from controller.perception.cobstacle import CObstacleSnapshot
 
 
 def same_update(g: Grid | None, s: CObstacleSnapshot) -> bool:

@@ -15,9 +15,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from controller.cobstacle import CObstacleSnapshot
-
-from .distance import DistanceSpec
+from controller.cforce.distance import DistanceSpec
+from controller.perception.cobstacle import CObstacleSnapshot
 
 FloatArray = NDArray[np.float64]
 

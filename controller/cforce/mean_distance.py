@@ -16,12 +16,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.cobstacle import CObstacleSnapshot
-
-from .base import FloatArray, clamp
-from .history import SnapshotRateCForce
-from .kernel import local_stats
-from .neighbourhood import Neighbourhood
+from controller.cforce.base import FloatArray, clamp
+from controller.cforce.history import SnapshotRateCForce
+from controller.cforce.kernel import local_stats
+from controller.cforce.neighbourhood import Neighbourhood
+from controller.perception.cobstacle import CObstacleSnapshot
 
 
 def unit_or_zero(v: FloatArray) -> FloatArray:

@@ -19,13 +19,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.cobstacle import CObstacleSnapshot
-
-from .base import FloatArray, Limits, clamp
-from .clusters import ClusterSet, analyse
-from .distance import DistanceSpec
-from .history import same_update
-from .kernel import Grid, local_stats
+from controller.cforce.base import FloatArray, Limits, clamp
+from controller.cforce.clusters import ClusterSet, analyse
+from controller.cforce.distance import DistanceSpec
+from controller.cforce.history import same_update
+from controller.cforce.kernel import Grid, local_stats
+from controller.perception.cobstacle import CObstacleSnapshot
 
 
 def cluster_term(q: FloatArray, qd: FloatArray | None, cog: FloatArray, vel: FloatArray, k: float,

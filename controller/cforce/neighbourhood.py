@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.cobstacle import CObstacleSnapshot
+from controller.perception.cobstacle import CObstacleSnapshot
 
 FloatArray = NDArray[np.float64]
 

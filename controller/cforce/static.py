@@ -10,13 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.cobstacle import CObstacleSnapshot
-
-from .base import FloatArray, Limits, clamp
-from .distance import DistanceFn, DistanceSpec
-from .history import GridCache
-from .kernel import local_stats
-from .neighbourhood import Neighbourhood, neighbourhood
+from controller.cforce.base import FloatArray, Limits, clamp
+from controller.cforce.distance import DistanceFn, DistanceSpec
+from controller.cforce.history import GridCache
+from controller.cforce.kernel import local_stats
+from controller.cforce.neighbourhood import Neighbourhood, neighbourhood
+from controller.perception.cobstacle import CObstacleSnapshot
 
 
 def f_rs_from(nb: Neighbourhood, ks: float, d: DistanceFn, radius: float = 0.0) -> FloatArray:

@@ -8,8 +8,8 @@ from typing import Any
 
 import yaml
 
-from .model import Config
-from .schema import ConfigError, build, to_plain
+from controller.config.model import Config
+from controller.config.schema import ConfigError, build, to_plain
 
 
 def load_config(path: str | Path | None = None) -> Config:

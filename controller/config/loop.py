@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .schema import spec
+from controller.config.schema import spec
 
 
 @dataclass(frozen=True)

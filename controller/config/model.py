@@ -4,14 +4,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .bus import BoardsConfig, BusConfig
-from .cforce import CForceConfig, StiffnessConfig
-from .loop import ControlConfig, LoopConfig
-from .perception import CameraConfig, PerceptionConfig
-from .recorder import FlightRecorderConfig
-from .robot import MuscleConfig, PlantConfig, PressureConfig, RobotConfig
-from .schema import spec
-from .zenoh import ZenohConfig
+from controller.config.bus import BoardsConfig, BusConfig
+from controller.config.cforce import CForceConfig, StiffnessConfig
+from controller.config.loop import ControlConfig, LoopConfig
+from controller.config.perception import CameraConfig, PerceptionConfig
+from controller.config.recorder import FlightRecorderConfig
+from controller.config.robot import MuscleConfig, PlantConfig, PressureConfig, RobotConfig
+from controller.config.schema import spec
+from controller.config.zenoh import ZenohConfig
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .schema import ConfigError, spec
+from controller.config.schema import ConfigError, spec
 
 
 @dataclass(frozen=True)

@@ -16,11 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.arm_model import ArmModel
-from controller.cobstacle import grid_axes
-
-from .camera_model import PinholeCamera
-from .raycast import render
+from controller.control.arm_model import ArmModel
+from controller.perception.camera_model import PinholeCamera
+from controller.perception.cobstacle import grid_axes
+from controller.perception.raycast import render
 
 FloatArray = NDArray[np.float64]
 

@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from .raycast import capsule_bbox, capsule_interval, pixel_ray
+from controller.perception.raycast import capsule_bbox, capsule_interval, pixel_ray
 
 
 @njit(cache=True, nogil=True)

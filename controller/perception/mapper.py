@@ -21,14 +21,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.cobstacle import CObstacleSnapshot
 from controller.config.perception import CameraConfig, PerceptionConfig
-
-from .arm_depth import ArmGeometry, arm_segments, render_arm
-from .camera_model import PinholeCamera
-from .obstacle_map import ObstacleMap, build_obstacle_map, disc_kernel, self_mask
-from .precompute import ArmDepthIndex
-from .scan import min_distance_pixels, scan_tiles, thresholds, tile_bounds
+from controller.perception.arm_depth import ArmGeometry, arm_segments, render_arm
+from controller.perception.camera_model import PinholeCamera
+from controller.perception.cobstacle import CObstacleSnapshot
+from controller.perception.obstacle_map import ObstacleMap, build_obstacle_map, disc_kernel, self_mask
+from controller.perception.precompute import ArmDepthIndex
+from controller.perception.scan import min_distance_pixels, scan_tiles, thresholds, tile_bounds
 
 U8 = NDArray[np.uint8]
 NEG = -(1 << 40)

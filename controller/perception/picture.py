@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.cobstacle import CObstacleSnapshot
+from controller.perception.cobstacle import CObstacleSnapshot
 
 MAGIC = b"SAOC"
 VERSION = 1

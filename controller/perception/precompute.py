@@ -27,12 +27,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.arm_model import ArmModel
 from controller.config import Config
-
-from .arm_depth import ArmGeometry
-from .camera_model import PinholeCamera
-from .index_build import count_tiles, fill_tiles
+from controller.control.arm_model import ArmModel
+from controller.perception.arm_depth import ArmGeometry
+from controller.perception.camera_model import PinholeCamera
+from controller.perception.index_build import count_tiles, fill_tiles
 
 log = logging.getLogger(__name__)
 

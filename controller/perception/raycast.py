@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from .camera_model import PinholeCamera
+from controller.perception.camera_model import PinholeCamera
 
 INF = np.inf
 

@@ -11,8 +11,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .mapper import CObstacleMapper
-from .raycast import render
+from controller.perception.mapper import CObstacleMapper
+from controller.perception.raycast import render
 
 Bool = NDArray[np.bool_]
 

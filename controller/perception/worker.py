@@ -24,13 +24,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.cobstacle import CObstacleSnapshot
 from controller.config import Config
+from controller.perception.cobstacle import CObstacleSnapshot
+from controller.perception.mapper import CObstacleMapper
+from controller.perception.picture import encode_picture, picture_key
+from controller.perception.precompute import ArmDepthIndex, geometry_from_config, load_or_build
 from drivers.camera.wire import DepthFrame, FrameDecoder, depth_key
-
-from .mapper import CObstacleMapper
-from .picture import encode_picture, picture_key
-from .precompute import ArmDepthIndex, geometry_from_config, load_or_build
 
 log = logging.getLogger(__name__)
 QSource = Callable[[], NDArray[np.float64] | None]

@@ -1,6 +1,6 @@
 """Which boards are on the bus and their timing: the drivers-level view of the ``boards`` config.
 
-Drivers must not import the controller, so the controller (``controller.boards_layout.layout_from_config``)
+Drivers must not import the controller, so the controller (``controller.service.boards_layout.layout_from_config``)
 or a test builds this plain dataclass and hands it to :class:`~drivers.can.link.BoardLink` and the
 simulated boards.
 """

@@ -18,12 +18,11 @@ from pathlib import Path
 
 import can
 
-from controller.boards_layout import layout_from_config
 from controller.config import Config
+from controller.service.boards_layout import layout_from_config
 from drivers.can import open_bus
+from sim.boards.board import SimBoards
 from sim.plant.interface import PlantIO
-
-from .board import SimBoards
 
 log = logging.getLogger(__name__)
 
@@ -77,7 +76,7 @@ def run_realtime(cfg: Config, *, duration: float | None = None, log_path: str | 
     """Run until ``duration`` seconds passed, ``stop`` is set, or Ctrl-C; the log is closed cleanly.
 
     ``setup(boards, plant, lock, bus)`` runs once before the loops start (e.g. the fault-injection channel
-    of sim/fault_control.py); whatever it returns is called at shutdown, before the bus closes."""
+    of sim/faults/control.py); whatever it returns is called at shutdown, before the bus closes."""
     if log_path is not None and Path(log_path).suffix.lower() not in LOG_SUFFIXES:
         raise ValueError(f"--log {log_path}: use one of {', '.join(LOG_SUFFIXES)}")
     stop = stop or threading.Event()

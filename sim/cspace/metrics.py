@@ -3,12 +3,21 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 
-if TYPE_CHECKING:
-    from .run import Run
+
+class RunTrace(Protocol):
+    """What the figures of merit read of a run (``sim.cspace.run.Run`` has it; no import back to it)."""
+
+    dt: float
+    q: NDArray[np.float64]
+    acc: NDArray[np.float64]
+    clearance: NDArray[np.float64]
+    collided: bool
+    time_to_target_s: float | None
 
 
 @dataclass(frozen=True)
@@ -33,7 +42,7 @@ def squared_jerk_integral(acc: np.ndarray, dt: float) -> float:
     return float(np.sum(jerk * jerk) * dt)
 
 
-def metrics_of(run: Run) -> Metrics:
+def metrics_of(run: RunTrace) -> Metrics:
     steps = np.diff(run.q, axis=0)
     return Metrics(
         collided=run.collided,

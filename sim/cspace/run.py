@@ -9,10 +9,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.cforce import make_cforce
-from controller.cobstacle import CObstacleSnapshot, grid_axes
-
-from .metrics import Metrics, metrics_of
-from .scenario import Scenario
+from controller.perception.cobstacle import CObstacleSnapshot, grid_axes
+from sim.cspace.metrics import Metrics, metrics_of
+from sim.cspace.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 

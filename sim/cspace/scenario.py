@@ -12,8 +12,7 @@ import yaml
 
 from controller.config.cforce import CForceConfig
 from controller.config.schema import ConfigError, build
-
-from .obstacle import Ellipse
+from sim.cspace.obstacle import Ellipse
 
 
 @dataclass(frozen=True)

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .run import run_method
-from .scenario import Scenario
+from sim.cspace.run import run_method
+from sim.cspace.scenario import Scenario
 
 
 def at_speed(sc: Scenario, speed: float, meet_time_s: float) -> Scenario:

@@ -15,11 +15,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.cforce.base import CForce
-from controller.cobstacle import CObstacleSnapshot
 from controller.config import Config
-from controller.stiffness import StiffnessPolicy, make_stiffness_policy
-
-from .cspace_common import write_json
+from controller.perception.cobstacle import CObstacleSnapshot
+from controller.safety.stiffness import StiffnessPolicy, make_stiffness_policy
+from sim.experiments.cspace_common import write_json
 
 FloatArray = NDArray[np.float64]
 

@@ -19,13 +19,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.cforce.factory import make_cforce
-from controller.cobstacle import CObstacleSnapshot, grid_axes
 from controller.config import Config, load_config
-from sim.lockstep import LockstepRunner
+from controller.perception.cobstacle import CObstacleSnapshot, grid_axes
+from sim.experiments.arm_common import policy_for, write_json
+from sim.experiments.hand_scenario import plain_cforce_config
 from sim.plant.arm import SoftArmPlant
-
-from .arm_common import policy_for, write_json
-from .hand_scenario import plain_cforce_config
+from sim.runners.lockstep import LockstepRunner
 
 FloatArray = NDArray[np.float64]
 Vec3 = tuple[float, float, float]

@@ -11,10 +11,9 @@ from typing import Any
 
 import numpy as np
 
-from controller.cobstacle import grid_axes
+from controller.perception.cobstacle import grid_axes
 from sim.cspace import Run, Scenario, load_scenario, run_scenario
-
-from .cspace_common import STYLE, results_dict, scenario_path, setup_axes_cspace, write_json
+from sim.experiments.cspace_common import STYLE, results_dict, scenario_path, setup_axes_cspace, write_json
 
 
 def straightness(run: Run, upto: int, target: tuple[float, float]) -> float:

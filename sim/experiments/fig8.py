@@ -12,8 +12,15 @@ import numpy as np
 
 from sim.cspace import Run, Scenario, load_scenario, run_scenario
 from sim.cspace.sweep import SweepPoint, sweep_update_period
-
-from .cspace_common import STYLE, plot_sweep, results_dict, scenario_path, setup_axes_cspace, sweep_dict, write_json
+from sim.experiments.cspace_common import (
+    STYLE,
+    plot_sweep,
+    results_dict,
+    scenario_path,
+    setup_axes_cspace,
+    sweep_dict,
+    write_json,
+)
 
 
 def plot_fig8(sc: Scenario, runs: dict[str, Run], out: Path) -> None:

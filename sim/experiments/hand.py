@@ -22,12 +22,11 @@ from typing import Any
 
 import numpy as np
 
-from controller.arm_model import ArmModel
 from controller.config import Config, load_config
-from sim.vision_lockstep import build_index, experiment_config
-
-from .arm_common import write_json
-from .hand_scenario import ISO, POLICIES, HandRun, HandScenario, run_hand, scenario_dict
+from controller.control.arm_model import ArmModel
+from sim.experiments.arm_common import write_json
+from sim.experiments.hand_scenario import ISO, POLICIES, HandRun, HandScenario, run_hand, scenario_dict
+from sim.runners.vision_lockstep import build_index, experiment_config
 
 
 def strike_scenario(q_a: tuple[float, float, float] = (0.6, 0.2, 0.1), speed_mps: float = 2.0,

@@ -2,7 +2,7 @@
 
 The hand and forearm are compliant plant obstacles with the ISO/TS 15066 effective masses and stiffnesses
 (DESIGN.md §9); their kinematic mounts move along a straight line at a given speed, dwell, and go back. The
-controller learns of them only through the simulated depth camera (``sim.vision_lockstep``), the C-Force is
+controller learns of them only through the simulated depth camera (``sim.runners.vision_lockstep``), the C-Force is
 applied (avoidance on) and the stiffness policy sees it. Used by ``softarm experiment hand`` (Fig. 12) and
 by the scenario suite.
 
@@ -21,13 +21,12 @@ from numpy.typing import NDArray
 
 from controller.cforce.factory import make_cforce
 from controller.config import Config
-from sim.lockstep import LockstepRunner
+from sim.experiments.arm_common import policy_for
 from sim.plant.arm import SoftArmPlant
 from sim.plant.contact import Obstacle, ObstacleSpec
-from sim.scene import room
-from sim.vision_lockstep import SimVision, plant_scene
-
-from .arm_common import policy_for
+from sim.runners.lockstep import LockstepRunner
+from sim.runners.vision_lockstep import SimVision, plant_scene
+from sim.scene.shapes import room
 
 FloatArray = NDArray[np.float64]
 

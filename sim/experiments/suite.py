@@ -20,12 +20,11 @@ from typing import Any
 
 import numpy as np
 
-from controller.arm_model import ArmModel
 from controller.config import Config, load_config
-from sim.vision_lockstep import build_index, experiment_config
-
-from .arm_common import write_json
-from .hand_scenario import POLICIES, HandScenario, run_hand
+from controller.control.arm_model import ArmModel
+from sim.experiments.arm_common import write_json
+from sim.experiments.hand_scenario import POLICIES, HandScenario, run_hand
+from sim.runners.vision_lockstep import build_index, experiment_config
 
 SPEED_RANGE = (0.2, 2.0)
 _INDEX: Any = None

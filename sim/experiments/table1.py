@@ -7,7 +7,7 @@ in the contact run the force plate's face stands across the path, at the place t
 ``contact_q``, ``contact_radius_m`` from the base. The arm moves *up* against gravity, in the muscles' strong
 direction, so it is the actuators, not gravity, that drive it into the sensor and clamp it there.
 
-CF-VST learns of the plate only through the simulated depth camera (``sim.vision_lockstep``): the plate is in
+CF-VST learns of the plate only through the simulated depth camera (``sim.runners.vision_lockstep``): the plate is in
 view, perception maps it (eq. 2) and the configured C-Force (``cforce.method``) is computed every cycle;
 as in the paper's VST tests "the obstacle avoidance module is not executed": the C-Force drives the
 stiffness only (``StiffnessOnlyCForce``), its torque is not added.
@@ -32,14 +32,13 @@ from numpy.typing import NDArray
 
 from controller.cforce.factory import make_cforce
 from controller.config import Config, load_config
-from controller.stiffness import StiffnessPolicy
-from sim.lockstep import LockstepRunner
+from controller.safety.stiffness import StiffnessPolicy
+from sim.experiments.arm_common import FRStiffness, StiffnessOnlyCForce, policy_for, step_config, write_json
 from sim.plant.arm import SoftArmPlant
 from sim.plant.contact import ForcePlateSpec
-from sim.scene import room
-from sim.vision_lockstep import SimVision, build_index, experiment_config, plant_scene
-
-from .arm_common import FRStiffness, StiffnessOnlyCForce, policy_for, step_config, write_json
+from sim.runners.lockstep import LockstepRunner
+from sim.runners.vision_lockstep import SimVision, build_index, experiment_config, plant_scene
+from sim.scene.shapes import room
 
 FloatArray = NDArray[np.float64]
 
@@ -175,7 +174,7 @@ def run_table1(out_dir: Path, cfg: Config | None = None, task: Table1Task | None
     task = task or Table1Task()
     cfg = step_config(experiment_config(cfg or load_config(), grid=task.grid))
     # the contact runs press the arm into the clamped plate for 3 s on purpose: a blocked joint, which the
-    # service's motion check (controller/plausibility.py) would rightly stop after 0.2 s
+    # service's motion check (controller/safety/plausibility.py) would rightly stop after 0.2 s
     cfg = replace(cfg, control=replace(cfg.control, motion_check_s=0.0))
     names = strategies or list(STRATEGIES)
     t_wall = time.perf_counter()

@@ -1,6 +1,6 @@
 """The simulated SoftArm: a pymunk 3-link arm in the vertical plane driven by antagonistic McKibben muscles.
 
-Same convention as ``controller.arm_model``: q = 0 every link straight up (+y), counter-clockwise positive,
+Same convention as ``controller.control.arm_model``: q = 0 every link straight up (+y), counter-clockwise positive,
 relative joint angles; link i's body angle is theta_i = q_1 + ... + q_i. Each physics substep the valves are
 advanced, the muscle torque ``MuscleModel.torque(q, p_ag, p_ant)`` of the *actual* pressures at the current
 q (which contains the passive stiffness) and the viscous joint damping (∝ P_t) are applied equal and
@@ -16,11 +16,10 @@ import numpy as np
 import pymunk
 from numpy.typing import ArrayLike, NDArray
 
-from controller.actuator import MuscleModel
-from controller.arm_model import ArmModel
 from controller.config import Config
-
-from .contact import (
+from controller.control.actuator import MuscleModel
+from controller.control.arm_model import ArmModel
+from sim.plant.contact import (
     ARM_CATEGORY,
     ARM_COLLISION_TYPE,
     ENV_CATEGORY,
@@ -31,9 +30,9 @@ from .contact import (
     Obstacle,
     ObstacleSpec,
 )
-from .interface import PlantIO
-from .sensors import SensorChannel, SensorFault, spawn_rngs
-from .valves import ValveBank
+from sim.plant.interface import PlantIO
+from sim.plant.sensors import SensorChannel, SensorFault, spawn_rngs
+from sim.plant.valves import ValveBank
 
 FloatArray = NDArray[np.float64]
 

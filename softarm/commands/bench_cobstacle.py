@@ -1,7 +1,7 @@
 """``softarm bench cobstacle``: C-obstacle update latency vs brute force and python-fcl, and precompute cost.
 
 Cases: grids 32^3 and 64^3 at 160x120 and 320x240 (intrinsics scaled with the image), scenes empty /
-beside / between (sim/scene.py presets), the arm at q0 in the image. Brute force = dense eq. 2 per cell
+beside / between (sim/scene/shapes.py presets), the arm at q0 in the image. Brute force = dense eq. 2 per cell
 (numpy, the per-cell depth maps rendered beforehand, as the paper's offline data set) and python-fcl
 (the arm's capsules per cell against 10k obstacle points as spheres of radius eps, in a dynamic AABB tree)
 are timed on a random subsample of cells and extrapolated to the whole grid: the JSON says so.
@@ -128,12 +128,12 @@ def _fcl_ms(mapper: Any, o: Any, cells: Any, rng: Any, npoints: int = 10_000) ->
 def _case(cfg: Any, grid: int, width: int, height: int, repeat: int, out: dict[str, Any]) -> None:
     import numpy as np
 
-    from controller.arm_model import ArmModel
+    from controller.control.arm_model import ArmModel
     from controller.perception.mapper import CObstacleMapper
     from controller.perception.precompute import build_index, geometry_from_config
     from controller.perception.reference import NumpyMarker
-    from sim.camera import SimDepthCamera
-    from sim.scene import preset
+    from sim.scene.camera import SimDepthCamera
+    from sim.scene.shapes import preset
 
     c = _scaled(cfg, width, height, grid)
     geom, cam = geometry_from_config(c)
@@ -198,13 +198,13 @@ def _e2e(cfg: Any, frames: int = 90) -> dict[str, Any]:
     """Capture stamp -> snapshot in the worker, through Zenoh on loopback, 64^3 at 160x120, scene beside."""
     import numpy as np
 
-    from controller.arm_model import ArmModel
+    from controller.control.arm_model import ArmModel
     from controller.perception.precompute import build_index, geometry_from_config
     from controller.perception.worker import PerceptionWorker
     from drivers.camera.publisher import DepthPublisher
     from drivers.zenoh_session import free_tcp_port, open_session
-    from sim.camera import SimDepthCamera
-    from sim.scene import preset
+    from sim.scene.camera import SimDepthCamera
+    from sim.scene.shapes import preset
 
     c = _scaled(cfg, 160, 120, 64)
     geom, cam = geometry_from_config(c)
@@ -247,8 +247,8 @@ def _accuracy(cfg: Any, grid: int = 32, trials: int = 20) -> dict[str, Any]:
 
     from controller.perception.mapper import CObstacleMapper
     from controller.perception.precompute import build_index, geometry_from_config
-    from sim.camera import SimDepthCamera
-    from sim.scene import Scene, Sphere, wall
+    from sim.scene.camera import SimDepthCamera
+    from sim.scene.shapes import Scene, Sphere, wall
 
     c = _scaled(cfg, 160, 120, grid)
     geom, cam = geometry_from_config(c)

@@ -38,8 +38,8 @@ def _time_us(fn: Callable[[], None], cycles: int, repeats: int) -> dict[str, flo
 def run(args: argparse.Namespace) -> int:
     import can
 
-    from controller.boards_layout import layout_from_config
     from controller.config import load_config
+    from controller.service.boards_layout import layout_from_config
     from drivers.can import BoardLink
     from drivers.can.codec import EncoderFbCodec, PressureFbCodec, SyncCodec, ValveCmdCodec
     from drivers.can.e2e import crc_ok

@@ -48,8 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _mover(svc: Any, stop: threading.Event) -> None:
     """Keep the arm busy: the demo targets, one after another, until the run ends."""
-    from controller.commands import Command
-    from sim.demo import DEMO_TARGETS
+    from controller.service.commands import Command
+    from sim.demo.lockstep import DEMO_TARGETS
 
     i = 0
     while not stop.wait(0.05):
@@ -64,7 +64,7 @@ def _worker(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from controller.config import load_config, with_overrides
-    from controller.realtime import run_service
+    from controller.service.realtime import run_service
 
     cfg = load_config(args.config)
     stop_plant = threading.Event()
@@ -106,8 +106,8 @@ def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber:
     (the same on udp_hub through a ``softarm sim canhub`` process on 127.0.0.1) or ``thread`` (the plant in
     a thread of the controller process on the virtual bus)."""
     from drivers.zenoh_session import free_tcp_port
-    from sim.hub_process import HUB_RT_PRIORITY, await_hub_address, hub_args
-    from sim.netns import fifo_prefix, in_netns, multicast_netns, stop_processes
+    from sim.procs.hub import HUB_RT_PRIORITY, await_hub_address, hub_args
+    from sim.procs.netns import fifo_prefix, in_netns, multicast_netns, stop_processes
 
     py = sys.executable
     with contextlib.ExitStack() as stack:
@@ -173,8 +173,8 @@ def null_bus_cycle_us(cycles: int = 5000) -> dict[str, Any]:
     import numpy as np
 
     from controller.config import load_config
-    from controller.service import ControllerService
-    from controller.supervisor import State
+    from controller.service.service import ControllerService
+    from controller.service.supervisor import State
     from drivers.can.link import EncoderReading, PressureReading
 
     class NullBus(can.BusABC):
@@ -212,7 +212,7 @@ def null_bus_cycle_us(cycles: int = 5000) -> dict[str, Any]:
 def run(args: argparse.Namespace) -> int:
     if args.worker_status:
         return _worker(args)
-    from sim.netns import netns_problem
+    from sim.procs.netns import netns_problem
 
     if args.seconds <= 0:
         print(f"softarm bench loop: --seconds {args.seconds}: must be > 0")

@@ -23,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="sim source: the arm's fixed configuration (rad)")
     parser.add_argument("--truth", action="store_true",
                         help="sim source: render the arm and hand where the plant process says they are "
-                             "(its sim_truth channel, sim/truth.py) instead of the fixed --q and --scene")
+                             "(its sim_truth channel, sim/demo/truth.py) instead of the fixed --q and --scene")
     parser.add_argument("--frames", type=int, default=0, help="stop after N frames (0 = run until interrupted)")
     parser.add_argument("--connect", action="append", default=None, help="Zenoh endpoint to connect to")
     parser.add_argument("--listen", action="append", default=None, help="Zenoh endpoint to listen on")
@@ -52,9 +52,9 @@ def run(args: argparse.Namespace) -> int:
                                config_file=z.config_file or None)
     try:
         if args.source == "sim" and args.truth:
-            from controller.arm_model import ArmModel
-            from sim.camera import SimDepthCamera
-            from sim.truth import TruthScene
+            from controller.control.arm_model import ArmModel
+            from sim.demo.truth import TruthScene
+            from sim.scene.camera import SimDepthCamera
 
             truth = TruthScene(session, z.robot, args.q)
             simcam = SimDepthCamera(cam, ArmModel.from_config(cfg.robot), truth.scene(), seed=cfg.plant.seed)
@@ -67,9 +67,9 @@ def run(args: argparse.Namespace) -> int:
 
             frames = truth_frames()
         elif args.source == "sim":
-            from controller.arm_model import ArmModel
-            from sim.camera import SimDepthCamera
-            from sim.scene import preset
+            from controller.control.arm_model import ArmModel
+            from sim.scene.camera import SimDepthCamera
+            from sim.scene.shapes import preset
 
             simcam = SimDepthCamera(cam, ArmModel.from_config(cfg.robot), preset(args.scene), seed=cfg.plant.seed)
             q = np.asarray(args.q, dtype=float)

@@ -26,7 +26,7 @@ def report(cfg: Config) -> tuple[list[str], list[str]]:
     """Summary lines and problems (a non-empty problem list means the configuration is refused)."""
     from dataclasses import replace
 
-    from controller.boards_layout import layout_from_config
+    from controller.service.boards_layout import layout_from_config
     from drivers.can.busload import bus_load, max_rate_hz
 
     layout = layout_from_config(cfg)

@@ -28,7 +28,7 @@ def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from controller.config import load_config, with_overrides
-    from controller.realtime import run_service
+    from controller.service.realtime import run_service
 
     cfg = load_config(args.config)
     if args.duration is not None and args.duration <= 0:

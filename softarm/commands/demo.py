@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from controller.config import load_config
-    from sim.demo import run_demo
+    from sim.demo.lockstep import run_demo
 
     if args.duration is not None and args.duration <= 0:
         print(f"softarm demo: --duration {args.duration}: must be > 0 seconds")
@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
               "scenario's fixed timeline")
         return 2
     if args.mode == "realtime":
-        from sim.demo_realtime import run_realtime_demo
+        from sim.demo.realtime import run_realtime_demo
 
         try:
             r = run_realtime_demo(cfg, out, processes=args.processes)

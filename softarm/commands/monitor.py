@@ -103,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
 
     from controller.config import load_config
     from controller.perception.picture import picture_key
-    from controller.telemetry import keys
+    from controller.service.telemetry import keys
     from drivers.zenoh_session import open_session
 
     cfg = load_config(args.config)

@@ -1,6 +1,6 @@
 """``softarm record --out FILE.mcap``: every telemetry key of a robot (optionally depth frames) to MCAP.
 
-Channels carry JSON with a JSON Schema per key (controller/mcap_schemas.py), so Foxglove opens the file
+Channels carry JSON with a JSON Schema per key (softarm/clients/mcap_schemas.py), so Foxglove opens the file
 and plots any field. The file is flushed every ``--flush`` seconds: a recorder that is killed leaves a
 file whose flushed part is readable (``softarm record --recover KILLED.mcap --out FIXED.mcap`` gives it
 its index back). Stop with Ctrl-C / SIGTERM or ``--duration``. Does not listen by default (a robot config
@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     from controller.config import load_config
-    from controller.recorder import McapRecorder, ZenohCapture, recover
+    from softarm.clients.recorder import McapRecorder, ZenohCapture, recover
 
     if args.recover:
         n = recover(args.recover, args.out)

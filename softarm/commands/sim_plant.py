@@ -34,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
           + (f", logging to {args.log}" if args.log else ""), flush=True)
     setup = None
     if args.fault_listen or args.fault_connect:
-        from sim.fault_control import fault_setup
+        from sim.faults.control import fault_setup
 
         setup = fault_setup(cfg.zenoh.robot, args.fault_listen or [], args.fault_connect or [])
     s = run_realtime(cfg, duration=args.duration, log_path=args.log, setup=setup)

@@ -1,0 +1,130 @@
+"""Running the service in real time: bus, Zenoh, the loop thread (SCHED_FIFO where permitted), shutdown.
+
+The loop runs in its own thread so the main thread can wait for signals; Zenoh callbacks and the telemetry
+publisher run on their own threads. Python's GIL switch interval is lowered (to a quarter period) so a
+busy non-RT thread hands the GIL back to the loop within a fraction of a period instead of 5 ms.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from controller.config import Config
+from controller.service.clock import WallClock
+from controller.service.flight_recorder import FlightRecorder, ServiceTap
+from controller.service.loop import FixedRateLoop
+from controller.service.rt import RtReport, prepare_thread, restore_thread
+from controller.service.service import ControllerService
+from controller.service.systemd_hooks import SystemdHooks
+from drivers.can import NmtCommand, open_bus
+
+log = logging.getLogger(__name__)
+
+
+def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | None = None,
+                bus: Any = None, session: Any = None, telemetry: bool = True,
+                on_started: Callable[[ControllerService], None] | None = None,
+                stop: threading.Event | None = None) -> dict[str, Any]:
+    """Run until ``duration`` elapses, ``stop`` is set, or SIGINT/SIGTERM; returns the final status.
+
+    With ``perception.enabled`` the perception worker (controller.perception.vision.PreparingWorker) subscribes to the
+    camera's depth key, self-filters at ``svc.joint_state()``, prepares each snapshot for the C-Force on its
+    own thread and is plugged in as ``svc.perception``; the occupancy picture goes out at
+    ``perception.monitor_rate_hz`` when telemetry is on."""
+    from controller.service.remote import RemoteInterface
+    from drivers.zenoh_session import open_session
+
+    own_bus = bus is None
+    if bus is None:
+        bus = open_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate)
+    vision = cfg.perception.enabled
+    cforce = None
+    if vision:  # the configured C-Force with K_S normalised to the perception grid (built before the loop)
+        from controller.cforce import make_cforce
+
+        cforce = make_cforce(cfg.cforce, cells_per_axis=cfg.perception.grid)
+    svc = ControllerService(cfg, bus, rate_hz=rate_hz, cforce=cforce)
+    if cfg.flight_recorder.enabled:
+        svc.flight = ServiceTap(FlightRecorder.from_config(cfg.flight_recorder, svc.rate_hz, svc.arm.n), svc)
+    hooks = SystemdHooks()  # READY / STATUS / WATCHDOG / STOPPING; a no-op outside systemd
+    own_session = session is None and (telemetry or vision)
+    if own_session:
+        z = cfg.zenoh
+        session = open_session(mode=z.mode, listen=z.listen, connect=z.connect, config_file=z.config_file or None)
+    worker = None
+    if vision:
+        from controller.perception.vision import service_worker
+
+        log.info("perception: loading the arm depth index (grid %d^3; built and cached on first use)",
+                 cfg.perception.grid)
+        worker = service_worker(cfg, svc, session, publish_picture=telemetry)
+        log.info("perception: kernels ready in %.1f s (compiled on a fresh install, cached after)", worker.warm_up())
+        svc.perception = worker
+        worker.start()
+        log.info("perception: subscribed to %s", worker.key)
+    pub_prio = max(1, cfg.loop.rt_priority - 10) if cfg.loop.rt_priority > 0 else 0
+    remote = RemoteInterface(svc, session, publisher_rt_priority=pub_prio) if session is not None else None
+    loop = FixedRateLoop(svc.cycle, WallClock(cfg.loop.spin_us * 1e-6), svc.rate_hz, svc.stats)
+    stop = stop or threading.Event()
+    rt_box: list[RtReport] = []
+    old_switch = sys.getswitchinterval()
+    sys.setswitchinterval(max(1e-4, min(old_switch, 0.25 / svc.rate_hz)))
+
+    def body() -> None:
+        rt_box.append(prepare_thread(cfg.loop.rt_priority, cfg.loop.lock_memory))
+        try:
+            loop.run(duration=duration)
+        finally:
+            restore_thread()
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        log.info("signal %d: stopping", signum)
+        stop.set()
+
+    old_handlers = []
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old_handlers.append((sig, signal.signal(sig, on_signal)))
+    th = threading.Thread(target=body, name="softarm-loop", daemon=True)
+    t0 = time.monotonic()
+    th.start()
+    if on_started is not None:
+        on_started(svc)
+    try:
+        while th.is_alive():
+            hooks.tick_service(svc)
+            if stop.wait(0.1):
+                hooks.stopping()
+                loop.stop()
+                break
+        th.join(timeout=5.0)
+    finally:
+        if not stop.is_set():
+            hooks.stopping()
+        # leave the valves at their safe pressures and the boards stopped
+        svc.link.send_setpoints(svc.safe_ag.tolist(), svc.safe_ant.tolist())
+        svc.link.send_nmt(NmtCommand.STOP)
+        sys.setswitchinterval(old_switch)
+        for sig, h in old_handlers:
+            signal.signal(sig, h)
+        if worker is not None:
+            worker.stop()
+        if svc.flight is not None:
+            svc.flight.recorder.close()
+        status = svc.status()
+        status["wall_s"] = round(time.monotonic() - t0, 3)
+        status["rt"] = rt_box[0].as_dict() if rt_box else {}
+        if remote is not None:
+            status["telemetry"]["published"] = remote.publisher.published
+            remote.close()
+        if own_session and session is not None:
+            session.close()
+        if own_bus:
+            bus.shutdown()
+    return status

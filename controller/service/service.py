@@ -1,0 +1,502 @@
+"""The controller service: boards, estimator, supervisor, control, stiffness, telemetry, one loop body.
+
+:meth:`ControllerService.cycle` is the whole per-cycle work, handed ``now`` by its driver — the
+:class:`~controller.service.loop.FixedRateLoop` on wall-clock time (:meth:`run_realtime`) or the lock-step runner
+on simulated time (``sim/runners/lockstep.py``). Each cycle: poll boards → estimate q, qd → apply queued commands
+→ supervisor → (running) reference, tau_C = Arimoto, F_R = C-Force(snapshot), tau = tau_C + F_R,
+P_t = stiffness(qd, F_R), setpoints = MuscleModel.command(q, tau, P_t); (otherwise) the safe pressures →
+send setpoints → SYNC → every ``zenoh.telemetry_decimation`` cycles a sample into the drop-oldest queue.
+
+Plug-ins, each a plain reference the loop reads every cycle (swap it from any thread):
+``cforce`` (``controller.cforce.CForce``), ``stiffness`` (``StiffnessPolicy``), ``perception`` (anything with
+``latest() -> CObstacleSnapshot | None``, or None; with a ``vision_stale(now) -> bool`` too, the service
+falls back while it is True: F_R = 0, P_t from V-VST, the reference's speed limit times
+``perception.stale_speed_scale`` — docs/supervisor.md).
+
+Progress watch: no progress toward the target for ``control.stall_timeout_s`` while F_R != 0 sets
+``stalled`` to "balance" (repulsion balances the attractor) or "boundary" (pushed against a joint limit),
+the paper's two undesired equilibria; reported in telemetry and status, cleared by progress or a new move.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from collections import deque
+from dataclasses import dataclass, field, replace
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.cforce.base import CForce, NoCForce, force_limits
+from controller.config import Config
+from controller.control.actuator import MuscleModel
+from controller.control.arimoto import ArimotoController
+from controller.control.arm_model import ArmModel
+from controller.control.estimator import JointEstimator
+from controller.control.trajectory import PointToPoint
+from controller.perception.cobstacle import CObstacleSnapshot
+from controller.safety.plausibility import MotionCheck
+from controller.safety.stiffness import StiffnessPolicy, make_stiffness_policy
+from controller.service.boards_layout import layout_from_config
+from controller.service.commands import Command, reply_payload
+from controller.service.flight_recorder import ServiceTap
+from controller.service.loop import LoopStats
+from controller.service.supervisor import Health, State, Supervisor, SupervisorLimits
+from controller.service.telemetry import DropOldestQueue, StateSample
+from drivers.can import BoardLink, BoardState, NmtCommand
+
+log = logging.getLogger(__name__)
+FloatArray = NDArray[np.float64]
+NMT_RETRY_S = 0.25  # while waiting for boards, NMT START is repeated this often
+NEAR_LIMIT_RAD = 0.03  # a stall this close to a joint limit is the 'boundary' equilibrium
+
+
+class SnapshotSource(Protocol):
+    def latest(self) -> CObstacleSnapshot | None: ...
+
+
+@dataclass
+class ReplySlot:
+    """Filled by the loop when it has applied (or refused) a command; a query handler may wait on it."""
+
+    event: threading.Event = field(default_factory=threading.Event)
+    ok: bool = False
+    reason: str = ""
+    state: str = ""
+
+
+class CycleRecorder:
+    """Preallocated per-cycle arrays for lock-step runs and the demo (not used by the production loop)."""
+
+    FIELDS = ("q", "qd", "q_ref", "q_target", "tau_c", "f_r", "tau", "tau_achieved", "p_cmd_ag", "p_cmd_ant",
+              "p_meas_ag", "p_meas_ant", "pt")
+
+    def __init__(self, capacity: int, n: int = 3) -> None:
+        self.capacity = capacity
+        self.n = 0
+        self.t = np.zeros(capacity)
+        self.state = np.zeros(capacity, dtype=np.int8)
+        self.data = {f: np.zeros((capacity, n)) for f in self.FIELDS}
+
+    def record(self, t: float, state: int, values: dict[str, FloatArray]) -> None:
+        if self.n >= self.capacity:
+            return
+        i = self.n
+        self.t[i] = t
+        self.state[i] = state
+        for f, arr in self.data.items():
+            arr[i] = values[f]
+        self.n += 1
+
+    def series(self, name: str) -> FloatArray:
+        return self.t[: self.n] if name == "t" else self.data[name][: self.n]
+
+
+STATE_CODES = {s: i for i, s in enumerate(State)}
+
+
+class ControllerService:
+    def __init__(self, cfg: Config, bus: Any, *, cforce: CForce | None = None,
+                 stiffness: StiffnessPolicy | None = None, perception: SnapshotSource | None = None,
+                 rate_hz: float | None = None, recorder: CycleRecorder | None = None) -> None:
+        self.cfg = cfg
+        self.rate_hz = float(rate_hz or cfg.loop.rate_hz)
+        self.period = 1.0 / self.rate_hz
+        self.layout = layout_from_config(cfg)
+        self.link = BoardLink(bus, self.layout)
+        self.arm = ArmModel.from_config(cfg.robot)
+        self.muscles = MuscleModel.from_config(cfg.muscles, cfg.pressure)
+        n = self.arm.n
+        c = cfg.control
+        self.estimator = JointEstimator(n, c.velocity_filter_hz)
+        self.trajectory = PointToPoint(c.max_velocity_radps, c.max_accel_radps2)
+        self.controller = ArimotoController(self.arm, c.kp_nm_per_rad, c.kd_nms_per_rad)
+        self.supervisor = Supervisor(SupervisorLimits(
+            feedback_timeout_s=self.layout.feedback_timeout_s, joint_limits=self.arm.limits,
+            overrun_fault_count=cfg.loop.overrun_fault_count))
+        if cforce is None:  # no perception: the free-motion controller alone; with one: the configured method
+            from controller.cforce import make_cforce
+
+            cforce = make_cforce(cfg.cforce, cells_per_axis=cfg.perception.grid) if perception is not None \
+                else NoCForce()
+        self.cforce: CForce = cforce
+        self.stiffness: StiffnessPolicy = stiffness if stiffness is not None else \
+            make_stiffness_policy(cfg.stiffness, cfg.pressure.pt_max_bar, self.period)
+        self.perception: SnapshotSource | None = perception
+        # vision-stale fallback (any source with vision_stale(now)); the reference's nominal speed limits
+        self.vision_stale = False
+        self.vision_events: deque[tuple[float, bool]] = deque(maxlen=32)
+        self.speed_scale = 1.0
+        self._vmax0 = self.trajectory.vmax.copy()
+        self._fallback: StiffnessPolicy = make_stiffness_policy(replace(cfg.stiffness, policy="v_vst"),
+                                                                cfg.pressure.pt_max_bar, self.period)
+        self._snap: CObstacleSnapshot | None = None
+        # progress watch (stall detection)
+        self.stalled = ""
+        self.stall_since = math.nan
+        self._best_err = math.inf
+        self._progress_t = 0.0
+        self._near_limit = (self.arm.limits - NEAR_LIMIT_RAD).tolist()
+        self._acting = False  # F_R != 0 in the previous cycle
+        self._q_att = np.zeros(n)  # the leashed attractor point
+        self.stats = LoopStats(self.rate_hz)
+        self.recorder = recorder
+        self.flight: ServiceTap | None = None  # the flight recorder tap, set by run_service (never lock-step)
+        # ~1 s of (t, q) so perception can self-filter at a frame's capture time (joint_state_at)
+        hist = max(16, int(self.rate_hz))
+        self._q_hist_t = np.full(hist, -math.inf)
+        self._q_hist = np.zeros((hist, n))
+        # queues between the loop and the non-real-time world
+        self.commands: deque[tuple[Command, ReplySlot | None]] = deque(maxlen=64)
+        self.telemetry: DropOldestQueue[StateSample] = DropOldestQueue(cfg.zenoh.telemetry_queue)
+        self.replies: DropOldestQueue[bytes] = DropOldestQueue(64)
+        self.decimation = cfg.zenoh.telemetry_decimation
+        # working state
+        self.health = Health(q=np.zeros(n))
+        self.safe_ag = np.array([v.safe_pressure_bar[0] for v in self.layout.valve_by_joint])
+        self.safe_ant = np.array([v.safe_pressure_bar[1] for v in self.layout.valve_by_joint])
+        self.p_cmd_ag = self.safe_ag.copy()
+        self.p_cmd_ant = self.safe_ant.copy()
+        self.p_meas_ag = np.full(n, np.nan)
+        self.p_meas_ant = np.full(n, np.nan)
+        self.tau_c = np.zeros(n)
+        self.f_r = np.zeros(n)
+        self.tau = np.zeros(n)
+        self._damp_beta = cfg.control.cforce_damping
+        self._damp_w = [math.sqrt(k) for k in cfg.control.kd_nms_per_rad[:n]] if self._damp_beta > 0.0 else None
+        self._force_lim = force_limits(cfg.cforce.max_force_nm, n).tolist()
+        self.motion_check = MotionCheck(n, c.motion_check_s, c.motion_check_error_rad, c.motion_check_rad)
+        self._implausible = ""
+        self.tau_achieved = np.zeros(n)
+        self.pt = self.safe_ag + self.safe_ant
+        self.saturated = 0
+        self.cycle_count = 0
+        self.seq = 0
+        self.cobstacle_age = math.nan
+        self._nmt_due = -math.inf
+        self._fault_frames_seen = 0
+        self._names = {v.node_id: f"valve_j{v.joint + 1}" for v in self.layout.valve}
+        self._names[self.layout.encoder_node_id] = "encoder"
+
+    # ------------------------------------------------------------------ commands (any thread)
+    def submit(self, cmd: Command, slot: ReplySlot | None = None) -> None:
+        """Queue a validated command for the loop; it applies it at the start of its next cycle."""
+        if cmd.op == "stiffness":  # build the policy object here, off the loop thread
+            s = self.cfg.stiffness
+            s = replace(s, policy=cmd.args["policy"], constant_pct=cmd.args.get("pct", s.constant_pct))
+            cmd = Command(cmd.op, {**cmd.args, "policy_obj": make_stiffness_policy(
+                s, self.cfg.pressure.pt_max_bar, self.period)}, cmd.id)
+        self.commands.append((cmd, slot))
+
+    def move_to(self, q: FloatArray | list[float] | tuple[float, ...]) -> None:
+        """In-process convenience (lock-step runs): a move command without Zenoh/validation."""
+        self.submit(Command("move", {"q": np.asarray(q, dtype=float)}))
+
+    def _apply(self, cmd: Command, now: float) -> tuple[bool, str]:
+        sup = self.supervisor
+        if cmd.op == "move":
+            ok, why = sup.request_start()
+            if ok:
+                if sup.state == State.READY:
+                    self.trajectory.hold(self.estimator.q, now)
+                self.trajectory.move_to(cmd.args["q"], now)
+                self._best_err, self._progress_t, self.stalled = math.inf, now, ""
+            return ok, why
+        if cmd.op == "stop":
+            return sup.request_stop(now)
+        if cmd.op == "reset":
+            ok, why = sup.request_reset(now)
+            if ok:
+                self._nmt_due = -math.inf
+                self.cforce.reset()
+            return ok, why
+        if cmd.op == "stiffness":
+            self.stiffness = cmd.args["policy_obj"]
+            return True, ""
+        return False, f"unknown command {cmd.op!r}"
+
+    # ------------------------------------------------------------------ the loop body
+    def _fill_health(self, now: float) -> None:
+        link, h = self.link, self.health
+        # one pass over the boards (was: all(), BoardLink.all_operational(), a loop): same results
+        seen = operational = True
+        faulted = lost = ""
+        for node, b in link.boards.items():
+            st = b.state
+            if st is None:
+                seen = False
+            if not (b.alive and st == BoardState.OPERATIONAL):
+                operational = False
+            if st == BoardState.FAULT:
+                faulted = self._names.get(node, str(node))
+            if st is not None and not b.alive:
+                lost = self._names.get(node, str(node))
+        h.boards_seen, h.boards_operational, h.faulted_board, h.heartbeat_lost = seen, operational, faulted, lost
+        nf = link.counters["fault_frames"]
+        if nf != self._fault_frames_seen:
+            self._fault_frames_seen = nf
+            ev = link.faults[-1] if link.faults else None
+            if ev is not None and self.supervisor.state in (State.READY, State.RUNNING):
+                h.faulted_board = f"{self._names.get(ev.node_id, ev.node_id)} (EMCY error 0x{ev.error_code:02x})"
+        bh = link.health
+        if not bh.ok:  # bus-off from an error frame, or the interface's own state (e.g. ERROR on PCAN/Kvaser)
+            h.faulted_board = "bus (bus-off)" if bh.bus_off else f"bus (interface state {bh.interface_state})"
+        h.encoder_age_s = link.encoder_age(now)
+        age = -math.inf
+        for j in range(len(link.pressure)):
+            a = link.pressure_age(j, now)
+            if a > age:
+                age = a
+        h.pressure_age_s = age
+        h.consecutive_overruns = self.stats.consecutive_overruns
+        h.implausible = self._implausible
+
+    def cycle(self, now: float) -> None:
+        link = self.link
+        link.poll(now)
+        enc = link.encoder
+        if enc is not None:
+            self.estimator.update(enc.q, enc.rx_time)
+        for j, pr in enumerate(link.pressure):
+            if pr is not None:
+                self.p_meas_ag[j], self.p_meas_ant[j] = pr.p_ag_bar, pr.p_ant_bar
+        self._fill_health(now)
+        self.health.q[:] = self.estimator.q
+        while self.commands:
+            cmd, slot = self.commands.popleft()
+            ok, why = self._apply(cmd, now)
+            state = self.supervisor.state.value
+            if slot is not None:
+                slot.ok, slot.reason, slot.state = ok, why, state
+                slot.event.set()
+            self.replies.put(reply_payload(cmd.op, ok, why, cmd.id, state))
+        if self.perception is not None:
+            self._watch_vision(now)
+        sup = self.supervisor
+        state = sup.step(self.health, now)
+        if state == State.WAITING_FOR_BOARDS and now >= self._nmt_due:
+            self._nmt_due = now + NMT_RETRY_S
+            link.send_nmt(NmtCommand.START)
+        if state == State.RUNNING:
+            self._control(now)
+        else:
+            self.p_cmd_ag[:] = self.safe_ag
+            self.p_cmd_ant[:] = self.safe_ant
+            self.tau_c[:] = 0.0
+            self.f_r[:] = 0.0
+            self.tau[:] = 0.0
+            self.tau_achieved[:] = 0.0
+            self.pt[:] = self.safe_ag + self.safe_ant
+            self.saturated = 0
+            self.motion_check.reset()
+            self._implausible = ""
+            if state != State.RUNNING:
+                self.trajectory.hold(self.estimator.q, now)
+        if state != State.INIT:
+            link.send_setpoints(self.p_cmd_ag.tolist(), self.p_cmd_ant.tolist())
+            link.send_sync(now)
+        i = self.cycle_count % self._q_hist_t.size
+        self._q_hist[i] = self.estimator.q
+        self._q_hist_t[i] = now
+        if self.recorder is not None:
+            self._record(now)
+        if self.flight is not None:
+            self.flight.after_cycle(now)
+        if self.cycle_count % self.decimation == 0:
+            self._sample(now)
+        self.cycle_count += 1
+
+    def _control(self, now: float) -> None:
+        est = self.estimator
+        q, qd = est.q, est.qd
+        q_ref = self.trajectory.update(now)
+        q_ref_free = q_ref
+        leash = self.cfg.control.cforce_leash_rad
+        if leash > 0.0 and self._acting:
+            # the attractor the C-Force must hold against is Kp times this error: scaled to <= leash (same
+            # direction) so F_R can deflect the arm instead of the moving reference dragging it through
+            e = [a - b for a, b in zip(q_ref.tolist(), q.tolist(), strict=True)]
+            m = max(abs(x) for x in e)
+            if m > leash:
+                s = leash / m
+                for j, x in enumerate(e):
+                    self._q_att[j] = q[j] + x * s
+                q_ref = self._q_att
+        self.tau_c[:] = self.controller.torque(q, qd, q_ref)
+        snap = self.perception.latest() if self.perception is not None else None
+        self._snap = snap
+        self.cobstacle_age = snap.age(now) if snap is not None else math.nan
+        if self.vision_stale:
+            self.f_r[:] = 0.0  # a C-obstacle from frames that stopped coming is not trusted
+        else:
+            self.f_r[:] = self.cforce(snap, q, qd, now)
+        np.add(self.tau_c, self.f_r, out=self.tau)
+        if self._damp_w is not None:
+            self._damp_along_repulsion(qd)
+        self.pt[:] = self.active_policy.total_pressure(qd, self.f_r)
+        self._watch_progress(now, q)  # sets self._acting (F_R != 0) for this cycle
+        if self.motion_check.enabled:
+            qs = q.tolist()
+            self._implausible = self.motion_check.update(
+                now, qs, [a - b for a, b in zip(q_ref_free.tolist(), qs, strict=True)], self._acting)
+        # MuscleModel.command's scalar twin, straight into the working arrays (bitwise the same result)
+        self.saturated = self.muscles.command_into(q, self.tau, self.pt, self.p_cmd_ag, self.p_cmd_ant,
+                                                   self.tau_achieved)
+
+    def _watch_vision(self, now: float) -> None:
+        """Enter/leave the vision-stale fallback on the source's flag (sources without one never go stale)."""
+        fn = getattr(self.perception, "vision_stale", None)
+        stale = bool(fn(now)) if fn is not None else False
+        if stale == self.vision_stale:
+            return
+        self.vision_stale = stale
+        self.vision_events.append((now, stale))
+        self.speed_scale = self.cfg.perception.stale_speed_scale if stale else 1.0
+        np.multiply(self._vmax0, self.speed_scale, out=self.trajectory.vmax)
+        tr = self.trajectory
+        if not tr.done(now):  # re-plan the segment under way with the new limit (position continuous)
+            tr.move_to(tr.target.copy(), now)
+
+    def _damp_along_repulsion(self, qd: FloatArray) -> None:
+        """Adds d = -beta W^1/2 n n^T W^1/2 qd to tau while F_R acts (n = F_R/|F_R|, W = Kd): dissipation
+        along the repulsion only, so the arm does not bounce off the steep field and back in
+        (control.cforce_damping). d is scaled down (direction kept, so still dissipative) until every joint's
+        F_R + d stays within cforce.max_force_nm and keeps F_R's sign: it brakes, it never pulls inwards."""
+        fr = self.f_r.tolist()
+        norm = math.sqrt(sum(x * x for x in fr))
+        if norm == 0.0:
+            return
+        w, lim, beta = self._damp_w, self._force_lim, self._damp_beta
+        assert w is not None
+        a = sum(wj * (x / norm) * v for wj, x, v in zip(w, fr, qd.tolist(), strict=True))
+        d = [-beta * wj * (x / norm) * a for wj, x in zip(w, fr, strict=True)]
+        alpha = 1.0
+        for x, dj, lj in zip(fr, d, lim, strict=True):
+            if dj == 0.0:
+                continue
+            bound = (lj if x > 0.0 else 0.0) if dj > 0.0 else (-lj if x < 0.0 else 0.0)
+            alpha = min(alpha, max(0.0, (bound - x) / dj))
+        for j, dj in enumerate(d):
+            self.tau[j] += alpha * dj
+
+    def _watch_progress(self, now: float, q: FloatArray) -> None:
+        """Stall = no progress (``control.stall_progress_rad``) toward the target for ``stall_timeout_s``
+        while a C-Force acts; the timer restarts whenever F_R is zero or progress is made."""
+        acting = self._acting = any(self.f_r.tolist())
+        if not acting:  # free motion (the common case): restart the watch, nothing else to compute
+            self._best_err, self._progress_t = math.inf, now
+            if self.stalled:
+                self.stalled, self.stall_since = "", math.nan
+            return
+        c = self.cfg.control
+        qs = q.tolist()
+        err = max(abs(a - b) for a, b in zip(qs, self.trajectory.target.tolist(), strict=True))
+        if err <= c.target_tolerance_rad or err < self._best_err - c.stall_progress_rad:
+            self._best_err = err
+            self._progress_t = now
+            if self.stalled:
+                self.stalled, self.stall_since = "", math.nan
+        elif not self.stalled and now - self._progress_t >= c.stall_timeout_s:
+            at_limit = any(abs(x) >= lim for x, lim in zip(qs, self._near_limit, strict=True))
+            self.stalled = "boundary" if at_limit else "balance"
+            self.stall_since = self._progress_t
+
+    def _values(self) -> dict[str, FloatArray]:
+        return {"q": self.estimator.q, "qd": self.estimator.qd, "q_ref": self.trajectory.q_ref,
+                "q_target": self.trajectory.target, "tau_c": self.tau_c, "f_r": self.f_r, "tau": self.tau,
+                "tau_achieved": self.tau_achieved, "p_cmd_ag": self.p_cmd_ag, "p_cmd_ant": self.p_cmd_ant,
+                "p_meas_ag": self.p_meas_ag, "p_meas_ant": self.p_meas_ant, "pt": self.pt}
+
+    def _record(self, now: float) -> None:
+        assert self.recorder is not None
+        self.recorder.record(now, STATE_CODES[self.supervisor.state], self._values())
+
+    def _sample(self, now: float) -> None:
+        st = self.stats
+        i = (st.cycles - 1) % st.capacity if st.cycles else 0
+        self.seq += 1
+        v: dict[str, Any] = {k: a.copy() for k, a in self._values().items()}
+        snap = self._snap if self.supervisor.state == State.RUNNING else (
+            self.perception.latest() if self.perception is not None else None)
+        vis: dict[str, Any] = {}
+        if snap is not None:
+            ss = snap.stats
+            vis = {"min_distance_m": math.nan if snap.min_distance_m is None else float(snap.min_distance_m),
+                   "occupied_cells": int(ss.get("occupied_cells", -1)),  # -1: not reported (null)
+                   "occluded_cells": int(ss.get("occluded_cells", -1)),
+                   "perception_update_ms": float(ss.get("update_ms", math.nan)),
+                   "perception_e2e_ms": float(ss.get("e2e_ms", math.nan))}
+            if self.supervisor.state != State.RUNNING:
+                self.cobstacle_age = snap.age(now)
+        self.telemetry.put(StateSample(
+            seq=self.seq, t=now, cycle=self.cycle_count, state=self.supervisor.state.value,
+            reason=self.supervisor.reason, **v,
+            stiffness_pct=self.pt * (100.0 / self.cfg.pressure.pt_max_bar), saturated=self.saturated,
+            policy=str(self.active_policy.name), cforce=str(self.cforce.name), cobstacle_age_s=self.cobstacle_age,
+            lateness_us=float(st.lateness[i]) * 1e6, compute_us=float(st.compute[i]) * 1e6, overruns=st.overruns,
+            vision_stale=self.vision_stale, speed_scale=self.speed_scale, stall=self.stalled, **vis))
+
+    @property
+    def active_policy(self) -> StiffnessPolicy:
+        """The policy P_t comes from now: the configured one, or V-VST while vision is stale."""
+        if self.vision_stale and self.cfg.perception.stale_stiffness == "v_vst":
+            return self._fallback
+        return self.stiffness
+
+    def joint_state(self) -> FloatArray:
+        """A copy of the estimated q (e.g. the ``q_source`` of a perception worker's self-filter)."""
+        return self.estimator.q.copy()
+
+    def joint_state_at(self, t: float) -> FloatArray:
+        """The estimated q of the newest cycle at or before ``t`` (loop clock), from ~1 s of history; the
+        oldest entry when ``t`` is older, the current q when there is no history yet. Any thread."""
+        for _ in range(3):
+            ts = self._q_hist_t.copy()
+            valid = np.isfinite(ts)
+            if not valid.any():
+                break
+            before = valid & (ts <= t)
+            j = int(np.argmax(np.where(before, ts, -math.inf))) if before.any() else \
+                int(np.argmin(np.where(valid, ts, math.inf)))
+            q = self._q_hist[j].copy()
+            if self._q_hist_t[j] == ts[j]:  # not overwritten by the loop while we copied it
+                return q
+        return self.joint_state()
+
+    # ------------------------------------------------------------------ status (any thread)
+    def vision_status(self) -> dict[str, Any]:
+        src = self.perception
+        out: dict[str, Any] = {"attached": src is not None, "stale": self.vision_stale,
+                               "speed_scale": self.speed_scale,
+                               "events": [{"t": round(t, 4), "stale": s} for t, s in list(self.vision_events)]}
+        stats = getattr(src, "stats", None)
+        if callable(stats):
+            out["perception"] = {k: (round(v, 4) if math.isfinite(v) else None) for k, v in stats().items()}
+        return out
+
+    def status(self) -> dict[str, Any]:
+        link = self.link
+        return {
+            "v": 1,
+            "state": self.supervisor.state.value,
+            "reason": self.supervisor.reason,
+            "transitions": [{"t": round(t, 4), "state": s.value, "reason": r}
+                            for t, s, r in list(self.supervisor.transitions)[-10:]],
+            "boards": {self._names.get(n, str(n)): {
+                "state": BoardState(b.state).name if b.state is not None else None,
+                "alive": b.alive, "error_code": b.error_code} for n, b in link.boards.items()},
+            "bus_counters": dict(link.counters),
+            "q": [round(float(x), 5) for x in self.estimator.q],
+            "q_target": [round(float(x), 5) for x in self.trajectory.target],
+            "policy": str(self.stiffness.name), "cforce": str(self.cforce.name),
+            "vision": self.vision_status(),
+            "stall": {"kind": self.stalled or None,
+                      "since": None if math.isnan(self.stall_since) else round(self.stall_since, 4),
+                      "timeout_s": self.cfg.control.stall_timeout_s},
+            "rate_hz": self.rate_hz,
+            "telemetry": {"queued": self.telemetry.put_count, "dropped": self.telemetry.dropped},
+            "loop": self.stats.summary(),
+        }

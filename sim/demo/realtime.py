@@ -1,0 +1,220 @@
+"""``softarm demo --mode realtime``: the Fig. 12 hand scenario in real time across processes, with a report.
+
+Processes (each ``sys.executable -m ...``, stdout/stderr in ``OUT/logs``):
+
+- ``netns`` (root with ``ip netns``): plant + boards (``sim.demo.node plant``), the controller service
+  (``softarm controller``, perception on), the camera driver (``softarm camera --source sim --truth``), the
+  monitor (``softarm monitor --json``) and the director (``sim.demo.node director``), all inside a network
+  namespace made for the run (CAN over ``udp_multicast`` on its loopback; deleted afterwards, also on
+  failure or Ctrl-C).
+- ``hub`` (the default; no root needed): the same processes, CAN through ``softarm sim canhub`` — the
+  ``udp_hub`` medium (drivers/can/udp_hub.py), one more process bound to ``127.0.0.1`` that forwards every
+  frame to every other node.
+
+Zenoh: the controller listens on a free ``tcp/127.0.0.1`` port, everything else connects to it. The hand
+lives in the plant process; the camera renders from the plant's truth channel (sim/demo/truth.py). The report is
+built from what the monitor recorded (controller telemetry + the plant's truth), the controller's final
+status and the director's log.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from controller.config import Config, dump_config
+
+ROOT = Path(__file__).resolve().parents[1]
+MULTICAST_GROUP = "239.74.163.43"
+PHYSICS_HZ = 1000.0
+MAX_VELOCITY = (0.4, 0.4, 0.4)  # rad/s (default 1.0, 1.2, 1.5)
+SELF_FILTER_PAD_M = 0.04  # default 0.02
+#: the demo runs on whatever PC the README is tried on (no PREEMPT_RT; a VM can stop a vCPU for tens of ms):
+#: feedback may be 100 ms old (default 20) and the boards' watchdog waits 100 ms (default 50) before either
+#: side calls it a fault. On this 2-vCPU VM 3 of 17 runs at 50 ms faulted (2 of them with other work running),
+#: with the plant's and the controller's SCHED_FIFO threads 20-40 ms late at once. The report states both.
+FEEDBACK_TIMEOUT_MS = 100.0
+WATCHDOG_TIMEOUT_MS = 100.0
+GRID = 32  # perception grid as in the lock-step Fig. 12 experiment
+
+
+def choose_processes(requested: str) -> tuple[str, str]:
+    """``(mode, why)``; ``netns`` only when asked for and possible here (it needs root and ``ip netns``)."""
+    if requested == "hub":
+        return "hub", "every part its own process; CAN through a udp_hub on 127.0.0.1 (softarm sim canhub), " \
+                      "which needs neither root nor multicast"
+    if requested != "netns":
+        raise ValueError(f"--processes {requested!r}: must be hub or netns")
+    from sim.procs.netns import netns_problem
+
+    problem = netns_problem()
+    if problem is None:
+        try:
+            ok = subprocess.run(["ip", "netns", "list"], capture_output=True, timeout=10).returncode == 0
+        except (OSError, subprocess.SubprocessError):
+            ok = False
+        problem = None if ok else "'ip netns' does not work here"
+    if problem is not None:
+        raise RuntimeError(f"--processes netns: {problem} (the default --processes hub needs neither)")
+    return "netns", "every part its own process, CAN over udp_multicast in a namespace made for this run"
+
+
+def demo_config(cfg: Config, mode: str, listen: str, hub: str = "") -> Config:
+    """The demo's config: perception on, the hand experiment's C-Force, CF-VST 30-100 %, 1 kHz physics."""
+    from sim.experiments.hand_scenario import hand_config
+
+    cfg = hand_config(cfg, "md")
+    bus = replace(cfg.bus, interface="udp_multicast", channel=MULTICAST_GROUP) if mode == "netns" else \
+        replace(cfg.bus, interface="udp_hub", channel=hub)
+    # 1 kHz physics (the default 2 kHz with a compliant hand and forearm costs more than real time on 2 cores)
+    # Slower moves than the defaults keep the arm's motion during the camera's 60 ms latency small against
+    # the self-filter pad (the worker filters at the capture-time q; see docs/experiments.md).
+    ctl = replace(cfg.control, max_velocity_radps=MAX_VELOCITY, max_accel_radps2=(2.0, 2.0, 2.0))
+    per = replace(cfg.perception, enabled=True, grid=GRID, self_filter_pad_m=SELF_FILTER_PAD_M)
+    boards = replace(cfg.boards, feedback_timeout_ms=FEEDBACK_TIMEOUT_MS, watchdog_timeout_ms=WATCHDOG_TIMEOUT_MS)
+    plant = replace(cfg.plant, physics_rate_hz=PHYSICS_HZ)
+    return replace(cfg, bus=bus, boards=boards, control=ctl, plant=plant, perception=per,
+                   stiffness=replace(cfg.stiffness, policy="cf_vst", min_pct=30.0, max_pct=100.0),
+                   zenoh=replace(cfg.zenoh, listen=(listen,), connect=()))
+
+
+class Procs:
+    """The processes this run started; stopped by pid (SIGTERM, as systemd would, then SIGKILL), always.
+    Not SIGINT: a shell starts background jobs with SIGINT ignored, and their children inherit that."""
+
+    def __init__(self, logs: Path, wrap: Callable[[list[str]], list[str]]) -> None:
+        self.logs, self.wrap = logs, wrap
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+
+    def start(self, name: str, argv: list[str], stdout: Path | None = None,
+              prefix: list[str] | None = None) -> subprocess.Popen[bytes]:
+        out = open(stdout or self.logs / f"{name}.out", "wb")  # noqa: SIM115 - closed with the process
+        err = open(self.logs / f"{name}.err", "wb")  # noqa: SIM115
+        p = subprocess.Popen(self.wrap([*(prefix or []), sys.executable, *argv]), cwd=ROOT, stdout=out, stderr=err)
+        out.close()
+        err.close()
+        self.procs[name] = p
+        return p
+
+    def stop(self, name: str, timeout: float = 5.0) -> int | None:
+        from sim.procs.netns import stop_processes
+
+        p = self.procs.get(name)
+        if p is None:
+            return None
+        stop_processes([p], timeout)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            p.wait(5.0)  # after a SIGKILL: reap it for its exit code
+        return p.returncode
+
+
+@contextlib.contextmanager
+def _namespace(mode: str) -> Iterator[Callable[[list[str]], list[str]]]:
+    if mode != "netns":
+        yield lambda argv: argv
+        return
+    from sim.procs.netns import in_netns, multicast_netns
+
+    with multicast_netns("softarm-demo") as ns:
+        yield lambda argv: in_netns(ns, argv)
+
+
+def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
+                      progress: Callable[[str], None] = print) -> dict[str, Any]:
+    from drivers.zenoh_session import free_tcp_port
+    from sim.demo.node import END_AT_S, PLANT_RT_PRIORITY
+    from sim.procs.hub import HUB_RT_PRIORITY, await_hub_address, hub_args
+    from sim.procs.netns import fifo_prefix
+    from sim.runners.vision_lockstep import build_index
+
+    t_wall = time.monotonic()
+    out.mkdir(parents=True, exist_ok=True)
+    logs = out / "logs"
+    logs.mkdir(exist_ok=True)
+    mode, why = choose_processes(processes)
+    progress(f"demo: real-time mode '{mode}': {why}")
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"  # the controller listens here
+    tep = ep
+    while tep == ep:
+        tep = f"tcp/127.0.0.1:{free_tcp_port()}"  # the plant's truth channel listens here
+    eps = ["--connect", ep, "--connect", tep]
+    ctl_conf, cli_conf = out / "demo-controller.yaml", out / "demo-clients.yaml"
+    status_file, plant_file = logs / "controller-status.json", logs / "plant-status.json"
+    director_file, telemetry_file, hub_file = logs / "director.json", out / "telemetry.jsonl", logs / "canhub.out"
+    for f in (status_file, plant_file, director_file, telemetry_file, hub_file):
+        f.unlink(missing_ok=True)
+    safety = END_AT_S + 40.0
+    rcs: dict[str, int | None] = {}
+    pids: dict[str, int] = {}
+    director_rc: int | None = None
+    interrupted = False
+    with _namespace(mode) as wrap:
+        procs = Procs(logs, wrap)
+        try:
+            hub = ""
+            if mode == "hub":
+                procs.start("canhub", hub_args(), prefix=fifo_prefix(HUB_RT_PRIORITY))
+                hub = await_hub_address(procs.procs["canhub"], hub_file)
+            cfg = demo_config(base, mode, ep, hub)
+            ctl_conf.write_text(dump_config(cfg))
+            cli_conf.write_text(dump_config(replace(cfg, zenoh=replace(cfg.zenoh, listen=(), connect=(ep, tep)))))
+            t_idx = time.monotonic()
+            build_index(cfg)  # the controller's perception loads it from the cache (built here once, with a message)
+            progress(f"demo: arm depth index for the perception grid {cfg.perception.grid}^3 ready "
+                     f"({time.monotonic() - t_idx:.1f} s)")
+            procs.start("controller", ["-m", "softarm", "controller", "--config", str(ctl_conf),
+                                       "--duration", str(safety), "--status-json", str(status_file)])
+            procs.start("plant", ["-m", "sim.demo.node", "plant", "--config", str(ctl_conf), "--truth-listen",
+                                  tep, "--duration", str(safety), "--status-json", str(plant_file)],
+                        prefix=fifo_prefix(PLANT_RT_PRIORITY))
+            procs.start("monitor", ["-m", "softarm", "monitor", "--config", str(cli_conf), "--json", *eps,
+                                    "--timeout", str(safety)], stdout=telemetry_file)
+            procs.start("camera", ["-m", "softarm", "camera", "--config", str(cli_conf), "--source", "sim",
+                                   "--truth", *eps])
+            progress(f"demo: started {', '.join(f'{n} (pid {p.pid})' for n, p in procs.procs.items())}; "
+                     f"Zenoh: controller {ep}, plant truth {tep}" + (f"; CAN hub udp {hub}" if hub else ""))
+            d = procs.start("director", ["-m", "sim.demo.node", "director", "--config", str(cli_conf), *eps,
+                                         "--duration", "20", "--out", str(director_file)])
+            t_next = time.monotonic() + 2.0
+            while d.poll() is None:
+                if time.monotonic() > t_wall + safety + 20:
+                    progress("demo: the director overran; stopping")
+                    break
+                dead = [n for n, p in procs.procs.items() if p.poll() is not None and n != "director"]
+                if dead:
+                    progress(f"demo: {', '.join(dead)} exited early; stopping (see {logs})")
+                    break
+                if time.monotonic() >= t_next:
+                    t_next += 2.0
+                    progress(f"demo: running ... {_telemetry_lines(telemetry_file)} telemetry messages so far")
+                time.sleep(0.1)
+            director_rc = d.poll()
+        except KeyboardInterrupt:
+            interrupted = True
+            progress("demo: interrupted; stopping every process")
+        finally:
+            for name in ("director", "camera", "controller", "plant", "monitor", "canhub"):
+                if name in procs.procs:
+                    rcs[name] = procs.stop(name)
+            pids = {n: p.pid for n, p in procs.procs.items()}
+    progress(f"demo: all processes stopped (exit codes {rcs}); building the report")
+    if interrupted:
+        raise KeyboardInterrupt
+    from sim.demo.report import build_report
+
+    return build_report(out, cfg, mode=mode, why=why, rcs=rcs, pids=pids, director_rc=director_rc,
+                        wall_s=time.monotonic() - t_wall)
+
+
+def _telemetry_lines(path: Path) -> int:
+    try:
+        with open(path, "rb") as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return 0

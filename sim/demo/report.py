@@ -1,0 +1,182 @@
+"""The real-time demo's report: summary.json, report.md and PNGs from what the monitor recorded.
+
+Time axis: the scenario clock of the plant's truth channel (0 = the hand starts). Controller telemetry is
+stamped on CLOCK_MONOTONIC, the clock the scenario start ``t0_mono`` is taken on, so it lines up exactly.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controller.config import Config
+from sim.demo.monitor_log import load_jsonl, series
+
+
+def _align(director: dict[str, Any]) -> float | None:
+    """Controller t minus scenario t: the controller's clock is CLOCK_MONOTONIC (controller.service.clock.WallClock),
+    as is the director's and the plant's on one host (a network namespace shares it), so it is ``t0_mono``."""
+    t0 = director.get("t0_mono")
+    return None if t0 is None else float(t0)
+
+
+def build_report(out: Path, cfg: Config, *, mode: str, why: str, rcs: dict[str, int | None], pids: dict[str, int],
+                 director_rc: int | None, wall_s: float) -> dict[str, Any]:
+    from sim.demo.node import END_AT_S, scenario
+    from sim.experiments.hand_scenario import iso_check
+    from sim.runners.lockstep import evaluate_segment
+
+    sc = scenario()
+    logs = out / "logs"
+    docs = load_jsonl(out / "telemetry.jsonl")
+    k = cfg.zenoh.robot
+    states = [d for d in docs if d.get("key") == f"softarm/{k}/telemetry/state"]
+    loops = [d for d in docs if d.get("key") == f"softarm/{k}/telemetry/loop"]
+    truth = [d for d in docs if d.get("key") == f"softarm/{k}/telemetry/sim_truth" and d.get("t", -1) >= 0]
+    pictures = sum(1 for d in docs if d.get("key", "").endswith("perception/occupancy"))
+    director = _read(logs / "director.json")
+    status = _read(logs / "controller-status.json")
+    offset = _align(director)
+    st = [d for d in states if offset is not None and d.get("q") and None not in d["q"]]
+    t = np.array([d["t"] for d in st]) - (offset or 0.0)
+    q = series(st, "q") if st else np.zeros((0, 3))
+    t0 = float(director.get("t0_mono") or 0.0)
+    moves = [c for c in director.get("commands", []) if c["payload"].get("id") in ("demo-1", "demo-2")]
+    targets = []
+    for i, c in enumerate(moves):
+        t_cmd = float(c["t_mono"]) - t0
+        t_stop = float(moves[i + 1]["t_mono"]) - t0 if i + 1 < len(moves) else END_AT_S
+        sel = (t >= t_cmd) & (t <= t_stop)
+        if np.count_nonzero(sel) < 2 or not c["reply"].get("ok"):
+            targets.append({"q_target": c["payload"]["q"], "reached": False, "final_error_rad": None,
+                            "overshoot_pct": None, "settling_time_s": None, "t_cmd_s": round(t_cmd, 3),
+                            "stiffness_policy": None, "accepted": bool(c["reply"].get("ok")),
+                            "note": f"not run: {c['reply'].get('reason') or 'no telemetry'} (controller "
+                                    f"{c['reply'].get('state')})"})
+            continue
+        q_start = q[np.flatnonzero(sel)[0]]
+        r = evaluate_segment(t[sel], q[sel], q_start, np.asarray(c["payload"]["q"]), cfg.control.target_tolerance_rad,
+                             t_cmd)
+        targets.append({**r.as_dict(), "stiffness_policy": st[int(np.flatnonzero(sel)[-1])]["policy"],
+                        "accepted": bool(c["reply"].get("ok")),
+                        "note": "hand in the way when commanded" if c["payload"]["id"] == "demo-1" else
+                                "hand gone"})
+    tt = np.array([d["t"] for d in truth])
+    clear = np.array([d["clearance_m"] for d in truth])
+    forces: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for region in {r for d in truth for r in d["force_peak_n"]}:
+        forces[region] = (tt, np.array([d["force_peak_n"].get(region, 0.0) for d in truth]))
+    peak = max((float(f.max()) for _t, f in forces.values() if f.size), default=0.0)
+    iso = iso_check(forces)
+    est = [d["min_distance_m"] for d in st if d.get("min_distance_m") is not None]
+    vis = status.get("vision", {}) if status else {}
+    per = vis.get("perception", {}) if isinstance(vis, dict) else {}
+    lp = status.get("loop", {}) if status else {}
+    summary: dict[str, Any] = {
+        "mode": f"realtime/{mode}",
+        "mode_reason": why,
+        "processes": {n: {"pid": pids.get(n), "exit_code": rc} for n, rc in rcs.items()},
+        "targets": targets,
+        "all_reached": bool(targets) and len(targets) == 2 and all(x["reached"] for x in targets),
+        "loop": {"rate_hz": lp.get("rate_hz"), "lateness_us": lp.get("lateness_us"), "overruns": lp.get("overruns"),
+                 "missed_periods": lp.get("missed_periods"), "compute_us": lp.get("compute_us"),
+                 "cycles": lp.get("cycles"), "rt": status.get("rt") if status else None},
+        "hand": {
+            "scenario": "Fig. 12 slow hand: 0.5 m/s into the arm's path, dwell 2 s, leaves",
+            "speed_mps": sc.speed_mps, "region": sc.region,
+            "camera_rate_hz": cfg.camera.rate_hz, "camera_latency_ms": cfg.camera.latency_ms,
+            "perception_grid": cfg.perception.grid, "physics_rate_hz": cfg.plant.physics_rate_hz,
+            "feedback_timeout_ms": cfg.boards.feedback_timeout_ms,
+            "watchdog_timeout_ms": cfg.boards.watchdog_timeout_ms,
+            "min_clearance_m": float(clear.min()) if clear.size else None,
+            "min_estimated_distance_m": float(min(est)) if est else None,
+            "contact": bool(peak > 1.0), "peak_force_n": peak, "iso": iso,
+            "within_iso": all(v["within_limits"] for v in iso.values()),
+            "camera_frames_processed": per.get("frames_processed"),
+            "max_f_r_nm": [float(x) for x in np.nanmax(np.abs(series(st, "f_r")), axis=0)] if st else None,
+            "min_stiffness_pct": float(np.nanmin(series(st, "stiffness_pct"))) if st else None,
+        },
+        "telemetry": {"received_state": len(states), "received_loop": len(loops), "received_truth": len(truth),
+                      "received_pictures": pictures, "time_offset_s": offset},
+        "commands": director.get("commands", []),
+        "director": {"exit_code": director_rc, "ok": director.get("ok", False), "error": director.get("error")},
+        "supervisor": {"final_state": status.get("state") if status else None,
+                       "reason": status.get("reason") if status else None},
+        "wall_time_s": round(wall_s, 2),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
+    from sim.demo.plots import write_realtime_plots
+
+    plots = write_realtime_plots(out, cfg, sc, st, t, truth, forces, summary) if st and truth else []
+    write_realtime_report(out / "report.md", summary, plots)
+    return summary
+
+
+def _read(path: Path) -> dict[str, Any]:
+    try:
+        return dict(json.loads(path.read_text()))
+    except (OSError, ValueError):
+        return {}
+
+
+def write_realtime_report(path: Path, s: dict[str, Any], plots: list[str]) -> None:
+    h, lp = s["hand"], s["loop"]
+    lines = ["# softarm demo (real time, across processes)", "",
+             f"Mode: **{s['mode']}** — {s['mode_reason']}. Wall time {s['wall_time_s']} s.", "",
+             "## Processes", "", "| process | pid | exit code |", "|---|---|---|"]
+    lines += [f"| {n} | {p['pid']} | {p['exit_code']} |" for n, p in s["processes"].items()]
+    lines += ["", "## Targets", "",
+              "| # | q_target (rad) | note | stiffness | reached | final error (rad) | overshoot (%) | settling (s) |",
+              "|---|---|---|---|---|---|---|---|"]
+    for i, x in enumerate(s["targets"]):
+        lines.append(f"| {i + 1} | {x['q_target']} | {x['note']} | {x['stiffness_policy']} | "
+                     f"{'yes' if x['reached'] else 'NO'} | {_n(x['final_error_rad'], '.4f')} | "
+                     f"{_n(x['overshoot_pct'], '.2f')} | "
+                     f"{x['settling_time_s']} |")
+    if not s["targets"]:
+        lines.append(f"| - | no target evaluated (director: {s['director']}) | | | | | | |")
+    iso = "; ".join(f"{r}: transient {v['transient_peak_n']:.0f}/{v['transient_limit_n']:.0f} N, quasi-static "
+                    f"{v['quasi_static_peak_n']:.0f}/{v['quasi_static_limit_n']:.0f} N" for r, v in h["iso"].items())
+    lines += ["", "## The hand", "", h["scenario"] + f". Camera {h['camera_rate_hz']:g} Hz, "
+              f"{h['camera_latency_ms']:g} ms latency; perception grid {h['perception_grid']}^3; physics "
+              f"{h['physics_rate_hz']:g} Hz; feedback timeout {h['feedback_timeout_ms']:g} ms, board watchdog "
+              f"{h['watchdog_timeout_ms']:g} ms (relaxed for a PC without a real-time kernel; defaults 20 / 50 ms).",
+              "",
+              f"- true minimum clearance arm–hand/forearm: {_cm(h['min_clearance_m'])}; nearest obstacle the "
+              f"camera-fed C-obstacle reported: {_cm(h['min_estimated_distance_m'])} (the table counts too)",
+              f"- contact: {'YES' if h['contact'] else 'no'}; peak contact force {h['peak_force_n']:.1f} N",
+              f"- ISO/TS 15066 ({h['region']}): {'within limits' if h['within_iso'] else 'EXCEEDED'}"
+              + (f" ({iso})" if iso else " (no contact)"),
+              f"- max |F_R| per joint {h['max_f_r_nm']} Nm; lowest stiffness {h['min_stiffness_pct']} % (CF-VST)",
+              f"- camera frames processed by the controller: {h['camera_frames_processed']}", "",
+              "## Loop", ""]
+    lat = lp.get("lateness_us") or {}
+    lines += [f"{lp.get('rate_hz')} Hz, {lp.get('cycles')} cycles: wake-up lateness p50 {lat.get('p50')} µs, p99 "
+              f"{lat.get('p99')} µs, p99.9 {lat.get('p999')} µs, max {lat.get('max')} µs; {lp.get('overruns')} "
+              f"overruns. Final supervisor state: {s['supervisor']['final_state']} ({s['supervisor']['reason']}).", "",
+              "## Telemetry", "",
+              f"Recorded by the monitor process: {s['telemetry']['received_state']} state, "
+              f"{s['telemetry']['received_loop']} loop, {s['telemetry']['received_truth']} plant-truth samples, "
+              f"{s['telemetry']['received_pictures']} C-obstacle pictures. Controller time (CLOCK_MONOTONIC) minus "
+              f"scenario time: {s['telemetry']['time_offset_s']} s (the scenario start).", "",
+              "## Self-filter timing", "",
+              "The perception worker removes the arm's own pixels at the configuration the loop estimated when "
+              "the frame was *captured* (`ControllerService.joint_state_at(stamp)`, ~1 s of q history), not when "
+              "it is processed 60+ ms later; otherwise a moving arm's trailing pixels map as a ghost C-obstacle "
+              "right at q. The perceived nearest obstacle includes the table under the arm.", ""]
+    for c in s["commands"]:
+        lines.append(f"- `cmd/{c['op']}` {json.dumps(c['payload'])} → ok={c['reply'].get('ok')} "
+                     f"{c['reply'].get('reason') or ''}")
+    lines += ["", "## Plots", ""] + [f"![{p}]({p})" for p in plots] + [""]
+    path.write_text("\n".join(lines))
+
+
+def _n(x: float | None, fmt: str) -> str:
+    return "-" if x is None else f"{x:{fmt}}"
+
+
+def _cm(x: float | None) -> str:
+    return "-" if x is None else f"{x * 100:.1f} cm"

@@ -1,0 +1,142 @@
+"""The simulated depth camera and perception on the lock-step runner's simulated time.
+
+Every camera period the scene (static shapes + the plant's force plate and obstacles where the physics has
+them now) is rendered with the arm at its *true* q (``sim.scene.camera``: noise, invalid pixels, range); the frame
+is delivered ``latency_ms`` later and mapped (paper eq. 2, ``CObstacleMapper``) with the self-filter at the
+configuration the controller estimated at capture time (or, optionally, at processing time as the real
+worker's ``q_source`` does; see ``SimVision``). The snapshot (stamped
+with the capture time) is what the service's ``perception.latest()`` returns until the next one. Processing
+is instantaneous in simulated time unless ``processing_s`` is given. Deterministic for a seed: the only
+randomness is the camera's noise stream.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.config import Config
+from controller.control.arm_model import ArmModel
+from controller.perception.cobstacle import CObstacleSnapshot
+from controller.perception.mapper import CObstacleMapper
+from controller.perception.precompute import ArmDepthIndex, geometry_from_config, load_or_build
+from sim.plant.arm import SoftArmPlant
+from sim.plant.contact import ForcePlate, Obstacle
+from sim.scene.camera import SimDepthCamera
+from sim.scene.shapes import Capsule, Scene, Shape, Sphere
+
+FloatArray = NDArray[np.float64]
+QSource = Callable[[], FloatArray]
+
+def plate_shape(plate: ForcePlate) -> Shape:
+    """The force plate where the physics has it now: a capsule along its face, as thick as the plate."""
+    half_w, r = 0.5 * plate.spec.width_m, 0.5 * plate.spec.thickness_m
+    a = plate.body.local_to_world((0.0, -half_w + r))
+    b = plate.body.local_to_world((0.0, half_w - r))
+    return Capsule((a.x, a.y, 0.0), (b.x, b.y, 0.0), r)
+
+
+def obstacle_shape(ob: Obstacle) -> Shape:
+    """A plant circle as a sphere, a capsule as a capsule, centred in the arm plane (z = 0)."""
+    x, y = ob.position_m
+    s = ob.spec
+    if s.kind == "circle":
+        return Sphere((x, y, 0.0), s.radius_m)
+    ang = ob.body.angle
+    dx, dy = s.half_length_m * math.cos(ang), s.half_length_m * math.sin(ang)
+    return Capsule((x - dx, y - dy, 0.0), (x + dx, y + dy, 0.0), s.radius_m)
+
+
+def plant_scene(plant: SoftArmPlant, static: list[Shape] | None = None) -> Scene:
+    """A scene whose moving part reads the plant: the camera sees the plate and obstacles the arm can hit."""
+    moving: list[Callable[[float], Shape]] = []
+    if plant.plate is not None:
+        plate = plant.plate
+        moving.append(lambda _t: plate_shape(plate))
+    for ob in plant.obstacles:
+        moving.append(lambda _t, o=ob: obstacle_shape(o))  # type: ignore[misc]
+    return Scene(list(static or []), moving)
+
+
+def experiment_config(cfg: Config, grid: int | None = None, cache_dir: str | None = None) -> Config:
+    """``cfg`` with the perception grid / cache directory overridden (None: keep)."""
+    per = cfg.perception
+    per = replace(per, grid=per.grid if grid is None else grid, cache_dir=per.cache_dir if cache_dir is None
+                  else cache_dir)
+    return replace(cfg, perception=per)
+
+
+@dataclass
+class _Pending:
+    deliver_t: float
+    capture_t: float
+    seq: int
+    depth_m: FloatArray
+    q_capture: FloatArray
+
+
+class SimVision:
+    """Camera + perception as a runner hook (``runner.hooks.append(vision.hook)``) and perception source."""
+
+    def __init__(self, cfg: Config, scene: Scene, q_true: QSource, q_estimate: QSource | None = None, *,
+                 seed: int = 0, index: ArmDepthIndex | None = None, processing_s: float = 0.0,
+                 start_s: float = 0.0, self_filter_at: str = "capture") -> None:
+        """``self_filter_at``: "capture" removes the arm's own pixels at the estimate of q when the frame was
+        taken (the loop keeps it; matches the frame's stamp), "processing" at the estimate when it is mapped
+        (what ``PerceptionWorker`` does with its ``q_source``): with 60 ms latency and a fast arm the latter
+        leaves the arm's own trailing pixels in the frame, which map as a ghost C-obstacle right at q."""
+        if self_filter_at not in ("capture", "processing"):
+            raise ValueError(f"self_filter_at must be 'capture' or 'processing', got {self_filter_at!r}")
+        self.self_filter_at = self_filter_at
+        self.cfg = cfg
+        geom, cam = geometry_from_config(cfg)
+        self.arm = ArmModel.from_config(cfg.robot)
+        self.camera = SimDepthCamera(cfg.camera, self.arm, scene, seed)
+        self.mapper = CObstacleMapper(index if index is not None else load_or_build(cfg), geom, cam,
+                                      cfg.perception, cfg.camera)
+        self.q_true = q_true
+        self.q_estimate = q_estimate if q_estimate is not None else q_true
+        self.frame_period = 1.0 / cfg.camera.rate_hz
+        self.latency = cfg.camera.latency_ms * 1e-3
+        self.processing_s = processing_s
+        self._next_capture = start_s
+        self._pending: deque[_Pending] = deque()
+        self._snapshot: CObstacleSnapshot | None = None
+        self.seq = 0
+        self.processed = 0
+        self.update_ms: list[float] = []
+        self.log: list[dict[str, Any]] = []  # per processed frame: times, cells, distance estimate
+
+    def hook(self, now: float) -> None:
+        """Capture the frames due by ``now``, then map the ones whose latency has passed."""
+        while self._next_capture <= now + 1e-12:
+            t = self._next_capture
+            self.seq += 1
+            depth = self.camera.render_metres(self.q_true(), t)
+            self._pending.append(_Pending(t + self.latency + self.processing_s, t, self.seq, depth,
+                                          np.array(self.q_estimate(), dtype=float)))
+            self._next_capture = t + self.frame_period
+        while self._pending and self._pending[0].deliver_t <= now + 1e-12:
+            p = self._pending.popleft()
+            q = p.q_capture if self.self_filter_at == "capture" else np.array(self.q_estimate(), dtype=float)
+            snap = self.mapper.update(p.depth_m, q, stamp=p.capture_t, seq=p.seq)
+            self._snapshot = snap
+            self.processed += 1
+            self.update_ms.append(float(snap.stats["update_ms"]))
+            self.log.append({"t": now, "capture_t": p.capture_t, "occupied": int(snap.stats["occupied_cells"]),
+                             "occluded": int(snap.stats["occluded_cells"]),
+                             "min_distance_m": snap.min_distance_m})
+
+    def latest(self) -> CObstacleSnapshot | None:
+        return self._snapshot
+
+
+def build_index(cfg: Config) -> ArmDepthIndex:
+    """The cached arm depth index for ``cfg`` (built once, minutes at most at 32^3 / 160x120)."""
+    return load_or_build(cfg, say=lambda _m: None)
