@@ -1,4 +1,4 @@
-"""The one way this project opens a Zenoh session (DESIGN.md §5).
+"""The one way this project opens a Zenoh session (docs/design.md#zenoh).
 
 Multicast scouting is always disabled and every endpoint is explicit, so nothing ever leaves the machine
 unless an operator configures an endpoint that does. Open sessions only after the process has started

@@ -1,7 +1,7 @@
 """Suite-wide test policy.
 
 Tests marked ``realtime`` run separate processes on wall-clock time (plant, controller, camera, probes) on a
-2-core VM without PREEMPT_RT, where a host stall of tens of ms is a fact of life (DESIGN.md §6). Their
+2-core VM without PREEMPT_RT, where a host stall of tens of ms is a fact of life (docs/design.md#real-time-loop). Their
 assertions stay strict; a failure is re-run up to twice (pytest-rerunfailures) and every re-run is shown
 as ``R`` in the summary, so a test that fails three times in a row is a real failure.
 """

@@ -13,7 +13,7 @@ from softarm.cli import main
 
 
 def test_frame_bits_worst_case_stuffing() -> None:
-    assert frame_bits(8) == 135  # DESIGN.md §4
+    assert frame_bits(8) == 135  # docs/design.md#can-bus
     assert [frame_bits(s) for s in (0, 1, 4, 6)] == [55, 65, 95, 115]
     with pytest.raises(ValueError):
         frame_bits(9)

@@ -1,5 +1,5 @@
 """Across two processes: the simulated boards in one, a BoardLink controller in the other, on
-``udp_multicast`` inside a network namespace this test creates and deletes (DESIGN.md §10), and on
+``udp_multicast`` inside a network namespace this test creates and deletes (docs/design.md#buses-on-one-host), and on
 ``udp_hub`` through a :class:`~drivers.can.udp_hub.CanHub` on 127.0.0.1 (no root needed).
 
 The netns variant needs root for ``ip netns``; skipped with the reason otherwise, except under CI=true,

@@ -1,7 +1,8 @@
 """End to end in real time across processes: plant, controller and a Zenoh client, each its own process.
 
 The simulated boards + plant (``softarm sim plant``) and the controller service (``softarm controller``)
-talk CAN over ``udp_multicast`` inside a network namespace this test creates and deletes (DESIGN.md §10);
+talk CAN over ``udp_multicast`` inside a network namespace this test creates and deletes
+(docs/design.md#buses-on-one-host);
 a third process (tests/e2e_client.py) receives telemetry over Zenoh (tcp/127.0.0.1 inside the namespace)
 and sends a ``move`` that the arm then executes. Needs root; skipped with the reason otherwise, except
 under CI=true, where it fails.

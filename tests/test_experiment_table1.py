@@ -1,4 +1,5 @@
-"""Table I orderings that follow from the method (DESIGN.md §8), on a test-sized run of the real experiment.
+"""Table I orderings that follow from the method (docs/design.md#simulated-plant, docs/experiments.md), on a
+test-sized run of the real experiment.
 
 Same task, plant, boards, controller service and simulated camera as ``softarm experiment table1``; only the
 C-space grid (24^3), the free-run length and the impulse window (1.5 s instead of 3 s) are smaller.

@@ -1,6 +1,7 @@
 """Faults and fuzzing in the real-time, multi-process setup (issue 7 items 3 and 6; docs/faults.md).
 
-One rig for the whole module, inside a network namespace the test creates and deletes (DESIGN.md §10):
+One rig for the whole module, inside a network namespace the test creates and deletes
+(docs/design.md#buses-on-one-host):
 ``softarm sim plant`` (boards + pymunk plant on udp_multicast, fault channel on Zenoh), ``softarm controller``
 (perception enabled), ``softarm camera`` (a file source of empty frames, so vision is fresh and the C-Force
 has nothing to push against) and tests/faults_probe.py (a Zenoh peer the test drives over stdin/stdout:

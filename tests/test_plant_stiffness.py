@@ -1,4 +1,5 @@
-"""Passive stiffness, gravity equilibrium, damping and sign convention of the simulated arm (DESIGN.md §8)."""
+"""Passive stiffness, gravity equilibrium, damping and sign convention of the simulated arm
+(docs/design.md#simulated-plant)."""
 
 from __future__ import annotations
 

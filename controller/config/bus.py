@@ -1,4 +1,4 @@
-"""CAN bus and board configuration (DESIGN.md §4)."""
+"""CAN bus and board configuration (docs/design.md#can-bus)."""
 
 from __future__ import annotations
 

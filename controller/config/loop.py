@@ -1,4 +1,4 @@
-"""Real-time loop and free-motion control settings (DESIGN.md §6)."""
+"""Real-time loop and free-motion control settings (docs/design.md#real-time-loop)."""
 
 from __future__ import annotations
 

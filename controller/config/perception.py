@@ -1,4 +1,4 @@
-"""Depth camera and C-obstacle mapping settings (paper §II, DESIGN.md §7)."""
+"""Depth camera and C-obstacle mapping settings (paper §II, docs/design.md#perception)."""
 
 from __future__ import annotations
 

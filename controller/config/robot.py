@@ -1,4 +1,4 @@
-"""Arm geometry, muscles, pressures and plant-side sensor/valve figures (DESIGN.md §8)."""
+"""Arm geometry, muscles, pressures and plant-side sensor/valve figures (docs/design.md#simulated-plant)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Zenoh middleware settings (DESIGN.md §5): explicit loopback endpoints, never multicast scouting."""
+"""Zenoh middleware settings (docs/design.md#zenoh): explicit loopback endpoints, never multicast scouting."""
 
 from __future__ import annotations
 

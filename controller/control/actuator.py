@@ -86,7 +86,7 @@ class MuscleModel:
         return -dtau
 
     def stiffness_at_zero(self, pt_bar: FloatArray | float) -> FloatArray:
-        """Stiffness at q = 0 for total pressure P_t: linear in P_t (DESIGN.md §8 table)."""
+        """Stiffness at q = 0 for total pressure P_t: linear in P_t (docs/design.md#simulated-plant)."""
         e0 = np.full_like(self.radius, self.eps0)
         return -self.radius ** 2 / self.l0 * self.dforce_per_bar(e0) * np.asarray(pt_bar, dtype=float)
 

@@ -1,6 +1,6 @@
 """The arm as capsules seen by the camera: per-link poses over the C-space grid, and renders at one q.
 
-Per-link decomposition (DESIGN.md §7): link 1's pose depends on q1 only, link 2's on (q1, q2), link 3's on
+Per-link decomposition (docs/design.md#perception): link 1's pose depends on q1 only, link 2's on (q1, q2), link 3's on
 (q1, q2, q3), so link l has G^l grid poses and the flat index of link 3's poses is the flat index of the
 G^3 grid. A configuration collides if any of its links does.
 

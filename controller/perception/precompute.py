@@ -1,7 +1,7 @@
 """Precomputed arm depth maps as a per-link tiled index, built once and cached on disk.
 
-DESIGN.md §7's inverted index (pixel -> poses, sorted by depth) costs one entry per pixel per pose even
-when a whole neighbourhood agrees; here each link's poses are grouped per image tile with far/near bounds,
+The inverted index of docs/design.md#perception (pixel -> poses, sorted by depth) costs one entry per pixel
+per pose even when a whole neighbourhood agrees; here each link's poses are grouped per image tile with far/near bounds,
 so a tile that is uniformly in front of (or behind, or far from) the arm is decided per pose-in-tile, and
 only mixed tiles look at single pixels. Far depth is stored as uint16 counts of ``unit`` metres (rounded
 up), thickness far - near as uint8 counts of ``unit*tscale`` (rounded up, so near rounds down): every

@@ -127,7 +127,7 @@ class RiseLimited:
 
 
 def stiffness_pct(pt_bar: FloatArray, pt_max_bar: float) -> FloatArray:
-    """Stiffness in % of MAX (stiffness is proportional to P_t, DESIGN.md §8)."""
+    """Stiffness in % of MAX (stiffness is proportional to P_t, docs/design.md#simulated-plant)."""
     return np.asarray(pt_bar, dtype=float) * (100.0 / pt_max_bar)
 
 

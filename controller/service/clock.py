@@ -26,7 +26,8 @@ class WallClock:
     busy-waits the rest.
 
     A plain sleep wakes ~90 µs late on this VM (p99 ~220 µs); spinning the last 100-200 µs buys
-    single-digit microsecond lateness for one core's worth of busy-waiting per cycle tail (DESIGN.md §6).
+    single-digit microsecond lateness for one core's worth of busy-waiting per cycle tail
+    (docs/design.md#real-time-loop).
     """
 
     def __init__(self, spin_s: float = 200e-6) -> None:

@@ -1,5 +1,5 @@
 """Publishing depth frames over Zenoh: congestion control *drop* and *express*, so a slow subscriber
-loses old frames instead of delaying new ones (DESIGN.md §5)."""
+loses old frames instead of delaying new ones (docs/design.md#zenoh)."""
 
 from __future__ import annotations
 

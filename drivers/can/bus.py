@@ -2,7 +2,7 @@
 
 ``udp_multicast`` delivers every frame a process sends back to that process (multicast loopback, which
 must stay on for other processes on the same host); :class:`EchoFilterBus` drops those echoes so a node
-sees the bus as on real CAN. Use ``udp_multicast`` only inside a network namespace (DESIGN.md §10).
+sees the bus as on real CAN. Use ``udp_multicast`` only inside a network namespace (docs/design.md#buses-on-one-host).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Worst-case CAN bus load of a board layout at a control rate (DESIGN.md §4).
+"""Worst-case CAN bus load of a board layout at a control rate (docs/design.md#can-bus).
 
 Classic frame, 11-bit id, ``s`` data bytes, worst-case bit stuffing:
 ``34 + 8 s + 13 + floor((34 + 8 s - 1) / 4)`` bits (8 bytes: 135 bits). Event frames (NMT, EMCY) are not

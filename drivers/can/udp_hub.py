@@ -1,7 +1,8 @@
 """CAN over unicast UDP through a hub on loopback: a shared bus across processes without root or multicast.
 
 A CAN bus is one medium every node hears. ``virtual`` is that medium inside one process; ``udp_multicast``
-needs a namespace with a multicast route (DESIGN.md §10); SocketCAN needs ``vcan``. :class:`CanHub` is the
+needs a namespace with a multicast route (docs/design.md#buses-on-one-host); SocketCAN needs ``vcan``.
+:class:`CanHub` is the
 medium as one UDP socket on ``127.0.0.1``: every datagram a node sends reaches every *other* registered node,
 in the order the hub received them, so a node never hears itself (as on CAN with own-message receive off).
 

@@ -1,7 +1,8 @@
 """One hand-approach run: a point-to-point task while a simulated human hand/forearm enters the workspace.
 
 The hand and forearm are compliant plant obstacles with the ISO/TS 15066 effective masses and stiffnesses
-(DESIGN.md §9); their kinematic mounts move along a straight line at a given speed, dwell, and go back. The
+(docs/design.md#safety-references); their kinematic mounts move along a straight line at a given speed, dwell,
+and go back. The
 controller learns of them only through the simulated depth camera (``sim.runners.vision_lockstep``), the C-Force is
 applied (avoidance on) and the stiffness policy sees it. Used by ``softarm experiment hand`` (Fig. 12) and
 by the scenario suite.
@@ -30,7 +31,8 @@ from sim.scene.shapes import room
 
 FloatArray = NDArray[np.float64]
 
-#: ISO/TS 15066 (DESIGN.md §9): transient / quasi-static force (N), effective mass (kg), stiffness (N/m)
+#: ISO/TS 15066 (docs/design.md#safety-references): transient / quasi-static force (N), effective mass (kg),
+#: stiffness (N/m)
 ISO: dict[str, dict[str, float]] = {
     "hand": {"transient_n": 280.0, "quasi_static_n": 140.0, "mass_kg": 0.6, "stiffness_npm": 75e3},
     "forearm": {"transient_n": 320.0, "quasi_static_n": 160.0, "mass_kg": 2.0, "stiffness_npm": 40e3},

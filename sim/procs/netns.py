@@ -1,4 +1,5 @@
-"""A throw-away network namespace with multicast on its loopback (DESIGN.md §10), for udp_multicast runs.
+"""A throw-away network namespace with multicast on its loopback, for udp_multicast runs
+(docs/design.md#buses-on-one-host).
 
 Only as root. ``udp_multicast`` must never be used outside such a namespace; Zenoh inside it uses
 ``tcp/127.0.0.1`` (the namespace's own loopback).
