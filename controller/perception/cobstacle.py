@@ -14,6 +14,28 @@ from numpy.typing import NDArray
 
 
 @dataclass(frozen=True)
+class BodyTrack:
+    """One tracked dynamic body (world frame, m, m/s), estimated at the frame's capture time."""
+
+    id: int
+    position: tuple[float, float, float]
+    """Filtered position of the body's point nearest the arm."""
+    velocity: tuple[float, float, float]
+    sigma_pos_m: float
+    """1-sigma position uncertainty (sqrt of the largest position variance)."""
+    sigma_vel_mps: float
+    centroid: tuple[float, float, float]
+    distance_m: float
+    """Euclidean distance from the body's nearest measured point to the arm's surface."""
+    nearest_link: int
+    approach_mps: float
+    """Closing speed along the separation direction (positive when closing)."""
+    pixels: int
+    age: int
+    """Frames since the track was born."""
+
+
+@dataclass(frozen=True)
 class CObstacleSnapshot:
     occupied: NDArray[np.bool_]
     """Cells whose configuration collides (eq. 2), shape (G_1, ..., G_N), index order = joint order."""
@@ -27,6 +49,25 @@ class CObstacleSnapshot:
     min_distance_m: float | None = None
     """Estimated arm-obstacle distance at the configuration current when the frame was processed."""
     stats: Mapping[str, float] = field(default_factory=dict)
+    # --- bodies (docs/perception.md "Bodies"). None = unknown (no tracker, no background, no arm state):
+    # a consumer must treat None as "an obstacle may be anywhere", never as "far away".
+    separation_m: float | None = None
+    """Euclidean distance from the nearest tracked dynamic body to the arm's surface (m, >= 0); ``math.inf``
+    when the tracker ran and saw no body; None when unknown."""
+    approach_mps: float | None = None
+    """That body's closing speed along the separation direction (m/s), positive when closing."""
+    nearest_link: int | None = None
+    """0-based link index nearest to that body."""
+    bodies: int = 0
+    """Number of tracked dynamic bodies; meaningful only when ``separation_m`` is not None."""
+    static_distance_m: float | None = None
+    """Nearest static (background / configured scene) obstacle point to the arm (m)."""
+    dynamic_distance_m: float | None = None
+    """Nearest non-static obstacle point to the arm (m); separation_m is the tracked version of this."""
+    tracks: tuple[BodyTrack, ...] = ()
+    """The tracked bodies at capture time, nearest first."""
+    scene_status: tuple[str, ...] = ()
+    """Reasons the static/dynamic split is degraded (e.g. 'no_background', 'background_changed'); empty: ok."""
 
     @property
     def ndim(self) -> int:

@@ -14,6 +14,7 @@ worker wait on an event with a timeout.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import threading
 import time
@@ -162,8 +163,7 @@ class PerceptionWorker:
             q = self.q_source()
         snap = self.mapper.update(frame.metres(), q, stamp=stamp, seq=frame.seq)
         e2e = (time.time() - frame.stamp) * 1e3
-        snap = CObstacleSnapshot(snap.occupied, snap.axes, snap.stamp, snap.seq, snap.occluded, snap.min_distance_m,
-                                 {**snap.stats, "e2e_ms": e2e})
+        snap = dataclasses.replace(snap, stats={**snap.stats, "e2e_ms": e2e})
         self._snapshot = snap  # the swap the loop sees
         self._last_frame_clock = self.clock()
         self.processed += 1

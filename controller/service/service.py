@@ -45,7 +45,7 @@ from controller.service.commands import Command, reply_payload
 from controller.service.flight_recorder import ServiceTap
 from controller.service.loop import LoopStats
 from controller.service.supervisor import Health, State, Supervisor, SupervisorLimits
-from controller.service.telemetry import DropOldestQueue, StateSample
+from controller.service.telemetry import DropOldestQueue, StateSample, body_fields
 from drivers.can import BoardLink, BoardState, NmtCommand
 
 log = logging.getLogger(__name__)
@@ -428,7 +428,7 @@ class ControllerService:
                    "occupied_cells": int(ss.get("occupied_cells", -1)),  # -1: not reported (null)
                    "occluded_cells": int(ss.get("occluded_cells", -1)),
                    "perception_update_ms": float(ss.get("update_ms", math.nan)),
-                   "perception_e2e_ms": float(ss.get("e2e_ms", math.nan))}
+                   "perception_e2e_ms": float(ss.get("e2e_ms", math.nan)), **body_fields(snap)}
             if self.supervisor.state != State.RUNNING:
                 self.cobstacle_age = snap.age(now)
         self.telemetry.put(StateSample(

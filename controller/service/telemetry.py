@@ -114,6 +114,28 @@ class StateSample:
     occluded_cells: int = -1
     perception_update_ms: float = math.nan
     perception_e2e_ms: float = math.nan
+    # bodies (issue 12; docs/perception.md "Bodies"): NaN / -1 = unknown (null)
+    separation_m: float = math.nan
+    approach_mps: float = math.nan
+    nearest_link: int = -1
+    bodies: int = -1
+    static_distance_m: float = math.nan
+    dynamic_distance_m: float = math.nan
+
+
+def body_fields(snap: Any) -> dict[str, Any]:
+    """The snapshot's body fields as StateSample keyword arguments (None -> NaN / -1: unknown)."""
+    def fl(x: float | None) -> float:
+        return math.nan if x is None else float(x)
+
+    nl = getattr(snap, "nearest_link", None)
+    sep = getattr(snap, "separation_m", None)
+    return {"separation_m": fl(sep), "approach_mps": fl(getattr(snap, "approach_mps", None)),
+            "nearest_link": -1 if nl is None else int(nl),
+            # the count is known only when the tracker ran, i.e. separation is known (inf: no body in view)
+            "bodies": -1 if sep is None else int(getattr(snap, "bodies", 0)),
+            "static_distance_m": fl(getattr(snap, "static_distance_m", None)),
+            "dynamic_distance_m": fl(getattr(snap, "dynamic_distance_m", None))}
 
 
 def _r(a: FloatArray, nd: int = 5) -> list[float | None]:
@@ -142,6 +164,10 @@ def encode_state(s: StateSample) -> bytes:
         "occupied_cells": s.occupied_cells if s.occupied_cells >= 0 else None,
         "occluded_cells": s.occluded_cells if s.occluded_cells >= 0 else None,
         "perception_update_ms": _f(s.perception_update_ms, 3), "perception_e2e_ms": _f(s.perception_e2e_ms, 3),
+        "separation_m": _f(s.separation_m, 4), "approach_mps": _f(s.approach_mps, 3),
+        "nearest_link": s.nearest_link if s.nearest_link >= 0 else None,
+        "bodies": s.bodies if s.bodies >= 0 else None,
+        "static_distance_m": _f(s.static_distance_m, 4), "dynamic_distance_m": _f(s.dynamic_distance_m, 4),
     }
     return json.dumps(doc, separators=(",", ":"), allow_nan=False).encode()
 
