@@ -130,6 +130,7 @@ camera:
   - 0.0
   - 0.35
   - 0.0
+  roll_deg: 0.0
   depth_unit_m: 0.001
   rate_hz: 30.0
   latency_ms: 60.0

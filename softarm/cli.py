@@ -22,6 +22,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "monitor": ("softarm.commands.monitor", "show live telemetry from a running controller over Zenoh"),
     "demo": ("softarm.commands.demo", "run the whole simulated system and write a report with plots"),
     "camera": ("softarm.commands.camera", "run a depth camera driver publishing frames over Zenoh"),
+    "calibrate camera": ("softarm.commands.calibrate_camera",
+                         "estimate the depth camera's pose from the arm itself (self-calibration)"),
     "precompute": ("softarm.commands.precompute", "build the cached arm depth maps for C-obstacle mapping"),
     "record": ("softarm.commands.record", "record telemetry to an MCAP file"),
     "sim plant": ("softarm.commands.sim_plant", "run the simulated boards and plant on the configured bus"),

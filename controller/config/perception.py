@@ -20,6 +20,10 @@ class CameraConfig:
     cy_px: float = spec(60.0, lo=0.0, hi=4096.0)
     position_m: tuple[float, float, float] = spec([0.0, 0.35, 1.6], lo=-20.0, hi=20.0, unit="m")
     look_at_m: tuple[float, float, float] = spec([0.0, 0.35, 0.0], lo=-20.0, hi=20.0, unit="m")
+    roll_deg: float = spec(0.0, lo=-180.0, hi=180.0, unit="deg",
+                           doc="rotation of the image about the optical axis (positive turns image x towards "
+                               "image y); with position_m and look_at_m the full 6-DoF pose "
+                               "(softarm calibrate camera writes all three)")
     depth_unit_m: float = spec(0.001, lo=1e-5, hi=0.1, unit="m", doc="metres per depth count")
     rate_hz: float = spec(30.0, lo=1.0, hi=240.0, unit="Hz")
     latency_ms: float = spec(60.0, lo=0.0, hi=1000.0, unit="ms")

@@ -8,7 +8,7 @@ which is what a depth camera reports.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,7 +46,27 @@ class PinholeCamera:
         right /= np.linalg.norm(right)
         down = np.cross(fwd, right)
         rot = np.stack([right, down, fwd], axis=1)
+        if cam.roll_deg:
+            c, s = np.cos(np.radians(cam.roll_deg)), np.sin(np.radians(cam.roll_deg))
+            rot = rot @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         return cls(cam.width, cam.height, cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px, pos, rot)
+
+    def with_pose(self, position: FloatArray, rotation: FloatArray) -> PinholeCamera:
+        """The same intrinsics at another pose (calibration, a knocked camera in simulation)."""
+        return replace(self, position=np.asarray(position, dtype=float), rotation=np.asarray(rotation, dtype=float))
+
+    def look_at_roll(self, distance: float = 1.0) -> tuple[FloatArray, float]:
+        """(look_at point ``distance`` m along the optical axis, roll in degrees) that reproduce this pose
+        through :meth:`from_config` (the inverse used to write a calibrated pose to the configuration)."""
+        fwd = self.rotation[:, 2]
+        up = np.array([0.0, 1.0, 0.0])
+        if abs(float(fwd @ up)) > 0.999:
+            up = np.array([0.0, 0.0, -1.0])
+        right0 = np.cross(fwd, up)
+        right0 /= np.linalg.norm(right0)
+        down0 = np.cross(fwd, right0)
+        roll = float(np.degrees(np.arctan2(down0 @ self.rotation[:, 0], right0 @ self.rotation[:, 0])))
+        return self.position + distance * fwd, roll
 
     @property
     def pixels(self) -> int:

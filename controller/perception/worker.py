@@ -29,6 +29,7 @@ from controller.config import Config
 from controller.perception.cobstacle import CObstacleSnapshot
 from controller.perception.mapper import CObstacleMapper
 from controller.perception.picture import encode_picture, picture_key
+from controller.perception.pose_monitor import PoseMonitor
 from controller.perception.precompute import ArmDepthIndex, geometry_from_config, load_or_build
 from drivers.camera.wire import DepthFrame, FrameDecoder, depth_key
 
@@ -55,6 +56,8 @@ class PerceptionWorker:
         self.mapper = CObstacleMapper(index if index is not None else load_or_build(cfg), geom, cam, cfg.perception,
                                       cfg.camera)
         self.decoder = FrameDecoder((cfg.camera.width, cfg.camera.height))
+        # the self-filter's residual: a knocked camera makes the map untrustworthy (vision_stale)
+        self.pose_monitor = PoseMonitor(cam, geom.arm, pad=cfg.perception.self_filter_pad_m, tol=self.mapper.self_tol)
         self.key = depth_key(cfg.zenoh.robot, cfg.camera.name)
         self._snapshot: CObstacleSnapshot | None = None
         self._slot: bytes | DepthFrame | None = None
@@ -161,9 +164,12 @@ class PerceptionWorker:
             q = self.q_at(stamp)  # self-filter where the arm was when the frame was taken
         elif self.q_source is not None:
             q = self.q_source()
-        snap = self.mapper.update(frame.metres(), q, stamp=stamp, seq=frame.seq)
+        depth = frame.metres()
+        snap = self.mapper.update(depth, q, stamp=stamp, seq=frame.seq)
+        self.pose_monitor.update(depth, q)
         e2e = (time.time() - frame.stamp) * 1e3
-        snap = dataclasses.replace(snap, stats={**snap.stats, "e2e_ms": e2e})
+        snap = dataclasses.replace(snap, stats={**snap.stats, "e2e_ms": e2e,
+                                                "pose_residual": self.pose_monitor.residual})
         self._snapshot = snap  # the swap the loop sees
         self._last_frame_clock = self.clock()
         self.processed += 1
@@ -185,8 +191,9 @@ class PerceptionWorker:
         return None if s is None else (self.clock() if now is None else now) - s.stamp
 
     def vision_stale(self, now: float | None = None) -> bool:
-        """True when no frame was processed within ``perception.stale_after_ms`` (or none yet)."""
-        if self._last_frame_clock is None:
+        """True when no frame was processed within ``perception.stale_after_ms`` (or none yet), or when the
+        self-filter's residual says the camera has moved (``pose_monitor``): the map cannot be trusted."""
+        if self._last_frame_clock is None or self.pose_monitor.untrusted:
             return True
         t = self.clock() if now is None else now
         return (t - self._last_frame_clock) * 1e3 > self.cfg.perception.stale_after_ms
@@ -200,6 +207,7 @@ class PerceptionWorker:
             "vision_stale": float(self.vision_stale()),
         }
         out.update({f"rejected_{k}": float(v) for k, v in self.decoder.rejected.items()})
+        out.update(self.pose_monitor.stats())
         if self._update_ms:
             u = np.asarray(self._update_ms)
             out["update_ms_last"], out["update_ms_p50"], out["update_ms_p99"] = (

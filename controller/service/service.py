@@ -428,7 +428,8 @@ class ControllerService:
                    "occupied_cells": int(ss.get("occupied_cells", -1)),  # -1: not reported (null)
                    "occluded_cells": int(ss.get("occluded_cells", -1)),
                    "perception_update_ms": float(ss.get("update_ms", math.nan)),
-                   "perception_e2e_ms": float(ss.get("e2e_ms", math.nan)), **body_fields(snap)}
+                   "perception_e2e_ms": float(ss.get("e2e_ms", math.nan)),
+                   "camera_pose_residual": float(ss.get("pose_residual", math.nan)), **body_fields(snap)}
             if self.supervisor.state != State.RUNNING:
                 self.cobstacle_age = snap.age(now)
         self.telemetry.put(StateSample(

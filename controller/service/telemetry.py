@@ -121,6 +121,7 @@ class StateSample:
     bodies: int = -1
     static_distance_m: float = math.nan
     dynamic_distance_m: float = math.nan
+    camera_pose_residual: float = math.nan  # self-filter residual (pose_monitor): ~0 while the camera is in place
 
 
 def body_fields(snap: Any) -> dict[str, Any]:
@@ -168,6 +169,7 @@ def encode_state(s: StateSample) -> bytes:
         "nearest_link": s.nearest_link if s.nearest_link >= 0 else None,
         "bodies": s.bodies if s.bodies >= 0 else None,
         "static_distance_m": _f(s.static_distance_m, 4), "dynamic_distance_m": _f(s.dynamic_distance_m, 4),
+        "camera_pose_residual": _f(s.camera_pose_residual, 4),
     }
     return json.dumps(doc, separators=(",", ":"), allow_nan=False).encode()
 
