@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from controller.config.schema import spec
+from controller.config.schema import ConfigError, spec
 
 
 @dataclass(frozen=True)
@@ -30,6 +30,18 @@ class CameraConfig:
     noise_m: float = spec(0.003, lo=0.0, hi=0.2, unit="m")
     invalid_fraction: float = spec(0.01, lo=0.0, hi=0.9)
     max_range_m: float = spec(4.0, lo=0.1, hi=50.0, unit="m")
+    max_frame_age_ms: float = spec(1000.0, lo=10.0, hi=60000.0, unit="ms",
+                                   doc="a depth frame captured longer ago than this (controller's clock) is "
+                                       "refused as a replay or clock jump")
+    max_clock_skew_ms: float = spec(100.0, lo=0.0, hi=60000.0, unit="ms",
+                                    doc="a depth frame stamped further in the future than this is refused")
+
+    def validate(self) -> None:
+        from controller.config.zenoh import check_name
+
+        check_name("name", self.name)
+        if len(self.name.encode()) > 16:  # the depth wire header holds 16 bytes of camera id
+            raise ConfigError(f"name = {self.name!r}: at most 16 bytes (the depth frame's camera id field)")
 
 
 @dataclass(frozen=True)

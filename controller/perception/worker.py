@@ -31,6 +31,7 @@ from controller.perception.mapper import CObstacleMapper
 from controller.perception.picture import encode_picture, picture_key
 from controller.perception.pose_monitor import PoseMonitor
 from controller.perception.precompute import ArmDepthIndex, geometry_from_config, load_or_build
+from drivers.camera.admission import FrameAdmission
 from drivers.camera.wire import DepthFrame, FrameDecoder, depth_key
 
 log = logging.getLogger(__name__)
@@ -58,6 +59,9 @@ class PerceptionWorker:
         self.decoder = FrameDecoder((cfg.camera.width, cfg.camera.height))
         # the self-filter's residual: a knocked camera makes the map untrustworthy (vision_stale)
         self.pose_monitor = PoseMonitor(cam, geom.arm, pad=cfg.perception.self_filter_pad_m, tol=self.mapper.self_tol)
+        c = cfg.camera  # identity / sequence / capture-time admission, refusals counted with the decoder's
+        self.admission = FrameAdmission(c.name, c.depth_unit_m, c.max_frame_age_ms / 1e3, c.max_clock_skew_ms / 1e3,
+                                        self.decoder.rejected)
         self.key = depth_key(cfg.zenoh.robot, cfg.camera.name)
         self._snapshot: CObstacleSnapshot | None = None
         self._slot: bytes | DepthFrame | None = None
@@ -121,7 +125,9 @@ class PerceptionWorker:
     # ------------------------------------------------------------------ input
 
     def _on_sample(self, sample: Any) -> None:
-        self._put(sample.payload.to_bytes())
+        payload = sample.payload
+        if self.decoder.check_length(len(payload)):  # the wrong size is refused before it is copied
+            self._put(payload.to_bytes())
 
     def submit(self, frame: bytes | DepthFrame) -> None:
         """Hand a frame in without Zenoh (lock-step simulation, tests); same one-slot semantics."""
@@ -155,7 +161,7 @@ class PerceptionWorker:
     def process(self, item: bytes | DepthFrame) -> CObstacleSnapshot | None:
         """Decode, map and publish one frame synchronously; returns the new snapshot (None if refused)."""
         frame = self.decoder.decode(item) if isinstance(item, (bytes, bytearray, memoryview)) else item
-        if frame is None:
+        if frame is None or not self.admission.admit(frame, time.time()):
             return None
         now_clock, now_wall = self.clock(), time.time()
         stamp = now_clock - (now_wall - frame.stamp)  # capture time on our clock

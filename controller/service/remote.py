@@ -16,7 +16,7 @@ import time
 from typing import Any
 
 from controller.config.cforce import StiffnessConfig
-from controller.service.commands import CommandValidator, Rejection, reply_payload
+from controller.service.commands import MAX_PAYLOAD_BYTES, Command, CommandValidator, Rejection, reply_payload, short_op
 from controller.service.service import ControllerService, ReplySlot
 from controller.service.telemetry import TelemetryPublisher, keys
 
@@ -57,48 +57,72 @@ class RemoteInterface:
         info = s.stats.summary()
         info.update({"state": s.supervisor.state.value, "telemetry_dropped": s.telemetry.dropped,
                      "telemetry_published": self.publisher.published,
-                     "bus_drops": s.link.drops, "commands_rejected": self.validator.rejected})
+                     "bus_drops": s.link.drops, "commands_rejected": self.validator.rejected,
+                     "commands_rejected_by": dict(self.validator.rejected_by)})
         return info
 
     def _op(self, key: Any) -> str:
         return str(key).rsplit("/", 1)[-1]
 
+    def _validate(self, op: str, payload: Any) -> Command | Rejection:
+        """The payload's length is checked on the ZBytes before it is copied into Python (a 1 MB put costs
+        nothing but its transport); then the bounded validator. Never raises."""
+        try:
+            n = len(payload) if payload is not None else 0
+            if n > MAX_PAYLOAD_BYTES:
+                self.validator.count_rejection("too_large")
+                return Rejection(op, f"payload of {n} bytes: at most {MAX_PAYLOAD_BYTES}", None, "too_large")
+            return self.validator.validate(op, payload.to_bytes() if payload is not None else b"", time.monotonic())
+        except Exception as exc:  # noqa: BLE001 - a bad command must never kill the Zenoh thread
+            self.validator.count_rejection("internal")
+            return Rejection(op, f"command could not be read ({type(exc).__name__})", None, "internal")
+
     def _on_put(self, sample: Any) -> None:
-        op = self._op(sample.key_expr)
+        """Every put is answered on cmd/reply: accepted ones by the loop, refused ones here."""
+        op = short_op(self._op(sample.key_expr))
         if op == "reply":
             return
+        out = self._validate(op, sample.payload)
         try:
-            out = self.validator.validate(op, sample.payload.to_bytes(), time.monotonic())
             if isinstance(out, Rejection):
                 self.service.replies.put(reply_payload(op, False, out.reason, out.id,
                                                        self.service.supervisor.state.value))
                 self.service.telemetry.wake()  # the publisher thread waits on the state queue
                 return
             self.service.submit(out)
-        except Exception as exc:  # noqa: BLE001 - a bad command must never kill the Zenoh thread
+        except Exception as exc:  # noqa: BLE001
             log.warning("command %s failed: %s", op, exc)
 
     def _on_query(self, query: Any) -> None:
-        op = self._op(query.key_expr)
+        """Every get is answered: with the loop's verdict, a refusal, or an internal-error refusal."""
+        op = short_op(self._op(query.key_expr))
         if op == "reply":
             return
-        payload = query.payload.to_bytes() if query.payload is not None else b""
-        out = self.validator.validate(op, payload, time.monotonic())
         state = self.service.supervisor.state.value
-        if isinstance(out, Rejection):
-            body = reply_payload(op, False, out.reason, out.id, state)
-        else:
-            slot = ReplySlot()
-            self.service.submit(out, slot)
-            if slot.event.wait(QUERY_WAIT_S):
-                body = reply_payload(op, slot.ok, slot.reason, out.id, slot.state)
+        try:
+            out = self._validate(op, query.payload)
+            if isinstance(out, Rejection):
+                body = reply_payload(op, False, out.reason, out.id, state)
             else:
-                body = reply_payload(op, False, "the loop did not apply the command in time (is it running?)",
-                                     out.id, state)
+                slot = ReplySlot()
+                self.service.submit(out, slot)
+                if slot.event.wait(QUERY_WAIT_S):
+                    body = reply_payload(op, slot.ok, slot.reason, out.id, slot.state)
+                else:
+                    body = reply_payload(op, False, "the loop did not apply the command in time (is it running?)",
+                                         out.id, state)
+        except Exception as exc:  # noqa: BLE001
+            self.validator.count_rejection("internal")
+            body = reply_payload(op, False, f"command failed ({type(exc).__name__})", None, state)
         query.reply(query.key_expr, body, encoding=self._json)
 
     def _on_status(self, query: Any) -> None:
-        query.reply(self.keys["status"], json.dumps(self.service.status()).encode(), encoding=self._json)
+        try:
+            body = json.dumps(self.service.status()).encode()
+        except Exception as exc:  # noqa: BLE001 - a status query is always answered
+            log.warning("status failed: %s", exc)
+            body = json.dumps({"v": 1, "error": f"status unavailable ({type(exc).__name__})"}).encode()
+        query.reply(self.keys["status"], body, encoding=self._json)
 
     def close(self) -> None:
         self.publisher.stop()

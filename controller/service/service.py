@@ -96,6 +96,15 @@ class CycleRecorder:
 
 
 STATE_CODES = {s: i for i, s in enumerate(State)}
+_BOARD_STATES = {int(s): s.name for s in BoardState}
+
+
+def board_state_name(state: int | None) -> str | None:
+    """A heartbeat's state byte by name; a byte the protocol does not define (a valid CRC can carry any)
+    is shown as ``UNDEFINED_0x42`` instead of raising in the status query."""
+    if state is None:
+        return None
+    return _BOARD_STATES.get(state, f"UNDEFINED_0x{state & 0xFF:02x}")
 
 
 class ControllerService:
@@ -487,7 +496,7 @@ class ControllerService:
             "transitions": [{"t": round(t, 4), "state": s.value, "reason": r}
                             for t, s, r in list(self.supervisor.transitions)[-10:]],
             "boards": {self._names.get(n, str(n)): {
-                "state": BoardState(b.state).name if b.state is not None else None,
+                "state": board_state_name(b.state),
                 "alive": b.alive, "error_code": b.error_code} for n, b in link.boards.items()},
             "bus_counters": dict(link.counters),
             "q": [round(float(x), 5) for x in self.estimator.q],

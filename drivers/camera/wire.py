@@ -1,7 +1,11 @@
 """Depth frame wire format, version 1 (docs/depth-wire.md): a 52-byte little-endian header + uint16 pixels.
 
 Decoding never raises: a malformed frame is refused with a reason (counted by :class:`FrameDecoder`), so
-a broken or hostile publisher cannot stop the service.
+a broken or hostile publisher cannot stop the service. Everything that can be refused from the length and
+the header is refused before the payload is touched: a consumer that knows the frame size it needs checks
+the length first (:meth:`FrameDecoder.check_length`, on the transport's buffer before it is copied), and the
+declared size is compared with the expected one before the CRC is computed — a 32 MiB frame costs no CRC,
+no copy, no allocation.
 """
 
 from __future__ import annotations
@@ -23,6 +27,11 @@ HEADER = struct.Struct("<4sHH16sQdHHfI")
 HEADER_SIZE = HEADER.size  # 52
 MAX_DIM = 4096
 REASONS = ("truncated", "magic", "version", "non_finite", "bad_dims", "wrong_size", "crc")
+
+
+def frame_size(width: int, height: int) -> int:
+    """Bytes of a version-1 frame of ``width`` x ``height`` pixels."""
+    return HEADER_SIZE + 2 * width * height
 
 
 @dataclass(frozen=True)
@@ -58,8 +67,10 @@ def encode_frame(frame: DepthFrame) -> bytes:
     return head + payload
 
 
-def decode_frame(buf: bytes | bytearray | memoryview) -> tuple[DepthFrame | None, str]:
-    """(frame, "") or (None, reason) with reason in :data:`REASONS`."""
+def decode_frame(buf: bytes | bytearray | memoryview, expect_size: tuple[int, int] | None = None
+                 ) -> tuple[DepthFrame | None, str]:
+    """(frame, "") or (None, reason) with reason in :data:`REASONS`. With ``expect_size`` (width, height) a
+    frame declaring another size is refused as "bad_dims" from its header, before its CRC."""
     mv = memoryview(buf)
     if len(mv) < 8:
         return None, "truncated"
@@ -75,7 +86,9 @@ def decode_frame(buf: bytes | bytearray | memoryview) -> tuple[DepthFrame | None
         return None, "non_finite"
     if not (0 < w <= MAX_DIM and 0 < h <= MAX_DIM):
         return None, "bad_dims"
-    want = HEADER_SIZE + 2 * w * h
+    if expect_size is not None and (w, h) != expect_size:
+        return None, "bad_dims"
+    want = frame_size(w, h)
     if len(mv) < want:
         return None, "truncated"
     if len(mv) != want:
@@ -96,13 +109,21 @@ class FrameDecoder:
         self.rejected: Counter[str] = Counter()
         self.accepted = 0
 
+    def check_length(self, n: int) -> bool:
+        """False (counted) when a buffer of ``n`` bytes cannot be a frame of the expected size: "truncated"
+        when shorter than a header, "wrong_size" otherwise. Call it on the transport's length before copying."""
+        if self.expect_size is None:
+            return True
+        if n == frame_size(*self.expect_size):
+            return True
+        self.rejected["truncated" if n < HEADER_SIZE else "wrong_size"] += 1
+        return False
+
     def decode(self, buf: bytes | bytearray | memoryview) -> DepthFrame | None:
         try:
-            frame, reason = decode_frame(buf)
+            frame, reason = decode_frame(buf, self.expect_size)
         except Exception:  # a bug here must not stop the service either
             frame, reason = None, "truncated"
-        if frame is not None and self.expect_size and (frame.width, frame.height) != self.expect_size:
-            frame, reason = None, "bad_dims"
         if frame is None:
             self.rejected[reason] += 1
             return None

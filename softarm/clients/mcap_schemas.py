@@ -73,6 +73,7 @@ LOOP = _obj("softarm.telemetry.Loop", {
     "overruns": {"type": "integer"}, "missed_periods": {"type": "integer"}, "overruns_per_min": _NUM,
     "state": {"type": "string"}, "telemetry_dropped": {"type": "integer"}, "telemetry_published": {"type": "integer"},
     "bus_drops": {"type": "object"}, "commands_rejected": {"type": ["object", "integer"]},
+    "commands_rejected_by": {"type": "object"},
 })
 
 REPLY = _obj("softarm.cmd.Reply", {

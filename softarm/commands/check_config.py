@@ -85,6 +85,22 @@ def report(cfg: Config) -> tuple[list[str], list[str]]:
             if pv > cfg.pressure.p_max_bar:
                 problems.append(f"boards.valve (node {v.node_id}): safe {side} pressure {pv:g} bar exceeds "
                                 f"pressure.p_max_bar = {cfg.pressure.p_max_bar:g}")
+        total = sum(v.safe_pressure_bar)
+        if total > cfg.pressure.pt_max_bar:
+            problems.append(f"boards.valve (node {v.node_id}): safe pressures {v.safe_pressure_bar[0]:g} + "
+                            f"{v.safe_pressure_bar[1]:g} = {total:g} bar exceed pressure.pt_max_bar = "
+                            f"{cfg.pressure.pt_max_bar:g} (P_t at 100 % stiffness)")
+    zf = cfg.zenoh.config_file
+    if zf:
+        from pathlib import Path
+
+        if not Path(zf).expanduser().is_file():
+            problems.append(f"zenoh.config_file = {zf!r}: no such file")
+    elif not cfg.zenoh.allow_unauthenticated:
+        lines.append("note: zenoh.config_file is empty: Zenoh peers are not authenticated (docs/security.md)")
+    if cfg.zenoh.allow_unauthenticated:
+        lines.append("WARNING: zenoh.allow_unauthenticated is set: any peer that reaches the controller's endpoints "
+                     "may command the arm and inject depth frames (development only)")
     if b.watchdog_timeout_ms < 3 * 1000.0 / rate:
         problems.append(f"boards.watchdog_timeout_ms = {b.watchdog_timeout_ms:g} is under 3 loop periods "
                         f"({3000.0 / rate:.3g} ms): one late cycle would trip every board")
@@ -95,11 +111,20 @@ def report(cfg: Config) -> tuple[list[str], list[str]]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from controller.config import load_config
+    """Never a traceback: a configuration problem is one bounded line; so is an unexpected error."""
+    from controller.config import ConfigError, load_config
+    from controller.config.schema import MAX_MESSAGE_CHARS, bounded
 
     path = args.file or args.config
-    cfg = load_config(path)
-    lines, problems = report(cfg)
+    try:
+        cfg = load_config(path)
+        lines, problems = report(cfg)
+    except ConfigError:
+        raise  # the CLI prints it as one line
+    except Exception as exc:  # noqa: BLE001 - whatever a file holds, the operator gets a line, not a traceback
+        print(bounded(f"softarm check-config: {path}: cannot check this configuration "
+                      f"({type(exc).__name__}: {exc})", MAX_MESSAGE_CHARS))
+        return 2
     print(f"configuration: {path or 'embedded defaults'}")
     for line in lines:
         print(line)
