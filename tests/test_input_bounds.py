@@ -331,9 +331,10 @@ def test_admission_refuses_replays_and_allows_a_camera_restart() -> None:
 
 
 def test_worker_counts_admission_refusals_with_the_decoder(tmp_path: Path) -> None:
+    from perception_helpers import small_config
+
     from controller.perception.precompute import build_index, geometry_from_config
     from controller.perception.worker import PerceptionWorker
-    from perception_helpers import small_config
 
     cfg = small_config(grid=8, width=80, cache_dir=str(tmp_path))
     geom, cam = geometry_from_config(cfg)
