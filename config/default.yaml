@@ -114,6 +114,7 @@ zenoh:
   telemetry_decimation: 10
   telemetry_queue: 256
   config_file: ''
+  allow_unauthenticated: false
 camera:
   name: cam0
   width: 160
@@ -137,6 +138,8 @@ camera:
   noise_m: 0.003
   invalid_fraction: 0.01
   max_range_m: 4.0
+  max_frame_age_ms: 1000.0
+  max_clock_skew_ms: 100.0
 perception:
   enabled: false
   stale_speed_scale: 0.5
