@@ -150,7 +150,8 @@ perception:
   stale_after_ms: 250.0
   cache_dir: ~/.cache/softarm
   obstacle_depth_m: 0.25
-  invalid_fill_px: 2
+  invalid_fill_px: 1
+  grey_policy: occupied
   monitor_rate_hz: 2.0
 cforce:
   method: md

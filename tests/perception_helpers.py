@@ -8,7 +8,7 @@ from controller.config import Config, load_config
 
 
 def small_config(grid: int = 16, width: int = 80, cache_dir: str = "~/.cache/softarm-test",
-                 **perception: float) -> Config:
+                 **perception: float | str) -> Config:
     cfg = load_config()
     height = width * 3 // 4
     f = 140.0 * width / 160.0

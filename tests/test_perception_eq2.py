@@ -40,18 +40,25 @@ def test_fast_update_equals_dense_eq2_cell_for_cell(mapper: CObstacleMapper) -> 
             depth[10:30, 20:50] = 0
         om = mapper.obstacle_map(depth, q)
         snap = mapper.update(depth, q)
-        occ, occl = bruteforce(mapper, om.depth)
+        occ, occl = bruteforce(mapper, om)
+        occ = occ | occl  # the default grey policy: grey cells count for the C-Force
         assert np.array_equal(snap.occupied, occ), f"trial {trial}: occupied differs in {np.sum(snap.occupied ^ occ)}"
         assert snap.occluded is not None
         assert np.array_equal(snap.occluded, occl), f"trial {trial}: occluded differs"
 
 
-def test_between_scene_is_occluded_not_occupied(mapper: CObstacleMapper) -> None:
+def test_between_scene_is_occluded_and_counts_by_default(mapper: CObstacleMapper) -> None:
+    """A person between camera and arm hides the workspace: grey, and (grey policy 'occupied') acted on."""
     sim = SimDepthCamera(small_config().camera, mapper.geom.arm, preset("between"))
-    snap = mapper.update(sim.render_metres(None, noise=False).astype(np.float32))
+    depth = sim.render_metres(None, noise=False).astype(np.float32)
+    snap = mapper.update(depth)
     assert snap.occluded is not None
     assert snap.occluded.mean() > 0.9
-    assert snap.occupied.mean() < 0.1
+    assert snap.stats["seen_cells"] < 0.1 * snap.occupied.size
+    assert snap.occupied.mean() > 0.9
+    ignore = CObstacleMapper(mapper.index, mapper.geom, mapper.cam,
+                             small_config(grid=16, width=80, grey_policy="ignore").perception, small_config().camera)
+    assert ignore.update(depth).occupied.mean() < 0.1
 
 
 def _capsule_sphere_distance(seg: np.ndarray, r_link: float, c: np.ndarray, r: float) -> float:
@@ -103,8 +110,8 @@ def test_oblique_camera_fast_update_equals_dense_eq2() -> None:
         q = rng.uniform(-1, 1, 3)
         depth = sim.render_metres(q).astype(np.float32)
         snap = mapper.update(depth, q)
-        occ, occl = bruteforce(mapper, mapper.obstacle_map(depth, q).depth)
-        assert np.array_equal(snap.occupied, occ)
+        occ, occl = bruteforce(mapper, mapper.obstacle_map(depth, q))
+        assert np.array_equal(snap.occupied, occ | occl)
         assert snap.occluded is not None and np.array_equal(snap.occluded, occl)
 
 
@@ -118,7 +125,7 @@ def test_numpy_marker_equals_compiled_scan(mapper: CObstacleMapper) -> None:
         sim.scene = preset(name) if name else _random_scene(rng)
         q = rng.uniform(-1, 1, 3)
         depth = sim.render_metres(q).astype(np.float32)
-        tq, uq = mapper.thresholds(mapper.obstacle_map(depth, q).depth)
+        tq, uq = mapper.thresholds(mapper.obstacle_map(depth, q))
         fast = mapper.mark(tq, uq)
         occ, grey = nm.mark(tq, uq)
         o_fast, o_np = mapper.combine(fast.occ), mapper.combine(occ)

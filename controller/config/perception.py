@@ -59,7 +59,11 @@ class PerceptionConfig:
     obstacle_depth_m: float = spec(0.25, lo=0.0, hi=100.0, unit="m",
                                    doc="assumed depth of a seen obstacle behind its surface; an arm further "
                                        "behind it is 'occluded' (grey), not occupied")
-    invalid_fill_px: int = spec(2, lo=0, hi=10, unit="px",
-                                doc="invalid pixels take the nearest valid depth within this radius; "
-                                    "beyond it they are unknown (grey)")
+    invalid_fill_px: int = spec(1, lo=0, hi=10, unit="px",
+                                doc="an isolated dropout (a hole within (2n+1)^2 px) takes the nearest obstacle "
+                                    "depth within n px; any larger hole is unknown (grey)")
+    grey_policy: str = spec("occupied", choices=["occupied", "ignore"],
+                            doc="grey (hidden / unknown) C-space cells: 'occupied' = the C-Force acts on them like "
+                                "on seen ones (safe for a person hidden behind a seen surface or in a dropout); "
+                                "'ignore' = reported only (the paper)")
     monitor_rate_hz: float = spec(2.0, lo=0.1, hi=30.0, unit="Hz", doc="occupancy picture publish rate")

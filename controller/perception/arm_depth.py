@@ -68,3 +68,19 @@ def arm_segments(arm: ArmModel, q: FloatArray) -> FloatArray:
 def render_arm(cam: PinholeCamera, arm: ArmModel, q: FloatArray, pad: float = 0.0) -> tuple[FloatArray, FloatArray]:
     """Near/far depth maps of the physical arm at q, capsules grown by ``pad`` (inf/-inf off the arm)."""
     return render(cam, arm_segments(arm, q), arm.widths / 2.0 + pad)
+
+
+def cell_extent_m(arm: ArmModel, axes: tuple[FloatArray, ...]) -> FloatArray:
+    """Per link, how far any point of the link can move when q moves from a cell's centre to anywhere in
+    the cell: the margin that makes a cell-centre test cover the whole cell (docs/perception.md).
+
+    Turning joint j by |dq_j| <= h_j (half the cell size on axis j) moves every point distal to it along an
+    arc of radius at most R_jl (joint j to the far end of link l, at most the sum of the link lengths from
+    j to l), so by at most h_j R_jl; the joints act in sequence and each later rotation preserves the
+    distances the earlier bound used, so the displacement is at most sum_j<=l h_j R_jl, for every q.
+    """
+    h = np.array([0.5 * float(a[1] - a[0]) if len(a) > 1 else 0.0 for a in axes])
+    out = np.zeros(arm.n)
+    for link in range(arm.n):
+        out[link] = sum(h[j] * float(arm.lengths[j:link + 1].sum()) for j in range(link + 1))
+    return out

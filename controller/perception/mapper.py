@@ -22,12 +22,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.config.perception import CameraConfig, PerceptionConfig
-from controller.perception.arm_depth import ArmGeometry, arm_segments, render_arm
+from controller.perception.arm_depth import ArmGeometry, arm_segments, cell_extent_m, render_arm
 from controller.perception.camera_model import PinholeCamera
 from controller.perception.cobstacle import CObstacleSnapshot
-from controller.perception.obstacle_map import ObstacleMap, build_obstacle_map, disc_kernel, self_mask
+from controller.perception.obstacle_map import ObstacleMap, build_obstacle_map, disc_kernel, valid_mask
 from controller.perception.precompute import ArmDepthIndex
 from controller.perception.scan import min_distance_pixels, scan_tiles, thresholds, tile_bounds
+from controller.perception.selffilter import arm_pixels, ring_width_px
 
 U8 = NDArray[np.uint8]
 NEG = -(1 << 40)
@@ -54,44 +55,74 @@ class CObstacleMapper:
         self.tau = perception.obstacle_depth_m
         self.fill_px = perception.invalid_fill_px
         self.self_pad = perception.self_filter_pad_m
-        self.self_tol = 3.0 * camera.noise_m + 2.0 * camera.depth_unit_m
+        self.sigma = camera.noise_m
+        self.unit = camera.depth_unit_m
+        self.self_tol = 5.0 * camera.noise_m + 2.0 * camera.depth_unit_m
         self.max_range = camera.max_range_m
-        # eps at the nearest depth an obstacle point within eps of the arm can have, plus sampling: a point of
-        # a capsule or of an obstacle is up to half a pixel diagonal from the nearest pixel centre that sees it
+        self.grey_counts = perception.grey_policy == "occupied"
+        # per link: eps widened by how far the link moves within one cell (cell-centre test covers the cell)
+        self.cell_extent = cell_extent_m(geom.arm, geom.axes)
+        self.eps_links = tuple(float(self.eps + e) for e in self.cell_extent)
+        # the margin disc at the nearest depth an obstacle point within eps_l of the arm can have, plus
+        # sampling: a point of a capsule or of an obstacle is up to half a pixel diagonal from the nearest
+        # pixel centre that sees it
         base_depth = float(cam.to_camera(np.array([*geom.arm.base, 0.0]))[2])
-        d = max(base_depth - float(geom.model_radius.max()) - self.eps, 1e-3)
-        self.margin_px = (self.eps * cam.fx / d + 1.5, self.eps * cam.fy / d + 1.5)
-        self.kernel = disc_kernel(*self.margin_px)
+        # the arm lies in the z = 0 disc of radius reach around the base: its nearest depth is the base's
+        # less reach times the optical axis' in-plane part, less the link radius
+        in_plane = float(np.linalg.norm(cam.rotation[:2, 2]))
+        self.near_depth = max(base_depth - float(geom.arm.reach) * in_plane - float(geom.model_radius.max()), 1e-3)
+        self.kernels = tuple(disc_kernel(e * cam.fx / max(self.near_depth - e, 1e-3) + 1.5,
+                                         e * cam.fy / max(self.near_depth - e, 1e-3) + 1.5) for e in self.eps_links)
+        self.margin_px = (self.kernels[-1].shape[1] // 2, self.kernels[-1].shape[0] // 2)
+        self.ring_px = ring_width_px(self.self_pad, cam.fx, cam.fy, self.near_depth)
         self.rays = cam.ray_dirs().reshape(-1, 3)
         self.shape = tuple(len(a) for a in geom.axes)
 
     # ------------------------------------------------------------------ steps (public for tests/bench)
 
+    def arm_mask(self, depth_m: NDArray[np.floating], q: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """The pixels the arm at q explains (selffilter.arm_pixels)."""
+        return self._arm(np.asarray(depth_m, dtype=np.float32), q)[0]
+
+    def _arm(self, d: NDArray[np.float32], q: NDArray[np.float64]) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+        near0, far0 = render_arm(self.cam, self.geom.arm, q)
+        nearp, farp = render_arm(self.cam, self.geom.arm, q, self.self_pad) if self.self_pad > 0 else (near0, far0)
+        own = arm_pixels(d, valid_mask(d, self.max_range), near0, far0, nearp, farp, sigma=self.sigma,
+                         unit=self.unit, pad_m=self.self_pad, ring_px=self.ring_px)
+        return own, far0 + self.self_tol
+
     def obstacle_map(self, depth_m: NDArray[np.floating], q: NDArray[np.float64] | None) -> ObstacleMap:
         d = np.asarray(depth_m, dtype=np.float32)
-        own = None
-        if q is not None:
-            near, far = render_arm(self.cam, self.geom.arm, q, self.self_pad)
-            own = self_mask(d, near, far, self.self_tol)
-        return build_obstacle_map(d, own, self.fill_px, self.kernel, self.max_range)
+        if q is None:
+            return build_obstacle_map(d, None, self.fill_px, self.kernels, self.max_range)
+        own, back = self._arm(d, q)
+        return build_obstacle_map(d, own, self.fill_px, self.kernels, self.max_range, back)
 
-    def thresholds(self, o: NDArray[np.float32]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-        """Integer eq. 2 thresholds per pixel in far counts: far >= Tq (eq. 2), far - thick <= Uq (occupied)."""
-        flat = np.ascontiguousarray(o, dtype=np.float32).reshape(-1)
-        tq = np.empty(flat.shape[0], dtype=np.int64)
-        uq = np.empty(flat.shape[0], dtype=np.int64)
-        _thresholds(flat, self.eps, self.tau, self.index.unit, tq, uq)
-        return tq, uq
+    def thresholds(self, om: ObstacleMap) -> tuple[list[NDArray[np.int64]], list[NDArray[np.int64]]]:
+        """Per link, integer eq. 2 thresholds per pixel in far counts: far >= Tq (eq. 2), far - thick <= Uq
+        (occupied). An unknown pixel within the link's margin sets Tq = -1 (every covering pose at least grey)
+        and keeps Uq from a seen obstacle there: unknown adds to a seen obstacle, never replaces it."""
+        tqs, uqs = [], []
+        for link, (o, unk) in enumerate(zip(om.links, om.link_unknown, strict=True)):
+            flat = np.ascontiguousarray(o, dtype=np.float32).reshape(-1)
+            tq = np.empty(flat.shape[0], dtype=np.int64)
+            uq = np.empty(flat.shape[0], dtype=np.int64)
+            _thresholds(flat, self.eps_links[link], self.tau + float(self.cell_extent[link]), self.index.unit, tq, uq)
+            if unk.any():
+                tq[unk.reshape(-1)] = -1
+            tqs.append(tq)
+            uqs.append(uq)
+        return tqs, uqs
 
-    def mark(self, tq: NDArray[np.int64], uq: NDArray[np.int64]) -> LinkMarks:
+    def mark(self, tqs: list[NDArray[np.int64]], uqs: list[NDArray[np.int64]]) -> LinkMarks:
         ix = self.index
-        tb = [np.empty(ix.tiles, dtype=np.int64) for _ in range(4)]
-        tile_bounds(tq, uq, ix.width, ix.height, ix.tile, *tb)
         occ: list[U8] = []
         grey: list[U8] = []
         decided = 0
         g = self.geom.grid
-        for li in ix.links:
+        for li, tq, uq in zip(ix.links, tqs, uqs, strict=True):
+            tb = [np.empty(ix.tiles, dtype=np.int64) for _ in range(4)]
+            tile_bounds(tq, uq, ix.width, ix.height, ix.tile, *tb)
             # a pose whose coarser link is occupied is occupied: pre-set it so the scan skips it (the previous
             # link's array already holds all coarser ones, so the last array is the final occupancy)
             o = np.repeat(occ[-1], g) if occ else np.zeros(li.poses, dtype=np.uint8)
@@ -131,15 +162,19 @@ class CObstacleMapper:
                seq: int = 0) -> CObstacleSnapshot:
         t0 = time.perf_counter()
         om = self.obstacle_map(depth_m, q)
-        tq, uq = self.thresholds(om.depth)
-        marks = self.mark(tq, uq)
-        occ = marks.occ[-1].reshape(self.shape).view(np.bool_)  # holds the coarser links (see mark)
+        tqs, uqs = self.thresholds(om)
+        marks = self.mark(tqs, uqs)
+        seen_occ = marks.occ[-1].reshape(self.shape).view(np.bool_)  # holds the coarser links (see mark)
         has_grey = any(g.any() for g in marks.grey)
-        occluded = self.combine(marks.grey) & ~occ if has_grey else np.zeros_like(occ)
+        occluded = self.combine(marks.grey) & ~seen_occ if has_grey else np.zeros_like(seen_occ)
+        # grey policy: what the C-Force acts on. "occupied" (default): grey cells count, so a hidden or
+        # unknown region near q repels like a seen one; "ignore": the paper's behaviour, grey is reported only
+        occ = seen_occ | occluded if (self.grey_counts and has_grey) else seen_occ
         d_euc, gap = self.distance(om, q)
         dt = (time.perf_counter() - t0) * 1e3
         stats = {
             "update_ms": dt, "occupied_cells": float(occ.sum()), "occluded_cells": float(occluded.sum()),
+            "seen_cells": float(seen_occ.sum()),
             "obstacle_pixels": float(om.obstacle_pixels), "self_pixels": float(om.self_pixels),
             "unknown_pixels": float(om.unknown_pixels), "groups_decided": float(marks.visited),
         }

@@ -1,17 +1,20 @@
-"""From a raw depth frame to the obstacle depth map O that eq. 2 compares with the arm.
+"""From a raw depth frame to the per-link obstacle maps O that eq. 2 compares with the arm.
 
-Order matters and every step is conservative (it can only add obstacle, never remove one, except the
-arm's own pixels):
+Every step can only add obstacle, never remove one, except the arm's own pixels (docs/perception.md):
 
-1. self-filter: pixels inside the arm's footprint at the current q (capsules grown by the pad) whose depth
-   lies within the grown capsule's depth range (+ tolerance) are the arm itself -> free. An obstacle in
-   front of the arm (a hand between camera and link) is kept.
-2. invalid pixels (0): take the nearest (smallest) valid depth within ``fill_px``; none -> unknown.
-   Invalid pixels inside the arm's footprint are taken as the arm (free).
-3. lateral margin: a min-filter with a disc of radius eps (plus one pixel, for sampling) at the arm's
-   depth, so eq. 2 also catches an obstacle beside a link, not only in front of or behind it.
+1. self-filter (``selffilter.arm_pixels``): only pixels the arm's surface at the current q explains by
+   depth and edge evidence are free; an obstacle in front of or in contact with the arm is kept.
+2. invalid pixels (0): a small hole (its bounding box within (2 fill_px + 1)^2 pixels: an isolated dropout)
+   takes the *nearest* (smallest) obstacle depth within ``fill_px`` — an obstacle larger than the hole shows
+   at its border — or is the arm when only arm pixels border it. Any larger hole (the rim or face of a dark
+   object, out of range) is **unknown**: never filled from a neighbour, which may be the background behind.
+3. lateral margin, per link: a min-filter of the seen obstacle depths with a disc of radius eps_l (eps plus
+   the cell's own extent for that link, see ``arm_depth.cell_extent_m``) at the arm's nearest depth plus
+   1.5 px for sampling; unknown pixels are spread by the same disc *separately*, so an unknown neighbour
+   never replaces a seen obstacle's depth (it adds "grey for every pose" on top of it).
 
-Encoding of the result: +inf free, 0 unknown (grey for every pose), else metres along the optical axis.
+Encoding: ``links[l]`` metres along the optical axis, +inf where no obstacle is within the margin;
+``link_unknown[l]`` True where an unknown pixel is within it. ``seen``: after steps 1-2 (inf free, 0 unknown).
 """
 
 from __future__ import annotations
@@ -28,13 +31,17 @@ Mask = NDArray[np.bool_]
 
 @dataclass(frozen=True)
 class ObstacleMap:
-    depth: F32
-    """O after self-filter, fill and margin (inf free, 0 unknown)."""
     seen: F32
     """O after self-filter and fill only (inf free, 0 unknown): what the distance estimate uses."""
+    links: tuple[F32, ...]
+    """Per link: seen obstacle depth min-filtered with that link's margin disc (inf: none)."""
+    link_unknown: tuple[Mask, ...]
+    """Per link: an unknown pixel within that link's margin."""
     self_pixels: int
     unknown_pixels: int
     obstacle_pixels: int
+    arm: Mask | None = None
+    """The pixels the self-filter removed (None: no q)."""
 
 
 def disc_kernel(rx: float, ry: float) -> NDArray[np.uint8]:
@@ -45,37 +52,67 @@ def disc_kernel(rx: float, ry: float) -> NDArray[np.uint8]:
     return inside.astype(np.uint8)
 
 
-def self_mask(depth: F32, near: NDArray[np.float64], far: NDArray[np.float64], tol: float) -> Mask:
-    """Arm pixels: inside the grown footprint and at the arm's depth (invalid pixels there count too)."""
-    foot = np.isfinite(near)
-    valid = depth > 0
-    with np.errstate(invalid="ignore"):
-        at_arm = (depth >= near - tol) & (depth <= far + tol)
-    return foot & (at_arm | ~valid)
-
-
-def build_obstacle_map(depth: F32, self_px: Mask | None, fill_px: int, margin_kernel: NDArray[np.uint8] | None,
-                       max_range: float) -> ObstacleMap:
+def valid_mask(depth: F32, max_range: float) -> Mask:
     d = np.asarray(depth, dtype=np.float32)
-    valid = np.isfinite(d) & (d > 0) & (d <= max_range)
-    free = np.zeros(d.shape, dtype=bool) if self_px is None else self_px
-    o = np.where(valid & ~free, d, np.float32(np.inf)).astype(np.float32)
-    holes = ~valid & ~free
-    n_holes = int(holes.sum())
-    if n_holes:
-        if fill_px > 0:
-            k = np.ones((2 * fill_px + 1, 2 * fill_px + 1), np.uint8)
-            filled = cv2.erode(o, k, borderType=cv2.BORDER_CONSTANT, borderValue=float("inf"))
-            o[holes] = filled[holes]
-        # valid neighbours that are free (arm, or nothing) do not vouch for a hole: no valid obstacle
-        # neighbour within reach -> unknown
-        still = holes & ~np.isfinite(o)
-        o[still] = 0.0
-        unknown = int(still.sum())
-    else:
-        unknown = 0
+    with np.errstate(invalid="ignore"):
+        return np.asarray(np.isfinite(d) & (d > 0) & (d <= max_range))
+
+
+def fill_small_holes(o: F32, holes: Mask, arm: Mask, fill_px: int) -> tuple[F32, Mask]:
+    """Fill isolated dropouts in place from the nearest obstacle neighbour; return (o, unknown mask)."""
+    if not holes.any():
+        return o, holes
+    unknown = holes.copy()
+    if fill_px <= 0:
+        o[unknown] = 0.0
+        return o, unknown
+    _n, lab, st, _c = cv2.connectedComponentsWithStats(holes.view(np.uint8), connectivity=8)
+    side = 2 * fill_px + 1
+    small_id = (st[:, cv2.CC_STAT_WIDTH] <= side) & (st[:, cv2.CC_STAT_HEIGHT] <= side)
+    small_id[0] = False
+    small = small_id[lab] & holes
+    if small.any():
+        k = np.ones((side, side), np.uint8)
+        nb = cv2.erode(o, k, borderType=cv2.BORDER_CONSTANT, borderValue=float("inf"))
+        got = small & np.isfinite(nb)
+        o[got] = nb[got]
+        armish = small & ~got & cv2.dilate(arm.view(np.uint8), k).view(bool)
+        unknown = holes & ~got & ~armish
+    o[unknown] = 0.0
+    return o, unknown
+
+
+def build_obstacle_map(depth: F32, arm: Mask | None, fill_px: int, kernels: tuple[NDArray[np.uint8], ...],
+                       max_range: float, arm_back: NDArray[np.float64] | None = None) -> ObstacleMap:
+    """``arm_back``: per pixel, the deepest a return on the arm's silhouette can be (far + tolerance; -inf off
+    the arm). A dropout there that its neighbours would fill with something behind the arm is the arm: the
+    ray stops at the arm or in front of it."""
+    d = np.asarray(depth, dtype=np.float32)
+    valid = valid_mask(d, max_range)
+    own = np.zeros(d.shape, dtype=bool) if arm is None else arm & valid
+    o = np.where(valid & ~own, d, np.float32(np.inf)).astype(np.float32)
+    holes = ~valid
+    o, unknown = fill_small_holes(o, holes, own, fill_px)
+    if arm_back is not None:
+        with np.errstate(invalid="ignore"):
+            behind = holes & ~unknown & np.isfinite(o) & (o > arm_back) & np.isfinite(arm_back)
+        if behind.any():
+            o[behind] = np.inf
+            own = own | behind
     seen = o
-    if margin_kernel is not None and margin_kernel.size > 1:
-        o = np.asarray(cv2.erode(seen, margin_kernel, borderType=cv2.BORDER_CONSTANT, borderValue=float("inf")),
-                       dtype=np.float32)
-    return ObstacleMap(o, seen, int(free.sum()), unknown, int((np.isfinite(seen) & (seen > 0)).sum()))
+    obst = np.where(unknown, np.float32(np.inf), seen).astype(np.float32)
+    links: list[F32] = []
+    unk: list[Mask] = []
+    any_unknown = bool(unknown.any())
+    u8 = unknown.view(np.uint8)
+    for k in kernels:
+        if k.size > 1:
+            links.append(np.asarray(cv2.erode(obst, k, borderType=cv2.BORDER_CONSTANT, borderValue=float("inf")),
+                                    dtype=np.float32))
+            unk.append(cv2.dilate(u8, k, borderType=cv2.BORDER_CONSTANT, borderValue=0).view(bool)
+                       if any_unknown else unknown)
+        else:
+            links.append(obst)
+            unk.append(unknown)
+    return ObstacleMap(seen, tuple(links), tuple(unk), int(own.sum()), int(unknown.sum()),
+                       int((np.isfinite(seen) & (seen > 0)).sum()), None if arm is None else own)

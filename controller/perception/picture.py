@@ -40,7 +40,8 @@ def encode_picture(snap: CObstacleSnapshot, stamp_unix: float) -> bytes:
         raise ValueError("pictures are for up to 3-D grids")
     dims = (*shape, *([0] * (3 - len(shape))))
     occl = snap.occluded if snap.occluded is not None else np.zeros(shape, dtype=bool)
-    bits = np.packbits(snap.occupied.ravel()).tobytes() + np.packbits(occl.ravel()).tobytes()
+    seen = snap.occupied & ~occl  # under the default grey policy occupied includes the grey cells: draw them grey
+    bits = np.packbits(seen.ravel()).tobytes() + np.packbits(occl.ravel()).tobytes()
     md = float("nan") if snap.min_distance_m is None else float(snap.min_distance_m)
     return HEADER.pack(MAGIC, VERSION, len(shape), *dims, snap.seq, stamp_unix, md) + zlib.compress(bits, 1)
 

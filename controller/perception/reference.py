@@ -12,6 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.perception.mapper import CObstacleMapper
+from controller.perception.obstacle_map import ObstacleMap
 from controller.perception.raycast import render
 
 Bool = NDArray[np.bool_]
@@ -35,11 +36,12 @@ def quantised_pose_maps(mapper: CObstacleMapper, seg: NDArray[np.float64],
     return fq, nq
 
 
-def bruteforce(mapper: CObstacleMapper, obstacle_depth: NDArray[np.float32]) -> tuple[Bool, Bool]:
-    """(occupied, occluded) over the G^3 grid for an obstacle map (inf free, 0 unknown)."""
-    tq, uq = mapper.thresholds(obstacle_depth)
+def bruteforce(mapper: CObstacleMapper, om: ObstacleMap) -> tuple[Bool, Bool]:
+    """(seen occupied, occluded) over the G^3 grid for an obstacle map, before the grey policy."""
+    tqs, uqs = mapper.thresholds(om)
     occ_links, grey_links = [], []
     for link in range(mapper.geom.arm.n):
+        tq, uq = tqs[link], uqs[link]
         segs = mapper.geom.link_segments(link)
         r = float(mapper.geom.model_radius[link])
         occ = np.zeros(segs.shape[0], dtype=np.uint8)
@@ -78,18 +80,20 @@ class NumpyMarker:
         self.gtile = [np.repeat(np.arange(ix.tiles), np.diff(li.gptr)) for li in ix.links]
         self.gstart = [np.concatenate([[0], np.cumsum(li.gcnt.astype(np.int64))[:-1]]) for li in ix.links]
 
-    def mark(self, tq: NDArray[np.int64], uq: NDArray[np.int64]) -> tuple[tuple[NDArray[np.uint8], ...], ...]:
+    def mark(self, tqs: list[NDArray[np.int64]],
+             uqs: list[NDArray[np.int64]]) -> tuple[tuple[NDArray[np.uint8], ...], ...]:
         ix = self.mapper.index
         w, h, t = ix.width, ix.height, ix.tile
         big = 1 << 62
-        tmin = _tile_reduce(tq, w, h, t, big, np.min)
-        tmax = _tile_reduce(tq, w, h, t, -big, np.max)
-        umin = _tile_reduce(uq, w, h, t, big, np.min)
-        umax = _tile_reduce(uq, w, h, t, -big, np.max)
         g = ix.grid
         occs: list[NDArray[np.uint8]] = []
         greys: list[NDArray[np.uint8]] = []
         for link, li in enumerate(ix.links):
+            tq, uq = tqs[link], uqs[link]
+            tmin = _tile_reduce(tq, w, h, t, big, np.min)
+            tmax = _tile_reduce(tq, w, h, t, -big, np.max)
+            umin = _tile_reduce(uq, w, h, t, big, np.min)
+            umax = _tile_reduce(uq, w, h, t, -big, np.max)
             occ = np.zeros((g,) * (link + 1), dtype=np.uint8)
             for k, parent in enumerate(occs):
                 occ |= parent.reshape((g,) * (k + 1) + (1,) * (link - k))

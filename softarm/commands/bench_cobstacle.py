@@ -56,7 +56,7 @@ def _bruteforce_ms(mapper: Any, o: Any, cells: Any) -> float:
     from controller.perception.reference import quantised_pose_maps
 
     g = mapper.geom.grid
-    tq, uq = mapper.thresholds(o)
+    tqs, uqs = mapper.thresholds(o)
     fars, nears = [], []
     for c in cells:
         idx = np.unravel_index(int(c), (g, g, g))
@@ -70,8 +70,8 @@ def _bruteforce_ms(mapper: Any, o: Any, cells: Any) -> float:
         nears.append(np.stack(nl))
     far = np.stack(fars)
     near = np.stack(nears)
-    tq32 = np.clip(tq, -(2 ** 31), 2 ** 31 - 1).astype(np.int32)
-    uq32 = np.clip(uq, -(2 ** 31), 2 ** 31 - 1).astype(np.int32)
+    tq32 = np.stack([np.clip(t, -(2 ** 31), 2 ** 31 - 1).astype(np.int32) for t in tqs])  # (links, pixels)
+    uq32 = np.stack([np.clip(u, -(2 ** 31), 2 ** 31 - 1).astype(np.int32) for u in uqs])
     t0 = time.perf_counter()
     for k in range(far.shape[0]):  # one cell at a time, as a dense per-cell evaluation does
         eq2 = (far[k] >= 0) & (far[k] >= tq32)
@@ -164,7 +164,7 @@ def _case(cfg: Any, grid: int, width: int, height: int, repeat: int, out: dict[s
             snap = mapper.update(frames[i % len(frames)], q)
             ms.append(1e3 * (time.perf_counter() - t))
         assert snap is not None
-        o = mapper.obstacle_map(frames[0], q).depth
+        o = mapper.obstacle_map(frames[0], q)
         tq, uq = mapper.thresholds(o)
         scan_ms, numpy_ms = [], []
         for _ in range(10):
@@ -176,7 +176,7 @@ def _case(cfg: Any, grid: int, width: int, height: int, repeat: int, out: dict[s
             numpy_ms.append(1e3 * (time.perf_counter() - t))
         cells = rng.choice(grid ** 3, size=48, replace=False)
         bf = _bruteforce_ms(mapper, o, cells)
-        fc = _fcl_ms(mapper, o, cells[:16], rng)
+        fc = _fcl_ms(mapper, o.seen, cells[:16], rng)
         pct = _percentiles(ms)
         case: dict[str, Any] = {"grid": grid, "image": f"{width}x{height}", "scene": scene, "update_ms": pct,
                 "bruteforce_ms": round(bf, 1), "fcl_ms": None if fc is None else round(fc, 1),

@@ -1,0 +1,91 @@
+"""Self-filter: which depth pixels the arm's own surface explains (docs/perception.md "Self-filter").
+
+Only pixels the arm at the capture-time q explains are removed, and a pixel must earn it:
+
+- inside the physical silhouette (capsules of the real link radius), its depth must lie on the arm: not
+  in front of the arm's near surface by more than the noise band, neither alone (5 sigma + 2 counts) nor
+  as part of a patch (the mean residual over its 3x3 neighbourhood of silhouette pixels against
+  5 sigma / sqrt(n) + 2 counts: a flat thing lying on the arm is found although each pixel is within
+  the noise), and not behind its far surface (the background seen past the arm through pose error);
+- in the pose-error ring (capsules grown by ``self_filter_pad_m``, outside the physical silhouette) a
+  pixel must also be inside the grown capsule's depth interval *and* be connected to accepted silhouette
+  pixels through such pixels (edge evidence: an obstacle beside the arm with a gap is not connected);
+- a ring pixel that touches a kept obstacle pixel at a similar depth (within pad + noise) is given back
+  to the obstacle, repeatedly, so a hand in contact with a link keeps all of its pixels: when something
+  touches the arm, the current configuration *is* within eps of it and must stay occupied.
+
+What is still removed is what no single depth camera can tell from the arm: an obstacle smaller than a
+3x3 patch lying within the noise band in front of the physical surface.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+F32 = NDArray[np.float32]
+Mask = NDArray[np.bool_]
+_K3 = np.ones((3, 3), np.uint8)
+
+
+def arm_pixels(depth: F32, valid: Mask, near0: NDArray[np.float64], far0: NDArray[np.float64],
+               nearp: NDArray[np.float64], farp: NDArray[np.float64], *, sigma: float, unit: float, pad_m: float,
+               ring_px: int) -> Mask:
+    """The valid pixels the arm explains. ``near0/far0``: the physical arm rendered at q; ``nearp/farp``:
+    grown by the pad (inf / -inf off the arm); ``ring_px``: the pad's width in pixels (rounded up)."""
+    d = np.asarray(depth, dtype=np.float32)
+    sil = np.isfinite(near0)
+    sv = sil & valid
+    if not sv.any() and not np.isfinite(nearp).any():
+        return np.zeros(d.shape, dtype=bool)
+    tol1 = 5.0 * sigma + 2.0 * unit
+    with np.errstate(invalid="ignore"):
+        resid = np.where(sv, near0 - d, 0.0).astype(np.float32)  # > 0: in front of the arm's surface
+        w = sv.astype(np.float32)
+        n = cv2.boxFilter(w, -1, (3, 3), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        s = cv2.boxFilter(resid, -1, (3, 3), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        mean = s / np.maximum(n, 1.0)
+        tol_n = 5.0 * sigma / np.sqrt(np.maximum(n, 1.0)) + 2.0 * unit
+        front = sv & ((resid > tol1) | ((mean > tol_n) & (resid > 0.0)))
+        behind = sv & (d > far0 + tol1)
+    arm = sv & ~front & ~behind
+    if ring_px <= 0 or pad_m <= 0.0:
+        return arm
+    with np.errstate(invalid="ignore"):
+        ring = np.isfinite(nearp) & ~sil & valid & (d >= nearp - tol1) & (d <= farp + tol1)
+    if not ring.any():
+        return arm
+    grown = arm.copy()
+    for _ in range(ring_px):  # edge evidence: connected to the accepted silhouette through ring pixels
+        nxt = grown | (cv2.dilate(grown.view(np.uint8), _K3).view(bool) & ring)
+        if np.array_equal(nxt, grown):
+            break
+        grown = nxt
+    ring_arm = grown & ~arm
+    contact = pad_m + tol1
+    for _ in range(ring_px + 1):  # give ring pixels touching an obstacle at the same depth back to it
+        if not ring_arm.any():
+            break
+        obst = valid & ~arm & ~ring_arm
+        if not obst.any():
+            break
+        omin = cv2.erode(np.where(obst, d, np.float32(np.inf)).astype(np.float32), _K3,
+                         borderType=cv2.BORDER_CONSTANT, borderValue=float("inf"))
+        omax = cv2.dilate(np.where(obst, d, np.float32(-np.inf)).astype(np.float32), _K3,
+                          borderType=cv2.BORDER_CONSTANT, borderValue=float("-inf"))
+        touch = ring_arm & (omin <= d + contact) & (omax >= d - contact)
+        if not touch.any():
+            break
+        ring_arm &= ~touch
+    return arm | ring_arm
+
+
+def ring_width_px(pad_m: float, fx: float, fy: float, nearest_depth_m: float) -> int:
+    """The pad's width in pixels at the nearest depth the arm can have, rounded up (the growth steps needed
+    to reach every ring pixel from the silhouette)."""
+    if pad_m <= 0.0:
+        return 0
+    return int(math.ceil(pad_m * max(fx, fy) / max(nearest_depth_m, 1e-3)))
