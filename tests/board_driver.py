@@ -1,5 +1,5 @@
 """A minimal controller for board tests: absolute deadlines, NMT START for any board that (re)boots, then
-setpoints + SYNC every cycle; used in-process (test_can_simplant) and as a separate process
+SYNC + setpoints every cycle; used in-process (test_can_simplant) and as a separate process
 (test_can_two_processes)."""
 
 from __future__ import annotations
@@ -17,11 +17,11 @@ def drive_boards(link: BoardLink, seconds: float, period: float) -> bool:
     nxt = t0
     operational = False
     while (now := time.monotonic()) - t0 < seconds:
+        link.send_sync(now)  # as the service: SYNC on the deadline, then the previous SYNC's answers
         link.poll(now)
         if any(b.alive and b.state in (BoardState.INIT, BoardState.PRE_OPERATIONAL) for b in link.boards.values()):
             link.send_nmt(NmtCommand.START)  # a board (re)booted after our START: start it again
         link.send_setpoints(*SETPOINTS)
-        link.send_sync()
         operational = operational or (link.all_operational() and link.feedback_fresh(now))
         nxt += period
         if nxt < now:

@@ -23,19 +23,19 @@ def test_default_layout_load_at_500_hz_and_1_khz() -> None:
     layout = layout_from_config(load_config())
     at500 = bus_load(layout, 500.0, 1_000_000)
     at1k = bus_load(layout, 1000.0, 1_000_000)
-    # per cycle: SYNC 65 + 3 x VALVE_CMD 115 + 3 x PRESSURE_FB 115 + ENCODER_FB 135 = 890 bit;
+    # per cycle: SYNC 65 + 3 x VALVE_CMD 115 + 3 x PRESSURE_FB 125 + ENCODER_FB 135 = 920 bit;
     # heartbeats: 4 boards x 10 Hz x 95 bit = 3800 bit/s
-    assert at500.bits_per_s == 500 * 890 + 3800 == 448_800
-    assert at1k.bits_per_s == 1000 * 890 + 3800 == 893_800
-    assert at500.load == pytest.approx(0.4488) and at1k.load == pytest.approx(0.8938)
+    assert at500.bits_per_s == 500 * 920 + 3800 == 463_800
+    assert at1k.bits_per_s == 1000 * 920 + 3800 == 923_800
+    assert at500.load == pytest.approx(0.4638) and at1k.load == pytest.approx(0.9238)
     assert {i.name: i.bits_per_s for i in at500.items} == {
-        "SYNC": 32_500, "VALVE_CMD": 172_500, "PRESSURE_FB": 172_500, "ENCODER_FB": 67_500, "HEARTBEAT": 3_800}
-    assert max_rate_hz(layout, 1_000_000, 0.75) == pytest.approx((750_000 - 3800) / 890)
+        "SYNC": 32_500, "VALVE_CMD": 172_500, "PRESSURE_FB": 187_500, "ENCODER_FB": 67_500, "HEARTBEAT": 3_800}
+    assert max_rate_hz(layout, 1_000_000, 0.75) == pytest.approx((750_000 - 3800) / 920)
 
 
 def test_feedback_divider_lowers_the_pressure_share() -> None:
     layout = BoardLayout(valve=tuple(ValveBoardSpec(i + 1, i, feedback_divider=2) for i in range(3)))
-    assert bus_load(layout, 1000.0, 1_000_000).bits_per_s == 65_000 + 345_000 + 172_500 + 135_000 + 3_800
+    assert bus_load(layout, 1000.0, 1_000_000).bits_per_s == 65_000 + 345_000 + 187_500 + 135_000 + 3_800
 
 
 def _write(tmp_path: Path, text: str) -> str:
@@ -47,7 +47,7 @@ def _write(tmp_path: Path, text: str) -> str:
 def test_check_config_default_is_ok_and_shows_the_load(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["check-config"]) == 0
     out = capsys.readouterr().out
-    assert "44.88%" in out and "448800 bit/s" in out and "valve/pressure node   1 -> joint 0" in out
+    assert "46.38%" in out and "463800 bit/s" in out and "valve/pressure node   1 -> joint 0" in out
     assert "encoder node  10" in out and "loop 500 Hz" in out and out.rstrip().endswith("OK")
 
 
@@ -63,8 +63,8 @@ def test_check_config_refuses_1khz_with_the_figure_and_the_fixes(tmp_path: Path,
                                                                  capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["check-config", _write(tmp_path, "loop:\n  rate_hz: 1000\n")]) == 2
     out = capsys.readouterr().out
-    assert "REFUSED: worst-case CAN bus load 89.4% (893800 bit/s of 1000000 bit/s) at 1000 Hz" in out
-    assert "lower loop.rate_hz to <= 838 Hz" in out and "feedback_divider to 2 (72.1%)" in out
+    assert "REFUSED: worst-case CAN bus load 92.4% (923800 bit/s of 1000000 bit/s) at 1000 Hz" in out
+    assert "lower loop.rate_hz to <= 811 Hz" in out and "feedback_divider to 2 (73.6%)" in out
     fixed = "loop:\n  rate_hz: 1000\nboards:\n  valve:\n" + "".join(
         f"  - node_id: {n}\n    joint: {n - 1}\n    feedback_divider: 2\n" for n in (1, 2, 3))
     assert main(["check-config", _write(tmp_path, fixed)]) == 0
@@ -72,7 +72,7 @@ def test_check_config_refuses_1khz_with_the_figure_and_the_fixes(tmp_path: Path,
 
 def test_check_config_suggests_a_higher_bitrate(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["check-config", _write(tmp_path, "bus:\n  bitrate: 500000\n")]) == 2
-    assert "raise bus.bitrate to 1000000 (44.9%)" in capsys.readouterr().out
+    assert "raise bus.bitrate to 1000000 (46.4%)" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize(("text", "expected"), [

@@ -12,20 +12,24 @@ import pytest
 
 from drivers.can import protocol as p
 from drivers.can.codec import codecs_for
-from drivers.can.e2e import crc8_j1850, crc_ok, frame_crc, id_seed
+from drivers.can.e2e import crc8_h2f, crc8_j1850, crc_ok, frame_crc, id_seed, is_protocol1
 
 ROOT = Path(__file__).resolve().parents[1]
 DB = cantools.database.load_file(ROOT / "config" / "softarm.dbc")
 CODECS = codecs_for((1, 2, 3), 10)
 MESSAGES = sorted(DB.messages, key=lambda m: m.frame_id)
-COUNTERS = {"Counter": 16, "SYNC_Counter": 256}
+COUNTERS = {"Counter": 256}
+SYNC_SIGNALS = ("SYNC_Counter", "Sync_echo")  # 1..240, saturating
 
 
-def _clamp(sig: Any, value: float) -> float:
+def _clamp(sig: Any, value: float) -> float | str:
     if sig.name in COUNTERS:
         return int(value) % COUNTERS[sig.name]
+    if sig.name in SYNC_SIGNALS:
+        return min(max(int(value), 1), 240)
     if isinstance(value, float) and math.isnan(value):
-        return 0.0
+        # NaN is "no value": the signal's fault value where the DBC names one (encoder angles), else 0
+        return "SENSOR_FAULT" if sig.choices and "SENSOR_FAULT" in map(str, sig.choices.values()) else 0.0
     return min(max(value, sig.minimum), sig.maximum)
 
 
@@ -67,12 +71,14 @@ def test_encode_matches_cantools_including_limits_and_saturation(msg: Any) -> No
     for case in _cases(msg, rng):
         ours = bytes(codec.encode_signals(case))
         expected = {s.name: _clamp(s, case[s.name]) for s in msg.signals if s.name != "CRC"}
+        pos = getattr(codec, "crc_pos", 0)
         if has_crc:
-            expected["CRC"] = ours[0]
+            expected["CRC"] = ours[pos]
         theirs = DB.encode_message(msg.frame_id, expected, strict=True)
         assert ours == theirs, (msg.name, case)
         if has_crc:
-            assert crc_ok(codec.seed, ours)  # type: ignore[union-attr]
+            assert crc_ok(codec.seed, ours, pos)  # type: ignore[union-attr]
+            assert codec.seed == id_seed(msg.frame_id, msg.length)  # type: ignore[union-attr]
 
 
 @pytest.mark.parametrize("msg", MESSAGES, ids=lambda m: m.name)
@@ -109,6 +115,22 @@ def test_value_tables_match_the_enums() -> None:
         int(s): s.name for s in p.BoardState}
     assert {int(k): str(v) for k, v in hb.get_signal_by_name("Error_code").choices.items()} == {
         int(e): e.name for e in p.ErrorCode}
+    assert {int(k): str(v) for k, v in hb.get_signal_by_name("NMT_state").choices.items()} == {
+        int(s): s.name for s in p.NmtState}
+    q = DB.get_message_by_name("ENCODER_FB_10").get_signal_by_name("Q1")
+    assert {int(k): str(v) for k, v in q.choices.items()} == {p.Q_FAULT_RAW: "SENSOR_FAULT"}
+
+
+def test_protocol_version_and_ids_in_the_dbc() -> None:
+    assert DB.dbc.attributes["ProtocolVersion"].value == p.PROTOCOL_VERSION
+    assert DB.version == f"softarm-{p.PROTOCOL_VERSION}"
+    ids = {m.name: m.frame_id for m in MESSAGES}
+    # arbitration by safety role: SYNC, EMCY, encoder, valve commands, pressures, heartbeats
+    order = ["SYNC", "EMCY_1", "EMCY_10", "ENCODER_FB_10", "VALVE_CMD_1", "VALVE_CMD_3", "PRESSURE_FB_1",
+             "PRESSURE_FB_3", "HEARTBEAT_1"]
+    assert [ids[n] for n in order] == sorted(ids[n] for n in order)
+    assert max(ids[n] for n in ids if n.startswith("ENCODER")) < min(ids[n] for n in ids if n.startswith("VALVE"))
+    assert max(ids[n] for n in ids if n.startswith("VALVE")) < min(ids[n] for n in ids if n.startswith("PRESSURE"))
     nmt = DB.get_message_by_name("NMT").get_signal_by_name("NMT_Command")
     assert {int(k): str(v) for k, v in nmt.choices.items()} == {int(c): c.name for c in p.NmtCommand}
 
@@ -118,17 +140,24 @@ def test_cycle_times_in_the_dbc() -> None:
     assert DB.get_message_by_name("HEARTBEAT_10").cycle_time == 100
 
 
-def test_crc8_sae_j1850_check_value_and_data_id() -> None:
-    assert crc8_j1850(b"123456789") == 0x4B  # the catalogued check value of CRC-8/SAE-J1850
+def test_crc8h2f_check_value_data_id_and_length() -> None:
+    assert crc8_h2f(b"123456789") == 0xDF  # the catalogued check value of CRC-8H2F (AUTOSAR)
+    assert crc8_j1850(b"123456789") == 0x4B  # protocol 1's CRC-8/SAE-J1850, kept to recognise old frames
     data = bytes(CODECS[0x201].encode_signals({"Counter": 3, "P_ag_set": 2.5, "P_ant_set": 1.25}))
-    assert data[0] == crc8_j1850(bytes([0x01, 0x02]) + data[1:])  # id low byte, id high byte, payload 1..
-    assert frame_crc(id_seed(0x201), data) == data[0]
-    assert not crc_ok(id_seed(0x202), data)  # the same payload copied onto another board's id fails
+    assert data[0] == crc8_h2f(bytes([0x01, 0x02, 6]) + data[1:])  # id low, id high, length, payload 1..
+    assert frame_crc(id_seed(0x201, 6), data) == data[0]
+    assert not crc_ok(id_seed(0x202, 6), data)  # the same payload copied onto another board's id fails
+    assert not crc_ok(id_seed(0x201, 5), data[:5])  # cut short: the length is covered
+    assert not is_protocol1(0x201, data)
     for i in range(1, len(data)):
         for bit in range(8):
             bad = bytearray(data)
             bad[i] ^= 1 << bit
-            assert not crc_ok(id_seed(0x201), bad)  # every single-bit error is caught
+            assert not crc_ok(id_seed(0x201, 6), bad)  # every single-bit error is caught
+    emcy = CODECS[0x81]
+    e = emcy.encode(p.ErrorCode.COMMAND_TIMEOUT, p.BoardState.SAFE, 51)  # type: ignore[call-arg]
+    assert e[7] == crc8_h2f(bytes([0x81, 0x00, 8]) + e[:7])  # EMCY: CRC in the last vendor byte
+    assert e[:3] == bytes([0x50, 0x82, 0x11])  # CiA 301 0x8250 RPDO timeout, error register generic+comm
 
 
 def test_saturation_is_documented_behaviour() -> None:
@@ -136,5 +165,9 @@ def test_saturation_is_documented_behaviour() -> None:
     assert c.decode(c.encode(0, 99.0, -3.0))[2:] == (pytest.approx(6.5535), 0.0)  # type: ignore[union-attr,call-arg]
     assert c.decode(c.encode(0, float("nan"), 0.0))[2] == 0.0  # type: ignore[union-attr,call-arg]
     e = CODECS[0x18A]
-    assert e.decode(e.encode(1, 0, 4.0, -4.0, math.pi))[3:] == (  # type: ignore[union-attr,call-arg]
-        pytest.approx(3.2767), pytest.approx(-3.2768), pytest.approx(math.pi, abs=5e-5))
+    assert e.decode(e.encode(1, 0, 4.0, -4.0, math.pi))[2:] == (  # type: ignore[union-attr,call-arg]
+        0, pytest.approx(3.2767), pytest.approx(-3.2767), pytest.approx(math.pi, abs=5e-5))
+    f = e.decode(e.encode(7, 0, 0.5, float("nan"), -0.5))  # type: ignore[union-attr,call-arg]
+    assert f[2] == p.STATUS_SENSOR_FAULT and math.isnan(f[4]) and f[3] == pytest.approx(0.5)  # type: ignore[misc]
+    s = CODECS[0x80]
+    assert [s.encode(k)[0] for k in (0, 1, 240, 241, 999)] == [1, 1, 240, 240, 240]  # type: ignore[call-arg]

@@ -116,7 +116,7 @@ def test_feedback_divider_sends_pressures_every_nth_sync() -> None:
         ids = [m.arbitration_id for m in iter(lambda: spy.recv(0.0), None)]
         syncs = ids.count(p.SYNC_ID)
         assert syncs == 40
-        assert (ids.count(0x181), ids.count(0x182), ids.count(0x183), ids.count(0x18A)) == (10, 40, 20, 40)
+        assert (ids.count(0x281), ids.count(0x282), ids.count(0x283), ids.count(0x18A)) == (10, 40, 20, 40)
     finally:
         for bus in (a, b, spy):
             bus.shutdown()
@@ -137,20 +137,23 @@ def test_every_bad_frame_reason_is_counted_and_dropped(rig: Rig) -> None:
     # board 1 falls silent; after feedback_timeout the link resynchronises on any counter
     rig.sim.faults(1).silent = True
     rig.t += 0.03
-    rig.inject(fb.can_id, fb.encode(7, 0, 3.3, 3.3))
+    k = link.send_sync(rig.t)
+    rig.inject(fb.can_id, fb.encode(k, 0, 3.3, 3.3))
     link.poll(rig.t)
     assert link.pressure[0] is not None and link.pressure[0].p_ag_bar == pytest.approx(3.3)
+    assert link.pressure[0].sync == k and link.pressure[0].sample_time == rig.t
     base = link.counters.copy()
 
-    bad = fb.encode(8, 0, 9.0, 9.0)
+    k1 = link.send_sync(rig.t)
+    bad = fb.encode(k1, 0, 9.0, 9.0)
     bad[0] ^= 0x01
     rig.inject(fb.can_id, bad)  # corrupted
-    rig.inject(fb.can_id, fb.encode(7, 0, 4.0, 4.0))  # repeated counter
-    rig.inject(fb.can_id, fb.encode(8, 0, 4.0, 4.0)[:5])  # wrong length
+    rig.inject(fb.can_id, fb.encode(k, 0, 4.0, 4.0))  # repeated counter (the same SYNC answered twice)
+    rig.inject(fb.can_id, fb.encode(k1, 0, 4.0, 4.0)[:5])  # wrong length
     rig.inject(0x555, b"\x00" * 8)  # nobody's id
-    rig.inject(fb.can_id, fb.encode(8, 0, 4.0, 4.0), ext=True)  # right number, extended id
+    rig.inject(fb.can_id, fb.encode(k1, 0, 4.0, 4.0), ext=True)  # right number, extended id
     rig.inject(fb.can_id, b"", is_remote_frame=True)  # remote request
-    rig.inject(PressureFbCodec(2).can_id, fb.encode(8, 0, 4.0, 4.0))  # board 1's frame on board 2's id
+    rig.inject(PressureFbCodec(2).can_id, fb.encode(k1, 0, 4.0, 4.0))  # board 1's frame on board 2's id
     rig.inject(0x40, b"\x00" * 8, is_error_frame=True)  # bus-off error class
     assert link.poll(rig.t) == 0
     assert delta() == {"crc": 2, "counter_repeat": 1, "wrong_length": 1, "unexpected_id": 3, "error_frame": 1}
@@ -158,10 +161,60 @@ def test_every_bad_frame_reason_is_counted_and_dropped(rig: Rig) -> None:
     assert link.health.bus_off and not link.health.ok
 
     base = link.counters.copy()
-    rig.inject(fb.can_id, fb.encode(11, 0, 5.0, 5.0))  # 8, 9, 10 lost
+    for _ in range(3):
+        k2 = link.send_sync(rig.t)
+    rig.inject(fb.can_id, fb.encode(k2, 0, 5.0, 5.0))  # the answers to k1 and the two SYNCs after it lost
     link.poll(rig.t)
     assert delta() == {"counter_jump": 1, "lost_frames": 3, "rx_ok": 1}
     assert link.pressure[0] is not None and link.pressure[0].p_ag_bar == pytest.approx(5.0)
+
+
+def test_late_and_unsolicited_replies_are_counted_by_reason_and_not_used(rig: Rig) -> None:
+    _start(rig)
+    link = rig.link
+    enc = EncoderFbCodec(10)
+    rig.sim.faults(10).silent = True
+    base = link.counters.copy()
+    k0 = link.sync_counter
+    ks = [link.send_sync(rig.t + 0.001 * i) for i in range(1, 5)]  # four SYNCs nobody answers yet
+    rig.inject(enc.can_id, enc.encode(ks[0], 0, 0.3, 0.3, 0.3))  # answers a SYNC 3 before the newest
+    rig.inject(enc.can_id, enc.encode(ks[2], 0, 0.2, 0.2, 0.2))  # the one before the newest: on time
+    link.poll(rig.t + 0.005)
+    c = {k: v - base[k] for k, v in link.counters.items() if v != base[k]}
+    assert c["late_reply"] == 1 and c["late_reply_cycles"] == 2
+    assert link.encoder is not None and link.encoder.q == pytest.approx((0.2, 0.2, 0.2))
+    assert link.encoder.sync == ks[2] and link.encoder.sample_time == pytest.approx(rig.t + 0.003)
+    rig.inject(enc.can_id, enc.encode(ks[1], 0, 0.9, 0.9, 0.9))  # older than the one accepted: late
+    link.poll(rig.t + 0.005)
+    assert link.counters["late_reply"] - base["late_reply"] == 2
+    assert link.encoder.q == pytest.approx((0.2, 0.2, 0.2))
+    other = open_bus("virtual", getattr(rig.link.bus, "channel_id"), 1_000_000)  # noqa: B009 (not on BusABC)
+    try:
+        fresh = BoardLink(other, rig.layout)  # a link that never sent a SYNC: every reply is unsolicited
+        rig.inject(enc.can_id, enc.encode(k0, 0, 0.1, 0.1, 0.1))
+        fresh.poll(rig.t)
+        assert fresh.encoder is None and fresh.counters["unsolicited_reply"] == 1
+    finally:
+        other.shutdown()
+    assert sorted({1, 240} | {p.sync_next(240)}) == [1, 240]  # the SYNC counter wraps 240 -> 1
+
+
+def test_sync_counter_runs_1_to_240() -> None:
+    ch = f"test-can-link-{next(_channels)}"
+    a, spy = open_bus("virtual", ch, 1_000_000), open_bus("virtual", ch, 1_000_000)
+    try:
+        link = BoardLink(a, BoardLayout())
+        seen = []
+        for _ in range(500):
+            link.send_sync()
+            m = spy.recv(0.0)
+            assert m is not None and m.arbitration_id == p.SYNC_ID and len(m.data) == 1
+            seen.append(m.data[0])
+        assert seen[:3] == [1, 2, 3] and min(seen) == 1 and max(seen) == 240
+        assert seen[239:242] == [240, 1, 2]
+    finally:
+        a.shutdown()
+        spy.shutdown()
 
 
 def test_error_passive_and_restart_from_error_frames(rig: Rig) -> None:
@@ -336,9 +389,55 @@ def test_transmit_and_receive_errors_are_counted_not_raised() -> None:
 
 def test_encoder_and_heartbeat_decoding_from_raw_frames(rig: Rig) -> None:
     enc, hb = EncoderFbCodec(10), HeartbeatCodec(3)
-    rig.inject(enc.can_id, enc.encode(4, p.STATUS_SENSOR_FAULT, 1.0, -1.0, 3.5))
-    rig.inject(hb.can_id, hb.encode(1, BoardState.FAULT, ErrorCode.SENSOR_FAULT))
+    k = rig.link.send_sync(rig.t)
+    rig.inject(enc.can_id, enc.encode(k, 0, 1.0, -1.0, 3.5))
+    rig.inject(hb.can_id, hb.encode(BoardState.FAULT, ErrorCode.SENSOR_FAULT))
     assert rig.link.poll(rig.t) == 2
     assert rig.link.encoder is not None
-    assert rig.link.encoder.q == pytest.approx((1.0, -1.0, 3.2767)) and rig.link.encoder.status == 4
+    assert rig.link.encoder.q == pytest.approx((1.0, -1.0, 3.2767)) and rig.link.encoder.status == 0
     assert rig.link.boards[3].state == BoardState.FAULT and rig.link.boards[3].error_code == 5
+    assert rig.link.boards[3].nmt_state == p.NmtState.PRE_OPERATIONAL  # CiA 301 view of a faulted board
+    k = rig.link.send_sync(rig.t)
+    rig.inject(enc.can_id, enc.encode(k, 0, 0.5, float("nan"), 0.25))  # joint 2's sensor failed
+    rig.link.poll(rig.t)
+    # the failed joint keeps its last good value; the status says a sensor failed
+    assert rig.link.encoder.q == pytest.approx((0.5, -1.0, 0.25)) and rig.link.encoder.status == p.STATUS_SENSOR_FAULT
+
+
+def test_a_board_of_another_protocol_version_is_refused_clearly(rig: Rig) -> None:
+    from drivers.can.e2e import crc8_j1850
+
+    hb_id = p.HEARTBEAT_BASE + 2
+    body = bytes([3, BoardState.OPERATIONAL, 0])  # protocol 1: CRC, counter, state, error
+    rig.inject(hb_id, bytes([crc8_j1850(bytes([hb_id & 0xFF, hb_id >> 8]) + body)]) + body)
+    rig.inject(p.HEARTBEAT_BASE + 3, bytes([5, 5, 0, 3]))  # a future protocol 3
+    rig.link.poll(rig.t)
+    b2, b3 = rig.link.boards[2], rig.link.boards[3]
+    assert (b2.protocol_version, b2.state, b2.error_code) == (1, BoardState.FAULT, ErrorCode.PROTOCOL_VERSION)
+    assert (b3.protocol_version, b3.state) == (3, BoardState.FAULT)
+    assert rig.link.counters["protocol_version"] == 2 and not rig.link.all_operational()
+
+
+def test_board_refuses_a_protocol_1_controller(rig: Rig) -> None:
+    from drivers.can.e2e import crc8_j1850
+
+    _start(rig)
+    cid = p.VALVE_CMD_BASE + 1
+    body = bytes([5, 0x10, 0x27, 0x10, 0x27])  # protocol 1 VALVE_CMD: counter 5, 1.0 / 1.0 bar
+    rig.inject(cid, bytes([crc8_j1850(bytes([cid & 0xFF, cid >> 8]) + body)]) + body)
+    rig.sim.process(rig.t)
+    assert rig.sim.error(1) == ErrorCode.PROTOCOL_VERSION and rig.sim.counters["protocol_version"] == 1
+    rig.link.poll(rig.t)
+    ev = rig.link.faults[-1]
+    assert (ev.node_id, ev.error_code, ev.detail, ev.emcy_code) == (1, ErrorCode.PROTOCOL_VERSION, 1, 0x8200)
+
+
+def test_emcy_is_cia301_and_start_sends_the_error_reset(rig: Rig) -> None:
+    _start(rig)
+    rig.cycle(30, setpoints=None)  # watchdog trips
+    link = rig.link
+    ev = link.faults[-1]
+    assert ev.emcy_code == 0x8250 and ev.error_register & 0x11 == 0x11
+    link.send_nmt(NmtCommand.START)
+    rig.cycle(2)
+    assert link.counters["emcy_reset"] == 3  # the three valve boards cleared their error

@@ -66,7 +66,9 @@ def test_log_decodes_completely_with_counters_rolling_and_rates_as_configured(tm
     cfg = _cfg()
     log = tmp_path / "run.asc"
     link = _run(cfg, log, 1.2)
-    assert link.all_operational() and link.drops == 0
+    c = link.counters
+    assert link.all_operational() and c["crc"] + c["counter_repeat"] + c["unexpected_id"] + c["wrong_length"] == 0, c
+    assert c["late_reply"] < 0.05 * c["rx_ok"], c  # a reply the board thread sent a cycle late: counted, unused
 
     frames = list(can.LogReader(str(log)))
     assert len(frames) > 2000
@@ -85,11 +87,15 @@ def test_log_decodes_completely_with_counters_rolling_and_rates_as_configured(tm
         assert 50 <= emcy["Detail"] <= 60
 
     for name, rows in by_name.items():
-        if name == "NMT" or name.startswith("EMCY"):
+        if name == "NMT" or name.startswith(("EMCY", "HEARTBEAT")):  # CiA 301 frames without counters
             continue
-        key, mod = ("SYNC_Counter", 256) if name == "SYNC" else ("Counter", 16)
+        key, mod = ("Counter", 256) if name.startswith("VALVE_CMD") else (
+            ("SYNC_Counter", 240) if name == "SYNC" else ("Sync_echo", 240))
         steps = {(b[1][key] - a[1][key]) % mod for a, b in itertools.pairwise(rows)}
-        assert steps == {1}, (name, steps)  # rolling, none repeated, none lost (virtual bus is reliable)
+        # rolling, none repeated, none lost (virtual bus is reliable); board 2 answers every 2nd SYNC
+        assert steps == ({2} if name == "PRESSURE_FB_2" else {1}), (name, steps)
+    assert all(1 <= row["SYNC_Counter"] <= 240 for _, row in by_name["SYNC"])
+    assert {row["NMT_state"] for _, row in by_name["HEARTBEAT_1"]} <= {0, 5, 127}  # CiA 301 states
 
     started = by_name["NMT"][-1][0]  # the last START (resent if a board booted after the first)
 
@@ -116,7 +122,7 @@ def test_other_log_formats_are_readable(tmp_path: Path, suffix: str) -> None:
     log = tmp_path / f"run{suffix}"
     _run(cfg, log, 0.3)
     ids = {f.arbitration_id for f in can.LogReader(str(log))}
-    assert {0x080, 0x181, 0x18A, 0x201, 0x701} <= ids
+    assert {0x080, 0x281, 0x18A, 0x201, 0x701} <= ids
 
 
 def test_cli_rejects_unknown_log_format_and_bad_duration(capsys: pytest.CaptureFixture[str]) -> None:
@@ -150,4 +156,9 @@ def test_cli_runs_the_real_plant_briefly(tmp_path: Path) -> None:
     assert link.encoder is not None
     q = link.encoder.q  # agonist > antagonist on joints 0, 1 and the reverse on joint 2 (board_driver.SETPOINTS)
     assert q[0] > 0.1 and q[1] > 0.1 and q[2] < -0.1 and all(abs(x) < 1.05 for x in q)
-    assert all(pr is not None for pr in link.pressure) and link.drops == 0
+    # no bad frame; replies the board thread (sharing the GIL with the pymunk plant) sent too late are
+    # counted, not used (late_reply), and stay a minority
+    c = link.counters
+    assert all(pr is not None for pr in link.pressure), c
+    assert c["crc"] + c["counter_repeat"] + c["unexpected_id"] + c["wrong_length"] == 0, c
+    assert c["late_reply"] < 0.2 * c["rx_ok"], c

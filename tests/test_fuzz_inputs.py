@@ -22,7 +22,7 @@ from controller.service.boards_layout import layout_from_config
 from controller.service.commands import Command, CommandValidator, Rejection
 from controller.service.remote import stiffness_policy_names
 from drivers.camera.wire import REASONS, DepthFrame, FrameDecoder, decode_frame, encode_frame
-from drivers.can.codec import EncoderFbCodec, HeartbeatCodec, PressureFbCodec
+from drivers.can.codec import EmcyCodec, EncoderFbCodec, PressureFbCodec
 from drivers.can.link import DROP_REASONS, BoardLink
 from sim.faults.fuzz import FuzzStats, random_frames, random_payloads
 
@@ -79,7 +79,7 @@ def test_a_single_bit_flip_in_a_valid_frame_is_always_dropped() -> None:
     rng = random.Random(5)
     enc = EncoderFbCodec(LAYOUT.encoder_node_id)
     pfb = PressureFbCodec(LAYOUT.valve[0].node_id)
-    hb = HeartbeatCodec(LAYOUT.valve[1].node_id)
+    em = EmcyCodec(LAYOUT.valve[1].node_id)
     bus = ListBus()
     link = BoardLink(bus, LAYOUT)
     n = 0
@@ -90,7 +90,7 @@ def test_a_single_bit_flip_in_a_valid_frame_is_always_dropped() -> None:
         elif kind == 1:
             cid, data = pfb.can_id, pfb.encode(i & 0xF, 0, rng.uniform(0, 4), rng.uniform(0, 4))
         else:
-            cid, data = hb.can_id, hb.encode(i & 0xF, 5, 0)
+            cid, data = em.can_id, em.encode(i % 7, 5, i)
         bit = rng.randrange(8 * len(data))
         data[bit // 8] ^= 1 << (bit % 8)
         bus.rx.append(can.Message(arbitration_id=cid, data=data, is_extended_id=False))

@@ -22,7 +22,7 @@ from controller.service.loop import FixedRateLoop
 from controller.service.rt import RtReport, prepare_thread, restore_thread
 from controller.service.service import ControllerService
 from controller.service.systemd_hooks import SystemdHooks
-from drivers.can import NmtCommand, open_bus
+from drivers.can import open_bus
 
 log = logging.getLogger(__name__)
 
@@ -81,10 +81,12 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
         try:
             loop.run(duration=duration)
         finally:
+            svc.stop_bus()  # here, right after the last cycle: no watchdog can trip in between
             restore_thread()
 
     def on_signal(signum: int, _frame: Any) -> None:
         log.info("signal %d: stopping", signum)
+        loop.stop()  # the loop thread ends after its current cycle and stops the boards itself
         stop.set()
 
     old_handlers = []
@@ -100,16 +102,16 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
         while th.is_alive():
             hooks.tick_service(svc)
             if stop.wait(0.1):
-                hooks.stopping()
                 loop.stop()
+                hooks.stopping()
                 break
         th.join(timeout=5.0)
     finally:
         if not stop.is_set():
             hooks.stopping()
-        # leave the valves at their safe pressures and the boards stopped
-        svc.link.send_setpoints(svc.safe_ag.tolist(), svc.safe_ant.tolist())
-        svc.link.send_nmt(NmtCommand.STOP)
+        # leave the valves at their safe pressures and the boards stopped (done by the loop thread unless it
+        # never ran or is stuck)
+        svc.stop_bus()
         sys.setswitchinterval(old_switch)
         for sig, h in old_handlers:
             signal.signal(sig, h)

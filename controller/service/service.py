@@ -2,10 +2,13 @@
 
 :meth:`ControllerService.cycle` is the whole per-cycle work, handed ``now`` by its driver — the
 :class:`~controller.service.loop.FixedRateLoop` on wall-clock time (:meth:`run_realtime`) or the lock-step runner
-on simulated time (``sim/runners/lockstep.py``). Each cycle: poll boards → estimate q, qd → apply queued commands
-→ supervisor → (running) reference, tau_C = Arimoto, F_R = C-Force(snapshot), tau = tau_C + F_R,
+on simulated time (``sim/runners/lockstep.py``). Each cycle: SYNC (first, on the cycle's deadline, so the boards
+sample at the timer's instant, not after a compute of varying length) → poll boards (feedback answering the
+previous SYNC; late replies are counted and not used) → estimate q, qd at the SYNC's sampling instant → apply
+queued commands → supervisor → (running) reference, tau_C = Arimoto, F_R = C-Force(snapshot), tau = tau_C + F_R,
 P_t = stiffness(qd, F_R), setpoints = MuscleModel.command(q, tau, P_t); (otherwise) the safe pressures →
-send setpoints → SYNC → every ``zenoh.telemetry_decimation`` cycles a sample into the drop-oldest queue.
+send setpoints → every ``zenoh.telemetry_decimation`` cycles a sample into the drop-oldest queue.
+:meth:`ControllerService.stop_bus` is the clean stop (safe setpoints + NMT STOP), run right after the last cycle.
 
 Plug-ins, each a plain reference the loop reads every cycle (swap it from any thread):
 ``cforce`` (``controller.cforce.CForce``), ``stiffness`` (``StiffnessPolicy``), ``perception`` (anything with
@@ -186,6 +189,8 @@ class ControllerService:
         self.seq = 0
         self.cobstacle_age = math.nan
         self._nmt_due = -math.inf
+        self._syncing = False  # SYNC opens every cycle once the supervisor left INIT
+        self.bus_stopped = False
         self._fault_frames_seen = 0
         self._names = {v.node_id: f"valve_j{v.joint + 1}" for v in self.layout.valve}
         self._names[self.layout.encoder_node_id] = "encoder"
@@ -227,6 +232,13 @@ class ControllerService:
             return True, ""
         return False, f"unknown command {cmd.op!r}"
 
+    def stop_bus(self) -> None:
+        """The clean stop, on the loop's thread right after its last cycle (before any board's watchdog
+        can run out): every board's safe pressures, then NMT STOP. Idempotent."""
+        if not self.bus_stopped:
+            self.bus_stopped = True
+            self.link.send_safe_stop()
+
     # ------------------------------------------------------------------ the loop body
     def _fill_health(self, now: float) -> None:
         link, h = self.link, self.health
@@ -265,10 +277,13 @@ class ControllerService:
 
     def cycle(self, now: float) -> None:
         link = self.link
+        if self._syncing:
+            link.send_sync(now)
         link.poll(now)
         enc = link.encoder
         if enc is not None:
-            self.estimator.update(enc.q, enc.rx_time)
+            st = enc.sample_time
+            self.estimator.update(enc.q, st if st == st else enc.rx_time)
         for j, pr in enumerate(link.pressure):
             if pr is not None:
                 self.p_meas_ag[j], self.p_meas_ant[j] = pr.p_ag_bar, pr.p_ant_bar
@@ -306,7 +321,7 @@ class ControllerService:
                 self.trajectory.hold(self.estimator.q, now)
         if state != State.INIT:
             link.send_setpoints(self.p_cmd_ag.tolist(), self.p_cmd_ant.tolist())
-            link.send_sync(now)
+        self._syncing = state != State.INIT
         i = self.cycle_count % self._q_hist_t.size
         self._q_hist[i] = self.estimator.q
         self._q_hist_t[i] = now

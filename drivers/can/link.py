@@ -2,8 +2,14 @@
 
 :class:`BoardLink` is what the real-time loop talks to: it sends SYNC, setpoints and NMT commands and,
 on :meth:`BoardLink.poll`, drains every received frame without blocking, validates it (id, length, CRC,
-rolling counter) and keeps only the newest valid feedback, stamped with the caller's clock. A bad frame
-is counted by reason in :attr:`BoardLink.counters` and dropped; nothing raises into the loop.
+sequence, SYNC echo, protocol version) and keeps only the newest valid feedback, stamped with the caller's
+clock and with the time of the SYNC it answers. A bad frame is counted by reason in
+:attr:`BoardLink.counters` and dropped; nothing raises into the loop.
+
+Feedback answers a SYNC and says which (the SYNC echo). A reply to the newest SYNC or the one before it is
+on time (the service sends SYNC at the start of a cycle, so that is "arrived within one period"); a reply
+to an older SYNC is late — counted (``late_reply``, and the cycles it was late in ``late_reply_cycles``)
+and not used as fresh. A reply echoing a SYNC this link never sent is ``unsolicited_reply``.
 
 Time is always passed in (``now``, seconds on the caller's clock) so the same code runs on wall-clock
 time and in lock-step simulated time.
@@ -12,6 +18,7 @@ time and in lock-step simulated time.
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -21,20 +28,25 @@ from typing import NamedTuple
 import can
 
 from . import protocol as p
-from .codec import EmcyCodec, EncoderFbCodec, HeartbeatCodec, NmtCodec, PressureFbCodec, ValveCmdCodec
-from .e2e import CRC8_TABLE
+from .codec import EmcyCodec, EncoderFbCodec, HeartbeatCodec, NmtCodec, PressureFbCodec, SyncCodec, ValveCmdCodec
+from .e2e import CRC8_TABLE, is_protocol1
 from .layout import BoardLayout
 
+log = logging.getLogger(__name__)
+
 #: every key of :attr:`BoardLink.counters`; the first group are reasons a received frame was dropped
-DROP_REASONS = ("crc", "counter_repeat", "unexpected_id", "wrong_length", "error_frame")
+DROP_REASONS = ("crc", "counter_repeat", "unexpected_id", "wrong_length", "error_frame", "late_reply",
+                "unsolicited_reply", "bad_sync_echo", "protocol_version")
 EVENTS = ("rx_ok", "counter_jump", "lost_frames", "stale_encoder", "stale_pressure", "heartbeat_lost",
-          "fault_frames", "tx_error", "rx_error")
+          "fault_frames", "emcy_reset", "late_reply_cycles", "tx_error", "rx_error")
 
 
 class EncoderReading(NamedTuple):
-    q: tuple[float, float, float]  # rad
+    q: tuple[float, float, float]  # rad; a joint whose sensor failed keeps its last good value
     rx_time: float  # caller's clock at the poll that accepted it
-    status: int  # protocol.STATUS_* bits
+    status: int  # protocol.STATUS_* bits (STATUS_SENSOR_FAULT: some joint sent the fault value)
+    sync: int = 0  # the SYNC counter it answers (1..240)
+    sample_time: float = math.nan  # caller's clock when that SYNC went out (the sampling instant)
 
 
 class PressureReading(NamedTuple):
@@ -42,15 +54,19 @@ class PressureReading(NamedTuple):
     p_ant_bar: float
     rx_time: float
     status: int
+    sync: int = 0
+    sample_time: float = math.nan
 
 
 @dataclass(frozen=True)
 class FaultEvent:
     node_id: int
-    error_code: int
+    error_code: int  # softarm protocol.ErrorCode
     state: int
     detail: int
     rx_time: float
+    emcy_code: int = 0  # CiA 301 emergency error code
+    error_register: int = 0
 
 
 @dataclass
@@ -63,6 +79,8 @@ class BoardStatus:
     last_seen: float = -math.inf
     alive: bool = False
     last_fault: FaultEvent | None = None
+    nmt_state: int | None = None  # CiA 301 NMT state of the heartbeat's byte 0
+    protocol_version: int = p.PROTOCOL_VERSION  # what its heartbeats say it speaks
 
 
 @dataclass
@@ -90,11 +108,14 @@ _KIND_PRESSURE, _KIND_ENCODER, _KIND_HEARTBEAT, _KIND_EMCY = range(4)
 class _Rx:
     """Precompiled receive entry of one frame id."""
 
-    __slots__ = ("kind", "index", "node_id", "seed", "dlc", "unpack", "last_counter", "last_rx")
+    __slots__ = ("kind", "index", "node_id", "seed", "dlc", "crc_pos", "step", "unpack", "last_counter",
+                 "last_rx")
 
-    def __init__(self, kind: int, index: int, node_id: int, seed: int, dlc: int,
+    def __init__(self, kind: int, index: int, node_id: int, seed: int, dlc: int, crc_pos: int, step: int,
                  unpack: Callable[[bytes | bytearray], tuple[int, ...]]) -> None:
         self.kind, self.index, self.node_id, self.seed, self.dlc = kind, index, node_id, seed, dlc
+        self.crc_pos = crc_pos  # -1: not CRC-protected (heartbeat)
+        self.step = step  # SYNCs between two replies (the feedback divider)
         self.unpack = unpack
         self.last_counter = -1
         self.last_rx = -math.inf
@@ -110,8 +131,9 @@ class _Tx:
 class BoardLink:
     """The boards of one :class:`~drivers.can.layout.BoardLayout`, seen from the controller.
 
-    Typical cycle: ``poll(now)``; read :attr:`encoder` / :attr:`pressure` (check :meth:`feedback_fresh`);
-    ``send_setpoints(...)``; ``send_sync()``. Start the boards with ``send_nmt(NmtCommand.START)``.
+    Typical cycle (the service's): ``send_sync(now)`` on the cycle's deadline; ``poll(now)``; read
+    :attr:`encoder` / :attr:`pressure` (check :meth:`feedback_fresh`); compute; ``send_setpoints(...)``.
+    Start the boards with ``send_nmt(NmtCommand.START)``.
     """
 
     STATE_POLL_S = 0.1  # how often the interface's bus state is read (can be an ioctl)
@@ -131,38 +153,53 @@ class BoardLink:
         self._stale_enc = False
         self._stale_p = [False] * n
         self._next_state_poll = -math.inf
-        self._sync_counter = 0
+        self._sync_counter = 0  # 0 = no SYNC sent yet; then 1..240
+        self._sync_t = [math.nan] * (p.SYNC_MODULO + 1)  # caller's clock of the last SYNC of each counter
+        self._sync_sent = [False] * (p.SYNC_MODULO + 1)
         self._last_sync_t = -math.inf
         self._sync_resumed_t = -math.inf  # feedback is not "late" for time the caller sent no SYNC
+        self._q_good = [0.0] * 3  # last valid angle per joint (held while that joint's sensor reports a fault)
         self._nmt = NmtCodec()
+        self._sync = SyncCodec()
         self._tx = [_Tx(ValveCmdCodec(v.node_id), v.safe_pressure_bar) for v in layout.valve_by_joint]
         self._rx: dict[int, _Rx] = {}
         for j, v in enumerate(layout.valve_by_joint):
-            self._add(PressureFbCodec(v.node_id), _KIND_PRESSURE, j)
-        self._add(EncoderFbCodec(layout.encoder_node_id), _KIND_ENCODER, 0)
+            self._add(PressureFbCodec(v.node_id), _KIND_PRESSURE, j, v.feedback_divider)
+        self._add(EncoderFbCodec(layout.encoder_node_id), _KIND_ENCODER, 0, 1)
         for node in layout.node_ids:
-            self._add(HeartbeatCodec(node), _KIND_HEARTBEAT, node)
-            self._add(EmcyCodec(node), _KIND_EMCY, node)
+            hb = HeartbeatCodec(node)
+            self._rx[hb.can_id] = _Rx(_KIND_HEARTBEAT, node, node, 0, hb.dlc, -1, 0, hb._st.unpack)
+            self._add(EmcyCodec(node), _KIND_EMCY, node, 0)
 
-    def _add(self, codec: PressureFbCodec | EncoderFbCodec | HeartbeatCodec | EmcyCodec, kind: int,
-             index: int) -> None:
-        self._rx[codec.can_id] = _Rx(kind, index, codec.node_id, codec.seed, codec.dlc, codec._st.unpack)
+    def _add(self, codec: PressureFbCodec | EncoderFbCodec | EmcyCodec, kind: int, index: int, step: int) -> None:
+        self._rx[codec.can_id] = _Rx(kind, index, codec.node_id, codec.seed, codec.dlc, codec.crc_pos, step,
+                                     codec._st.unpack)
 
     # ------------------------------------------------------------------ sending
-    def send_sync(self, now: float | None = None) -> None:
-        """SYNC: the boards sample and answer with feedback (encoder every SYNC, pressures every N-th).
+    @property
+    def sync_counter(self) -> int:
+        """Counter of the newest SYNC sent (1..240; 0 before the first)."""
+        return self._sync_counter
 
-        With ``now`` (the caller's clock, as for :meth:`poll`): after a gap of more than a quarter of the
-        feedback timeout since the previous SYNC — the caller itself stalled, so the boards had nothing to
-        answer — feedback ages count from this SYNC, not from the last answer before the gap. A silent
-        board is still found within the timeout as long as SYNCs keep going out.
+    def send_sync(self, now: float | None = None) -> int:
+        """SYNC: the boards sample and answer with feedback echoing its counter; returns the counter.
+
+        With ``now`` (the caller's clock, as for :meth:`poll`): the readings answering it carry ``now`` as
+        their ``sample_time``; after a gap of more than a quarter of the feedback timeout since the previous
+        SYNC — the caller itself stalled, so the boards had nothing to answer — feedback ages count from
+        this SYNC, not from the last answer before the gap. A silent board is still found within the
+        timeout as long as SYNCs keep going out.
         """
         if now is not None:
             if now - self._last_sync_t > 0.25 * self._timeout:
                 self._sync_resumed_t = now
             self._last_sync_t = now
-        self._sync_counter = (self._sync_counter + 1) & 0xFF
-        self._send(p.SYNC_ID, bytes((self._sync_counter,)))
+        k = p.sync_next(self._sync_counter)
+        self._sync_counter = k
+        self._sync_t[k] = math.nan if now is None else now
+        self._sync_sent[k] = True
+        self._send(p.SYNC_ID, self._sync.encode(k))
+        return k
 
     def send_setpoints(self, p_ag_bar: Sequence[float], p_ant_bar: Sequence[float]) -> None:
         """One VALVE_CMD per valve board, indexed by joint. Values saturate to 0..6.5535 bar; a NaN
@@ -173,8 +210,13 @@ class BoardLink:
                 a = tx.safe[0]
             if b != b:
                 b = tx.safe[1]
-            tx.counter = (tx.counter + 1) & 0x0F
+            tx.counter = (tx.counter + 1) & 0xFF
             self._send(tx.codec.can_id, tx.codec.encode(tx.counter, a, b))
+
+    def send_safe_stop(self) -> None:
+        """The clean stop: every board's safe pressures, then NMT STOP to all (boards stop their watchdog)."""
+        self.send_setpoints([t.safe[0] for t in self._tx], [t.safe[1] for t in self._tx])
+        self.send_nmt(p.NmtCommand.STOP)
 
     def send_nmt(self, command: p.NmtCommand | int, node: int = 0) -> None:
         """NMT command to ``node`` (0 = every board)."""
@@ -214,55 +256,109 @@ class BoardLink:
             if len(data) != rx.dlc:
                 counters["wrong_length"] += 1
                 continue
+            kind = rx.kind
+            if kind == _KIND_HEARTBEAT:
+                if self._on_heartbeat(rx, data, now):
+                    accepted += 1
+                continue
+            pos = rx.crc_pos
             state = rx.seed
-            for i in range(1, rx.dlc):
-                state = table[state ^ data[i]]
-            if state ^ 0xFF != data[0]:
+            for i in range(rx.dlc):
+                if i != pos:
+                    state = table[state ^ data[i]]
+            if state ^ 0xFF != data[pos]:
                 counters["crc"] += 1
                 continue
-            c = data[1] & 0x0F
-            if rx.kind == _KIND_HEARTBEAT and data[2] == p.BoardState.INIT:
-                rx.last_counter = -1  # boot-up: the board's counters restart, never a "repeat"
-            if rx.last_counter >= 0 and rx.last_rx >= resync_before:
-                d = (c - rx.last_counter) & 0x0F
-                rx.last_rx = now
-                if d == 0:
-                    counters["counter_repeat"] += 1
-                    continue
-                if d > 1:
-                    counters["counter_jump"] += 1
-                    counters["lost_frames"] += d - 1
-            rx.last_counter = c
-            rx.last_rx = now
-            kind = rx.kind
             f = rx.unpack(data)
+            if kind == _KIND_EMCY:
+                self._on_emcy(rx.node_id, f, now)
+                accepted += 1
+                continue
+            echo = data[1]
+            if not self._echo_ok(rx, echo, now, resync_before):
+                continue
             if kind == _KIND_ENCODER:
-                sc = p.Q_SCALE
-                self.encoder = EncoderReading((f[2] * sc, f[3] * sc, f[4] * sc), now, (f[1] >> 4) & 0x07)
+                sc, fault, qg = p.Q_SCALE, p.Q_FAULT_RAW, self._q_good
+                status = 0
+                for j in range(3):
+                    raw = f[2 + j]
+                    if raw == fault:
+                        status = p.STATUS_SENSOR_FAULT
+                    else:
+                        qg[j] = raw * sc
+                self.encoder = EncoderReading((qg[0], qg[1], qg[2]), now, status, echo, self._sync_t[echo])
                 self._stale_enc = False
-            elif kind == _KIND_PRESSURE:
-                sc = p.P_MEAS_SCALE
-                self.pressure[rx.index] = PressureReading(f[2] * sc, f[3] * sc, now, (f[1] >> 4) & 0x07)
-                self._stale_p[rx.index] = False
-            elif kind == _KIND_HEARTBEAT:
-                self._on_heartbeat(rx.node_id, f[2], f[3], now)
             else:
-                self._on_emcy(rx.node_id, f[2], f[3], f[4], now)
+                sc = p.P_MEAS_SCALE
+                self.pressure[rx.index] = PressureReading(f[3] * sc, f[4] * sc, now, f[2] & 0x07, echo,
+                                                          self._sync_t[echo])
+                self._stale_p[rx.index] = False
             accepted += 1
         counters["rx_ok"] += accepted
         self._check_timeouts(now)
         return accepted
 
-    def _on_heartbeat(self, node: int, state: int, error: int, now: float) -> None:
-        b = self.boards[node]
-        if state == p.BoardState.INIT:  # boot-up: the board's counters restart
-            for rx in self._rx.values():
-                if rx.node_id == node:
-                    rx.last_counter = -1
-        b.state, b.error_code, b.last_seen, b.alive = state, error, now, True
+    def _echo_ok(self, rx: _Rx, echo: int, now: float, resync_before: float) -> bool:
+        """Sequence and timeliness of a feedback frame by its SYNC echo (counted by reason when not ok)."""
+        counters = self.counters
+        if not 1 <= echo <= p.SYNC_MODULO:
+            counters["bad_sync_echo"] += 1
+            return False
+        if echo == rx.last_counter and rx.last_rx >= resync_before:
+            rx.last_rx = now
+            counters["counter_repeat"] += 1  # the same SYNC answered twice, or a frozen board
+            return False
+        k = self._sync_counter
+        if k == 0 or not self._sync_sent[echo]:
+            counters["unsolicited_reply"] += 1
+            return False
+        late = p.sync_delta(echo, k)
+        if late > 1:
+            counters["late_reply"] += 1
+            counters["late_reply_cycles"] += late - 1
+            if rx.last_counter < 0 or p.sync_delta(rx.last_counter, echo) < p.SYNC_MODULO // 2:
+                rx.last_counter = echo  # not lost, only late: the next on-time reply is in sequence
+            return False
+        if rx.last_counter >= 0 and rx.last_rx >= resync_before:
+            d = p.sync_delta(rx.last_counter, echo)
+            if d >= p.SYNC_MODULO // 2:  # older than the last accepted reply: out of order, so late
+                counters["late_reply"] += 1
+                return False
+            missed = d // rx.step - 1 if rx.step > 0 else 0
+            if missed > 0:
+                counters["counter_jump"] += 1
+                counters["lost_frames"] += missed
+        rx.last_counter = echo
+        rx.last_rx = now
+        return True
 
-    def _on_emcy(self, node: int, error: int, state: int, detail: int, now: float) -> None:
-        ev = FaultEvent(node, error, state, detail, now)
+    def _on_heartbeat(self, rx: _Rx, data: bytes | bytearray, now: float) -> bool:
+        nmt, state, error, version = rx.unpack(data)
+        b = self.boards[rx.node_id]
+        if version != p.PROTOCOL_VERSION:
+            seen = 1 if is_protocol1(p.HEARTBEAT_BASE + rx.node_id, data) else version
+            if b.protocol_version != seen:
+                log.warning("board %d speaks protocol %d, this controller %d: refused", rx.node_id, seen,
+                            p.PROTOCOL_VERSION)
+            self.counters["protocol_version"] += 1
+            b.protocol_version = seen
+            b.state, b.error_code, b.nmt_state = p.BoardState.FAULT, p.ErrorCode.PROTOCOL_VERSION, None
+            b.last_seen, b.alive = now, True
+            return False
+        b.protocol_version = version
+        if state == p.BoardState.INIT:  # boot-up: the board's counters restart
+            for r in self._rx.values():
+                if r.node_id == rx.node_id:
+                    r.last_counter = -1
+        b.state, b.error_code, b.nmt_state, b.last_seen, b.alive = state, error, nmt & 0x7F, now, True
+        return True
+
+    def _on_emcy(self, node: int, f: tuple[int, ...], now: float) -> None:
+        eec, reg, err, state, detail, _crc = f
+        if eec == 0:  # CiA 301 error reset
+            self.counters["emcy_reset"] += 1
+            return
+        ev = FaultEvent(node, err, state, detail, now, eec, reg)
         self.faults.append(ev)
         self.boards[node].last_fault = ev
         self.counters["fault_frames"] += 1

@@ -1,9 +1,12 @@
 """Simulated valve/pressure boards and encoder board speaking config/softarm.dbc on a python-can bus.
 
-Each board behaves like the firmware we would want on the real ones: NMT-style lifecycle (boot-up
-heartbeat, PRE_OPERATIONAL until START), sampling on SYNC, heartbeats on their own period, E2E-checked
-valve commands, and a per-board watchdog that latches SAFE (valves to the safe pressures, one EMCY frame)
-when no valid command arrived for ``watchdog_timeout_s``; only NMT START or a reset leaves SAFE.
+Each board behaves like the firmware we would want on the real ones (protocol version 2,
+docs/can-protocol.md): CiA 301 lifecycle (boot-up heartbeat, PRE_OPERATIONAL until START), sampling on
+SYNC with feedback that echoes the SYNC counter (pressures on every ``feedback_divider``-th SYNC, phased by
+joint so the boards spread over the cycles), CiA 301 heartbeats on their own period (phases staggered by
+board), E2E-checked valve commands, and a per-board watchdog that latches SAFE (valves to the safe
+pressures, one EMCY frame) when no valid command arrived for ``watchdog_timeout_s``; only NMT START (which
+sends the EMCY error reset) or a reset leaves SAFE. A command of protocol 1 is refused as PROTOCOL_VERSION.
 """
 
 from __future__ import annotations
@@ -15,13 +18,13 @@ import can
 
 from drivers.can import protocol as p
 from drivers.can.codec import EmcyCodec, EncoderFbCodec, HeartbeatCodec, NmtCodec, PressureFbCodec, ValveCmdCodec
-from drivers.can.e2e import crc_ok
+from drivers.can.e2e import crc_ok, is_protocol1
 from drivers.can.layout import BoardLayout, ValveBoardSpec
 from sim.plant.interface import PlantIO
 
 #: board-side receive counters (what a real board would expose for diagnosis)
 BOARD_COUNTERS = ("cmd_ok", "crc", "counter_repeat", "counter_jump", "wrong_length", "nmt", "sync",
-                  "watchdog_trips", "tx_error")
+                  "watchdog_trips", "protocol_version", "tx_error")
 
 
 @dataclass
@@ -30,7 +33,7 @@ class BoardFaults:
 
     silent: bool = False  # sends nothing at all (still receives, so its watchdog still runs)
     bad_crc: bool = False  # every frame it sends carries a wrong CRC
-    frozen_counter: bool = False  # its rolling counters stop advancing
+    frozen_counter: bool = False  # its feedback keeps echoing the SYNC it answered when this was set
 
 
 class _Board:
@@ -43,15 +46,20 @@ class _Board:
         self.emcy = EmcyCodec(node_id)
         self.tx_counters: dict[int, int] = {}
         self.next_heartbeat = -math.inf
+        self.heartbeat_phase = 1.0  # fraction of the heartbeat period from boot-up to its first heartbeat
+        self.sync_echo = 0  # counter of the last SYNC (what its feedback echoes)
+        self.own_sync = 0  # for SYNCs without a counter
 
     @property
     def sampling(self) -> bool:
         return self.state in (p.BoardState.OPERATIONAL, p.BoardState.SAFE)
 
-    def counter(self, can_id: int) -> int:
+    def echo(self, can_id: int) -> int:
+        """The SYNC echo of a feedback frame on ``can_id``: the last SYNC's counter, or — with the
+        frozen-counter fault — the one it answered when it froze."""
         c = self.tx_counters.get(can_id, -1)
         if not self.faults.frozen_counter or c < 0:
-            c = (c + 1) & 0x0F
+            c = self.sync_echo
             self.tx_counters[can_id] = c
         return c
 
@@ -93,6 +101,9 @@ class SimBoards:
         self._nmt = NmtCodec()
         self.counters: dict[str, int] = dict.fromkeys(BOARD_COUNTERS, 0)
         self._booted = False
+        n = len(self._boards)
+        for i, bd in enumerate(self._boards.values()):
+            bd.heartbeat_phase = (i + 1) / n  # staggered: heartbeats of different boards fall in different cycles
         for v in self.valves:
             self._apply(v, v.spec.safe_pressure_bar)
 
@@ -122,8 +133,10 @@ class SimBoards:
             return
         cid = msg.arbitration_id
         if cid == p.SYNC_ID:
-            if len(msg.data) == p.SYNC_DLC:
-                self._on_sync(now)
+            if len(msg.data) == p.SYNC_DLC and 1 <= msg.data[0] <= p.SYNC_MODULO:
+                self._on_sync(now, msg.data[0])
+            elif len(msg.data) == 0:  # CiA 301 SYNC without counter: echo a counter of its own
+                self._on_sync(now, None)
         elif cid == p.NMT_ID:
             if len(msg.data) == p.NMT_DLC:
                 cmd, node = self._nmt.decode(msg.data)
@@ -177,7 +190,7 @@ class SimBoards:
         b.tx_counters.clear()
         self._heartbeat(b)  # boot-up message
         b.state = p.BoardState.PRE_OPERATIONAL
-        b.next_heartbeat = now + self.layout.heartbeat_period_s
+        b.next_heartbeat = now + self.layout.heartbeat_period_s * b.heartbeat_phase
         if isinstance(b, _ValveBoard):
             b.last_cmd_counter = -1
             b.syncs = 0
@@ -188,6 +201,8 @@ class SimBoards:
         targets = list(self._boards.values()) if node == 0 else [self._boards[node]] if node in self._boards else []
         for b in targets:
             if cmd == p.NmtCommand.START:
+                if b.error != p.ErrorCode.NONE:  # CiA 301: the error is gone, say so (EMCY error reset)
+                    self._send(b, b.emcy.can_id, b.emcy.encode(p.ErrorCode.NONE, p.BoardState.OPERATIONAL, 0))
                 b.state = p.BoardState.OPERATIONAL
                 b.error = p.ErrorCode.NONE
                 if isinstance(b, _ValveBoard):
@@ -200,23 +215,26 @@ class SimBoards:
             elif cmd in (p.NmtCommand.RESET_NODE, p.NmtCommand.RESET_COMMUNICATION):
                 self._boot(b, now)
 
-    def _on_sync(self, now: float) -> None:
+    def _on_sync(self, now: float, counter: int | None) -> None:
         self.counters["sync"] += 1
+        for bd in self._boards.values():
+            bd.own_sync = p.sync_next(bd.own_sync)
+            bd.sync_echo = counter if counter is not None else bd.own_sync
         enc = self.encoder
         if enc.sampling:
             q = self.plant.read_encoders()
-            self._send(enc, enc.fb.can_id, enc.fb.encode(enc.counter(enc.fb.can_id), 0, q[0], q[1], q[2]))
+            self._send(enc, enc.fb.can_id, enc.fb.encode(enc.echo(enc.fb.can_id), 0, q[0], q[1], q[2]))
         for v in self.valves:
             if not v.sampling:
                 continue
             v.syncs += 1
-            if v.syncs % v.spec.feedback_divider:
+            if (v.syncs + v.spec.joint) % v.spec.feedback_divider:
                 continue
             pa, pb = self.plant.read_pressures(v.spec.joint)
             status = (p.STATUS_SAFE_PRESSURE if v.state != p.BoardState.OPERATIONAL else 0) | (
                 p.STATUS_CMD_ERROR if v.cmd_error else 0)
             v.cmd_error = False
-            self._send(v, v.fb.can_id, v.fb.encode(v.counter(v.fb.can_id), status, pa, pb))
+            self._send(v, v.fb.can_id, v.fb.encode(v.echo(v.fb.can_id), status, pa, pb))
 
     def _on_command(self, v: _ValveBoard, data: bytes | bytearray, now: float) -> None:
         c = self.counters
@@ -226,11 +244,18 @@ class SimBoards:
             return
         if not crc_ok(v.cmd.seed, data):
             c["crc"] += 1
+            if is_protocol1(v.cmd.can_id, data):  # a protocol-1 controller: refuse it, and say why
+                if v.error != p.ErrorCode.PROTOCOL_VERSION:
+                    c["protocol_version"] += 1
+                    self._send(v, v.emcy.can_id, v.emcy.encode(p.ErrorCode.PROTOCOL_VERSION, v.state, 1))
+                v.cmd_error = True
+                v.error = p.ErrorCode.PROTOCOL_VERSION
+                return
             self._reject(v, p.ErrorCode.COMMAND_CRC)
             return
         _, counter, pa, pb = v.cmd.decode(data)
         if v.last_cmd_counter >= 0 and now - v.last_cmd_time <= self.layout.watchdog_timeout_s:
-            d = (counter - v.last_cmd_counter) & 0x0F
+            d = (counter - v.last_cmd_counter) & 0xFF
             if d == 0:
                 c["counter_repeat"] += 1
                 self._reject(v, p.ErrorCode.COMMAND_COUNTER)
@@ -255,20 +280,20 @@ class SimBoards:
         v.error = p.ErrorCode.COMMAND_TIMEOUT
         self._apply(v, v.spec.safe_pressure_bar)
         since_ms = (now - v.last_cmd_time) * 1000.0 if math.isfinite(v.last_cmd_time) else 65535
-        self._send(v, v.emcy.can_id, v.emcy.encode(v.counter(v.emcy.can_id), v.error, v.state, round(since_ms)))
+        self._send(v, v.emcy.can_id, v.emcy.encode(v.error, v.state, round(since_ms)))
 
     def _apply(self, v: _ValveBoard, setpoint: tuple[float, float]) -> None:
         v.setpoint = setpoint
         self.plant.set_valve_command(v.spec.joint, setpoint[0], setpoint[1])
 
     def _heartbeat(self, b: _Board) -> None:
-        self._send(b, b.hb.can_id, b.hb.encode(b.counter(b.hb.can_id), b.state, b.error))
+        self._send(b, b.hb.can_id, b.hb.encode(b.state, b.error))
 
     def _send(self, b: _Board, can_id: int, data: bytearray) -> None:
         if b.faults.silent:
             return
-        if b.faults.bad_crc:
-            data[0] ^= 0x5A
+        if b.faults.bad_crc and can_id != b.hb.can_id:  # heartbeats carry no CRC (CiA 301)
+            data[b.emcy.crc_pos if can_id == b.emcy.can_id else 0] ^= 0x5A
         try:
             self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
         except (can.CanError, OSError):

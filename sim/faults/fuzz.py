@@ -2,11 +2,11 @@
 
 :func:`random_frames` mixes frame classes so every drop reason of ``BoardLink`` is exercised: random
 standard ids and lengths (``unexpected_id``), the boards' own feedback/heartbeat/EMCY ids with the right
-length and a random payload (``crc`` — about 1 in 256 passes the CRC-8 by chance, counted in
-:attr:`FuzzStats.crc_valid`, and is then *accepted*), those ids with a wrong length (``wrong_length``),
-extended and remote frames (``unexpected_id``) and optionally error frames. The controller's own transmit
-ids (NMT, SYNC, VALVE_CMD) are skipped by default: a second transmitter on them is a rogue-node fault the
-controller cannot see, not an input it parses.
+length and a random payload (``crc`` — about 1 in 256 passes the CRC-8 by chance, as does a heartbeat's
+protocol-version byte, counted in :attr:`FuzzStats.crc_valid`, and may then be *accepted*), those ids
+with a wrong length (``wrong_length``), extended and remote frames (``unexpected_id``) and optionally
+error frames. The controller's own transmit ids (NMT, SYNC, VALVE_CMD) are skipped by default: a second
+transmitter on them is a rogue-node fault the controller cannot see, not an input it parses.
 
 ``python -m sim.faults.fuzz can --config C --count N --rate HZ --seed S`` puts frames on the configured bus (inside
 the test's network namespace for udp_multicast); ``python -m sim.faults.fuzz zenoh --connect EP --count N`` puts
@@ -53,12 +53,21 @@ def controller_tx_ids(layout: BoardLayout) -> set[int]:
 
 def board_rx_ids(layout: BoardLayout) -> dict[int, int]:
     """The ids the controller parses → their DLC."""
-    out = {p.FEEDBACK_BASE + v.node_id: p.PRESSURE_FB_DLC for v in layout.valve}
-    out[p.FEEDBACK_BASE + layout.encoder_node_id] = p.ENCODER_FB_DLC
+    out = {p.PRESSURE_FB_BASE + v.node_id: p.PRESSURE_FB_DLC for v in layout.valve}
+    out[p.ENCODER_FB_BASE + layout.encoder_node_id] = p.ENCODER_FB_DLC
     for n in layout.node_ids:
         out[p.HEARTBEAT_BASE + n] = p.HEARTBEAT_DLC
         out[p.EMCY_BASE + n] = p.EMCY_DLC
     return out
+
+
+def passes_e2e(cid: int, data: bytes | bytearray) -> bool:
+    """A board frame the link's first check lets through: CRC-8H2F ok, or (heartbeats carry no CRC) the
+    protocol version byte right."""
+    if p.HEARTBEAT_BASE < cid <= p.HEARTBEAT_BASE + 127:
+        return len(data) == p.HEARTBEAT_DLC and data[3] == p.PROTOCOL_VERSION
+    pos = 7 if p.EMCY_BASE < cid <= p.EMCY_BASE + 127 else 0
+    return crc_ok(id_seed(cid, len(data)), data, pos)
 
 
 def random_frames(rng: random.Random, layout: BoardLayout, n: int, *, error_frames: bool = False,
@@ -75,13 +84,13 @@ def random_frames(rng: random.Random, layout: BoardLayout, n: int, *, error_fram
             if cid in skip:
                 continue
             data = rng.randbytes(rng.randrange(9))
-            if cid in rx and len(data) == rx[cid] and stats is not None and crc_ok(id_seed(cid), data):
+            if cid in rx and len(data) == rx[cid] and stats is not None and passes_e2e(cid, data):
                 stats.crc_valid += 1
             m = can.Message(arbitration_id=cid, data=data, is_extended_id=False)
         elif kind == "board_id_random_payload":
             cid = rng.choice(rx_ids)
             data = rng.randbytes(rx[cid])
-            if stats is not None and crc_ok(id_seed(cid), data):
+            if stats is not None and passes_e2e(cid, data):
                 stats.crc_valid += 1
             m = can.Message(arbitration_id=cid, data=data, is_extended_id=False)
         elif kind == "board_id_wrong_length":

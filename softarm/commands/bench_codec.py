@@ -78,11 +78,12 @@ def run(args: argparse.Namespace) -> int:
 
     bus = _NullBus()
     link = BoardLink(bus, layout)
+    rx_link = BoardLink(bus, layout)  # the poll side: its own SYNC counter, which the frames below echo
     n, r = args.cycles, args.repeats
     # one cycle's feedback frames per cycle, counters rolling, built before timing (the bus would build them)
     cycles_rx: list[list[can.Message]] = []
     for i in range(n * r + 1):
-        c = (i + 1) & 0x0F
+        c = i % 240 + 1  # the echo of the SYNC rx_link sends before the i-th poll
         frames = [can.Message(arbitration_id=enc.can_id, data=enc.encode(c, 0, 0.1, -0.2, 0.3),
                               is_extended_id=False)]
         frames += [can.Message(arbitration_id=f.can_id, data=f.encode(c, 0, 2.0, 1.0), is_extended_id=False)
@@ -99,7 +100,8 @@ def run(args: argparse.Namespace) -> int:
     def link_poll() -> None:
         bus.queue = next(it)
         now[0] += 0.002
-        link.poll(now[0])
+        rx_link.send_sync(now[0])
+        rx_link.poll(now[0])
 
     result: dict[str, Any] = {
         "what": f"CPU time per control cycle: encode SYNC + {len(valves)} VALVE_CMD, "
@@ -113,11 +115,12 @@ def run(args: argparse.Namespace) -> int:
         "struct_decode_cycle": _time_us(codec_decode, n, r),
         "boardlink_send_cycle": _time_us(link_send, n, r),
         "boardlink_poll_cycle": _time_us(link_poll, n, r),
-        "boardlink_note": "send: Message objects + CRC + counters, null transport; poll: python-can recv + "
-                          "length/CRC/counter checks + state update for one cycle's 4 frames",
+        "boardlink_note": "send: Message objects + CRC + counters, null transport; poll: the cycle's SYNC "
+                          "(null transport) + python-can recv + length/CRC/SYNC-echo checks + state update for "
+                          "one cycle's 4 frames",
     }
-    if link.counters["crc"] or link.counters["counter_repeat"] or link.counters["rx_ok"] != 4 * n * r:
-        raise RuntimeError(f"benchmark frames were not all accepted: {link.counters}")
+    if rx_link.counters["crc"] or rx_link.counters["counter_repeat"] or rx_link.counters["rx_ok"] != 4 * n * r:
+        raise RuntimeError(f"benchmark frames were not all accepted: {rx_link.counters}")
     try:
         import cantools
 
