@@ -140,6 +140,7 @@ camera:
   max_range_m: 4.0
   max_frame_age_ms: 1000.0
   max_clock_skew_ms: 100.0
+  device_mode: ''
 perception:
   enabled: false
   stale_speed_scale: 0.5

@@ -4,6 +4,7 @@ knocked while the service runs detected from the self-filter residual."""
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -132,11 +133,6 @@ def worker_cfg():
     return cfg, build_index(geom, cam)
 
 
-def _feed(worker: PerceptionWorker, sim: SimDepthCamera, qs: np.ndarray, t0: float = 0.0) -> None:
-    for i, q in enumerate(qs):
-        worker.process(DepthFrame("cam0", i, 1e9, worker.cfg.camera.depth_unit_m, sim.render_counts(q, t0 + i / 30)))
-
-
 def test_knocked_camera_is_detected_and_makes_vision_stale(worker_cfg) -> None:
     cfg, index = worker_cfg
     arm = ArmModel.from_config(cfg.robot)
@@ -148,7 +144,7 @@ def test_knocked_camera_is_detected_and_makes_vision_stale(worker_cfg) -> None:
     for i, q in enumerate(qs):
         q_now[0] = q
         t[0] = i / 30
-        worker.process(DepthFrame("cam0", i, 1e9, cfg.camera.depth_unit_m, sim.render_counts(q, i / 30)))
+        worker.process(DepthFrame("cam0", i, time.time(), cfg.camera.depth_unit_m, sim.render_counts(q, i / 30)))
         assert not worker.vision_stale(), f"frame {i}: camera in place but reported moved"
     assert worker.stats()["pose_residual"] < 0.1 and worker.stats()["camera_moved"] == 0.0
     # knock it: 3 cm and 2 degrees, the service keeps running
@@ -159,7 +155,7 @@ def test_knocked_camera_is_detected_and_makes_vision_stale(worker_cfg) -> None:
     for i, q in enumerate(qs):
         q_now[0] = q
         t[0] = 2.0 + i / 30
-        snap = worker.process(DepthFrame("cam0", 100 + i, 1e9, cfg.camera.depth_unit_m, sim.render_counts(q)))
+        snap = worker.process(DepthFrame("cam0", 100 + i, time.time(), cfg.camera.depth_unit_m, sim.render_counts(q)))
         assert snap is not None
         if worker.vision_stale() and moved_at is None:
             moved_at = i
@@ -179,6 +175,6 @@ def test_hand_in_front_of_the_arm_is_not_a_moved_camera(worker_cfg) -> None:
     scene = Scene([*preset("empty").static, Sphere((float(p[2, 0]), float(p[2, 1]), 0.15), 0.12)])
     sim = SimDepthCamera(cfg.camera, arm, scene, seed=1)
     for i in range(40):
-        worker.process(DepthFrame("cam0", i, 1e9, cfg.camera.depth_unit_m, sim.render_counts(q)))
+        worker.process(DepthFrame("cam0", i, time.time(), cfg.camera.depth_unit_m, sim.render_counts(q)))
     assert worker.pose_monitor.last is not None and worker.pose_monitor.last.occluded > 20
     assert worker.stats()["camera_moved"] == 0.0

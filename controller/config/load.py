@@ -127,3 +127,31 @@ def dump_config(cfg: Config) -> str:
 def with_overrides(cfg: Config, **sections: Any) -> Config:
     """A copy of ``cfg`` with whole sections replaced (tests and experiments)."""
     return replace(cfg, **sections)
+
+
+def update_camera_keys(path: str | Path, name: str, **keys: Any) -> None:
+    """Set ``keys`` of the camera called ``name`` in the YAML file at ``path`` (a single ``camera:`` mapping or
+    one entry of the list). The result must load, else nothing is written; the old file is kept as
+    ``FILE.bak``. YAML comments are not kept (a parsed-and-dumped file)."""
+    p = Path(path)
+    text = p.read_text(encoding="utf-8")
+    raw = yaml.safe_load(text) or {}
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{p}: not a mapping")
+    cams = raw.get("camera")
+    if cams is None:
+        cams = raw["camera"] = {}
+    entries = cams if isinstance(cams, list) else [cams]
+    target = next((c for c in entries if isinstance(c, dict) and c.get("name", "cam0") == name), None)
+    if target is None:
+        raise ConfigError(f"{p}: no camera named {name!r}")
+    target.update({k: (list(v) if isinstance(v, tuple) else v) for k, v in keys.items()})
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(yaml.safe_dump(raw, sort_keys=False), encoding="utf-8")
+    try:
+        load_config(tmp)
+    except ConfigError:
+        tmp.unlink()
+        raise
+    p.with_name(p.name + ".bak").write_text(text, encoding="utf-8")
+    tmp.replace(p)

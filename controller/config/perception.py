@@ -35,6 +35,9 @@ class CameraConfig:
                                        "refused as a replay or clock jump")
     max_clock_skew_ms: float = spec(100.0, lo=0.0, hi=60000.0, unit="ms",
                                     doc="a depth frame stamped further in the future than this is refused")
+    device_mode: str = spec("", doc="depth mode asked of a RealSense (softarm camera --source realsense): "
+                                    "WIDTHxHEIGHT@FPS, e.g. 848x480@30 or 424x240@90, decimated to width x height; "
+                                    "empty: width x height at rate_hz")
 
     def validate(self) -> None:
         from controller.config.zenoh import check_name
@@ -42,6 +45,14 @@ class CameraConfig:
         check_name("name", self.name)
         if len(self.name.encode()) > 16:  # the depth wire header holds 16 bytes of camera id
             raise ConfigError(f"name = {self.name!r}: at most 16 bytes (the depth frame's camera id field)")
+        import re
+
+        m = re.fullmatch(r"\s*(\d+)\s*x\s*(\d+)\s*@\s*(\d+(?:\.\d+)?)\s*", self.device_mode)
+        if self.device_mode.strip() and not m:
+            raise ConfigError(f"device_mode = {self.device_mode!r}: must be WIDTHxHEIGHT@FPS, e.g. 848x480@30")
+        if m and (int(m.group(1)) < self.width or int(m.group(2)) < self.height):
+            raise ConfigError(f"device_mode = {self.device_mode!r}: smaller than the perception image "
+                              f"{self.width}x{self.height} (it is decimated down, never up)")
 
 
 @dataclass(frozen=True)

@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.config import Config
+from controller.config.perception import CameraConfig
 from controller.control.arm_model import ArmModel
 from controller.perception.arm_depth import ArmGeometry
 from controller.perception.camera_model import PinholeCamera
@@ -185,8 +186,9 @@ class CacheProblem(Exception):
     """The cache file is missing, stale or corrupt; the message says which."""
 
 
-def cache_path(cfg: Config) -> Path:
-    cam = cfg.camera
+def cache_path(cfg: Config, camera: CameraConfig | None = None) -> Path:
+    """Where the index of ``camera`` (default: the first camera) is cached: one file per camera."""
+    cam = cfg.camera if camera is None else camera
     return (Path(os.path.expanduser(cfg.perception.cache_dir))
             / f"armdepth-{cam.name}-g{cfg.perception.grid}-{cam.width}x{cam.height}.npz")
 
@@ -208,6 +210,16 @@ def save_index(index: ArmDepthIndex, path: Path) -> None:
     with open(tmp, "wb") as fh:
         np.savez(fh, meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)  # type: ignore[arg-type]
     os.replace(tmp, path)
+
+
+def cached_key(path: Path) -> str | None:
+    """The key a cache file was built with (None: no file, or unreadable)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            key = json.loads(bytes(z["meta"]).decode()).get("key")
+            return str(key) if key is not None else None
+    except Exception:  # missing or corrupt: load_or_build reports and rebuilds it
+        return None
 
 
 def load_index(path: Path, key: str) -> ArmDepthIndex:
@@ -236,18 +248,19 @@ def load_index(path: Path, key: str) -> ArmDepthIndex:
         raise CacheProblem(f"{path}: unreadable ({type(exc).__name__}: {exc}) (corrupt)") from None
 
 
-def geometry_from_config(cfg: Config) -> tuple[ArmGeometry, PinholeCamera]:
-    cam = PinholeCamera.from_config(cfg.camera)
+def geometry_from_config(cfg: Config, camera: CameraConfig | None = None) -> tuple[ArmGeometry, PinholeCamera]:
+    cam = PinholeCamera.from_config(cfg.camera if camera is None else camera)
     geom = ArmGeometry.build(ArmModel.from_config(cfg.robot), cfg.perception.grid)
     return geom, cam
 
 
 def load_or_build(cfg: Config, progress: Progress | None = None, *, force: bool = False,
-                  say: Callable[[str], None] = log.warning) -> ArmDepthIndex:
-    """The cached index for ``cfg``, rebuilt (and saved) when missing, stale or corrupt."""
-    geom, cam = geometry_from_config(cfg)
+                  say: Callable[[str], None] = log.warning, camera: CameraConfig | None = None) -> ArmDepthIndex:
+    """The cached index for ``cfg`` (and ``camera``, default the first), rebuilt (and saved) when missing,
+    stale or corrupt."""
+    geom, cam = geometry_from_config(cfg, camera)
     key = cache_key(geom, cam)
-    path = cache_path(cfg)
+    path = cache_path(cfg, camera)
     if not force:
         try:
             return load_index(path, key)

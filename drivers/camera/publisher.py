@@ -32,3 +32,8 @@ class DepthPublisher:
 
     def close(self) -> None:
         self.pub.undeclare()
+
+
+def info_key(robot: str, camera: str) -> str:
+    """Where a driver that knows more than the frames (a RealSense: exposure, latency, clock offset) says so."""
+    return f"softarm/{robot}/camera/{camera}/info"

@@ -220,9 +220,8 @@ class RealSenseSource:
                               "check the cable (USB 3), `rs-enumerate-devices` for the modes it offers, or the "
                               "serial number") from None
         dev = profile.get_device()
-        if self.playback:  # frames as fast as they are read: the driver's --rate paces a recording
-            with contextlib.suppress(Exception):
-                dev.as_playback().set_real_time(False)
+        # a recording plays in real time (librealsense's default), like the camera it came from: the same
+        # device-clock mapping and newest-frame reading apply
         sensor = dev.first_depth_sensor()
         stream = profile.get_stream(rs.stream.depth).as_video_stream_profile()
         i = stream.get_intrinsics()
@@ -251,7 +250,7 @@ class RealSenseSource:
         except RuntimeError as exc:
             raise SourceError(f"realsense {self.spec or 'device'}: no frame within {self.timeout_ms} ms ({exc})") \
                 from None
-        while not self.playback:  # never publish a stale frame when the driver fell behind the device
+        while True:  # never publish a stale frame when the driver fell behind the device
             nxt = self.pipe.poll_for_frames()
             if not nxt:
                 break

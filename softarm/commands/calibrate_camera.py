@@ -115,7 +115,10 @@ def run(args: argparse.Namespace) -> int:
         if not ok:
             print("softarm calibrate camera: not writing an unreliable estimate", file=sys.stderr)
             return 1
-        write_pose(Path(args.config), cam_cfg.name, new.position_m, new.look_at_m, new.roll_deg)
+        from controller.config.load import update_camera_keys
+
+        update_camera_keys(args.config, cam_cfg.name, position_m=new.position_m, look_at_m=new.look_at_m,
+                           roll_deg=new.roll_deg)
         print(f"softarm calibrate camera: wrote camera {cam_cfg.name!r} pose to {args.config} (old file: "
               f"{args.config}.bak); run `softarm precompute --config {args.config}` to rebuild its arm depth cache",
               file=sys.stderr)
@@ -154,32 +157,6 @@ def save_views(path: Path, views: list[Any], depth_unit_m: float) -> None:
 
     counts = np.stack([np.rint(np.asarray(v.depth_m) / depth_unit_m) for v in views]).clip(0, 65535).astype(np.uint16)
     np.savez_compressed(path, depth=counts, q=np.stack([v.q for v in views]), depth_unit_m=depth_unit_m)
-
-
-def write_pose(path: Path, name: str, position: Any, look_at: Any, roll: float) -> None:
-    """Replace one camera's pose keys in the YAML file (comments are not kept; the old file is FILE.bak)."""
-    import yaml
-
-    from controller.config import load_config
-
-    text = path.read_text(encoding="utf-8")
-    raw = yaml.safe_load(text) or {}
-    cams = raw.get("camera")
-    entries = cams if isinstance(cams, list) else [cams if isinstance(cams, dict) else {}]
-    if not isinstance(cams, (list, dict)):
-        raw["camera"] = entries[0]
-    target = next((c for c in entries if c.get("name", "cam0") == name), None)
-    if target is None:
-        raise ValueError(f"{path}: no camera named {name!r}")
-    target["position_m"] = [float(x) for x in position]
-    target["look_at_m"] = [float(x) for x in look_at]
-    target["roll_deg"] = float(roll)
-    new = yaml.safe_dump(raw, sort_keys=False)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(new, encoding="utf-8")
-    load_config(tmp)  # never write a file that does not load
-    path.with_name(path.name + ".bak").write_text(text, encoding="utf-8")
-    tmp.replace(path)
 
 
 def live_views(cfg: Any, cam_cfg: Any, qs: Any, args: argparse.Namespace) -> list[Any]:

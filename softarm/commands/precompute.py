@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 import time
 
@@ -30,9 +31,10 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     if args.grid:
         cfg = replace(cfg, perception=replace(cfg.perception, grid=args.grid))
-    t0 = time.perf_counter()
-    index = load_or_build(cfg, lambda d, t: _bar(d, t, t0), force=args.force,
-                          say=lambda m: print(f"softarm precompute: {m}", file=sys.stderr))
-    print(f"{cache_path(cfg)}: grid {index.grid}^3, {index.width}x{index.height}, {index.entries} entries, "
-          f"{index.nbytes / 1e6:.1f} MB, ready in {time.perf_counter() - t0:.1f} s")
+    for cam in cfg.cameras:  # one index per camera (its own pose and intrinsics)
+        t0 = time.perf_counter()
+        index = load_or_build(cfg, functools.partial(_bar, t0=t0), force=args.force, camera=cam,
+                              say=lambda m: print(f"softarm precompute: {m}", file=sys.stderr))
+        print(f"{cache_path(cfg, cam)}: grid {index.grid}^3, {index.width}x{index.height}, {index.entries} entries, "
+              f"{index.nbytes / 1e6:.1f} MB, ready in {time.perf_counter() - t0:.1f} s")
     return 0
