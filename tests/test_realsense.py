@@ -177,9 +177,8 @@ def test_real_pipeline_playback_gives_device_intrinsics_frames_and_timing(record
         assert info.exposure_us == 7800.0 and info.domain == "hardware_clock"
         # the recording's device clock (1000 s behind) mapped to this host's: captured just before arrival
         assert -1e-3 <= arrival - info.capture_s < 0.5 and info.latency_ms >= 0.0
-    steps = np.diff([info.capture_s for _, info, _ in got]) * 30
-    # device time kept: whole frame periods apart, up to the min-delay offset's refinements (arrival jitter)
-    assert np.allclose(steps, np.round(steps), atol=0.45) and (np.round(steps) >= 1).all(), steps
+    steps = np.diff([info.device_ms for _, info, _ in got]) * 30 / 1e3  # the recording's device clock came through
+    assert np.allclose(steps, np.round(steps), atol=0.01) and (np.round(steps) >= 1).all(), steps
     # the decimated frame is what the configured 160x120 camera sees: the same arm pixels
     near = PinholeCamera.from_config(load_config().camera)
     sim = SimDepthCamera(load_config().camera, ArmModel.from_config(load_config().robot), preset("beside"))

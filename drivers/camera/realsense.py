@@ -189,6 +189,8 @@ class FrameInfo:
     exposure_us: float
     """NaN when the device does not send the metadata."""
     domain: str
+    device_ms: float = math.nan
+    """The device's own timestamp (ms, its clock domain), as librealsense gave it."""
 
 
 class RealSenseSource:
@@ -271,7 +273,7 @@ class RealSenseSource:
         if depth.supports_frame_metadata(key):
             exp = float(depth.get_frame_metadata(key))
         info = FrameInfo(int(depth.get_frame_number()), capture, 1e3 * (arrival - capture), exp,
-                         str(domain).rsplit(".", 1)[-1])
+                         str(domain).rsplit(".", 1)[-1], ts)
         self.frames += 1
         self.last = info
         self._lat.append(info.latency_ms)
