@@ -153,6 +153,15 @@ perception:
   obstacle_depth_m: 0.25
   invalid_fill_px: 1
   grey_policy: occupied
+  bodies: true
+  static_boxes: []
+  background_file: ''
+  background_sigma: 4.0
+  body_min_px: 12
+  track_gate_m: 0.3
+  track_accel_mps2: 6.0
+  track_max_missed: 3
+  background_change_s: 2.0
   monitor_rate_hz: 2.0
 cforce:
   method: md

@@ -24,6 +24,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "camera": ("softarm.commands.camera", "run a depth camera driver publishing frames over Zenoh"),
     "calibrate camera": ("softarm.commands.calibrate_camera",
                          "estimate the depth camera's pose from the arm itself (self-calibration)"),
+    "background learn": ("softarm.commands.background_learn",
+                         "learn the static scene's background depth (the cell empty of people)"),
     "precompute": ("softarm.commands.precompute", "build the cached arm depth maps for C-obstacle mapping"),
     "record": ("softarm.commands.record", "record telemetry to an MCAP file"),
     "sim plant": ("softarm.commands.sim_plant", "run the simulated boards and plant on the configured bus"),

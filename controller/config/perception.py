@@ -56,6 +56,20 @@ class CameraConfig:
 
 
 @dataclass(frozen=True)
+class StaticBoxConfig:
+    """A fixed part of the workcell (table, wall, fixture) as an axis-aligned box in the world frame."""
+
+    name: str = spec("fixture")
+    min_m: tuple[float, float, float] = spec([-0.5, -0.5, -0.5], lo=-50.0, hi=50.0, unit="m")
+    max_m: tuple[float, float, float] = spec([0.5, 0.5, 0.5], lo=-50.0, hi=50.0, unit="m")
+
+    def validate(self) -> None:
+        for a, lo, hi in zip("xyz", self.min_m, self.max_m, strict=True):
+            if not lo < hi:
+                raise ConfigError(f"static box {self.name!r}: min_m.{a} = {lo} must be < max_m.{a} = {hi}")
+
+
+@dataclass(frozen=True)
 class PerceptionConfig:
     enabled: bool = spec(False, doc="softarm controller runs the perception worker on the camera's depth key")
     stale_speed_scale: float = spec(0.5, lo=0.05, hi=1.0,
@@ -77,4 +91,19 @@ class PerceptionConfig:
                             doc="grey (hidden / unknown) C-space cells: 'occupied' = the C-Force acts on them like "
                                 "on seen ones (safe for a person hidden behind a seen surface or in a dropout); "
                                 "'ignore' = reported only (the paper)")
+    # bodies (docs/perception.md "Static scene and bodies")
+    bodies: bool = spec(True, doc="segment and track the non-static obstacle pixels (separation, approach speed)")
+    static_boxes: tuple[StaticBoxConfig, ...] = spec([], doc="configured static scene: pixels on these are static")
+    background_file: str = spec("", doc="learned background (softarm camera-background); '' = "
+                                        "<cache_dir>/background-<camera>-<W>x<H>.npz")
+    background_sigma: float = spec(4.0, lo=1.0, hi=20.0,
+                                   doc="a pixel within this many noise sigmas of the static scene is static")
+    body_min_px: int = spec(12, lo=1, hi=100000, unit="px", doc="smallest connected foreground region tracked")
+    track_gate_m: float = spec(0.3, lo=0.01, hi=5.0, unit="m", doc="largest centroid jump matched to a track")
+    track_accel_mps2: float = spec(6.0, lo=0.1, hi=100.0, unit="m/s^2",
+                                   doc="constant-velocity filter's process noise (body acceleration, 1 sigma)")
+    track_max_missed: int = spec(3, lo=0, hi=100, doc="frames a track coasts unseen before it is dropped")
+    background_change_s: float = spec(2.0, lo=0.1, hi=600.0, unit="s",
+                                      doc="static-scene pixels seen missing this long: reported as a changed "
+                                          "background (fixture moved, camera knocked)")
     monitor_rate_hz: float = spec(2.0, lo=0.1, hi=30.0, unit="Hz", doc="occupancy picture publish rate")

@@ -28,11 +28,13 @@ class BodyTrack:
     distance_m: float
     """Euclidean distance from the body's nearest measured point to the arm's surface."""
     nearest_link: int
-    approach_mps: float
-    """Closing speed along the separation direction (positive when closing)."""
+    approach_mps: float | None
+    """Closing speed along the separation direction (positive when closing); None until seen twice."""
     pixels: int
     age: int
     """Frames since the track was born."""
+    missed: int = 0
+    """Consecutive frames it was not seen (coasting on its prediction when > 0)."""
 
 
 @dataclass(frozen=True)

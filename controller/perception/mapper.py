@@ -23,6 +23,8 @@ from numpy.typing import NDArray
 
 from controller.config.perception import CameraConfig, PerceptionConfig
 from controller.perception.arm_depth import ArmGeometry, arm_segments, cell_extent_m, render_arm
+from controller.perception.background import load_background_for
+from controller.perception.bodies import BodyPerception
 from controller.perception.camera_model import PinholeCamera
 from controller.perception.cobstacle import CObstacleSnapshot
 from controller.perception.obstacle_map import ObstacleMap, build_obstacle_map, disc_kernel, valid_mask
@@ -77,6 +79,12 @@ class CObstacleMapper:
         self.ring_px = ring_width_px(self.self_pad, cam.fx, cam.fy, self.near_depth)
         self.rays = cam.ray_dirs().reshape(-1, 3)
         self.shape = tuple(len(a) for a in geom.axes)
+        self._near0: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        # the stateful part (static scene, bodies, tracks): frames must come in capture order
+        self.bodies: BodyPerception | None = None
+        if perception.bodies:
+            bg, problem = load_background_for(cam, perception, camera)
+            self.bodies = BodyPerception(cam, geom.arm, perception, camera, bg, problem)
 
     # ------------------------------------------------------------------ steps (public for tests/bench)
 
@@ -87,6 +95,7 @@ class CObstacleMapper:
     def _arm(self, d: NDArray[np.float32], q: NDArray[np.float64]) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
         near0, far0 = render_arm(self.cam, self.geom.arm, q)
         nearp, farp = render_arm(self.cam, self.geom.arm, q, self.self_pad) if self.self_pad > 0 else (near0, far0)
+        self._near0 = (np.array(q, dtype=float), near0)  # reused by distance() for the same q
         own = arm_pixels(d, valid_mask(d, self.max_range), near0, far0, nearp, farp, sigma=self.sigma,
                          unit=self.unit, pad_m=self.self_pad, ring_px=self.ring_px)
         return own, far0 + self.self_tol
@@ -143,24 +152,38 @@ class CObstacleMapper:
             out |= a.reshape(shape)
         return out.view(np.bool_)
 
-    def distance(self, om: ObstacleMap, q: NDArray[np.float64] | None) -> tuple[float | None, float | None]:
+    def distance(self, om: ObstacleMap, q: NDArray[np.float64] | None,
+                 euclidean: bool = True) -> tuple[float | None, float | None]:
         """(Euclidean estimate, paper's min over pixels of O - M(q)) at q; None when nothing is seen."""
         if q is None:
             return None, None
         seen = om.seen.reshape(-1)
-        segs = arm_segments(self.geom.arm, q)
-        d = float(min_distance_pixels(seen, self.rays, self.cam.position, segs, self.geom.arm.widths / 2.0))
-        d_euc = max(d, 0.0) if np.isfinite(d) else None
-        near, _ = render_arm(self.cam, self.geom.arm, q)
-        both = np.isfinite(near.reshape(-1)) & np.isfinite(seen) & (seen > 0)
-        gap = float(np.min(seen[both] - near.reshape(-1)[both])) if both.any() else None
+        d_euc = None
+        if euclidean:
+            segs = arm_segments(self.geom.arm, q)
+            d = float(min_distance_pixels(seen, self.rays, self.cam.position, segs, self.geom.arm.widths / 2.0))
+            d_euc = max(d, 0.0) if np.isfinite(d) else None
+        cached = self._near0
+        near = cached[1] if cached is not None and np.array_equal(cached[0], q) else render_arm(
+            self.cam, self.geom.arm, q)[0]
+        nf = near.reshape(-1)
+        both = np.isfinite(nf) & np.isfinite(seen) & (seen > 0)
+        gap = float(np.min(seen[both] - nf[both])) if both.any() else None
         return d_euc, gap
+
+    def reset_tracks(self) -> None:
+        """Forget the body tracks (after a synthetic warm-up frame, or a jump in the frame stream)."""
+        if self.bodies is not None:
+            self.bodies.tracker.reset()
 
     # ------------------------------------------------------------------ the frame
 
     def update(self, depth_m: NDArray[np.floating], q: NDArray[np.float64] | None = None, *, stamp: float = 0.0,
                seq: int = 0) -> CObstacleSnapshot:
         t0 = time.perf_counter()
+        if np.shape(depth_m) != (self.cam.height, self.cam.width):
+            raise ValueError(f"depth frame is {np.shape(depth_m)}, the camera is {self.cam.height}x{self.cam.width}"
+                             " (rows x columns)")
         om = self.obstacle_map(depth_m, q)
         tqs, uqs = self.thresholds(om)
         marks = self.mark(tqs, uqs)
@@ -170,7 +193,11 @@ class CObstacleMapper:
         # grey policy: what the C-Force acts on. "occupied" (default): grey cells count, so a hidden or
         # unknown region near q repels like a seen one; "ignore": the paper's behaviour, grey is reported only
         occ = seen_occ | occluded if (self.grey_counts and has_grey) else seen_occ
-        d_euc, gap = self.distance(om, q)
+        body = self.bodies.process(om.seen, q, stamp) if self.bodies is not None else None
+        d_euc, gap = self.distance(om, q, euclidean=body is None)
+        if body is not None:  # the nearest of static and dynamic is the nearest seen point
+            parts = [x for x in (body.static_distance_m, body.dynamic_distance_m) if x is not None]
+            d_euc = min(parts) if parts else None
         dt = (time.perf_counter() - t0) * 1e3
         stats = {
             "update_ms": dt, "occupied_cells": float(occ.sum()), "occluded_cells": float(occluded.sum()),
@@ -180,4 +207,11 @@ class CObstacleMapper:
         }
         if gap is not None:
             stats["depth_gap_m"] = gap
-        return CObstacleSnapshot(occ, self.geom.axes, stamp, seq, occluded, d_euc, stats)
+        if body is None:
+            return CObstacleSnapshot(occ, self.geom.axes, stamp, seq, occluded, d_euc, stats)
+        stats.update(body.stats)
+        return CObstacleSnapshot(occ, self.geom.axes, stamp, seq, occluded, d_euc, stats,
+                                 separation_m=body.separation_m, approach_mps=body.approach_mps,
+                                 nearest_link=body.nearest_link, bodies=len(body.tracks),
+                                 static_distance_m=body.static_distance_m, dynamic_distance_m=body.dynamic_distance_m,
+                                 tracks=body.tracks, scene_status=body.status)

@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.config import Config
+from controller.perception.bodies_msg import bodies_key, body_stats, encode_bodies
 from controller.perception.cobstacle import CObstacleSnapshot
 from controller.perception.mapper import CObstacleMapper
 from controller.perception.picture import encode_picture, picture_key
@@ -71,6 +72,7 @@ class PerceptionWorker:
         self._thread: threading.Thread | None = None
         self._sub: Any = None
         self._pic_pub: Any = None
+        self._bodies_pub: Any = None
         self._publish_picture = publish_picture
         self._last_picture = 0.0
         self.received = 0
@@ -94,6 +96,7 @@ class PerceptionWorker:
         depth = np.full((cam.height, cam.width), np.nan)
         depth[cam.height // 2:, :] = 1.0
         self.mapper.update(depth, np.zeros(self.mapper.geom.arm.n), stamp=self.clock())
+        self.mapper.reset_tracks()
         return time.perf_counter() - t0
 
     def start(self) -> None:
@@ -106,6 +109,8 @@ class PerceptionWorker:
 
                 self._pic_pub = self.session.declare_publisher(
                     picture_key(self.cfg.zenoh.robot), congestion_control=zenoh.CongestionControl.DROP, express=True)
+                self._bodies_pub = self.session.declare_publisher(
+                    bodies_key(self.cfg.zenoh.robot), congestion_control=zenoh.CongestionControl.DROP, express=True)
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="perception", daemon=True)
         self._thread.start()
@@ -116,11 +121,11 @@ class PerceptionWorker:
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None
-        for ent in (self._sub, self._pic_pub):
+        for ent in (self._sub, self._pic_pub, self._bodies_pub):
             if ent is not None:
                 with contextlib.suppress(Exception):  # session already closed: nothing left to undeclare
                     ent.undeclare()
-        self._sub = self._pic_pub = None
+        self._sub = self._pic_pub = self._bodies_pub = None
 
     # ------------------------------------------------------------------ input
 
@@ -184,6 +189,8 @@ class PerceptionWorker:
         if self._pic_pub is not None and now_clock - self._last_picture >= 1.0 / self.cfg.perception.monitor_rate_hz:
             self._last_picture = now_clock
             self._pic_pub.put(encode_picture(snap, frame.stamp))
+        if self._bodies_pub is not None and self.mapper.bodies is not None:  # every frame: small, for recorders
+            self._bodies_pub.put(encode_bodies(snap, frame.stamp, self.cfg.camera.name))
         return snap
 
     # ------------------------------------------------------------------ output
@@ -225,6 +232,7 @@ class PerceptionWorker:
             out["occupied_cells"] = float(s.stats.get("occupied_cells", 0.0))
             out["occluded_cells"] = float(s.stats.get("occluded_cells", 0.0))
             out["min_distance_m"] = float("nan") if s.min_distance_m is None else float(s.min_distance_m)
+            out.update(body_stats(s))
         return out
 
     def picture(self) -> bytes | None:

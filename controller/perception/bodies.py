@@ -1,0 +1,378 @@
+"""Static vs dynamic obstacle pixels, bodies and their tracks (docs/perception.md "Static scene and bodies").
+
+Per frame, after the self-filter (the obstacle map's ``seen`` pixels):
+
+1. static: a pixel within its band of the learned background, or of a configured box's depth, is static.
+   Everything else is *dynamic* — including pixels where no static model is known, and pixels seen
+   *behind* the static scene (something static has gone: until the operator re-learns, what shows there
+   is treated as a body and the change is reported). An unknown obstacle is a body, never furniture.
+2. bodies: 8-connected components (OpenCV) of the dynamic mask with at least ``perception.body_min_px``
+   pixels; per body its back-projected centroid and the point nearest to the arm's capsules at q, which
+   link, and the Euclidean distance.
+3. tracks: a constant-velocity Kalman filter per body on its centroid (state position + velocity, white
+   acceleration noise ``track_accel_mps2``), gated by Mahalanobis distance (chi^2 3 dof, 99.9 %) and by
+   ``track_gate_m``, greedy nearest-first assignment; a track unseen for more than ``track_max_missed``
+   frames is dropped (until then it coasts: predicted, its uncertainty growing). Approach speed is the
+   filtered velocity along the unit vector from the body's nearest point to the arm, positive when closing.
+   Everything is stamped with the frame's capture time.
+
+The change monitor counts, per pixel, consecutive frames in which a known static pixel is seen missing
+(behind it by more than its band); when ``body_min_px`` of them have been missing for
+``background_change_s``, ``background_changed`` is reported; when over half the known static pixels
+deviate at once, ``background_mismatch`` (camera moved or another scene).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from controller.config.perception import CameraConfig, PerceptionConfig
+from controller.control.arm_model import ArmModel
+from controller.perception.arm_depth import arm_segments
+from controller.perception.background import Background, render_boxes
+from controller.perception.camera_model import PinholeCamera
+from controller.perception.cobstacle import BodyTrack
+from controller.perception.scan import min_distance_pixels
+
+F32 = NDArray[np.float32]
+FloatArray = NDArray[np.float64]
+CHI2_3_999 = 16.27
+
+
+@njit(cache=True, nogil=True)
+def nearest_per_label(labels: NDArray[np.int32], nlab: int, depth: NDArray[np.float32], rays: NDArray[np.float64],
+                      pos: NDArray[np.float64], segs: NDArray[np.float64], radii: NDArray[np.float64],
+                      dist: NDArray[np.float64], pix: NDArray[np.int64], link: NDArray[np.int64],
+                      csum: NDArray[np.float64], cnt: NDArray[np.int64]) -> None:
+    """Per label >= 1: smallest point-to-capsule-surface distance, its pixel and link; centroid sums."""
+    for i in range(nlab):
+        dist[i] = np.inf
+        pix[i] = -1
+        link[i] = -1
+        cnt[i] = 0
+        csum[i, 0] = 0.0
+        csum[i, 1] = 0.0
+        csum[i, 2] = 0.0
+    n = segs.shape[0]
+    lo = np.empty(3)
+    hi = np.empty(3)
+    rmax = 0.0
+    for k in range(n):
+        rmax = max(rmax, radii[k])
+    for j in range(3):
+        lo[j] = min(segs[:, 0, j].min(), segs[:, 1, j].min()) - rmax
+        hi[j] = max(segs[:, 0, j].max(), segs[:, 1, j].max()) + rmax
+    for p in range(labels.shape[0]):
+        lab = labels[p]
+        if lab <= 0:
+            continue
+        d = np.float64(depth[p])
+        if not (d > 0.0 and d < np.inf):
+            continue
+        x = pos[0] + rays[p, 0] * d
+        y = pos[1] + rays[p, 1] * d
+        z = pos[2] + rays[p, 2] * d
+        csum[lab, 0] += x
+        csum[lab, 1] += y
+        csum[lab, 2] += z
+        cnt[lab] += 1
+        # the distance to the arm's bounding box bounds the distance to its surface from below
+        bx = max(lo[0] - x, 0.0, x - hi[0])
+        by = max(lo[1] - y, 0.0, y - hi[1])
+        bz = max(lo[2] - z, 0.0, z - hi[2])
+        best = dist[lab]
+        if best > 0.0 and best < np.inf and bx * bx + by * by + bz * bz >= best * best:
+            continue
+        for k in range(n):
+            ax, ay, az = segs[k, 0, 0], segs[k, 0, 1], segs[k, 0, 2]
+            wx, wy, wz = segs[k, 1, 0] - ax, segs[k, 1, 1] - ay, segs[k, 1, 2] - az
+            ww = max(wx * wx + wy * wy + wz * wz, 1e-18)
+            px, py, pz = x - ax, y - ay, z - az
+            s = min(max((px * wx + py * wy + pz * wz) / ww, 0.0), 1.0)
+            dx, dy, dz = px - s * wx, py - s * wy, pz - s * wz
+            dd = math.sqrt(dx * dx + dy * dy + dz * dz) - radii[k]
+            if dd < dist[lab]:
+                dist[lab] = dd
+                pix[lab] = p
+                link[lab] = k
+
+
+def capsule_nearest(point: FloatArray, segs: FloatArray, radii: FloatArray) -> tuple[float, int, FloatArray]:
+    """(surface distance, link, nearest point on that link's axis) of one point to the arm's capsules."""
+    best, bl, bp = math.inf, -1, point
+    for k in range(segs.shape[0]):
+        a, b = segs[k, 0], segs[k, 1]
+        w = b - a
+        s = float(np.clip(np.dot(point - a, w) / max(float(np.dot(w, w)), 1e-18), 0.0, 1.0))
+        c = a + s * w
+        d = float(np.linalg.norm(point - c)) - float(radii[k])
+        if d < best:
+            best, bl, bp = d, k, c
+    return best, bl, bp
+
+
+@dataclass
+class _Track:
+    id: int
+    x: FloatArray  # (6,) position, velocity
+    p: FloatArray  # (6, 6)
+    stamp: float
+    age: int = 1
+    hits: int = 1
+    missed: int = 0
+    nearest: FloatArray = field(default_factory=lambda: np.zeros(3))
+    """Offset of the measured nearest point from the centroid (moves with the body while coasting)."""
+    pixels: int = 0
+
+
+@dataclass(frozen=True)
+class BodyMeasurement:
+    centroid: FloatArray
+    nearest: FloatArray
+    distance: float
+    link: int
+    pixels: int
+
+
+@dataclass(frozen=True)
+class BodyResult:
+    tracks: tuple[BodyTrack, ...]
+    separation_m: float | None
+    approach_mps: float | None
+    nearest_link: int | None
+    static_distance_m: float | None
+    dynamic_distance_m: float | None
+    status: tuple[str, ...]
+    stats: dict[str, float]
+
+
+class Tracker:
+    """Constant-velocity Kalman tracks of body centroids, gated and greedily assigned."""
+
+    def __init__(self, accel: float, gate_m: float, max_missed: int, meas_sigma: float = 0.01,
+                 vel_sigma0: float = 2.0) -> None:
+        self.accel, self.gate, self.max_missed = accel, gate_m, max_missed
+        self.r = meas_sigma
+        self.v0 = vel_sigma0
+        self.tracks: list[_Track] = []
+        self.next_id = 1
+        self.stamp: float | None = None
+
+    def reset(self) -> None:
+        self.tracks, self.stamp = [], None
+
+    def _predict(self, t: _Track, stamp: float) -> tuple[FloatArray, FloatArray]:
+        dt = max(stamp - t.stamp, 0.0)
+        f = np.eye(6)
+        f[:3, 3:] = dt * np.eye(3)
+        q = self.accel ** 2 * np.block([[dt ** 4 / 4 * np.eye(3), dt ** 3 / 2 * np.eye(3)],
+                                         [dt ** 3 / 2 * np.eye(3), dt ** 2 * np.eye(3)]])
+        return f @ t.x, f @ t.p @ f.T + q
+
+    def update(self, meas: list[BodyMeasurement], stamp: float) -> list[tuple[_Track, BodyMeasurement | None]]:
+        """Advance every track to ``stamp`` and assign ``meas``; returns (track, its measurement or None)."""
+        if self.stamp is not None and stamp < self.stamp:  # time went backwards (a replay): start over
+            self.reset()
+        self.stamp = stamp
+        preds = [self._predict(t, stamp) for t in self.tracks]
+        r = self.r ** 2 * np.eye(3)
+        pairs: list[tuple[float, int, int]] = []
+        for ti, (x, p) in enumerate(preds):
+            s_inv = np.linalg.inv(p[:3, :3] + r)
+            for mi, m in enumerate(meas):
+                y = m.centroid - x[:3]
+                d2 = float(y @ s_inv @ y)
+                if d2 <= CHI2_3_999 and float(np.linalg.norm(y)) <= self.gate:
+                    pairs.append((d2, ti, mi))
+        pairs.sort()
+        used_t: set[int] = set()
+        used_m: set[int] = set()
+        out: list[tuple[_Track, BodyMeasurement | None]] = []
+        for _d2, ti, mi in pairs:
+            if ti in used_t or mi in used_m:
+                continue
+            used_t.add(ti)
+            used_m.add(mi)
+            t, m = self.tracks[ti], meas[mi]
+            x, p = preds[ti]
+            s = p[:3, :3] + r
+            k = p[:, :3] @ np.linalg.inv(s)
+            t.x = x + k @ (m.centroid - x[:3])
+            t.p = (np.eye(6) - k[:, :3] @ np.eye(3, 6)) @ p
+            t.p = 0.5 * (t.p + t.p.T)
+            t.stamp, t.missed = stamp, 0
+            t.age += 1
+            t.hits += 1
+            t.nearest = m.nearest - m.centroid
+            t.pixels = m.pixels
+            out.append((t, m))
+        keep: list[_Track] = []
+        for ti, t in enumerate(self.tracks):
+            if ti in used_t:
+                keep.append(t)
+                continue
+            t.missed += 1
+            if t.missed > self.max_missed:
+                continue
+            t.x, t.p = preds[ti]
+            t.stamp = stamp
+            t.age += 1
+            keep.append(t)
+            out.append((t, None))
+        for mi, m in enumerate(meas):
+            if mi in used_m:
+                continue
+            p0 = np.diag([self.r ** 2] * 3 + [self.v0 ** 2] * 3)
+            t = _Track(self.next_id, np.r_[m.centroid, 0.0, 0.0, 0.0], p0, stamp, nearest=m.nearest - m.centroid,
+                       pixels=m.pixels)
+            self.next_id += 1
+            keep.append(t)
+            out.append((t, m))
+        self.tracks = keep
+        return out
+
+
+class BodyPerception:
+    """The stateful part of perception: static scene, bodies, tracks. One per camera."""
+
+    def __init__(self, cam: PinholeCamera, arm: ArmModel, perception: PerceptionConfig, camera: CameraConfig,
+                 background: Background | None = None, background_problem: str | None = None) -> None:
+        self.cam, self.arm = cam, arm
+        self.cfg = perception
+        self.sigma = camera.noise_m
+        self.unit = camera.depth_unit_m
+        self.rays = cam.ray_dirs().reshape(-1, 3)
+        self.min_px = perception.body_min_px
+        self.tracker = Tracker(perception.track_accel_mps2, perception.track_gate_m, perception.track_max_missed)
+        self.boxes = render_boxes(cam, perception.static_boxes) if perception.static_boxes else None
+        self.box_band = perception.background_sigma * camera.noise_m + 2.0 * camera.depth_unit_m
+        self.background: Background | None = None
+        self.background_problem = background_problem
+        self._missing = np.zeros((cam.height, cam.width), dtype=np.uint16)
+        self.change_frames = max(1, int(round(perception.background_change_s * camera.rate_hz)))
+        if background is not None:
+            self.set_background(background)
+
+    def set_background(self, bg: Background | None, problem: str | None = None) -> None:
+        if bg is not None and bg.depth.shape != (self.cam.height, self.cam.width):
+            raise ValueError("background size does not match the camera")
+        self.background = bg
+        self.background_problem = problem
+        self._missing[:] = 0
+
+    # ------------------------------------------------------------------ per frame
+
+    def static_mask(self, seen: F32) -> tuple[NDArray[np.bool_], NDArray[np.bool_], int, int]:
+        """(static, missing: seen behind the static scene, known static pixels, deviating known pixels)."""
+        obst = np.isfinite(seen) & (seen > 0)
+        static = np.zeros(seen.shape, dtype=bool)
+        missing = np.zeros(seen.shape, dtype=bool)
+        known = dev = 0
+        with np.errstate(invalid="ignore"):
+            if self.background is not None:
+                bd, band = self.background.depth, self.background.band
+                k = obst & (bd > 0)
+                on = k & (np.abs(seen - bd) <= band)
+                static |= on
+                missing |= k & (seen > bd + band)
+                known += int(k.sum())
+                dev += int((k & ~on).sum())
+            if self.boxes is not None:
+                kb = obst & np.isfinite(self.boxes)
+                onb = kb & (np.abs(seen - self.boxes) <= self.box_band)
+                static |= onb
+                missing |= kb & ~onb & (seen > self.boxes + self.box_band) & ~static
+                if self.background is None:
+                    known += int(kb.sum())
+                    dev += int((kb & ~onb).sum())
+        return static, missing & ~static, known, dev
+
+    def process(self, seen: F32, q: FloatArray | None, stamp: float) -> BodyResult:
+        status: list[str] = []
+        if self.background is None and self.boxes is None:
+            status.append("no_background")
+        if self.background_problem:
+            status.append("background_refused")
+        s = np.ascontiguousarray(seen, dtype=np.float32)
+        obst = np.isfinite(s) & (s > 0)
+        static, missing, known, dev = self.static_mask(s)
+        dyn = obst & ~static
+        # the change monitor: static pixels seen missing, frame after frame
+        self._missing = np.where(missing, np.minimum(self._missing + 1, 65000), 0).astype(np.uint16)
+        changed = int((self._missing >= self.change_frames).sum())
+        if changed >= self.min_px:
+            status.append("background_changed")
+        if known > 100 and dev > 0.5 * known:
+            status.append("background_mismatch")
+        stats = {"static_pixels": float(static.sum()), "dynamic_pixels": float(dyn.sum()),
+                 "background_changed_pixels": float(changed)}
+        if q is None:  # no arm state: no distances, no tracks that could be trusted to mean anything
+            self.tracker.reset()
+            status.append("no_arm_state")
+            return BodyResult((), None, None, None, None, None, tuple(status), stats)
+        segs = np.ascontiguousarray(arm_segments(self.arm, q))
+        radii = np.ascontiguousarray(self.arm.widths / 2.0)
+        n, labels, st, _c = cv2.connectedComponentsWithStats(dyn.view(np.uint8), connectivity=8)
+        body_ids = np.flatnonzero(st[:, cv2.CC_STAT_AREA] >= self.min_px)
+        body_ids = body_ids[body_ids > 0]
+        flat = s.reshape(-1)
+        inf = np.float32(np.inf)
+        sd = float(min_distance_pixels(np.where(static, s, inf).reshape(-1), self.rays, self.cam.position, segs, radii))
+        dd = float(min_distance_pixels(np.where(dyn, s, inf).reshape(-1), self.rays, self.cam.position, segs, radii))
+        static_d = max(sd, 0.0) if math.isfinite(sd) else None
+        dyn_d = max(dd, 0.0) if math.isfinite(dd) else None
+        meas: list[BodyMeasurement] = []
+        if body_ids.size:
+            remap = np.zeros(n, dtype=np.int32)
+            remap[body_ids] = np.arange(1, body_ids.size + 1, dtype=np.int32)
+            lab = remap[labels].reshape(-1)
+            m = body_ids.size + 1
+            bd_ = np.empty(m)
+            bp = np.empty(m, dtype=np.int64)
+            bl = np.empty(m, dtype=np.int64)
+            bc = np.empty((m, 3))
+            bn = np.empty(m, dtype=np.int64)
+            nearest_per_label(lab, m, flat, self.rays, self.cam.position, segs, radii, bd_, bp, bl, bc, bn)
+            for i in range(1, m):
+                if bn[i] == 0:
+                    continue
+                pt = self.cam.position + self.rays[bp[i]] * float(flat[bp[i]])
+                meas.append(BodyMeasurement(bc[i] / bn[i], pt, max(float(bd_[i]), 0.0), int(bl[i]), int(bn[i])))
+        pairs = self.tracker.update(meas, stamp)
+        tracks: list[BodyTrack] = []
+        for t, mm in pairs:
+            pos = t.x[:3] + t.nearest
+            if mm is not None:
+                pos = mm.nearest
+                d, lk = mm.distance, mm.link
+            else:
+                dd, lk, _ = capsule_nearest(pos, segs, radii)
+                d = max(dd, 0.0)
+            _dd, _lk, axis_pt = capsule_nearest(pos, segs, radii)
+            u = axis_pt - pos
+            nu = float(np.linalg.norm(u))
+            v = t.x[3:]
+            approach = float(v @ u / nu) if nu > 1e-9 and t.hits >= 2 else None
+            tracks.append(BodyTrack(
+                id=t.id, position=(float(pos[0]), float(pos[1]), float(pos[2])),
+                velocity=(float(v[0]), float(v[1]), float(v[2])),
+                sigma_pos_m=float(math.sqrt(max(np.max(np.diag(t.p)[:3]), 0.0))),
+                sigma_vel_mps=float(math.sqrt(max(np.max(np.diag(t.p)[3:]), 0.0))),
+                centroid=(float(t.x[0]), float(t.x[1]), float(t.x[2])), distance_m=d, nearest_link=lk,
+                approach_mps=approach, pixels=t.pixels, age=t.age, missed=t.missed))
+        tracks.sort(key=lambda b: b.distance_m)
+        stats["bodies"] = float(len(tracks))
+        if tracks:
+            near = tracks[0]
+            sep: float | None = near.distance_m
+            appr = near.approach_mps
+            nl: int | None = near.nearest_link
+        else:
+            sep, appr, nl = math.inf, None, None
+        return BodyResult(tuple(tracks), sep, appr, nl, static_d, dyn_d, tuple(status), stats)

@@ -1,0 +1,269 @@
+"""Static scene, bodies and tracks (issue 12): background storage, static/dynamic split, tracking accuracy
+against the simulation's truth, and the defined behaviour for bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from perception_helpers import small_config
+
+from controller.config import Config
+from controller.config.perception import StaticBoxConfig
+from controller.perception.arm_depth import arm_segments
+from controller.perception.background import (
+    Background,
+    BackgroundLearner,
+    BackgroundProblem,
+    background_key,
+    load_background,
+    load_background_for,
+    save_background,
+)
+from controller.perception.bodies import capsule_nearest
+from controller.perception.bodies_msg import decode_bodies, encode_bodies
+from controller.perception.camera_model import PinholeCamera
+from controller.perception.mapper import CObstacleMapper
+from controller.perception.precompute import build_index, geometry_from_config
+from sim.scene.camera import SimDepthCamera
+from sim.scene.shapes import Box, Scene, Sphere, room
+
+
+def _cfg(tmp: Path | str = "/tmp/softarm-test-unused", **per: float | str) -> Config:
+    return small_config(grid=16, width=160, cache_dir=str(tmp), **per)
+
+
+@pytest.fixture(scope="module")
+def index_geom() -> tuple[object, object, PinholeCamera]:
+    cfg = _cfg()
+    geom, cam = geometry_from_config(cfg)
+    return build_index(geom, cam), geom, cam
+
+
+def _mapper(index_geom: tuple[object, object, PinholeCamera], cfg: Config) -> CObstacleMapper:
+    index, geom, cam = index_geom
+    return CObstacleMapper(index, geom, cam, cfg.perception, cfg.camera)  # type: ignore[arg-type]
+
+
+def _learn(m: CObstacleMapper, scene: Scene, frames: int = 12, seed: int = 0) -> Background:
+    sim = SimDepthCamera(_cfg().camera, m.geom.arm, scene, seed=seed)
+    learner = BackgroundLearner(m.cam, 0.001, 0.003)
+    rng = np.random.default_rng(seed)
+    for _ in range(frames):
+        q = rng.uniform(-1, 1, 3)
+        d = sim.render_metres(q).astype(np.float32)
+        learner.add(d, m.arm_mask(d, q))
+    return learner.result()
+
+
+def _true_separation(m: CObstacleMapper, q: np.ndarray, centre: np.ndarray, r: float) -> float:
+    d, _, _ = capsule_nearest(centre, arm_segments(m.geom.arm, q), m.geom.arm.widths / 2)
+    return d - r
+
+
+# ---------------------------------------------------------------------------------------------- storage
+
+def test_background_roundtrip_stale_and_corrupt(tmp_path: Path, index_geom: tuple[object, object, PinholeCamera]
+                                                ) -> None:
+    m = _mapper(index_geom, _cfg())
+    bg = _learn(m, Scene(room()), frames=5)
+    assert bg.known_fraction > 0.95
+    path = tmp_path / "bg.npz"
+    save_background(bg, path)
+    assert not list(tmp_path.glob("*.tmp*")), "temporary file left behind"
+    back = load_background(path, bg.key, bg.depth.shape)
+    assert np.array_equal(back.depth, bg.depth) and np.array_equal(back.band, bg.band)
+    moved = replace(m.cam, position=m.cam.position + np.array([0.0, 0.01, 0.0]))
+    with pytest.raises(BackgroundProblem, match="stale"):
+        load_background(path, background_key(moved, 0.001), bg.depth.shape)
+    with pytest.raises(BackgroundProblem, match="stale"):
+        load_background(path, bg.key, (60, 80))
+    raw = bytearray(path.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(bytes(raw))
+    with pytest.raises(BackgroundProblem, match="corrupt"):
+        load_background(bad, bg.key, bg.depth.shape)
+    with pytest.raises(BackgroundProblem, match="no background"):
+        load_background(tmp_path / "none.npz", bg.key, bg.depth.shape)
+
+
+def test_stale_background_is_refused_and_reported(tmp_path: Path,
+                                                  index_geom: tuple[object, object, PinholeCamera]) -> None:
+    """A background of another camera pose: refused, reported, and every obstacle is a body."""
+    m = _mapper(index_geom, _cfg())
+    bg = _learn(m, Scene(room()), frames=5)
+    path = tmp_path / "bg.npz"
+    save_background(replace(bg, key=background_key(replace(m.cam, position=m.cam.position + 0.05), 0.001)), path)
+    cfg = _cfg(tmp_path, background_file=str(path))
+    got, problem = load_background_for(m.cam, cfg.perception, cfg.camera)
+    assert got is None and problem is not None and "stale" in problem
+    m2 = _mapper(index_geom, cfg)
+    q = np.array([0.2, 0.3, -0.2])
+    snap = m2.update(SimDepthCamera(cfg.camera, m.geom.arm, Scene(room())).render_metres(q).astype(np.float32), q)
+    assert "background_refused" in snap.scene_status and "no_background" in snap.scene_status
+    assert snap.bodies >= 1 and snap.separation_m is not None and math.isfinite(snap.separation_m)
+    # conservative: the table (8 cm below the arm's base) is then the nearest "body"
+    assert snap.separation_m == pytest.approx(snap.min_distance_m, abs=1e-6)
+
+
+# ---------------------------------------------------------------------------------------------- split
+
+def test_no_false_bodies_with_the_arm_moving_through_its_workspace(
+        index_geom: tuple[object, object, PinholeCamera]) -> None:
+    m = _mapper(index_geom, _cfg())
+    assert m.bodies is not None
+    m.bodies.set_background(_learn(m, Scene(room()), frames=12, seed=1))
+    sim = SimDepthCamera(_cfg().camera, m.geom.arm, Scene(room()), seed=7)
+    rng = np.random.default_rng(3)
+    q = rng.uniform(-1, 1, 3)
+    worst = 0
+    for k in range(60):  # 2 s at 30 Hz, a new target every 10 frames
+        if k % 10 == 0:
+            target = rng.uniform(-1, 1, 3)
+        q = q + np.clip(target - q, -0.05, 0.05)
+        snap = m.update(sim.render_metres(q).astype(np.float32), q, stamp=k / 30)
+        worst = max(worst, snap.bodies)
+        assert snap.scene_status == ()
+        assert snap.static_distance_m is not None
+    assert worst == 0
+
+
+def test_configured_table_is_static_without_a_learned_background(
+        index_geom: tuple[object, object, PinholeCamera]) -> None:
+    boxes = (StaticBoxConfig("table", (-1.2, -0.9, -0.5), (1.2, -0.10, 0.5)),
+             StaticBoxConfig("wall", (-5.0, -5.0, -0.65), (5.0, 5.0, -0.6)))
+    m = _mapper(index_geom, replace(_cfg(), perception=replace(_cfg().perception, static_boxes=boxes)))
+    q = np.array([0.1, 0.2, 0.3])
+    snap = m.update(SimDepthCamera(_cfg().camera, m.geom.arm, Scene(room()), seed=2).render_metres(q)
+                    .astype(np.float32), q)
+    assert snap.bodies == 0 and snap.scene_status == () and snap.separation_m == math.inf
+
+
+def test_hand_touching_the_table_is_a_body(index_geom: tuple[object, object, PinholeCamera]) -> None:
+    m = _mapper(index_geom, _cfg())
+    assert m.bodies is not None
+    m.bodies.set_background(_learn(m, Scene(room()), frames=8))
+    q = np.array([0.6, 0.3, 0.2])
+    hand = Sphere((0.4, -0.10 + 0.045, 0.2), 0.045)  # resting on the table top
+    snap = m.update(SimDepthCamera(_cfg().camera, m.geom.arm, Scene([*room(), hand]), seed=4)
+                    .render_metres(q).astype(np.float32), q)
+    assert snap.bodies == 1
+    truth = _true_separation(m, q, np.asarray(hand.centre), 0.045)
+    assert snap.separation_m is not None and abs(snap.separation_m - truth) < 0.02
+
+
+def test_changed_background_is_reported(index_geom: tuple[object, object, PinholeCamera]) -> None:
+    """A fixture that was learned and then taken away: reported after background_change_s, and what shows
+    behind it is a body until the background is learned again (never silently furniture)."""
+    fixture = Box((0.3, 0.6, -0.3), (0.6, 0.9, -0.1))
+    cfg = _cfg(background_change_s=0.2)
+    m = _mapper(index_geom, cfg)
+    assert m.bodies is not None
+    m.bodies.set_background(_learn(m, Scene([*room(), fixture]), frames=8))
+    sim = SimDepthCamera(cfg.camera, m.geom.arm, Scene(room()), seed=5)
+    q = np.array([-0.5, 0.2, 0.1])
+    status: tuple[str, ...] = ()
+    for k in range(10):
+        snap = m.update(sim.render_metres(q).astype(np.float32), q, stamp=k / 30)
+        status = snap.scene_status
+    assert "background_changed" in status
+    assert snap.bodies >= 1
+
+
+# ---------------------------------------------------------------------------------------------- tracks
+
+@pytest.mark.parametrize("speed", [0.5, 1.0, 2.0])
+def test_separation_and_approach_speed_against_truth(index_geom: tuple[object, object, PinholeCamera],
+                                                     speed: float) -> None:
+    m = _mapper(index_geom, _cfg())
+    assert m.bodies is not None
+    m.bodies.set_background(_learn(m, Scene(room()), frames=8))
+    q = np.array([0.3, -0.4, 0.5])
+    start, direction = np.array([0.75, 0.45, 0.0]), np.array([-1.0, 0.0, 0.0])
+    sim = SimDepthCamera(_cfg().camera, m.geom.arm, Scene(room()), seed=6)
+    sep_err, appr_err = [], []
+    for k in range(10):
+        t = k / 30
+        c = start + direction * speed * t
+        sim.scene = Scene([*room(), Sphere(tuple(c), 0.045)])
+        snap = m.update(sim.render_metres(q).astype(np.float32), q, stamp=t)
+        truth = _true_separation(m, q, c, 0.045)
+        if truth < 0.02:
+            break
+        assert snap.bodies == 1 and snap.separation_m is not None
+        sep_err.append(abs(snap.separation_m - truth))
+        _, _, axis_pt = capsule_nearest(c, arm_segments(m.geom.arm, q), m.geom.arm.widths / 2)
+        u = (axis_pt - c) / np.linalg.norm(axis_pt - c)
+        if k >= 3:
+            assert snap.approach_mps is not None
+            appr_err.append(abs(snap.approach_mps - float(speed * direction @ u)))
+        tr = snap.tracks[0]
+        assert tr.id == snap.tracks[0].id and tr.sigma_pos_m > 0 and snap.nearest_link == tr.nearest_link
+    assert max(sep_err) <= 0.02, sep_err
+    assert appr_err and max(appr_err) <= 0.15, appr_err
+
+
+def test_track_keeps_its_id_and_coasts_briefly(index_geom: tuple[object, object, PinholeCamera]) -> None:
+    m = _mapper(index_geom, _cfg(track_max_missed=2))
+    assert m.bodies is not None
+    m.bodies.set_background(_learn(m, Scene(room()), frames=6))
+    q = np.array([-0.6, 0.0, 0.0])
+    sim = SimDepthCamera(_cfg().camera, m.geom.arm, Scene(room()), seed=9)
+    ids = set()
+    for k in range(6):
+        sim.scene = Scene([*room(), Sphere((0.6 - 0.02 * k, 0.5, 0.0), 0.05)])
+        ids |= {t.id for t in m.update(sim.render_metres(q).astype(np.float32), q, stamp=k / 30).tracks}
+    assert len(ids) == 1
+    sim.scene = Scene(room())
+    gone = [m.update(sim.render_metres(q).astype(np.float32), q, stamp=(6 + k) / 30) for k in range(4)]
+    assert gone[0].bodies == 1 and gone[0].tracks[0].missed == 1  # coasting, still counted
+    assert gone[-1].bodies == 0 and gone[-1].separation_m == math.inf
+
+
+# ---------------------------------------------------------------------------------------------- bad input
+
+def test_wrong_frame_size_is_refused(index_geom: tuple[object, object, PinholeCamera]) -> None:
+    m = _mapper(index_geom, _cfg())
+    with pytest.raises(ValueError, match="depth frame is"):
+        m.update(np.ones((60, 80), np.float32), np.zeros(3))
+
+
+def test_no_arm_state_means_unknown(index_geom: tuple[object, object, PinholeCamera]) -> None:
+    m = _mapper(index_geom, _cfg())
+    snap = m.update(SimDepthCamera(_cfg().camera, m.geom.arm, Scene(room())).render_metres(None).astype(np.float32))
+    assert snap.separation_m is None and "no_arm_state" in snap.scene_status
+
+
+def test_body_inside_the_self_filter_pad_stays_a_body(index_geom: tuple[object, object, PinholeCamera]) -> None:
+    """A hand reaching into the pad around link 2 (touching it): its pixels stay, it is a body at ~0 m."""
+    m = _mapper(index_geom, _cfg())
+    assert m.bodies is not None
+    m.bodies.set_background(_learn(m, Scene(room()), frames=6))
+    q = np.array([0.0, 0.5, 0.0])
+    seg = arm_segments(m.geom.arm, q)[1]
+    mid = 0.5 * (seg[0] + seg[1])
+    along = (seg[1] - seg[0]) / np.linalg.norm(seg[1] - seg[0])
+    side = np.array([-along[1], along[0], 0.0])
+    c = mid + side * (0.02 + 0.005 + 0.045)
+    snap = m.update(SimDepthCamera(_cfg().camera, m.geom.arm, Scene([*room(), Sphere(tuple(c), 0.045)]), seed=3)
+                    .render_metres(q).astype(np.float32), q)
+    assert snap.bodies == 1 and snap.separation_m is not None and snap.separation_m < 0.02
+    assert snap.nearest_link == 1
+
+
+def test_bodies_payload_is_strict_versioned_json(index_geom: tuple[object, object, PinholeCamera]) -> None:
+    m = _mapper(index_geom, _cfg())
+    q = np.array([0.2, 0.1, 0.0])
+    snap = m.update(SimDepthCamera(_cfg().camera, m.geom.arm, Scene([*room(), Sphere((0.5, 0.5, 0.0), 0.05)]))
+                    .render_metres(q).astype(np.float32), q, stamp=1.0, seq=7)
+    raw = encode_bodies(snap, 1700000000.0, "cam0")
+    doc = decode_bodies(raw)
+    assert doc["v"] == 1 and doc["seq"] == 7 and doc["bodies"] == len(doc["tracks"]) >= 1
+    assert "NaN" not in raw.decode() and "Infinity" not in raw.decode()
+    with pytest.raises(ValueError):
+        decode_bodies(json.dumps({**doc, "v": 2}))
