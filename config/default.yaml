@@ -51,6 +51,8 @@ bus:
   channel: softarm
   bitrate: 1000000
   load_budget: 0.75
+  fd: false
+  fd_data_bitrate: 5000000
 boards:
   valve:
   - node_id: 1

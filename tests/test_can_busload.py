@@ -100,3 +100,48 @@ def test_check_config_notes_node_ids_the_dbc_does_not_list(tmp_path: Path,
                                                            capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["check-config", _write(tmp_path, "boards:\n  encoder_node_id: 20\n")]) == 0
     assert "differ from config/softarm.dbc" in capsys.readouterr().out
+
+
+def test_worst_cycle_schedule_staggers_heartbeats_and_phases_dividers() -> None:
+    from drivers.can.busload import cycle_schedule
+
+    layout = layout_from_config(load_config())
+    s = cycle_schedule(layout, 1000.0, 1_000_000)
+    # every cycle: SYNC 65 + 3 x 115 + 3 x 125 + 135 = 920; staggered heartbeats add at most one (95)
+    assert s.cyclic_max_bits == 920 and s.worst_bits == 920 + 95 and s.capacity_bits == 1000
+    assert not s.fits and s.worst_coincident_bits == 920 + 4 * 95
+    # 200 cycles, a heartbeat every 25 ms, each in a cycle of its own (the one at 200 ms is past the window)
+    assert set(s.cycle_bits) == {920, 1015} and sum(b > 920 for b in s.cycle_bits) == 7
+    div2 = BoardLayout(valve=tuple(ValveBoardSpec(i + 1, i, feedback_divider=2) for i in range(3)))
+    s2 = cycle_schedule(div2, 1000.0, 1_000_000)
+    # joints 0 and 2 answer on even SYNCs, joint 1 on odd ones: 2 or 1 pressure frames a cycle, never 3
+    assert s2.cyclic_max_bits == 65 + 345 + 135 + 2 * 125 and s2.fits
+    assert min(s2.cycle_bits) == 65 + 345 + 135 + 125
+
+
+def test_can_fd_fits_1khz_in_half_the_bus() -> None:
+    from drivers.can.busload import cycle_schedule, fd_frame_time_bits, fd_length
+
+    assert [fd_length(n) for n in (0, 8, 9, 13, 33, 64)] == [0, 8, 12, 16, 48, 64]
+    with pytest.raises(ValueError):
+        fd_length(65)
+    # an 8-byte FD frame: 34 nominal bits + 113 data-phase bits at 5 Mbit/s
+    assert fd_frame_time_bits(8, 1_000_000, 5_000_000) == pytest.approx(34 + 113 / 5)
+    assert fd_frame_time_bits(8, 1_000_000, 1_000_000) > frame_bits(8)  # FD without a faster data phase is longer
+    layout = layout_from_config(load_config())
+    fd = bus_load(layout, 1000.0, 1_000_000, 5_000_000)
+    assert fd.load <= 0.5 and cycle_schedule(layout, 1000.0, 1_000_000, 5_000_000).fits
+
+
+def test_check_config_prints_the_worst_cycle_and_refuses_one_that_does_not_fit(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["check-config"]) == 0
+    out = capsys.readouterr().out
+    assert "worst cycle: 1015 of 2000 bit per 2 ms (50.7%" in out and "every heartbeat in one cycle: 1300 bit" in out
+    assert "as CAN FD" in out
+    # 1 kHz at a 95 % budget: the average (92.4 %) passes, the worst cycle (1015 of 1000 bit) does not
+    assert main(["check-config", _write(tmp_path, "loop:\n  rate_hz: 1000\nbus:\n  load_budget: 0.95\n")]) == 2
+    assert "REFUSED: the worst control cycle carries 1015 bit, one 1 ms period holds 1000" in capsys.readouterr().out
+    assert main(["check-config", _write(tmp_path, "loop:\n  rate_hz: 1000\nbus:\n  fd: true\n")]) == 0
+    out = capsys.readouterr().out
+    assert "CAN FD frames with bit-rate switch to 5 Mbit/s" in out and "44.70% of 1000.0 kbit/s" in out

@@ -441,3 +441,40 @@ def test_emcy_is_cia301_and_start_sends_the_error_reset(rig: Rig) -> None:
     link.send_nmt(NmtCommand.START)
     rig.cycle(2)
     assert link.counters["emcy_reset"] == 3  # the three valve boards cleared their error
+
+
+def test_can_fd_bus_carries_the_cyclic_frames_as_fd() -> None:
+    ch = f"test-can-link-{next(_channels)}"
+    layout = BoardLayout(can_fd=True)
+    a, b, spy = (open_bus("virtual", ch, 1_000_000) for _ in range(3))
+    try:
+        plant = FakePlant()
+        plant.q = [0.2, 0.1, -0.1]
+        r = Rig(BoardLink(a, layout), SimBoards(b, plant, layout), plant, spy, layout)
+        r.sim.process(0.0)
+        r.link.send_nmt(NmtCommand.START)
+        r.cycle(60)
+        assert r.link.all_operational() and r.link.feedback_fresh(r.t) and r.link.drops == 0
+        assert r.link.encoder is not None and r.link.encoder.q == pytest.approx((0.2, 0.1, -0.1), abs=5e-5)
+        frames = list(iter(lambda: spy.recv(0.0), None))
+        fd_ids = {m.arbitration_id for m in frames if m.is_fd and m.bitrate_switch}
+        classic = {m.arbitration_id for m in frames if not m.is_fd}
+        assert fd_ids == {0x18A, 0x201, 0x202, 0x203, 0x281, 0x282, 0x283}
+        assert {p.SYNC_ID, p.NMT_ID, 0x701} <= classic  # CiA 301 frames stay classic
+    finally:
+        for bus in (a, b, spy):
+            bus.shutdown()
+    # a classic link refuses FD frames
+    ch = f"test-can-link-{next(_channels)}"
+    c, d = open_bus("virtual", ch, 1_000_000), open_bus("virtual", ch, 1_000_000)
+    try:
+        link = BoardLink(c, BoardLayout())
+        link.send_sync()
+        enc = EncoderFbCodec(10)
+        d.send(can.Message(arbitration_id=enc.can_id, data=enc.encode(1, 0, 0, 0, 0), is_fd=True,
+                           is_extended_id=False))
+        link.poll(0.0)
+        assert link.encoder is None and link.counters["unexpected_id"] == 1
+    finally:
+        c.shutdown()
+        d.shutdown()

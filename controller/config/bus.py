@@ -14,8 +14,14 @@ class BusConfig:
                                        "or udp_multicast group")
     bitrate: int = spec(1_000_000, choices=[125_000, 250_000, 500_000, 1_000_000], unit="bit/s")
     load_budget: float = spec(0.75, lo=0.05, hi=1.0, doc="refuse configurations whose worst-case load exceeds it")
+    fd: bool = spec(False, doc="CAN FD with bit-rate switch for the cyclic frames (socketcan with an FD "
+                               "controller, or udp_hub started with --fd; docs/can-protocol.md)")
+    fd_data_bitrate: int = spec(5_000_000, choices=[2_000_000, 4_000_000, 5_000_000, 8_000_000], unit="bit/s",
+                                doc="CAN FD data-phase bit rate (with bus.fd)")
 
     def validate(self) -> None:
+        if self.fd and self.interface == "udp_multicast":
+            raise ConfigError("bus.fd: udp_multicast is set up classic here; use udp_hub, socketcan or virtual")
         if self.interface == "udp_hub":
             from drivers.can.udp_hub import parse_endpoint
 

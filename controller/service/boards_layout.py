@@ -16,4 +16,5 @@ def layout_from_config(cfg: Config) -> BoardLayout:
         heartbeat_period_s=b.heartbeat_period_ms / 1000.0,
         heartbeat_timeout_s=b.heartbeat_timeout_ms / 1000.0,
         watchdog_timeout_s=b.watchdog_timeout_ms / 1000.0,
+        can_fd=cfg.bus.fd,
     )

@@ -42,7 +42,7 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
 
     own_bus = bus is None
     if bus is None:
-        bus = open_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate)
+        bus = open_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate, fd=cfg.bus.fd)
     vision = cfg.perception.enabled
     cforce = None
     if vision:  # the configured C-Force with K_S normalised to the perception grid (built before the loop)

@@ -90,8 +90,8 @@ def _udp_group(channel: str) -> str:
     return DEFAULT_UDP_GROUP
 
 
-def open_bus(interface: str, channel: str, bitrate: int, **kw: Any) -> can.BusABC:
-    """A classic-CAN python-can bus on ``interface``/``channel``.
+def open_bus(interface: str, channel: str, bitrate: int, *, fd: bool = False, **kw: Any) -> can.BusABC:
+    """A python-can bus on ``interface``/``channel`` (classic CAN; ``fd=True``: CAN FD frames allowed).
 
     ``virtual``: in-process, channel = any name (give each test its own). ``udp_hub``: channel =
     ``HOST:PORT`` of a :class:`~drivers.can.udp_hub.CanHub` (``softarm canhub``), across processes without
@@ -111,5 +111,5 @@ def open_bus(interface: str, channel: str, bitrate: int, **kw: Any) -> can.BusAB
         return EchoFilterBus(inner)
     if interface == "socketcan":
         log.debug("socketcan %s: bitrate %d is set by the OS (ip link), not here", channel, bitrate)
-        return can.Bus(interface="socketcan", channel=channel, fd=False, **kw)
+        return can.Bus(interface="socketcan", channel=channel, fd=fd, **kw)
     raise ValueError(f"CAN interface {interface!r}: must be one of {', '.join(INTERFACES)}")

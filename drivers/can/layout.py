@@ -29,6 +29,7 @@ class BoardLayout:
     heartbeat_period_s: float = 0.100
     heartbeat_timeout_s: float = 0.350
     watchdog_timeout_s: float = 0.050
+    can_fd: bool = False  # the cyclic frames (valve commands, feedback) as CAN FD with bit-rate switch
 
     def __post_init__(self) -> None:
         ids = [v.node_id for v in self.valve] + [self.encoder_node_id]

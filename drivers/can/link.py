@@ -161,6 +161,7 @@ class BoardLink:
         self._q_good = [0.0] * 3  # last valid angle per joint (held while that joint's sensor reports a fault)
         self._nmt = NmtCodec()
         self._sync = SyncCodec()
+        self._fd = layout.can_fd
         self._tx = [_Tx(ValveCmdCodec(v.node_id), v.safe_pressure_bar) for v in layout.valve_by_joint]
         self._rx: dict[int, _Rx] = {}
         for j, v in enumerate(layout.valve_by_joint):
@@ -211,7 +212,7 @@ class BoardLink:
             if b != b:
                 b = tx.safe[1]
             tx.counter = (tx.counter + 1) & 0xFF
-            self._send(tx.codec.can_id, tx.codec.encode(tx.counter, a, b))
+            self._send(tx.codec.can_id, tx.codec.encode(tx.counter, a, b), self._fd)
 
     def send_safe_stop(self) -> None:
         """The clean stop: every board's safe pressures, then NMT STOP to all (boards stop their watchdog)."""
@@ -222,9 +223,10 @@ class BoardLink:
         """NMT command to ``node`` (0 = every board)."""
         self._send(p.NMT_ID, self._nmt.encode(int(command), node))
 
-    def _send(self, can_id: int, data: bytes | bytearray) -> None:
+    def _send(self, can_id: int, data: bytes | bytearray, fd: bool = False) -> None:
         try:
-            self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+            self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False, is_fd=fd,
+                                      bitrate_switch=fd))
         except (can.CanError, OSError):
             self.counters["tx_error"] += 1
 
@@ -249,8 +251,9 @@ class BoardLink:
                 self._on_error_frame(msg, now)
                 continue
             rx = rxmap.get(msg.arbitration_id)
-            if rx is None or msg.is_extended_id or msg.is_remote_frame or msg.is_fd:
-                counters["unexpected_id"] += 1
+            if rx is None or msg.is_extended_id or msg.is_remote_frame or (msg.is_fd and not (
+                    self._fd and rx.kind in (_KIND_ENCODER, _KIND_PRESSURE))):
+                counters["unexpected_id"] += 1  # FD only for the cyclic feedback, and only on an FD bus
                 continue
             data = msg.data
             if len(data) != rx.dlc:

@@ -49,6 +49,7 @@ class _Board:
         self.heartbeat_phase = 1.0  # fraction of the heartbeat period from boot-up to its first heartbeat
         self.sync_echo = 0  # counter of the last SYNC (what its feedback echoes)
         self.own_sync = 0  # for SYNCs without a counter
+        self.fb_id = -1  # its feedback PDO's id
 
     @property
     def sampling(self) -> bool:
@@ -70,6 +71,7 @@ class _ValveBoard(_Board):
         self.spec = spec
         self.cmd = ValveCmdCodec(spec.node_id)
         self.fb = PressureFbCodec(spec.node_id)
+        self.fb_id = self.fb.can_id
         self.setpoint: tuple[float, float] = spec.safe_pressure_bar
         self.last_cmd_time = -math.inf
         self.last_cmd_counter = -1
@@ -81,6 +83,7 @@ class _EncoderBoard(_Board):
     def __init__(self, node_id: int) -> None:
         super().__init__(node_id)
         self.fb = EncoderFbCodec(node_id)
+        self.fb_id = self.fb.can_id
 
 
 class SimBoards:
@@ -131,6 +134,8 @@ class SimBoards:
         """One received frame (for callers that block on ``bus.recv`` themselves)."""
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
             return
+        if msg.is_fd and not (self.layout.can_fd and msg.arbitration_id in self._by_cmd_id):
+            return  # CAN FD only for the valve commands, and only on an FD bus
         cid = msg.arbitration_id
         if cid == p.SYNC_ID:
             if len(msg.data) == p.SYNC_DLC and 1 <= msg.data[0] <= p.SYNC_MODULO:
@@ -294,7 +299,9 @@ class SimBoards:
             return
         if b.faults.bad_crc and can_id != b.hb.can_id:  # heartbeats carry no CRC (CiA 301)
             data[b.emcy.crc_pos if can_id == b.emcy.can_id else 0] ^= 0x5A
+        fd = self.layout.can_fd and can_id == b.fb_id  # the feedback PDO goes FD on an FD bus
         try:
-            self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+            self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False, is_fd=fd,
+                                      bitrate_switch=fd))
         except (can.CanError, OSError):
             self.counters["tx_error"] += 1

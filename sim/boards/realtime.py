@@ -83,11 +83,11 @@ def run_realtime(cfg: Config, *, duration: float | None = None, log_path: str | 
     kw = bus_kwargs or {}
     layout = layout_from_config(cfg)
     plant = plant_factory(cfg)
-    bus = open_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate, **kw)
+    bus = open_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate, fd=cfg.bus.fd, **kw)
     log_bus: can.BusABC | None = None
     notifier: can.Notifier | None = None
     if log_path is not None:
-        log_bus = open_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate, **kw)
+        log_bus = open_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate, fd=cfg.bus.fd, **kw)
         notifier = can.Notifier(log_bus, [can.Logger(str(log_path))], timeout=0.05)
     boards = SimBoards(bus, plant, layout)
     lock = threading.Lock()

@@ -12,6 +12,7 @@ if TYPE_CHECKING:
 
 BITRATES = (125_000, 250_000, 500_000, 1_000_000)  # BusConfig.bitrate choices
 DBC_NODES = (1, 2, 3, 10)  # the node ids config/softarm.dbc lists
+SYNC_COUNTER_VALUES = 240  # the SYNC counter / feedback echo runs 1..240 (drivers/can/protocol.py)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,11 +28,12 @@ def report(cfg: Config) -> tuple[list[str], list[str]]:
     from dataclasses import replace
 
     from controller.service.boards_layout import layout_from_config
-    from drivers.can.busload import bus_load, max_rate_hz
+    from drivers.can.busload import bus_load, cycle_schedule, max_rate_hz
 
     layout = layout_from_config(cfg)
     rate, bus, b = cfg.loop.rate_hz, cfg.bus, cfg.boards
-    load = bus_load(layout, rate, bus.bitrate)
+    fdr = bus.fd_data_bitrate if bus.fd else None  # CAN FD: the cyclic frames' data phase at this rate
+    load = bus_load(layout, rate, bus.bitrate, fdr)
     r = cfg.robot
     lines = [
         f"robot: {len(r.links)} links, L = {' / '.join(f'{lk.length_m:.2f}' for lk in r.links)} m, "
@@ -50,27 +52,54 @@ def report(cfg: Config) -> tuple[list[str], list[str]]:
                  f"feedback stale after {b.feedback_timeout_ms:g} ms")
     lines.append(f"bus: {bus.interface} '{bus.channel}' at {bus.bitrate // 1000} kbit/s, "
                  f"load budget {bus.load_budget:.0%}")
-    lines.append(f"CAN bus load at {rate:g} Hz (worst-case bit stuffing, classic frames, 11-bit ids):")
+    kind = (f"CAN FD frames with bit-rate switch to {bus.fd_data_bitrate // 1_000_000} Mbit/s, in nominal bit "
+            "times" if bus.fd else "classic frames")
+    lines.append(f"CAN bus load at {rate:g} Hz (worst-case bit stuffing, {kind}, 11-bit ids):")
     for it in load.items:
-        lines.append(f"  {it.name:12s} {it.frames_per_s:8.1f} frames/s x {it.bits_per_frame:3d} bit = "
+        lines.append(f"  {it.name:12s} {it.frames_per_s:8.1f} frames/s x {it.bits_per_frame:3.0f} bit = "
                      f"{it.bits_per_s:9.0f} bit/s  {it.bits_per_s / bus.bitrate:6.2%}")
-    top = max_rate_hz(layout, bus.bitrate, bus.load_budget)
+    top = max_rate_hz(layout, bus.bitrate, bus.load_budget, fdr)
     lines.append(f"  {'total':12s} {load.bits_per_s:35.0f} bit/s  {load.load:6.2%} of {_fmt_rate(bus.bitrate)} "
                  f"(budget {bus.load_budget:.0%}; highest loop rate within it: {math.floor(top)} Hz)")
 
+    sched = cycle_schedule(layout, rate, bus.bitrate, fdr)
+    lines.append(f"  worst cycle: {sched.worst_bits:.0f} of {sched.capacity_bits:.0f} bit per {1000 / rate:.3g} ms "
+                 f"({sched.worst_bits / sched.capacity_bits:.1%}; heartbeats staggered over their period, "
+                 f"pressure dividers phased by joint); every heartbeat in one cycle: "
+                 f"{sched.worst_coincident_bits:.0f} bit ({sched.worst_coincident_bits / sched.capacity_bits:.1%})")
+    if sched.fits and sched.worst_coincident_bits > sched.capacity_bits:
+        lines.append("  note: heartbeats of drifting board clocks that meet in one cycle would not fit it; they "
+                     "have the lowest priority, so only they wait (a cycle, within their timeout)")
+    if not bus.fd:
+        fd_rate = bus.fd_data_bitrate
+        fd = bus_load(layout, rate, bus.bitrate, fd_rate)
+        fd_sched = cycle_schedule(layout, rate, bus.bitrate, fd_rate)
+        lines.append(f"  as CAN FD (bus.fd, data phase {fd_rate // 1_000_000} Mbit/s, bit-rate switch): {fd.load:.1%} "
+                     f"average, worst cycle {fd_sched.worst_bits:.0f} bit "
+                     f"({fd_sched.worst_bits / fd_sched.capacity_bits:.1%})")
+    wrap_ms = 1000.0 * SYNC_COUNTER_VALUES / rate
+    if b.watchdog_timeout_ms >= wrap_ms or b.feedback_timeout_ms >= wrap_ms:
+        lines.append(f"note: the E2E sequence counters wrap every {wrap_ms:.4g} ms at {rate:g} Hz, within "
+                     f"boards.watchdog_timeout_ms / feedback_timeout_ms: a run of lost frames that long is "
+                     f"miscounted (still caught by the timeouts)")
+
     problems: list[str] = []
+    if not sched.fits:
+        problems.append(f"the worst control cycle carries {sched.worst_bits:.0f} bit, one {1000 / rate:.3g} ms period "
+                        f"holds {sched.capacity_bits:.0f} at {bus.bitrate} bit/s: frames of one cycle would spill "
+                        f"into the next; lower loop.rate_hz, raise feedback_divider or bus.bitrate")
     if load.load > bus.load_budget:
         fixes = [f"lower loop.rate_hz to <= {math.floor(top)} Hz"]
         for d in range(2, 101):
             dl = replace(layout, valve=tuple(replace(v, feedback_divider=max(d, v.feedback_divider))
                                              for v in layout.valve))
-            trial = bus_load(dl, rate, bus.bitrate)
+            trial = bus_load(dl, rate, bus.bitrate, fdr)
             if trial.load <= bus.load_budget:
                 fixes.append(f"raise boards.valve[*].feedback_divider to {d} ({trial.load:.1%})")
                 break
         for br in BITRATES:
-            if br > bus.bitrate and bus_load(layout, rate, br).load <= bus.load_budget:
-                fixes.append(f"raise bus.bitrate to {br} ({bus_load(layout, rate, br).load:.1%})")
+            if br > bus.bitrate and bus_load(layout, rate, br, fdr).load <= bus.load_budget:
+                fixes.append(f"raise bus.bitrate to {br} ({bus_load(layout, rate, br, fdr).load:.1%})")
                 break
         problems.append(f"worst-case CAN bus load {load.load:.1%} ({load.bits_per_s:.0f} bit/s of "
                         f"{bus.bitrate} bit/s) at {rate:g} Hz exceeds bus.load_budget {bus.load_budget:.0%}; "
