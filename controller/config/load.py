@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -155,3 +156,23 @@ def update_camera_keys(path: str | Path, name: str, **keys: Any) -> None:
         raise
     p.with_name(p.name + ".bak").write_text(text, encoding="utf-8")
     tmp.replace(p)
+
+
+def with_keys(cfg: Config, values: Mapping[str, Any]) -> Config:
+    """A copy of ``cfg`` with dotted keys set (``{"cforce.ks": 0.3}``), validated like a file: an unknown key
+    or a value out of its range raises :class:`ConfigError` naming the key (parameter searches, overrides)."""
+    if not values:
+        return cfg
+    raw = to_plain(cfg)
+    for key, value in values.items():
+        *head, leaf = key.split(".")
+        node = raw
+        for part in head:
+            sub = node.get(part) if isinstance(node, dict) else None
+            if not isinstance(sub, dict):
+                raise ConfigError(f"{key}: unknown configuration key")
+            node = sub
+        if not head or leaf not in node:
+            raise ConfigError(f"{key}: unknown configuration key")
+        node[leaf] = list(value) if isinstance(value, tuple) else value
+    return build(Config, raw)

@@ -14,6 +14,7 @@ ISO/TS 15066 check per body region that was touched: the transient limit applies
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
@@ -21,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.cforce.factory import make_cforce
-from controller.config import Config
+from controller.config import Config, with_keys
 from sim.experiments.arm_common import policy_for
 from sim.plant.arm import SoftArmPlant
 from sim.plant.contact import Obstacle, ObstacleSpec
@@ -231,9 +232,10 @@ def hand_config(cfg: Config, method: str, ks: float = TAPER_KS, damping: float =
 
 
 def run_hand(cfg: Config, sc: HandScenario, method: str, policy: str, index: Any, *, keep_trace: bool = True,
-             tol_rad: float = 0.05) -> HandRun:
-    """Run one scenario; ``cfg`` must already carry the experiment grid (``experiment_config``)."""
-    cfg = hand_config(cfg, method)
+             tol_rad: float = 0.05, params: Mapping[str, Any] | None = None) -> HandRun:
+    """Run one scenario; ``cfg`` must already carry the experiment grid (``experiment_config``). ``params``:
+    dotted config keys set over :func:`hand_config`'s settings (``softarm tune`` searches them)."""
+    cfg = with_keys(hand_config(cfg, method), params or {})
     pol, lo, hi = POLICIES[policy]
     period = 1.0 / cfg.loop.rate_hz
     plant = SoftArmPlant(cfg, seed=sc.seed, q0=sc.q_a)

@@ -4,30 +4,35 @@ how hard, within ISO/TS 15066 or not, and how long does the task take.
 Each seed draws one approach (``draw_scenario``): body region (hand with forearm / forearm broadside), speed
 0.2-2.0 m/s, the point it heads for (on the arm's path between the task's two configurations), the direction
 it comes from, when it starts and how long it stays. Every method x policy runs the *same* approaches, so
-the comparison is paired. Deterministic for a seed (plant, camera noise and scenario all derive from it);
-runs go to ``workers`` spawn processes, results are ordered by seed regardless of completion order.
+the comparison is paired. Deterministic for a seed (plant, camera noise and scenario all derive from it):
+a row is the same whichever executor ran it (``sim.experiments.executors``: a local process pool or Ray).
+Rows are written to ``runs.jsonl`` as they finish and a re-started suite skips the runs already there
+(``sim.experiments.run_store``); ``results.json`` / ``summary.md`` / ``suite.png`` are built from the rows at
+the end, ordered by seed regardless of completion order.
 """
 
 from __future__ import annotations
 
 import math
-import multiprocessing as mp
 import time
-from collections.abc import Callable
-from dataclasses import asdict
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import numpy as np
 
 from controller.config import Config, load_config
+from controller.config.schema import to_plain
 from controller.control.arm_model import ArmModel
 from sim.experiments.arm_common import write_json
-from sim.experiments.hand_scenario import POLICIES, HandScenario, run_hand
+from sim.experiments.executors import Executor, LocalExecutor, RunJob, RunKey
+from sim.experiments.hand_scenario import POLICIES, HandScenario
+from sim.experiments.progress import Progress
+from sim.experiments.run_store import RunStore
 from sim.runners.vision_lockstep import build_index, experiment_config
 
 SPEED_RANGE = (0.2, 2.0)
-_INDEX: Any = None
 
 
 def draw_scenario(seed: int, arm: ArmModel, base: HandScenario | None = None) -> HandScenario:
@@ -55,19 +60,6 @@ def draw_scenario(seed: int, arm: ArmModel, base: HandScenario | None = None) ->
                         duration_s=base.duration_s, seed=seed)
 
 
-def _init(cfg: Config) -> None:
-    global _INDEX
-    _INDEX = build_index(cfg)
-
-
-def _one(job: tuple[Config, HandScenario, str, str]) -> dict[str, Any]:
-    cfg, sc, method, policy = job
-    r = run_hand(cfg, sc, method, policy, _INDEX, keep_trace=False)
-    m = {k: v for k, v in r.metrics.items() if k != "iso"}
-    m["iso"] = r.metrics["iso"]
-    return {"seed": sc.seed, "method": method, "policy": policy, **m}
-
-
 def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     keys = sorted({(r["method"], r["policy"]) for r in rows})
@@ -89,39 +81,68 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def suite_jobs(scenarios: Sequence[HandScenario], methods: Sequence[str], policies: Sequence[str],
+               params: Mapping[str, Any] | None = None) -> list[RunJob]:
+    """Every method x policy on every scenario (the same approaches: a paired comparison)."""
+    for p in policies:
+        if p not in POLICIES:
+            raise ValueError(f"unknown stiffness policy {p!r}; known: {', '.join(POLICIES)}")
+    frozen = tuple(sorted((params or {}).items()))
+    return [RunJob(sc, m, p, frozen) for sc in scenarios for m in methods for p in policies]
+
+
 def run_suite(out_dir: Path, seeds: int, cfg: Config | None = None, *, first_seed: int = 0,
               methods: list[str] | None = None, policies: list[str] | None = None, grid: int = 24,
-              workers: int = 2, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+              workers: int = 2, executor: Executor | None = None, params: Mapping[str, Any] | None = None,
+              duration_s: float = 5.0, fresh: bool = False, progress_out: TextIO | None = None) -> dict[str, Any]:
+    """Run (or resume) the suite into ``out_dir``: rows go to ``runs.jsonl`` as they finish (``RunStore``);
+    runs already there are not run again. ``executor``: where runs execute (default: a local pool of
+    ``workers``); ``params``: dotted config keys over the hand experiments' settings; ``duration_s``: each
+    scenario's length (5 s; the task move starts at 0.4 s)."""
     cfg = experiment_config(cfg or load_config(), grid=grid)
     methods = methods or ["md", "pd"]
     policies = policies or list(POLICIES)
     arm = ArmModel.from_config(cfg.robot)
-    scenarios = [draw_scenario(s, arm) for s in range(first_seed, first_seed + seeds)]
-    jobs = [(cfg, sc, m, p) for sc in scenarios for m in methods for p in policies]
+    base = HandScenario(t_move_s=0.4, duration_s=duration_s)
+    scenarios = [draw_scenario(s, arm, base) for s in range(first_seed, first_seed + seeds)]
+    jobs = suite_jobs(scenarios, methods, policies, params)
+    header = {"experiment": "suite", "config": to_plain(cfg), "params": dict(sorted((params or {}).items())),
+              "scenario_base": asdict(replace(base, seed=0))}
+    store = RunStore(out_dir, header, fresh=fresh)
+    todo = [j for j in jobs if j.key not in store.done()]
+    own = executor is None
+    ex = executor or LocalExecutor(workers)
+    prog = Progress(len(jobs), len(jobs) - len(todo), out=progress_out) if progress_out is not None else None
+    failed: dict[RunKey, str] = {}
     t0 = time.perf_counter()
-    build_index(cfg)  # once, before the workers load it from the cache
-    rows: list[dict[str, Any]] = []
-    if workers <= 1:
-        _init(cfg)
-        for i, job in enumerate(jobs):
-            rows.append(_one(job))
-            if progress and (i + 1) % max(1, len(policies)) == 0:
-                progress(f"{i + 1}/{len(jobs)} runs, {time.perf_counter() - t0:.0f} s")
-    else:
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(workers, initializer=_init, initargs=(cfg,)) as pool:
-            for i, row in enumerate(pool.imap_unordered(_one, jobs, chunksize=1)):
-                rows.append(row)
-                if progress and ((i + 1) % 10 == 0 or i + 1 == len(jobs)):
-                    progress(f"{i + 1}/{len(jobs)} runs, {time.perf_counter() - t0:.0f} s")
-    rows.sort(key=lambda r: (r["seed"], r["method"], r["policy"]))
+    try:
+        if todo:
+            build_index(cfg)  # once, before the workers load it from the cache
+            if prog:
+                prog.show(force=True)
+            for out in ex.run(cfg, todo):
+                if out.ok and out.row is not None:
+                    store.add(out.row)
+                else:
+                    failed[out.job.key] = out.error or "unknown error"
+                    store.add_failure(out.job.key, failed[out.job.key])
+                if prog:
+                    prog.update(out.ok)
+    finally:
+        store.close()
+        if own:
+            ex.close()
+    rows = store.select(j.key for j in jobs)
     doc = {"experiment": "suite", "seeds": [first_seed, first_seed + seeds], "grid": grid, "methods": methods,
            "policies": policies, "camera": {"rate_hz": cfg.camera.rate_hz, "latency_ms": cfg.camera.latency_ms},
+           "duration_s": duration_s, "params": header["params"],
            "summary": summarise(rows), "scenarios": [asdict(s) for s in scenarios], "runs": rows,
-           "wall_s": round(time.perf_counter() - t0, 1), "workers": workers}
-    out_dir.mkdir(parents=True, exist_ok=True)
-    plot_suite(doc, out_dir / "suite.png")
-    doc["figures"] = ["suite.png"]
+           "failed": [{"seed": k[0], "method": k[1], "policy": k[2], "error": e} for k, e in sorted(failed.items())],
+           "resumed_runs": len(jobs) - len(todo), "wall_s": round(time.perf_counter() - t0, 1),
+           "executor": ex.name, "slots": ex.slots}
+    if rows:
+        plot_suite(doc, out_dir / "suite.png")
+        doc["figures"] = ["suite.png"]
     write_json(out_dir / "results.json", doc)
     (out_dir / "summary.md").write_text(summary_markdown(doc), encoding="utf-8")
     return doc
@@ -181,4 +202,8 @@ def summary_markdown(doc: dict[str, Any]) -> str:
                      f"{f(s['peak_force_n_mean_in_contact'])} / {f(s['peak_force_n_max'])} | "
                      f"{f(s['impulse_ns_mean_in_contact'], 2)} | {100 * s['share_within_iso']:.0f} % | "
                      f"{100 * s['share_reached']:.0f} % | {f(s['time_to_target_s_median'], 2)} |")
+    if doc.get("failed"):
+        lines.append(f"\n{len(doc['failed'])} run(s) failed (not in the table; tracebacks in failures.jsonl, "
+                     "retried when the same command runs again): "
+                     + ", ".join(f"{r['seed']}/{r['method']}/{r['policy']}" for r in doc["failed"]))
     return "\n".join(lines) + "\n"

@@ -1,28 +1,63 @@
-"""``softarm experiment suite``: randomised hand approaches per C-Force method x stiffness policy."""
+"""``softarm experiment suite``: randomised hand approaches per C-Force method x stiffness policy, on a local
+process pool or on Ray (``--executor ray``, the ``softarm[cluster]`` extra); resumable from ``--out``."""
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", required=True, type=Path, help="output directory (results.json, summary.md)")
+    parser.add_argument("--out", required=True, type=Path,
+                        help="output directory (runs.jsonl as runs finish; results.json, summary.md, suite.png)")
     parser.add_argument("--seeds", type=int, default=20, help="number of scenarios (seeds first-seed..)")
     parser.add_argument("--first-seed", type=int, default=0)
     parser.add_argument("--methods", default="md,pd", help="comma-separated C-Force methods")
     parser.add_argument("--policies", default="MAX,CF-VST,combined", help="comma-separated stiffness policies")
     parser.add_argument("--grid", type=int, default=24, help="C-space cells per joint axis")
-    parser.add_argument("--workers", type=int, default=2, help="spawned worker processes (1: in this process)")
+    parser.add_argument("--duration", type=float, default=5.0, help="length of each scenario (s, simulated)")
+    parser.add_argument("--executor", choices=["local", "ray"], default="local",
+                        help="local: spawn process pool; ray: each run a Ray task (pip install 'softarm[cluster]')")
+    parser.add_argument("--address", default=None,
+                        help="Ray cluster to join (auto, HOST:PORT, ray://HOST:10001); default: a local Ray "
+                             "instance of --workers CPUs on loopback")
+    parser.add_argument("--workers", type=int, default=2,
+                        help="local: worker processes (1: in this process); local Ray: its CPUs")
+    parser.add_argument("--fresh", action="store_true",
+                        help="discard the runs already in --out instead of resuming from them")
 
 
 def run(args: argparse.Namespace) -> int:
     from controller.config import load_config
+    from sim.experiments.executors import make_executor
+    from sim.experiments.run_store import StoreMismatch
     from sim.experiments.suite import run_suite
 
-    res = run_suite(args.out, args.seeds, load_config(args.config), first_seed=args.first_seed,
-                    methods=args.methods.split(","), policies=args.policies.split(","), grid=args.grid,
-                    workers=args.workers, progress=print)
+    if args.seeds < 1 or args.workers < 1 or args.duration <= 0.4:
+        print("--seeds and --workers must be >= 1 and --duration > 0.4 s (the task move starts at 0.4 s)",
+              file=sys.stderr)
+        return 2
+    cfg = load_config(args.config)
+    try:
+        executor = make_executor(args.executor, workers=args.workers, address=args.address)
+    except (RuntimeError, ValueError) as exc:
+        print(f"softarm experiment suite: {exc}", file=sys.stderr)
+        return 2
+    try:
+        res = run_suite(args.out, args.seeds, cfg, first_seed=args.first_seed, methods=args.methods.split(","),
+                        policies=args.policies.split(","), grid=args.grid, executor=executor,
+                        duration_s=args.duration, fresh=args.fresh, progress_out=sys.stderr)
+    except (StoreMismatch, ValueError) as exc:
+        print(f"softarm experiment suite: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        executor.close()
     print((args.out / "summary.md").read_text(encoding="utf-8"))
-    print(f"wrote {args.out / 'results.json'} in {res['wall_s']} s")
+    print(f"wrote {args.out / 'results.json'}: {len(res['runs'])} runs ({res['resumed_runs']} from an earlier "
+          f"start), {res['wall_s']} s on {res['executor']} x{res['slots']}")
+    if res["failed"]:
+        print(f"{len(res['failed'])} run(s) failed: see {args.out / 'failures.jsonl'}; run the same command again "
+              "to retry them", file=sys.stderr)
+        return 1
     return 0
