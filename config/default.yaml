@@ -24,6 +24,10 @@ robot:
   base_xy_m:
   - 0.0
   - 0.0
+  max_joint_speed_radps:
+  - 20.0
+  - 25.0
+  - 50.0
 muscles:
   r0_m: 0.007
   l0_m: 0.2
@@ -37,6 +41,9 @@ muscles:
 pressure:
   p_max_bar: 4.0
   pt_max_bar: 5.0
+  sensor_range_bar:
+  - -0.5
+  - 6.0
 plant:
   valve_lag_s: 0.05
   valve_dead_time_s: 0.01

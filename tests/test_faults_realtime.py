@@ -116,8 +116,10 @@ class Rig:
         group = f"239.74.{random.randrange(1, 250)}.{random.randrange(1, 250)}"
         common = f"bus:\n  interface: udp_multicast\n  channel: {group}\n"
         self.conf = tmp / "ctl.yaml"
+        # the development switch: these tests fuzz the controller's own parsing from an anonymous peer
+        # (the authenticated path is the demo's, tests/test_demo_realtime.py; the ACL's, test_security_acl.py)
         self.conf.write_text(common + f"zenoh:\n  listen: [{self.ctl_ep}]\n  connect: []\n"
-                             "perception:\n  enabled: true\n")
+                             "  allow_unauthenticated: true\nperception:\n  enabled: true\n")
         cam_conf = tmp / "cam.yaml"
         cam_conf.write_text(common + f"zenoh:\n  listen: []\n  connect: [{self.ctl_ep}]\n")
         frames = tmp / "empty.npy"

@@ -28,6 +28,9 @@ class RobotConfig:
                                               doc="joint damping at P_t max; scales with P_t")
     base_xy_m: tuple[float, float] = spec([0.0, 0.0], lo=-10.0, hi=10.0, unit="m",
                                           doc="position of joint 1 in the world plane")
+    max_joint_speed_radps: tuple[float, ...] = spec([20.0, 25.0, 50.0], lo=0.1, hi=100.0, unit="rad/s", length=3,
+                                                    doc="the joints' physical speed limit: an encoder that moves "
+                                                        "faster between two frames is implausible (a fault)")
 
 
 @dataclass(frozen=True)
@@ -46,8 +49,15 @@ class MuscleConfig:
 class PressureConfig:
     p_max_bar: float = spec(4.0, lo=0.1, hi=10.0, unit="bar", doc="per-muscle gauge pressure limit")
     pt_max_bar: float = spec(5.0, lo=0.1, hi=20.0, unit="bar", doc="total pressure P_t at 100 % stiffness")
+    sensor_range_bar: tuple[float, float] = spec([-0.5, 6.0], lo=-2.0, hi=12.0, unit="bar",
+                                                 doc="what a pressure sensor can read: a reading outside is a "
+                                                     "fault (a gauge sensor never reads -3 bar)")
 
     def validate(self) -> None:
+        lo, hi = self.sensor_range_bar
+        if not lo < 0.0 < self.p_max_bar < hi:
+            raise ConfigError(f"sensor_range_bar = {[lo, hi]}: must hold 0 and p_max_bar = {self.p_max_bar} "
+                              "strictly inside it (noise reads slightly below 0, a full muscle at p_max)")
         if self.pt_max_bar > 2 * self.p_max_bar:
             raise ConfigError(
                 f"pt_max_bar = {self.pt_max_bar}: must be <= 2 * p_max_bar = {2 * self.p_max_bar} bar"

@@ -40,6 +40,11 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
     from controller.service.remote import RemoteInterface
     from drivers.zenoh_session import open_session
 
+    if session is None and (telemetry or cfg.perception.enabled):  # before anything is opened
+        from controller.service.auth import require_secure
+
+        found = require_secure(cfg)  # refuses (ConfigError) unless peers are authenticated, or the dev switch
+        log.info("zenoh: %s", found)
     own_bus = bus is None
     if bus is None:
         bus = open_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate, fd=cfg.bus.fd)

@@ -41,6 +41,7 @@ from controller.control.arm_model import ArmModel
 from controller.control.estimator import JointEstimator
 from controller.control.trajectory import PointToPoint
 from controller.perception.cobstacle import CObstacleSnapshot
+from controller.safety.bus_plausibility import BusPlausibility
 from controller.safety.plausibility import MotionCheck
 from controller.safety.stiffness import StiffnessPolicy, make_stiffness_policy
 from controller.service.boards_layout import layout_from_config
@@ -50,6 +51,7 @@ from controller.service.loop import LoopStats
 from controller.service.supervisor import Health, State, Supervisor, SupervisorLimits
 from controller.service.telemetry import DropOldestQueue, StateSample, body_fields
 from drivers.can import BoardLink, BoardState, NmtCommand
+from drivers.can.protocol import STATUS_SENSOR_FAULT
 
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
@@ -182,6 +184,9 @@ class ControllerService:
         self._force_lim = force_limits(cfg.cforce.max_force_nm, n).tolist()
         self.motion_check = MotionCheck(n, c.motion_check_s, c.motion_check_error_rad, c.motion_check_rad)
         self._implausible = ""
+        self.bus_check = BusPlausibility(cfg.robot.max_joint_speed_radps, self.period, cfg.pressure.sensor_range_bar,
+                                         STATUS_SENSOR_FAULT)
+        self._bus_implausible = ""
         self.tau_achieved = np.zeros(n)
         self.pt = self.safe_ag + self.safe_ant
         self.saturated = 0
@@ -274,6 +279,7 @@ class ControllerService:
         h.pressure_age_s = age
         h.consecutive_overruns = self.stats.consecutive_overruns
         h.implausible = self._implausible
+        h.bus_implausible = self._bus_implausible
 
     def cycle(self, now: float) -> None:
         link = self.link
@@ -287,6 +293,7 @@ class ControllerService:
         for j, pr in enumerate(link.pressure):
             if pr is not None:
                 self.p_meas_ag[j], self.p_meas_ant[j] = pr.p_ag_bar, pr.p_ant_bar
+        self._bus_implausible = self.bus_check.update(enc, link.pressure)
         self._fill_health(now)
         self.health.q[:] = self.estimator.q
         while self.commands:
@@ -514,6 +521,8 @@ class ControllerService:
                 "state": board_state_name(b.state),
                 "alive": b.alive, "error_code": b.error_code} for n, b in link.boards.items()},
             "bus_counters": dict(link.counters),
+            "plausibility": {"faults": dict(self.bus_check.faults),
+                             "peak_speed_radps": [round(v, 3) for v in self.bus_check.peak_speed_radps]},
             "q": [round(float(x), 5) for x in self.estimator.q],
             "q_target": [round(float(x), 5) for x in self.trajectory.target],
             "policy": str(self.stiffness.name), "cforce": str(self.cforce.name),

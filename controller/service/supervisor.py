@@ -6,10 +6,11 @@
                fault ◄────────────┴─┴── safe_stop   (reset from safe_stop → ready)
 
 Checked every cycle, in this order, while ready or running: a board in FAULT (heartbeat/EMCY), a lost
-heartbeat, stale encoder feedback, stale pressure feedback, a joint beyond its limit (+ margin, running
-only), ``overrun_fault_count`` consecutive overruns. The first that fires latches ``fault`` with its reason
-in the *same* cycle, and the service then sends the safe pressures every cycle; nothing but an explicit
-``reset`` leaves ``fault``. The bounds in cycles are in docs/supervisor.md.
+heartbeat, implausible feedback (an encoder step faster than the joint can move, a pressure outside the
+sensor's range, a sensor-fault bit), stale encoder feedback, stale pressure feedback, a joint beyond its
+limit (+ margin, running only), ``overrun_fault_count`` consecutive overruns. The first that fires latches
+``fault`` with its reason in the *same* cycle, and the service then sends the safe pressures every cycle;
+nothing but an explicit ``reset`` leaves ``fault``. The bounds in cycles are in docs/supervisor.md.
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ class Health:
     q: FloatArray = field(default_factory=lambda: np.zeros(3))
     consecutive_overruns: int = 0
     implausible: str = ""              # controller.safety.plausibility: a driven joint that does not move
+    bus_implausible: str = ""          # controller.safety.bus_plausibility: encoder step, pressure range, fault bit
 
 
 @dataclass(frozen=True)
@@ -105,6 +107,8 @@ class Supervisor:
             return f"board {h.faulted_board} reports FAULT"
         if h.heartbeat_lost:
             return f"heartbeat lost: {h.heartbeat_lost}"
+        if h.bus_implausible:
+            return h.bus_implausible
         if not h.encoder_age_s <= lim.feedback_timeout_s:
             return f"encoder feedback stale ({h.encoder_age_s * 1e3:.1f} ms)"
         if not h.pressure_age_s <= lim.feedback_timeout_s:

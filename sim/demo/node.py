@@ -49,7 +49,8 @@ def _plant_kwargs(cfg: Any, truth_listen: list[str]) -> dict[str, Any]:
     sc = scenario()
     return {"plant_factory": lambda c: SoftArmPlant(c, record_history=False, q0=sc.q_a,
                                                                contact_refine=CONTACT_REFINE),
-            "setup": truth_setup(cfg.zenoh.robot, sc, truth_listen, publish_hz=4.0 * cfg.camera.rate_hz)}
+            "setup": truth_setup(cfg.zenoh.robot, sc, truth_listen, publish_hz=4.0 * cfg.camera.rate_hz,
+                                 config_file=cfg.zenoh.config_file)}
 
 
 def run_plant(cfg: Any, args: argparse.Namespace) -> int:
@@ -82,7 +83,7 @@ def run_director(cfg: Any, args: argparse.Namespace) -> int:
 
     sc = scenario()
     k = keys(cfg.zenoh.robot)
-    session = open_session(connect=list(args.connect))
+    session = open_session(connect=list(args.connect), config_file=cfg.zenoh.config_file or None)
     last: dict[str, Any] = {}
     lock = threading.Lock()
 

@@ -11,7 +11,11 @@ Processes (each ``sys.executable -m ...``, stdout/stderr in ``OUT/logs``):
   ``udp_hub`` medium (drivers/can/udp_hub.py), one more process bound to ``127.0.0.1`` that forwards every
   frame to every other node.
 
-Zenoh: the controller listens on a free ``tcp/127.0.0.1`` port, everything else connects to it. The hand
+Zenoh: the controller listens on a free ``tcp/127.0.0.1`` port, everything else connects to it. Every peer
+authenticates: the run makes its own identities (``controller.service.auth.make_credentials``: random
+passwords in a private temporary directory, removed afterwards) and gives each process the role of
+docs/security.md — the director is ``operator``, the monitor ``viewer``, the camera ``camera``; the
+controller runs the shipped ACL, the plant's truth channel checks the same user/password dictionary. The hand
 lives in the plant process; the camera renders from the plant's truth channel (sim/demo/truth.py). The report is
 built from what the monitor recorded (controller telemetry + the plant's truth), the controller's final
 status and the director's log.
@@ -20,6 +24,7 @@ status and the director's log.
 from __future__ import annotations
 
 import contextlib
+import shutil
 import subprocess
 import sys
 import time
@@ -127,6 +132,9 @@ def _namespace(mode: str) -> Iterator[Callable[[list[str]], list[str]]]:
 
 def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
                       progress: Callable[[str], None] = print) -> dict[str, Any]:
+    import tempfile
+
+    from controller.service.auth import make_credentials
     from drivers.zenoh_session import free_tcp_port
     from sim.demo.node import END_AT_S, PLANT_RT_PRIORITY
     from sim.procs.hub import HUB_RT_PRIORITY, await_hub_address, hub_args
@@ -144,7 +152,9 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
     while tep == ep:
         tep = f"tcp/127.0.0.1:{free_tcp_port()}"  # the plant's truth channel listens here
     eps = ["--connect", ep, "--connect", tep]
-    ctl_conf, cli_conf = out / "demo-controller.yaml", out / "demo-clients.yaml"
+    ctl_conf, plant_conf = out / "demo-controller.yaml", out / "demo-plant.yaml"
+    role_conf = {r: out / f"demo-{r}.yaml" for r in ("operator", "viewer", "camera")}
+    (out / "demo-clients.yaml").unlink(missing_ok=True)  # one shared client config before per-role identities
     status_file, plant_file = logs / "controller-status.json", logs / "plant-status.json"
     director_file, telemetry_file, hub_file = logs / "director.json", out / "telemetry.jsonl", logs / "canhub.out"
     for f in (status_file, plant_file, director_file, telemetry_file, hub_file):
@@ -154,7 +164,9 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
     pids: dict[str, int] = {}
     director_rc: int | None = None
     interrupted = False
-    with _namespace(mode) as wrap:
+    creds = make_credentials(Path(tempfile.mkdtemp(prefix="softarm-demo-")))
+    with contextlib.ExitStack() as cleanup, _namespace(mode) as wrap:
+        cleanup.callback(shutil.rmtree, creds.directory, True)
         procs = Procs(logs, wrap)
         try:
             hub = ""
@@ -162,24 +174,33 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
                 procs.start("canhub", hub_args(), prefix=fifo_prefix(HUB_RT_PRIORITY))
                 hub = await_hub_address(procs.procs["canhub"], hub_file)
             cfg = demo_config(base, mode, ep, hub)
+            cfg = replace(cfg, zenoh=replace(cfg.zenoh, config_file=str(creds.controller_file)))
             ctl_conf.write_text(dump_config(cfg))
-            cli_conf.write_text(dump_config(replace(cfg, zenoh=replace(cfg.zenoh, listen=(), connect=(ep, tep)))))
+            plant_conf.write_text(dump_config(replace(cfg, zenoh=replace(cfg.zenoh, config_file=str(
+                creds.listener_file)))))
+            for role, path in role_conf.items():
+                path.write_text(dump_config(replace(cfg, zenoh=replace(
+                    cfg.zenoh, listen=(), connect=(ep, tep), config_file=str(creds.peer_files[role])))))
             t_idx = time.monotonic()
             build_index(cfg)  # the controller's perception loads it from the cache (built here once, with a message)
             progress(f"demo: arm depth index for the perception grid {cfg.perception.grid}^3 ready "
                      f"({time.monotonic() - t_idx:.1f} s)")
             procs.start("controller", ["-m", "softarm", "controller", "--config", str(ctl_conf),
                                        "--duration", str(safety), "--status-json", str(status_file)])
-            procs.start("plant", ["-m", "sim.demo.node", "plant", "--config", str(ctl_conf), "--truth-listen",
+            procs.start("plant", ["-m", "sim.demo.node", "plant", "--config", str(plant_conf), "--truth-listen",
                                   tep, "--duration", str(safety), "--status-json", str(plant_file)],
                         prefix=fifo_prefix(PLANT_RT_PRIORITY))
-            procs.start("monitor", ["-m", "softarm", "monitor", "--config", str(cli_conf), "--json", *eps,
+            procs.start("monitor", ["-m", "softarm", "monitor", "--config", str(role_conf["viewer"]), "--json",
+                                    *eps,
                                     "--timeout", str(safety)], stdout=telemetry_file)
-            procs.start("camera", ["-m", "softarm", "camera", "--config", str(cli_conf), "--source", "sim",
+            procs.start("camera", ["-m", "softarm", "camera", "--config", str(role_conf["camera"]), "--source",
+                                   "sim",
                                    "--truth", *eps])
             progress(f"demo: started {', '.join(f'{n} (pid {p.pid})' for n, p in procs.procs.items())}; "
-                     f"Zenoh: controller {ep}, plant truth {tep}" + (f"; CAN hub udp {hub}" if hub else ""))
-            d = procs.start("director", ["-m", "sim.demo.node", "director", "--config", str(cli_conf), *eps,
+                     f"Zenoh: controller {ep}, plant truth {tep}" + (f"; CAN hub udp {hub}" if hub else "")
+                     + "; every peer logs in with this run's own credentials (operator, viewer, camera)")
+            d = procs.start("director", ["-m", "sim.demo.node", "director", "--config", str(role_conf["operator"]),
+                                         *eps,
                                          "--duration", "20", "--out", str(director_file)])
             t_next = time.monotonic() + 2.0
             while d.poll() is None:

@@ -181,19 +181,20 @@ class TruthChannel:
         self.session.close()
 
 
-def truth_setup(robot: str, scenario: Any, listen: Sequence[str], publish_hz: float
+def truth_setup(robot: str, scenario: Any, listen: Sequence[str], publish_hz: float, config_file: str = ""
                 ) -> Callable[[SimBoards, PlantIO, threading.Lock, can.BusABC], Callable[[], None]]:
     """A ``run_realtime(setup=...)`` hook opening the truth channel (closed at shutdown).
 
     The channel *listens* on its own endpoint and its readers connect to it: Zenoh peers do not route for
-    one another, so two peers that both only connect to the controller would never hear each other."""
+    one another, so two peers that both only connect to the controller would never hear each other.
+    ``config_file``: the listener's Zenoh config (the demo's: user/password identities, as the controller's)."""
 
     def setup(boards: SimBoards, plant: PlantIO, lock: threading.Lock, bus: can.BusABC) -> Callable[[], None]:
         from drivers.zenoh_session import open_session
         from sim.faults.control import _ordinary_scheduling
 
         with _ordinary_scheduling():
-            session = open_session(listen=list(listen), connect=[])
+            session = open_session(listen=list(listen), connect=[], config_file=config_file or None)
         from sim.plant.arm import SoftArmPlant
 
         if not isinstance(plant, SoftArmPlant):

@@ -132,7 +132,14 @@ def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber:
         port = free_tcp_port()
         conf = Path(td) / "bench.yaml"
         base = Path(cfg_path).read_text() if cfg_path else ""
-        conf.write_text(base + f"\n{bus}zenoh:\n  listen: [tcp/127.0.0.1:{port}]\n  connect: []\n")
+        # the secured path a deployment runs: this run's own identities (controller.service.auth)
+        from controller.service.auth import make_credentials
+
+        creds = make_credentials(Path(td) / "zenoh")
+        conf.write_text(base + f"\n{bus}zenoh:\n  listen: [tcp/127.0.0.1:{port}]\n  connect: []\n"
+                        f"  config_file: '{creds.controller_file}'\n")
+        viewer_conf = Path(td) / "viewer.yaml"
+        viewer_conf.write_text(f"zenoh:\n  config_file: '{creds.peer_files['viewer']}'\n")
         status_file = Path(td) / "status.json"
         worker = [py, "-m", "softarm", "bench", "loop", "--config", str(conf), "--seconds", str(seconds),
                   "--worker-rate", str(rate), WORKER_FLAG, str(status_file)]
@@ -148,7 +155,8 @@ def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber:
         mon = None
         if subscriber:
             time.sleep(1.0 if transport == "thread" else 0.5)
-            mon = subprocess.Popen(wrap([py, "-m", "softarm", "monitor", "--json", "--connect",
+            mon = subprocess.Popen(wrap([py, "-m", "softarm", "monitor", "--config", str(viewer_conf), "--json",
+                                         "--connect",
                                          f"tcp/127.0.0.1:{port}", "--timeout", str(seconds + 2)]),
                                    stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
             procs.append(mon)

@@ -119,17 +119,27 @@ def report(cfg: Config) -> tuple[list[str], list[str]]:
             problems.append(f"boards.valve (node {v.node_id}): safe pressures {v.safe_pressure_bar[0]:g} + "
                             f"{v.safe_pressure_bar[1]:g} = {total:g} bar exceed pressure.pt_max_bar = "
                             f"{cfg.pressure.pt_max_bar:g} (P_t at 100 % stiffness)")
-    zf = cfg.zenoh.config_file
-    if zf:
-        from pathlib import Path
+    from controller.service.auth import inspect_zenoh_file, real_bus
 
-        if not Path(zf).expanduser().is_file():
-            problems.append(f"zenoh.config_file = {zf!r}: no such file")
+    zf = cfg.zenoh.config_file
+    sec = inspect_zenoh_file(zf) if zf else None
+    if sec is not None and "does not exist" in sec.problem:
+        problems.append(f"zenoh.config_file = {zf!r}: no such file")
+    elif sec is not None and sec.problem:
+        lines.append(f"note: {sec.problem}: right for a peer (camera, monitor), refused by `softarm controller` "
+                     "(docs/security.md)")
+    elif sec is not None:
+        lines.append(f"zenoh: peers authenticated ({sec.authenticated}), access control on")
     elif not cfg.zenoh.allow_unauthenticated:
-        lines.append("note: zenoh.config_file is empty: Zenoh peers are not authenticated (docs/security.md)")
+        lines.append("note: zenoh.config_file is empty: `softarm controller` refuses to open Zenoh without "
+                     "authenticated peers (docs/security.md); a peer (camera, monitor) connects without credentials")
     if cfg.zenoh.allow_unauthenticated:
-        lines.append("WARNING: zenoh.allow_unauthenticated is set: any peer that reaches the controller's endpoints "
-                     "may command the arm and inject depth frames (development only)")
+        if real_bus(cfg):
+            problems.append(f"zenoh.allow_unauthenticated on a real CAN bus ({bus.interface} '{bus.channel}'): "
+                            "the controller refuses it")
+        else:
+            lines.append("WARNING: zenoh.allow_unauthenticated is set: any peer that reaches the controller's "
+                         "endpoints may command the arm and inject depth frames (development only)")
     if b.watchdog_timeout_ms < 3 * 1000.0 / rate:
         problems.append(f"boards.watchdog_timeout_ms = {b.watchdog_timeout_ms:g} is under 3 loop periods "
                         f"({3000.0 / rate:.3g} ms): one late cycle would trip every board")
