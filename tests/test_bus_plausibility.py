@@ -5,17 +5,15 @@ a board's sensor-fault bit — and ordinary motion never does."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from typing import NamedTuple
+from collections.abc import Callable, Iterator
+from typing import Any, NamedTuple
 
-import can
 import pytest
 
 from controller.config import load_config
 from controller.safety.bus_plausibility import BusPlausibility
 from controller.service.supervisor import State
 from drivers.can import protocol as p
-from drivers.can.codec import EncoderFbCodec, PressureFbCodec
 from sim.runners.lockstep import LockstepRunner
 
 
@@ -71,26 +69,39 @@ def runner() -> Iterator[LockstepRunner]:
     r.close()
 
 
-def _counter(r: LockstepRunner, can_id: int) -> int:
-    return (r.service.link._rx[can_id].last_counter + 2) & 0x0F
+class _Once:
+    """Stands in for a simulated board's feedback codec: the next frame it encodes is changed by ``change``
+    (status, values) -> (status, values); the frame is otherwise the board's own (its SYNC echo, its CRC)."""
+
+    def __init__(self, codec: Any, change: Callable[[int, tuple[float, ...]], tuple[int, tuple[float, ...]]]) -> None:
+        self.codec, self.change, self.done = codec, change, False
+        self.can_id = codec.can_id
+
+    def encode(self, echo: int, status: int, *values: float) -> bytearray:
+        if not self.done:
+            self.done = True
+            status, values = self.change(status, values)
+        return self.codec.encode(echo, status, *values)
 
 
-def _inject(r: LockstepRunner, can_id: int, data: bytes | bytearray) -> int:
-    """Put one valid frame (CRC right, counter advancing) on the boards' side; cycles until the fault."""
-    r.board_bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
-    for k in range(1, 4):
+def _inject(r: LockstepRunner, board: Any,
+            change: Callable[[int, tuple[float, ...]], tuple[int, tuple[float, ...]]]) -> int:
+    """The next feedback frame of ``board`` carries a changed value; cycles until the supervisor faults."""
+    board.fb = _Once(board.fb, change)
+    for k in range(1, 5):
         r.step()
         if r.service.supervisor.state == State.FAULT:
             return k
     raise AssertionError(f"no fault: {r.service.supervisor.state} {r.service.supervisor.reason}")
 
 
+def _valve(r: LockstepRunner, joint: int) -> Any:
+    return next(v for v in r.boards.valves if v.spec.joint == joint)
+
+
 def test_a_one_radian_encoder_step_inside_the_limits_faults_at_once(runner: LockstepRunner) -> None:
     r = runner
-    node = r.cfg.boards.encoder_node_id
-    codec = EncoderFbCodec(node)
-    q = r.service.estimator.q.tolist()
-    k = _inject(r, codec.can_id, codec.encode(_counter(r, codec.can_id), 0, q[0], q[1] + 1.0, q[2]))
+    k = _inject(r, r.boards.encoder, lambda st, q: (st, (q[0], q[1] + 1.0, q[2])))
     assert k <= 2  # the cycle that polls the frame
     assert "joint 2 encoder jumped +1.0" in r.service.supervisor.reason
     assert r.service.status()["plausibility"]["faults"] == {"encoder_step": 1}
@@ -104,18 +115,14 @@ def test_a_one_radian_encoder_step_inside_the_limits_faults_at_once(runner: Lock
 def test_implausible_pressure_frames_fault(runner: LockstepRunner, ag: float, ant: float, status: int,
                                            needle: str) -> None:
     r = runner
-    node = r.cfg.boards.valve[1].node_id
-    codec = PressureFbCodec(node)
-    k = _inject(r, codec.can_id, codec.encode(_counter(r, codec.can_id), status, ag, ant))
+    k = _inject(r, _valve(r, 1), lambda st, _v: (st | status, (ag, ant)))
     assert k <= 2
     assert needle in r.service.supervisor.reason and "joint 2" in r.service.supervisor.reason
 
 
 def test_encoder_sensor_fault_bit_faults(runner: LockstepRunner) -> None:
     r = runner
-    codec = EncoderFbCodec(r.cfg.boards.encoder_node_id)
-    q = r.service.estimator.q.tolist()
-    _inject(r, codec.can_id, codec.encode(_counter(r, codec.can_id), p.STATUS_SENSOR_FAULT, *q))
+    _inject(r, r.boards.encoder, lambda st, q: (st | p.STATUS_SENSOR_FAULT, q))
     assert "encoder board reports a sensor fault" in r.service.supervisor.reason
 
 

@@ -197,10 +197,11 @@ def test_undefined_heartbeat_state_faults_and_status_still_answers() -> None:
         r.start()
         r.move((0.2, 0.0, 0.0), hold_s=0.1)
         node = r.cfg.boards.valve[0].node_id
-        link = r.service.link
-        # the frame as BoardLink.poll would decode it (valid CRC): its unpacked state byte is 0x42
-        assert HeartbeatCodec(node).decode(HeartbeatCodec(node).encode(3, 0x42, 0))[2] == 0x42
-        link._on_heartbeat(node, 0x42, 0, r.t)
+        import can
+
+        # a valid heartbeat (right id, length, protocol version) whose device state byte is 0x42
+        r.board_bus.send(can.Message(arbitration_id=HeartbeatCodec(node).can_id,
+                                     data=HeartbeatCodec(node).encode(0x42, 0), is_extended_id=False))
         r.step()
         st = r.service.status()
         names = {b["state"] for b in st["boards"].values()}

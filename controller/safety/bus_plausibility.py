@@ -5,7 +5,8 @@ intact from a board that is alive; they say nothing about whether its value can 
 every *new* reading, each a fault reason for the supervisor (docs/faults.md, "Plausibility on the bus"):
 
 - **encoder step**: between two encoder frames joint j moved at most ``max_speed_radps[j] · dt + margin``,
-  ``dt`` the time between the frames (at least one loop period). The limit is the joint's physical speed
+  ``dt`` the time between their sampling instants (the SYNCs they answer; arrival times for readings that do
+  not carry them), at least one loop period. The limit is the joint's physical speed
   (``robot.max_joint_speed_radps``: no muscle, fall or hit moves the joint faster), so a +1 rad step that
   stays inside the joint limits is refused in the cycle it arrives instead of being believed.
 - **pressure out of sensor range**: a reading outside ``pressure.sensor_range_bar`` (a gauge sensor cannot
@@ -38,6 +39,7 @@ class BusPlausibility:
         n = len(self.vmax)
         self._q_last: list[float] | None = None
         self._q_t = -math.inf
+        self._q_ts = math.nan
         self._p_t: list[float] = []
         self.peak_speed_radps = [0.0] * n
         """the fastest joint speed seen between consecutive encoder frames (for docs/faults.md and tuning)"""
@@ -49,10 +51,13 @@ class BusPlausibility:
             return ""
         q = reading.q
         if reading.status & self.bit:
-            self._q_last, self._q_t = list(q), reading.rx_time
+            self._q_last, self._q_t, self._q_ts = list(q), reading.rx_time, getattr(reading, "sample_time", math.nan)
             return self._count("sensor_fault_bit", "encoder board reports a sensor fault (status bit)")
-        last, dt = self._q_last, reading.rx_time - self._q_t
-        self._q_last, self._q_t = list(q), reading.rx_time
+        # the sampling instants when the reading carries them (the SYNC it answers), else the arrival times
+        ts = getattr(reading, "sample_time", math.nan)
+        last, last_ts = self._q_last, self._q_ts
+        dt = ts - last_ts if math.isfinite(ts) and math.isfinite(last_ts) else reading.rx_time - self._q_t
+        self._q_last, self._q_t, self._q_ts = list(q), reading.rx_time, ts
         if last is None:
             return ""
         dt = max(dt, self.period)
