@@ -113,6 +113,10 @@ control:
   stall_timeout_s: 2.0
   cforce_leash_rad: 0.0
   cforce_damping: 0.0
+  hold_on_saturation: true
+  hold_no_progress_s: 0.5
+  hold_resume_s: 0.3
+  hold_yield_rad: 0.03
   stall_progress_rad: 0.01
 zenoh:
   robot: arm1
@@ -153,7 +157,7 @@ camera:
 perception:
   enabled: false
   stale_speed_scale: 0.5
-  stale_stiffness: v_vst
+  stale_stiffness: low
   grid: 32
   eps_m: 0.03
   self_filter_pad_m: 0.02
@@ -171,6 +175,10 @@ perception:
   track_accel_mps2: 6.0
   track_max_missed: 3
   background_change_s: 2.0
+  fallback_human_speed_mps: 1.6
+  fallback_growth_max_m: 0.5
+  fallback_hold: true
+  fallback_stiffness_pct: 50.0
   monitor_rate_hz: 2.0
 cforce:
   method: md

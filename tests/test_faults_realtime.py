@@ -482,8 +482,8 @@ def test_vm_stall(rig: Rig, stall_ms: int) -> None:
 
 
 def _camera_frames_stop(rig: Rig) -> None:
-    """Frames stop (camera process stopped): vision-stale fallback — F_R = 0, V-VST, the reference slowed
-    — without a fault; frames return: back to normal."""
+    """Frames stop (camera process stopped): the vision-lost fallback (remembered map, protective stop, the
+    reference slowed) without a fault; frames return: back to normal."""
     rig.ensure_running(TARGETS[0])
     st = rig.status()
     assert st["vision"]["attached"] and st["vision"]["stale"] is False, st["vision"]

@@ -42,5 +42,14 @@ class ControlConfig:
     motion_check_error_rad: float = spec(0.05, lo=0.001, hi=1.0, unit="rad")
     motion_check_rad: float = spec(3e-4, lo=1e-6, hi=0.1, unit="rad",
                                    doc="what counts as motion: above encoder noise (3 counts of a 16-bit encoder)")
+    hold_on_saturation: bool = spec(True, doc="while F_R is at its clamp (or the arm makes no progress against "
+                                              "a near body) the reference holds instead of pulling the arm in")
+    hold_no_progress_s: float = spec(0.5, lo=0.05, hi=60.0, unit="s",
+                                     doc="no progress this long with F_R != 0 holds the reference")
+    hold_resume_s: float = spec(0.3, lo=0.0, hi=60.0, unit="s",
+                                doc="a saturation hold resumes after F_R has stayed below half its clamp this long")
+    hold_yield_rad: float = spec(0.03, lo=0.001, hi=0.5, unit="rad",
+                                 doc="while held, the hold point follows the arm when it is pushed further than "
+                                     "this from it: the PD never pulls the arm back into a body")
     stall_progress_rad: float = spec(0.01, lo=1e-4, hi=0.5, unit="rad",
                                      doc="the distance to the target must shrink by this much to count as progress")

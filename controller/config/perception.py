@@ -74,8 +74,9 @@ class PerceptionConfig:
     enabled: bool = spec(False, doc="softarm controller runs the perception worker on the camera's depth key")
     stale_speed_scale: float = spec(0.5, lo=0.05, hi=1.0,
                                     doc="vision stale: the reference's joint speed limits times this")
-    stale_stiffness: str = spec("v_vst", choices=["v_vst", "keep"],
-                                doc="vision stale: P_t from V-VST (F_R = 0), or keep the configured policy")
+    stale_stiffness: str = spec("low", choices=["low", "v_vst", "keep"],
+                                doc="vision stale after an operator release: fallback_stiffness_pct ('low'), "
+                                    "V-VST, or the configured policy (while held it is always 'low')")
     grid: int = spec(32, lo=8, hi=128, doc="C-space cells per joint axis")
     eps_m: float = spec(0.03, lo=0.0, hi=0.5, unit="m", doc="safety margin of eq. 2")
     self_filter_pad_m: float = spec(0.02, lo=0.0, hi=0.3, unit="m")
@@ -106,4 +107,13 @@ class PerceptionConfig:
     background_change_s: float = spec(2.0, lo=0.1, hi=600.0, unit="s",
                                       doc="static-scene pixels seen missing this long: reported as a changed "
                                           "background (fixture moved, camera knocked)")
+    fallback_human_speed_mps: float = spec(1.6, lo=0.0, hi=10.0, unit="m/s",
+                                           doc="vision lost: the last map grows as a body moving this fast could "
+                                               "have moved since its capture (docs/supervisor.md)")
+    fallback_growth_max_m: float = spec(0.5, lo=0.0, hi=5.0, unit="m",
+                                        doc="vision lost: the map stops growing at this Cartesian distance")
+    fallback_hold: bool = spec(True, doc="vision lost: protective stop of the reference until frames return or "
+                                         "an operator sends release (false: keep moving at stale_speed_scale)")
+    fallback_stiffness_pct: float = spec(50.0, lo=1.0, hi=100.0, unit="%",
+                                         doc="vision lost: P_t while held (never the V-VST maximum)")
     monitor_rate_hz: float = spec(2.0, lo=0.1, hi=30.0, unit="Hz", doc="occupancy picture publish rate")

@@ -2,7 +2,8 @@
 
 Keys ``softarm/<robot>/cmd/<op>`` with a JSON object payload (docs/telemetry.md):
 ``move {"q": [q1, q2, q3]}``, ``stiffness {"policy": "max"|"constant"|..., "pct": 68}``, ``stop {}``,
-``reset {}``; any may carry ``"id"`` (echoed in the reply). Validation runs in the Zenoh callback thread
+``reset {}``, ``release {}`` (end the protective stop after vision loss); any may carry ``"id"`` (echoed
+in the reply). Validation runs in the Zenoh callback thread
 (never in the loop): known op, a JSON object, no unknown fields, finite numbers, joint targets inside the
 limits, and a token-bucket rate limit. Accepted commands go to the loop through a queue.
 
@@ -27,6 +28,7 @@ FIELDS: dict[str, set[str]] = {
     "stiffness": {"policy", "pct", "id"},
     "stop": {"id"},
     "reset": {"id"},
+    "release": {"id"},
 }
 
 

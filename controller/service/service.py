@@ -43,7 +43,9 @@ from controller.control.trajectory import PointToPoint
 from controller.perception.cobstacle import CObstacleSnapshot
 from controller.safety.bus_plausibility import BusPlausibility
 from controller.safety.plausibility import MotionCheck
-from controller.safety.stiffness import StiffnessPolicy, make_stiffness_policy
+from controller.safety.reference_hold import ReferenceHold, SaturationWatch
+from controller.safety.stiffness import ConstantStiffness, StiffnessPolicy, make_stiffness_policy
+from controller.safety.vision_fallback import FallbackParams, VisionFallback
 from controller.service.boards_layout import layout_from_config
 from controller.service.commands import Command, reply_payload
 from controller.service.flight_recorder import ServiceTap
@@ -148,6 +150,15 @@ class ControllerService:
         self._fallback: StiffnessPolicy = make_stiffness_policy(replace(cfg.stiffness, policy="v_vst"),
                                                                 cfg.pressure.pt_max_bar, self.period)
         self._snap: CObstacleSnapshot | None = None
+        # vision lost: remembered, grown map + protective stop; held off by a body: the reference holds
+        pc = cfg.perception
+        self.fallback = VisionFallback(self.arm, FallbackParams(pc.fallback_human_speed_mps, pc.fallback_growth_max_m,
+                                                                pc.fallback_hold, pc.fallback_stiffness_pct))
+        self._blind_policy: StiffnessPolicy = ConstantStiffness(cfg.pressure.pt_max_bar, pc.fallback_stiffness_pct,
+                                                                name="fallback_low")
+        self.hold = ReferenceHold(n, c.hold_yield_rad)
+        self.sat_watch = SaturationWatch(force_limits(cfg.cforce.max_force_nm, n).tolist(), c.hold_no_progress_s,
+                                         c.hold_resume_s, c.stall_progress_rad)
         # progress watch (stall detection)
         self.stalled = ""
         self.stall_since = math.nan
@@ -221,6 +232,11 @@ class ControllerService:
             if ok:
                 if sup.state == State.READY:
                     self.trajectory.hold(self.estimator.q, now)
+                elif self.hold.active:  # the new segment starts where the arm is held, not where q_ref ran on
+                    self.trajectory.hold(self.hold.q, now)
+                if self.hold.reason in ("saturated", "no_progress"):  # a new target: the operator's new intent
+                    self.hold.clear()
+                    self.sat_watch.reset(now)
                 self.trajectory.move_to(cmd.args["q"], now)
                 self._best_err, self._progress_t, self.stalled = math.inf, now, ""
             return ok, why
@@ -234,6 +250,11 @@ class ControllerService:
             return ok, why
         if cmd.op == "stiffness":
             self.stiffness = cmd.args["policy_obj"]
+            return True, ""
+        if cmd.op == "release":
+            if not self.fallback.release():
+                return False, "nothing to release: the reference is not held for lost vision"
+            self._resume(now, "vision lost: released by the operator, moving on the grown map")
             return True, ""
         return False, f"unknown command {cmd.op!r}"
 
@@ -324,6 +345,9 @@ class ControllerService:
             self.saturated = 0
             self.motion_check.reset()
             self._implausible = ""
+            self.hold.unplace()
+            if self.hold.reason in ("saturated", "no_progress"):
+                self.hold.clear()
             if state != State.RUNNING:
                 self.trajectory.hold(self.estimator.q, now)
         if state != State.INIT:
@@ -344,6 +368,8 @@ class ControllerService:
         est = self.estimator
         q, qd = est.q, est.qd
         q_ref = self.trajectory.update(now)
+        if self.hold.active:  # protective stop: the hold point, never the reference running on
+            q_ref = self.hold.point(q)
         q_ref_free = q_ref
         leash = self.cfg.control.cforce_leash_rad
         if leash > 0.0 and self._acting:
@@ -360,15 +386,16 @@ class ControllerService:
         snap = self.perception.latest() if self.perception is not None else None
         self._snap = snap
         self.cobstacle_age = snap.age(now) if snap is not None else math.nan
-        if self.vision_stale:
-            self.f_r[:] = 0.0  # a C-obstacle from frames that stopped coming is not trusted
-        else:
-            self.f_r[:] = self.cforce(snap, q, qd, now)
+        if self.vision_stale:  # the last map, grown at the assumed human speed (controller.safety.vision_fallback)
+            snap = self._snap = self.fallback.snapshot(now, q)
+        self.f_r[:] = self.cforce(snap, q, qd, now)
         np.add(self.tau_c, self.f_r, out=self.tau)
         if self._damp_w is not None:
             self._damp_along_repulsion(qd)
         self.pt[:] = self.active_policy.total_pressure(qd, self.f_r)
         self._watch_progress(now, q)  # sets self._acting (F_R != 0) for this cycle
+        if self.cfg.control.hold_on_saturation:
+            self._watch_hold(now, q)
         if self.motion_check.enabled:
             qs = q.tolist()
             self._implausible = self.motion_check.update(
@@ -385,11 +412,56 @@ class ControllerService:
             return
         self.vision_stale = stale
         self.vision_events.append((now, stale))
+        if stale:
+            last = self._snap if self._snap is not None else self.perception.latest()  # type: ignore[union-attr]
+            self.fallback.enter(now, last)
+            if self.fallback.held:
+                self.hold.engage("vision_lost", now)
+                self.supervisor.note(now, "vision lost: protective stop, holding on the grown last map")
+            else:
+                self.supervisor.note(now, "vision lost: moving on at reduced speed on the grown last map")
+        else:
+            was_held = self.hold.reason == "vision_lost"
+            if self.fallback.served:  # a grown map is no perception update the moving terms may differentiate
+                self.cforce.reset()   # (costs one prepare in the loop, once; none when no map was remembered)
+            self.fallback.leave()
+            if was_held:
+                self._resume(now, "vision back: resumed")
+            else:
+                self.supervisor.note(now, "vision back")
         self.speed_scale = self.cfg.perception.stale_speed_scale if stale else 1.0
         np.multiply(self._vmax0, self.speed_scale, out=self.trajectory.vmax)
         tr = self.trajectory
-        if not tr.done(now):  # re-plan the segment under way with the new limit (position continuous)
+        if not tr.done(now) and not self.hold.active:  # re-plan the segment under way with the new limit
             tr.move_to(tr.target.copy(), now)
+
+    def _resume(self, now: float, note: str) -> None:
+        """End a hold: the reference re-planned from the hold point to the same target (position continuous)."""
+        tr, h = self.trajectory, self.hold
+        if h.active:
+            target = tr.target.copy()
+            tr.hold(h.q if h.placed else self.estimator.q, now)
+            tr.move_to(target, now)
+            h.clear()
+            self.sat_watch.reset(now)
+        self.supervisor.note(now, note)
+
+    def _watch_hold(self, now: float, q: FloatArray) -> None:
+        """No creeping into a held-off body: a saturated F_R (or no progress while it acts) holds the reference;
+        it resumes once F_R has eased (controller.safety.reference_hold)."""
+        h, w = self.hold, self.sat_watch
+        fr = self.f_r.tolist()
+        if h.reason == "vision_lost":
+            return
+        if h.active:
+            if w.may_resume(now, fr):
+                self._resume(now, f"held off by a body ({h.reason}): resumed")
+            return
+        err = max(abs(a - b) for a, b in zip(q.tolist(), self.trajectory.target.tolist(), strict=True))
+        why = w.engage_reason(now, fr, err)
+        if why and err > self.cfg.control.target_tolerance_rad:
+            h.engage(why, now)
+            self.supervisor.note(now, f"held off by a body ({why}): reference holds")
 
     def _damp_along_repulsion(self, qd: FloatArray) -> None:
         """Adds d = -beta W^1/2 n n^T W^1/2 qd to tau while F_R acts (n = F_R/|F_R|, W = Kd): dissipation
@@ -469,13 +541,18 @@ class ControllerService:
             stiffness_pct=self.pt * (100.0 / self.cfg.pressure.pt_max_bar), saturated=self.saturated,
             policy=str(self.active_policy.name), cforce=str(self.cforce.name), cobstacle_age_s=self.cobstacle_age,
             lateness_us=float(st.lateness[i]) * 1e6, compute_us=float(st.compute[i]) * 1e6, overruns=st.overruns,
-            vision_stale=self.vision_stale, speed_scale=self.speed_scale, stall=self.stalled, **vis))
+            vision_stale=self.vision_stale, speed_scale=self.speed_scale, stall=self.stalled,
+            fallback=self.fallback.mode, hold=self.hold.reason, fallback_growth_m=self.fallback.growth_m, **vis))
 
     @property
     def active_policy(self) -> StiffnessPolicy:
         """The policy P_t comes from now: the configured one, or V-VST while vision is stale."""
-        if self.vision_stale and self.cfg.perception.stale_stiffness == "v_vst":
-            return self._fallback
+        if self.vision_stale:
+            mode = self.cfg.perception.stale_stiffness
+            if self.fallback.held or mode == "low":
+                return self._blind_policy  # never V-VST's maximum against a pinned person
+            if mode == "v_vst":
+                return self._fallback
         return self.stiffness
 
     def joint_state(self) -> FloatArray:
@@ -501,8 +578,11 @@ class ControllerService:
     # ------------------------------------------------------------------ status (any thread)
     def vision_status(self) -> dict[str, Any]:
         src = self.perception
+        fb = self.fallback
         out: dict[str, Any] = {"attached": src is not None, "stale": self.vision_stale,
-                               "speed_scale": self.speed_scale,
+                               "speed_scale": self.speed_scale, "fallback": fb.mode or None,
+                               "fallback_growth_m": None if math.isnan(fb.growth_m) else round(fb.growth_m, 4),
+                               "fallback_since": None if math.isnan(fb.since) else round(fb.since, 4),
                                "events": [{"t": round(t, 4), "stale": s} for t, s in list(self.vision_events)]}
         stats = getattr(src, "stats", None)
         if callable(stats):
@@ -527,6 +607,8 @@ class ControllerService:
             "q_target": [round(float(x), 5) for x in self.trajectory.target],
             "policy": str(self.stiffness.name), "cforce": str(self.cforce.name),
             "vision": self.vision_status(),
+            "hold": {"reason": self.hold.reason or None,
+                     "since": None if math.isnan(self.hold.since) else round(self.hold.since, 4)},
             "stall": {"kind": self.stalled or None,
                       "since": None if math.isnan(self.stall_since) else round(self.stall_since, 4),
                       "timeout_s": self.cfg.control.stall_timeout_s},

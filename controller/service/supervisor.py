@@ -100,6 +100,14 @@ class Supervisor:
         if state not in (State.READY, State.RUNNING):
             self._pending_start = False
 
+    def note(self, now: float, reason: str) -> None:
+        """A degraded mode inside the current state (e.g. running on a protective stop after vision loss):
+        the reason changes and the change is logged in ``transitions``; the state does not."""
+        self.reason = reason
+        self.transitions.append((now, self.state, reason))
+        if len(self.transitions) > 64:
+            del self.transitions[0]
+
     def check(self, h: Health) -> str:
         """The first failed safety check ('' if all pass)."""
         lim = self.limits

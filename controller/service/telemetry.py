@@ -123,6 +123,11 @@ class StateSample:
     dynamic_distance_m: float = math.nan
     camera_pose_residual: float = math.nan  # self-filter residual (pose_monitor): ~0 while the camera is in place
 
+    # vision-lost fallback and reference hold (issue 20; older producers leave the defaults)
+    fallback: str = ""               # "", "hold" (protective stop) or "released" (operator release, still blind)
+    hold: str = ""                   # "", "vision_lost", "saturated" or "no_progress"
+    fallback_growth_m: float = math.nan  # Cartesian growth of the remembered map now (NaN: not in fallback)
+
 
 def body_fields(snap: Any) -> dict[str, Any]:
     """The snapshot's body fields as StateSample keyword arguments (None -> NaN / -1: unknown)."""
@@ -170,6 +175,7 @@ def encode_state(s: StateSample) -> bytes:
         "bodies": s.bodies if s.bodies >= 0 else None,
         "static_distance_m": _f(s.static_distance_m, 4), "dynamic_distance_m": _f(s.dynamic_distance_m, 4),
         "camera_pose_residual": _f(s.camera_pose_residual, 4),
+        "fallback": s.fallback or None, "hold": s.hold or None, "fallback_growth_m": _f(s.fallback_growth_m, 4),
     }
     return json.dumps(doc, separators=(",", ":"), allow_nan=False).encode()
 

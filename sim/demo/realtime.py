@@ -131,7 +131,10 @@ def _namespace(mode: str) -> Iterator[Callable[[list[str]], list[str]]]:
 
 
 def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
-                      progress: Callable[[str], None] = print) -> dict[str, Any]:
+                      progress: Callable[[str], None] = print, camera_kill_s: float | None = None) -> dict[str, Any]:
+    """``camera_kill_s``: the camera process is stopped (SIGTERM) this long after the director starts the
+    scenario, and the controller's vision-lost fallback takes over (docs/supervisor.md); the report says
+    what it did."""
     import tempfile
 
     from controller.service.auth import make_credentials
@@ -164,6 +167,7 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
     pids: dict[str, int] = {}
     director_rc: int | None = None
     interrupted = False
+    killed_mono: float | None = None
     creds = make_credentials(Path(tempfile.mkdtemp(prefix="softarm-demo-")))
     with contextlib.ExitStack() as cleanup, _namespace(mode) as wrap:
         cleanup.callback(shutil.rmtree, creds.directory, True)
@@ -203,11 +207,17 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
                                          *eps,
                                          "--duration", "20", "--out", str(director_file)])
             t_next = time.monotonic() + 2.0
+            t_kill = None if camera_kill_s is None else time.monotonic() + camera_kill_s
             while d.poll() is None:
+                if t_kill is not None and killed_mono is None and time.monotonic() >= t_kill:
+                    killed_mono = time.monotonic()
+                    rcs["camera"] = procs.stop("camera")
+                    progress(f"demo: camera killed {camera_kill_s} s into the scenario (exit code {rcs['camera']})")
                 if time.monotonic() > t_wall + safety + 20:
                     progress("demo: the director overran; stopping")
                     break
-                dead = [n for n, p in procs.procs.items() if p.poll() is not None and n != "director"]
+                dead = [n for n, p in procs.procs.items() if p.poll() is not None and n != "director"
+                        and not (n == "camera" and killed_mono is not None)]
                 if dead:
                     progress(f"demo: {', '.join(dead)} exited early; stopping (see {logs})")
                     break
@@ -221,7 +231,7 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
             progress("demo: interrupted; stopping every process")
         finally:
             for name in ("director", "camera", "controller", "plant", "monitor", "canhub"):
-                if name in procs.procs:
+                if name in procs.procs and not (name == "camera" and killed_mono is not None):
                     rcs[name] = procs.stop(name)
             pids = {n: p.pid for n, p in procs.procs.items()}
     progress(f"demo: all processes stopped (exit codes {rcs}); building the report")
@@ -230,7 +240,7 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
     from sim.demo.report import build_report
 
     return build_report(out, cfg, mode=mode, why=why, rcs=rcs, pids=pids, director_rc=director_rc,
-                        wall_s=time.monotonic() - t_wall)
+                        wall_s=time.monotonic() - t_wall, camera_killed_mono=killed_mono)
 
 
 def _telemetry_lines(path: Path) -> int:

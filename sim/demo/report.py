@@ -24,7 +24,7 @@ def _align(director: dict[str, Any]) -> float | None:
 
 
 def build_report(out: Path, cfg: Config, *, mode: str, why: str, rcs: dict[str, int | None], pids: dict[str, int],
-                 director_rc: int | None, wall_s: float) -> dict[str, Any]:
+                 director_rc: int | None, wall_s: float, camera_killed_mono: float | None = None) -> dict[str, Any]:
     from sim.demo.node import END_AT_S, scenario
     from sim.experiments.hand_scenario import iso_check
     from sim.runners.lockstep import evaluate_segment
@@ -107,12 +107,30 @@ def build_report(out: Path, cfg: Config, *, mode: str, why: str, rcs: dict[str, 
                        "reason": status.get("reason") if status else None},
         "wall_time_s": round(wall_s, 2),
     }
+    if camera_killed_mono is not None:
+        summary["camera_kill"] = camera_kill_summary(st, t, camera_killed_mono - (offset or 0.0))
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     from sim.demo.plots import write_realtime_plots
 
     plots = write_realtime_plots(out, cfg, sc, st, t, truth, forces, summary) if st and truth else []
     write_realtime_report(out / "report.md", summary, plots)
     return summary
+
+
+def camera_kill_summary(st: list[dict[str, Any]], t: np.ndarray, t_kill: float) -> dict[str, Any]:
+    """What the controller's vision-lost fallback did after the camera was killed at ``t_kill`` (scenario s),
+    from its telemetry: when vision was lost, the fallback modes and hold reasons seen, the growth."""
+    after = [(float(ti), d) for ti, d in zip(t.tolist(), st, strict=True) if ti >= t_kill]
+    lost = next((ti for ti, d in after if d.get("vision_stale")), None)
+    growth = [d["fallback_growth_m"] for _ti, d in after if d.get("fallback_growth_m") is not None]
+    pct = [max(d["stiffness_pct"]) for _ti, d in after if d.get("vision_stale") and d.get("stiffness_pct")
+           and None not in d["stiffness_pct"]]
+    return {"killed_at_s": round(t_kill, 3), "vision_lost_at_s": None if lost is None else round(lost, 3),
+            "detect_s": None if lost is None else round(lost - t_kill, 3),
+            "fallback_modes": sorted({d["fallback"] for _ti, d in after if d.get("fallback")}),
+            "hold_reasons": sorted({d["hold"] for _ti, d in after if d.get("hold")}),
+            "max_growth_m": max(growth) if growth else None,
+            "max_stiffness_pct_while_lost": max(pct) if pct else None}
 
 
 def _read(path: Path) -> dict[str, Any]:
@@ -170,6 +188,17 @@ def write_realtime_report(path: Path, s: dict[str, Any], plots: list[str]) -> No
     for c in s["commands"]:
         lines.append(f"- `cmd/{c['op']}` {json.dumps(c['payload'])} → ok={c['reply'].get('ok')} "
                      f"{c['reply'].get('reason') or ''}")
+    ck = s.get("camera_kill")
+    if ck:
+        lines += ["", "## Camera killed", "",
+                  f"The camera process was stopped at t = {ck['killed_at_s']} s (scenario time); the controller "
+                  f"reported vision lost at {ck['vision_lost_at_s']} s ({ck['detect_s']} s later). Fallback modes "
+                  f"seen: {', '.join(ck['fallback_modes']) or 'none'}; hold reasons: "
+                  f"{', '.join(ck['hold_reasons']) or 'none'}; the remembered map grew by up to "
+                  f"{_n(ck['max_growth_m'], '.2f')} m; stiffness while vision was lost at most "
+                  f"{_n(ck['max_stiffness_pct_while_lost'], '.0f')} %. With the camera dead the reference holds "
+                  "until vision returns or an operator sends `release`, so targets after the kill are not "
+                  "reached (docs/supervisor.md)."]
     lines += ["", "## Plots", ""] + [f"![{p}]({p})" for p in plots] + [""]
     path.write_text("\n".join(lines))
 

@@ -18,7 +18,7 @@ import multiprocessing as mp
 import os
 import traceback
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 from typing import Any, Protocol
 
@@ -40,6 +40,9 @@ class RunJob:
     policy: str
     params: tuple[tuple[str, Any], ...] = ()
     """Dotted config keys set over the hand experiments' settings (``run_hand(params=...)``)."""
+    kill_before_s: float | None = None
+    """Also run the scenario with the camera dying this long before this run's closest approach; its metrics
+    go into the row as ``camera_killed`` (the vision-lost fallback, issue 20)."""
 
     @property
     def key(self) -> RunKey:
@@ -66,13 +69,23 @@ def _index_for(cfg: Config) -> Any:
     return _INDEX[key]
 
 
-def run_job(cfg: Config, job: RunJob) -> dict[str, Any]:
-    """One suite row: seed, method, policy and the run's metrics (``hand_metrics``)."""
-    r = run_hand(cfg, job.scenario, job.method, job.policy, _index_for(cfg), keep_trace=False,
-                 params=dict(job.params))
+def _metrics(cfg: Config, job: RunJob, sc: HandScenario) -> dict[str, Any]:
+    r = run_hand(cfg, sc, job.method, job.policy, _index_for(cfg), keep_trace=False, params=dict(job.params))
     m = {k: v for k, v in r.metrics.items() if k != "iso"}
     m["iso"] = r.metrics["iso"]
-    return {"seed": job.scenario.seed, "method": job.method, "policy": job.policy, **m}
+    return m
+
+
+def run_job(cfg: Config, job: RunJob) -> dict[str, Any]:
+    """One suite row: seed, method, policy and the run's metrics (``hand_metrics``); with ``kill_before_s``
+    the camera-killed twin's metrics as ``camera_killed`` (killed ``kill_before_s`` before this run's
+    closest approach, at 0 at the earliest)."""
+    m = _metrics(cfg, job, job.scenario)
+    row = {"seed": job.scenario.seed, "method": job.method, "policy": job.policy, **m}
+    if job.kill_before_s is not None:
+        t_kill = max(0.0, float(m["t_min_clearance_s"]) - job.kill_before_s)
+        row["camera_killed"] = _metrics(cfg, job, replace(job.scenario, camera_kill_s=t_kill))
+    return row
 
 
 def run_job_safe(cfg: Config, job: RunJob) -> Outcome:

@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 
 from controller.cforce.factory import make_cforce
 from controller.config import Config, with_keys
+from controller.perception.vision import StaleAfter
 from sim.experiments.arm_common import policy_for
 from sim.plant.arm import SoftArmPlant
 from sim.plant.contact import Obstacle, ObstacleSpec
@@ -67,6 +68,9 @@ class HandScenario:
     seed: int = 1
     exit_m: float = 0.0
     """After going back to ``hand_from`` the hand keeps going this far along the same line (out of the way)."""
+    camera_kill_s: float | None = None
+    """The camera dies at this time (no frame captured from then on); the service sees vision go stale
+    ``perception.stale_after_ms`` later and falls back (docs/supervisor.md). None: the camera works."""
 
     def direction(self) -> FloatArray:
         d = np.subtract(self.hand_to, self.hand_from)
@@ -173,6 +177,8 @@ class HandRun:
     estimated_distance: list[tuple[float, float | None]]
     frames: int
     metrics: dict[str, Any] = field(default_factory=dict)
+    fallback: list[tuple[float, str, str]] = field(default_factory=list)
+    """(t, fallback mode, hold reason) at every change: what the service's fallback was doing."""
 
 
 def iso_check(parts: dict[str, tuple[FloatArray, FloatArray]], threshold_n: float = 1.0) -> dict[str, Any]:
@@ -244,8 +250,19 @@ def run_hand(cfg: Config, sc: HandScenario, method: str, policy: str, index: Any
                             stiffness=policy_for(cfg, pol, lo, hi, period), record_s=sc.duration_s + 1.0)
     vision = SimVision(cfg, plant_scene(plant, room()), lambda: plant.q, lambda: runner.service.estimator.q,
                        seed=sc.seed, index=index)
-    runner.service.perception = vision
+    if sc.camera_kill_s is not None:
+        vision.stop_at = sc.camera_kill_s
+        runner.service.perception = StaleAfter(vision, cfg.perception.stale_after_ms * 1e-3)
+    else:
+        runner.service.perception = vision
     clear: list[float] = []
+    modes: list[tuple[float, str, str]] = []
+    svc = runner.service
+
+    def watch_modes(t: float) -> None:
+        m = (svc.fallback.mode, svc.hold.reason)
+        if not modes or modes[-1][1:] != m:
+            modes.append((t, *m))
 
     def move_hand(t: float) -> None:
         p, v = sc.mount(t)
@@ -256,6 +273,7 @@ def run_hand(cfg: Config, sc: HandScenario, method: str, policy: str, index: Any
     runner.hooks.append(move_hand)
     runner.hooks.append(vision.hook)
     runner.hooks.append(lambda _t: clear.append(clearance(plant, parts)))
+    runner.hooks.append(watch_modes)
     try:
         runner.start()
         runner.service.move_to(np.asarray(sc.q_a))
@@ -271,7 +289,7 @@ def run_hand(cfg: Config, sc: HandScenario, method: str, policy: str, index: Any
         forces = {p.region: p.obstacle.history.arrays() for p in parts}
         run = HandRun(sc, method, policy, t, rec.series("q").copy(), rec.series("f_r").copy(),
                       rec.series("pt").copy() * (100.0 / cfg.pressure.pt_max_bar), cl, forces,
-                      [(e["t"], e["min_distance_m"]) for e in vision.log], vision.processed)
+                      [(e["t"], e["min_distance_m"]) for e in vision.log], vision.processed, fallback=modes)
         run.metrics = hand_metrics(run, np.asarray(sc.q_b), tol_rad)
         if not keep_trace:
             run.force_n = {}
@@ -302,7 +320,22 @@ def hand_metrics(run: HandRun, q_b: FloatArray, tol: float) -> dict[str, Any]:
         "min_stiffness_pct": float(np.min(run.pt_pct[run.t >= max(0.3, min(run.scenario.t_move_s,
                                                                          run.scenario.t_enter_s))])),
         "camera_frames": run.frames,
+        "camera_kill_s": run.scenario.camera_kill_s,
+        "t_min_clearance_s": float(run.t[int(np.argmin(run.clearance_m))]) if run.t.size else None,
+        "held_s": _held_s(run),
+        "fallback_modes": sorted({m for _t, m, _h in run.fallback if m}),
+        "hold_reasons": sorted({h for _t, _m, h in run.fallback if h}),
     }
+
+
+def _held_s(run: HandRun) -> float:
+    """Total time the reference was held (any reason)."""
+    total, end = 0.0, float(run.t[-1]) if run.t.size else 0.0
+    for i, (t, _m, h) in enumerate(run.fallback):
+        if h:
+            nxt = run.fallback[i + 1][0] if i + 1 < len(run.fallback) else end
+            total += nxt - t
+    return round(total, 4)
 
 
 def scenario_dict(sc: HandScenario) -> dict[str, Any]:

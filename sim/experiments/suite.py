@@ -9,6 +9,11 @@ a row is the same whichever executor ran it (``sim.experiments.executors``: a lo
 Rows are written to ``runs.jsonl`` as they finish and a re-started suite skips the runs already there
 (``sim.experiments.run_store``); ``results.json`` / ``summary.md`` / ``suite.png`` are built from the rows at
 the end, ordered by seed regardless of completion order.
+
+With ``camera_kill_before_s`` every run is paired (``RunJob.kill_before_s``): the camera working, then the
+same seed with the camera dying that long before the working run's closest approach (the vision-lost
+fallback, issue 20); the summary then has a ``/camera-killed`` row per method/policy and ``camera_kill``
+compares the pairs against the issue-20 target.
 """
 
 from __future__ import annotations
@@ -33,6 +38,10 @@ from sim.experiments.run_store import RunStore
 from sim.runners.vision_lockstep import build_index, experiment_config
 
 SPEED_RANGE = (0.2, 2.0)
+#: the issue-20 target: hands up to this speed must not be touched at all with the camera killed
+SLOW_HAND_MPS = 0.5
+#: a killed run's peak counts as "above the camera-working run" only beyond the contact threshold (1 N)
+WORSE_MARGIN_N = 1.0
 
 
 def draw_scenario(seed: int, arm: ArmModel, base: HandScenario | None = None) -> HandScenario:
@@ -60,14 +69,62 @@ def draw_scenario(seed: int, arm: ArmModel, base: HandScenario | None = None) ->
                         duration_s=base.duration_s, seed=seed)
 
 
+def _key(r: dict[str, Any]) -> str:
+    base = f"{r['method']}/{r['policy']}"
+    return base if r.get("condition", "camera") == "camera" else f"{base}/{r['condition']}"
+
+
+def with_killed(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The rows plus, for each row that carries one, its camera-killed twin as a row of its own."""
+    out = list(rows)
+    for r in rows:
+        k = r.get("camera_killed")
+        if k is not None:
+            out.append({"seed": r["seed"], "method": r["method"], "policy": r["policy"],
+                        "condition": "camera-killed", **k})
+    return out
+
+
+def compare_kill(rows: list[dict[str, Any]], speeds: Mapping[int, float]) -> dict[str, Any]:
+    """Camera-killed vs camera-working, paired by seed/method/policy: the issue-20 target as measured."""
+    out: dict[str, Any] = {}
+    for w in rows:
+        r = w.get("camera_killed")
+        if r is None:
+            continue
+        v = float(speeds[w["seed"]])
+        d = out.setdefault(f"{w['method']}/{w['policy']}", {
+            "pairs": 0, "worse": [], "slow_pairs": 0, "slow_contacts": [], "contacts_working": 0,
+            "contacts_killed": 0, "reached_killed": 0, "peak_killed_n_max": 0.0, "held_s_median": None,
+            "_held": []})
+        d["pairs"] += 1
+        d["contacts_working"] += bool(w["contact"])
+        d["contacts_killed"] += bool(r["contact"])
+        d["reached_killed"] += r["time_to_target_s"] is not None
+        d["peak_killed_n_max"] = max(d["peak_killed_n_max"], float(r["peak_force_n"]))
+        d["_held"].append(float(r.get("held_s", 0.0)))
+        if r["peak_force_n"] > w["peak_force_n"] + WORSE_MARGIN_N:
+            d["worse"].append({"seed": w["seed"], "speed_mps": round(v, 3),
+                               "peak_killed_n": round(r["peak_force_n"], 2),
+                               "peak_working_n": round(w["peak_force_n"], 2)})
+        if v <= SLOW_HAND_MPS:
+            d["slow_pairs"] += 1
+            if r["contact"]:
+                d["slow_contacts"].append({"seed": w["seed"], "speed_mps": round(v, 3),
+                                           "peak_killed_n": round(r["peak_force_n"], 2)})
+    for d in out.values():
+        d["held_s_median"] = float(np.median(d.pop("_held"))) if d["pairs"] else None
+        d["target_met"] = not d["worse"] and not d["slow_contacts"]
+    return out
+
+
 def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     out: dict[str, Any] = {}
-    keys = sorted({(r["method"], r["policy"]) for r in rows})
-    for method, policy in keys:
-        rs = [r for r in rows if r["method"] == method and r["policy"] == policy]
+    for key in sorted({_key(r) for r in rows}):
+        rs = [r for r in rows if _key(r) == key]
         hit = [r for r in rs if r["contact"]]
         ttt = [r["time_to_target_s"] for r in rs if r["time_to_target_s"] is not None]
-        out[f"{method}/{policy}"] = {
+        out[key] = {
             "runs": len(rs),
             "share_no_contact": sum(not r["contact"] for r in rs) / len(rs),
             "contacts": len(hit),
@@ -82,32 +139,36 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def suite_jobs(scenarios: Sequence[HandScenario], methods: Sequence[str], policies: Sequence[str],
-               params: Mapping[str, Any] | None = None) -> list[RunJob]:
+               params: Mapping[str, Any] | None = None, kill_before_s: float | None = None) -> list[RunJob]:
     """Every method x policy on every scenario (the same approaches: a paired comparison)."""
     for p in policies:
         if p not in POLICIES:
             raise ValueError(f"unknown stiffness policy {p!r}; known: {', '.join(POLICIES)}")
     frozen = tuple(sorted((params or {}).items()))
-    return [RunJob(sc, m, p, frozen) for sc in scenarios for m in methods for p in policies]
+    return [RunJob(sc, m, p, frozen, kill_before_s) for sc in scenarios for m in methods for p in policies]
 
 
 def run_suite(out_dir: Path, seeds: int, cfg: Config | None = None, *, first_seed: int = 0,
               methods: list[str] | None = None, policies: list[str] | None = None, grid: int = 24,
               workers: int = 2, executor: Executor | None = None, params: Mapping[str, Any] | None = None,
-              duration_s: float = 5.0, fresh: bool = False, progress_out: TextIO | None = None) -> dict[str, Any]:
+              duration_s: float = 5.0, fresh: bool = False, progress_out: TextIO | None = None,
+              camera_kill_before_s: float | None = None) -> dict[str, Any]:
     """Run (or resume) the suite into ``out_dir``: rows go to ``runs.jsonl`` as they finish (``RunStore``);
     runs already there are not run again. ``executor``: where runs execute (default: a local pool of
     ``workers``); ``params``: dotted config keys over the hand experiments' settings; ``duration_s``: each
-    scenario's length (5 s; the task move starts at 0.4 s)."""
+    scenario's length (5 s; the task move starts at 0.4 s); ``camera_kill_before_s``: pair every run with
+    its camera-killed twin (module docstring)."""
     cfg = experiment_config(cfg or load_config(), grid=grid)
     methods = methods or ["md", "pd"]
     policies = policies or list(POLICIES)
     arm = ArmModel.from_config(cfg.robot)
     base = HandScenario(t_move_s=0.4, duration_s=duration_s)
     scenarios = [draw_scenario(s, arm, base) for s in range(first_seed, first_seed + seeds)]
-    jobs = suite_jobs(scenarios, methods, policies, params)
+    jobs = suite_jobs(scenarios, methods, policies, params, camera_kill_before_s)
     header = {"experiment": "suite", "config": to_plain(cfg), "params": dict(sorted((params or {}).items())),
               "scenario_base": asdict(replace(base, seed=0))}
+    if camera_kill_before_s is not None:  # a store of unpaired rows is not resumed into a paired suite
+        header["camera_kill_before_s"] = camera_kill_before_s
     store = RunStore(out_dir, header, fresh=fresh)
     todo = [j for j in jobs if j.key not in store.done()]
     own = executor is None
@@ -136,10 +197,12 @@ def run_suite(out_dir: Path, seeds: int, cfg: Config | None = None, *, first_see
     doc = {"experiment": "suite", "seeds": [first_seed, first_seed + seeds], "grid": grid, "methods": methods,
            "policies": policies, "camera": {"rate_hz": cfg.camera.rate_hz, "latency_ms": cfg.camera.latency_ms},
            "duration_s": duration_s, "params": header["params"],
-           "summary": summarise(rows), "scenarios": [asdict(s) for s in scenarios], "runs": rows,
+           "summary": summarise(with_killed(rows)), "scenarios": [asdict(s) for s in scenarios], "runs": rows,
            "failed": [{"seed": k[0], "method": k[1], "policy": k[2], "error": e} for k, e in sorted(failed.items())],
            "resumed_runs": len(jobs) - len(todo), "wall_s": round(time.perf_counter() - t0, 1),
-           "executor": ex.name, "slots": ex.slots}
+           "executor": ex.name, "slots": ex.slots, "camera_kill_before_s": camera_kill_before_s}
+    if camera_kill_before_s is not None:
+        doc["camera_kill"] = compare_kill(rows, {s.seed: s.speed_mps for s in scenarios})
     if rows:
         plot_suite(doc, out_dir / "suite.png")
         doc["figures"] = ["suite.png"]
@@ -173,8 +236,7 @@ def plot_suite(doc: dict[str, Any], out: Path) -> None:
     ax.set_title(f"{len(speeds)} seeded hand approaches")
     cmap = plt.get_cmap("tab10")
     for i, n in enumerate(names):
-        method, policy = n.split("/")
-        rs = [r for r in doc["runs"] if r["method"] == method and r["policy"] == policy and r["contact"]]
+        rs = [r for r in with_killed(doc["runs"]) if _key(r) == n and r["contact"]]
         ax2.scatter([speeds[r["seed"]] for r in rs], [r["peak_force_n"] for r in rs], s=14, color=cmap(i),
                     label=f"{n} ({len(rs)} contacts)", alpha=0.7)
     ax2.axhline(280, color="red", lw=0.8, ls="--")
@@ -202,6 +264,22 @@ def summary_markdown(doc: dict[str, Any]) -> str:
                      f"{f(s['peak_force_n_mean_in_contact'])} / {f(s['peak_force_n_max'])} | "
                      f"{f(s['impulse_ns_mean_in_contact'], 2)} | {100 * s['share_within_iso']:.0f} % | "
                      f"{100 * s['share_reached']:.0f} % | {f(s['time_to_target_s_median'], 2)} |")
+    kill = doc.get("camera_kill")
+    if kill:
+        lines += ["", f"Camera killed {doc['camera_kill_before_s']} s before the camera-working run's closest "
+                  "approach (paired by seed):", "",
+                  "| method/policy | pairs | contacts working / killed | killed peak > working peak + 1 N "
+                  f"| contacts, hands <= {SLOW_HAND_MPS} m/s, killed | killed runs reaching the target "
+                  "| held s (median) | target |", "|---|---|---|---|---|---|---|---|"]
+        for k, d in kill.items():
+            worse = ", ".join(f"seed {w['seed']} ({w['speed_mps']} m/s: {w['peak_killed_n']} vs "
+                              f"{w['peak_working_n']} N)" for w in d["worse"]) or "none"
+            slow = ", ".join(f"seed {w['seed']} ({w['speed_mps']} m/s, {w['peak_killed_n']} N)"
+                             for w in d["slow_contacts"]) or "none"
+            lines.append(f"| {k} | {d['pairs']} | {d['contacts_working']} / {d['contacts_killed']} | "
+                         f"{len(d['worse'])}: {worse} | {len(d['slow_contacts'])} of {d['slow_pairs']}: {slow} | "
+                         f"{d['reached_killed']} | {f(d['held_s_median'], 2)} | "
+                         f"{'met' if d['target_met'] else 'NOT met'} |")
     if doc.get("failed"):
         lines.append(f"\n{len(doc['failed'])} run(s) failed (not in the table; tracebacks in failures.jsonl, "
                      "retried when the same command runs again): "

@@ -106,6 +106,7 @@ class SimVision:
         self.latency = cfg.camera.latency_ms * 1e-3
         self.processing_s = processing_s
         self._next_capture = start_s
+        self.stop_at = math.inf  # the camera dies: no frame is captured at or after this time
         self._pending: deque[_Pending] = deque()
         self._snapshot: CObstacleSnapshot | None = None
         self.seq = 0
@@ -115,7 +116,7 @@ class SimVision:
 
     def hook(self, now: float) -> None:
         """Capture the frames due by ``now``, then map the ones whose latency has passed."""
-        while self._next_capture <= now + 1e-12:
+        while self._next_capture <= now + 1e-12 and self._next_capture < self.stop_at:
             t = self._next_capture
             self.seq += 1
             depth = self.camera.render_metres(self.q_true(), t)

@@ -22,6 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "run)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="lockstep: simulated-time budget; targets that do not fit are skipped (default: all)")
+    parser.add_argument("--camera-kill", type=float, default=None, metavar="S",
+                        help="realtime: stop the camera process S s into the scenario (the controller's "
+                             "vision-lost fallback takes over; the report says what it did)")
     parser.add_argument("--fast", action="store_true",
                         help="lockstep: do not pace to the wall clock (faster; loop lateness then means nothing)")
 
@@ -37,6 +40,9 @@ def run(args: argparse.Namespace) -> int:
         return 2
     cfg = load_config(args.config)
     out = Path(args.out)
+    if args.camera_kill is not None and (args.mode != "realtime" or args.camera_kill < 0):
+        print(f"softarm demo: --camera-kill {args.camera_kill}: needs --mode realtime and S >= 0 seconds")
+        return 2
     if args.mode == "realtime" and (args.fast or args.duration is not None):
         print("softarm demo: --fast and --duration apply to --mode lockstep; the real-time demo runs its "
               "scenario's fixed timeline")
@@ -45,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
         from sim.demo.realtime import run_realtime_demo
 
         try:
-            r = run_realtime_demo(cfg, out, processes=args.processes)
+            r = run_realtime_demo(cfg, out, processes=args.processes, camera_kill_s=args.camera_kill)
         except RuntimeError as e:
             print(f"softarm demo: {e}")
             return 2
@@ -54,7 +60,13 @@ def run(args: argparse.Namespace) -> int:
               f"{h['min_clearance_m']} m, contact {h['contact']}, peak {h['peak_force_n']:.1f} N, ISO ok "
               f"{h['within_iso']}; telemetry {r['telemetry']['received_state']} state samples; wrote "
               f"{out}/summary.json, {out}/report.md and plots in {r['wall_time_s']} s")
-        return 0 if r["all_reached"] and r["director"]["ok"] else 1
+        ck = r.get("camera_kill")
+        if ck:
+            print(f"demo: camera killed at {ck['killed_at_s']} s, vision lost at {ck['vision_lost_at_s']} s, fallback "
+                  f"{ck['fallback_modes']}, hold {ck['hold_reasons']}")
+        # with the camera killed the arm holds (targets after the kill are not reached): success is no contact
+        ok = (not r["hand"]["contact"]) if ck else r["all_reached"]
+        return 0 if ok and r["director"]["ok"] else 1
     s = run_demo(cfg, out, duration=args.duration, paced=not args.fast)
     lp = s["loop"]
     print(f"demo: {len(s['targets'])} targets, all reached: {s['all_reached']}; loop {lp['rate_hz']:g} Hz lateness "

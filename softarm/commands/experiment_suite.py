@@ -24,6 +24,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "instance of --workers CPUs on loopback")
     parser.add_argument("--workers", type=int, default=2,
                         help="local: worker processes (1: in this process); local Ray: its CPUs")
+    parser.add_argument("--camera-kill-before", type=float, default=None, metavar="S",
+                        help="pair every run with one whose camera dies S s before the working run's closest "
+                             "approach (the vision-lost fallback); the summary compares the pairs")
     parser.add_argument("--fresh", action="store_true",
                         help="discard the runs already in --out instead of resuming from them")
 
@@ -47,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         res = run_suite(args.out, args.seeds, cfg, first_seed=args.first_seed, methods=args.methods.split(","),
                         policies=args.policies.split(","), grid=args.grid, executor=executor,
-                        duration_s=args.duration, fresh=args.fresh, progress_out=sys.stderr)
+                        duration_s=args.duration, fresh=args.fresh, progress_out=sys.stderr,
+                        camera_kill_before_s=args.camera_kill_before)
     except (StoreMismatch, ValueError) as exc:
         print(f"softarm experiment suite: {exc}", file=sys.stderr)
         return 2

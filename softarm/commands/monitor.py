@@ -23,6 +23,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="give up after S seconds (exit 1 if nothing arrived)")
 
 
+def _vision(state: dict[str, Any]) -> str:
+    """'ok', or what the vision-lost fallback does (docs/supervisor.md)."""
+    if not state.get("vision_stale"):
+        return "ok"
+    return f"LOST (fallback {state.get('fallback')}, map grown {_n(state.get('fallback_growth_m'), '.2f', ' m')})"
+
+
 def _fmt(v: list[float] | None, w: int = 8, nd: int = 3) -> str:
     return " ".join(f"{x:+{w}.{nd}f}" for x in v) if v else "-"
 
@@ -73,7 +80,7 @@ def render(state: dict[str, Any] | None, loop: dict[str, Any] | None, reply: dic
             f"frame age {_n(state.get('cobstacle_age_s'), '.3f', ' s')}   update "
             f"{_n(state.get('perception_update_ms'), '.2f', ' ms')}   capture->snapshot "
             f"{_n(state.get('perception_e2e_ms'), '.1f', ' ms')}",
-            f"vision {'STALE (fallback: F_R = 0, slower)' if state.get('vision_stale') else 'ok'}   speed x"
+            f"vision {_vision(state)}   hold {state.get('hold') or 'no'}   speed x"
             f"{_n(state.get('speed_scale'), 'g')}   stall {state.get('stall') or 'no'}",
         ]
     if picture is not None:

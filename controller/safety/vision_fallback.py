@@ -1,0 +1,198 @@
+"""Vision lost: remember the last C-obstacle map, grow it at the assumed human speed, keep its repulsion.
+
+When the camera stops, the last map is the best knowledge there is of where people were; dropping it
+(F_R = 0) drives the arm blind into them. Instead, every body the map holds is assumed to have moved
+towards the arm at up to ``perception.fallback_human_speed_mps`` since the frame's capture: the last map's
+C-obstacle is box-dilated in C-space by
+
+    r_j = ceil( delta / (rho_j * cell_j) ) cells along joint axis j,  delta = v_h * (now - capture stamp)
+
+where rho_j is the Jacobian column bound of joint j (the distance from joint j to the farthest point of the
+arm: sum of the distal link lengths plus half a link width), i.e. |dp| <= sum_j rho_j |dq_j| for every
+point p of the arm. Derivation and what it does and does not cover: docs/supervisor.md. The growth stops
+at ``perception.fallback_growth_max_m`` and never reaches into the cell box around the arm's configuration
+when vision was lost (a C-obstacle that contains q gives no usable repulsion direction): a body may be
+right next to the arm, so F_R pushes the arm away from it once; the map does not chase the arm (a
+blind arm shoved on and on by a growing field is not a protective stop).
+
+:class:`VisionFallback` also says what the service should do meanwhile (``held``: a protective stop of the
+reference until frames return or an operator releases it; the stiffness while held is
+``fallback_stiffness_pct``, never the V-VST maximum) and reports it (``mode``, ``growth_m``). After a
+release the last map is served as it was seen, ungrown, and keeps its repulsion: the operator has vouched
+that nothing moved into the arm's way, not that the bodies seen have gone.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.control.arm_model import ArmModel
+from controller.perception.cobstacle import CObstacleSnapshot
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+#: the grown map is rebuilt at most this often (and whenever the growth in cells changes)
+REGROW_PERIOD_S = 0.02
+#: grown snapshots carry negative sequence numbers (never a camera's): the C-Force sees a new update with the
+#: same capture stamp, so moving-obstacle terms (which need a positive time step) stay off
+GROWN_SEQ_BASE = -1
+
+
+def cspace_levers(arm: ArmModel) -> FloatArray:
+    """rho_j: distance from joint j to the farthest point of the arm (sum of distal lengths + half width)."""
+    tail = np.cumsum(arm.lengths[::-1])[::-1]
+    return np.asarray(tail + 0.5 * float(np.max(arm.widths)), dtype=float)
+
+
+def growth_cells(delta_m: float, levers: FloatArray, cell: FloatArray) -> tuple[int, ...]:
+    """Cells per axis a body that moved ``delta_m`` grows the C-obstacle by (see the module docstring)."""
+    if not delta_m > 0.0:
+        return tuple(0 for _ in levers)
+    return tuple(int(math.ceil(delta_m / (float(r) * float(c)) - 1e-9)) if c > 0 else 0
+                 for r, c in zip(levers, cell, strict=True))
+
+
+def dilate(occ: BoolArray, cells: tuple[int, ...]) -> BoolArray:
+    """Box dilation, separable: along each axis j a max filter of half-width cells[j] (numpy slices only)."""
+    out = occ.copy()
+    for axis, r in enumerate(cells):
+        n = out.shape[axis]
+        r = min(int(r), n - 1)
+        if r <= 0:
+            continue
+        src = out.copy()
+        for k in range(1, r + 1):
+            lo = [slice(None)] * out.ndim
+            hi = [slice(None)] * out.ndim
+            lo[axis], hi[axis] = slice(0, n - k), slice(k, n)
+            out[tuple(lo)] |= src[tuple(hi)]
+            out[tuple(hi)] |= src[tuple(lo)]
+    return out
+
+
+def guard_cells(snap: CObstacleSnapshot, q: FloatArray) -> FloatArray:
+    """(M, N) |index offset| of every occupied cell from q, in cells (fractional)."""
+    idx = np.nonzero(snap.occupied)
+    if idx[0].size == 0:
+        return np.zeros((0, snap.ndim))
+    cell = snap.cell_size
+    cols = []
+    for j, i in enumerate(idx):
+        a = snap.axes[j]
+        cols.append(np.abs(a[i] - float(q[j])) / (cell[j] if cell[j] > 0 else 1.0))
+    return np.stack(cols, axis=1)
+
+
+def clear_growth(offsets: FloatArray, want: tuple[int, ...], levers: FloatArray, cell: FloatArray,
+                 delta_m: float) -> tuple[tuple[int, ...], float]:
+    """The largest growth <= ``want`` (by shrinking delta) that leaves q's own cell box (|offset| < 1 cell on
+    every axis) free; returns (cells, delta actually used)."""
+    def clear(r: tuple[int, ...]) -> bool:
+        return offsets.size == 0 or bool(np.min(np.max(offsets - np.asarray(r, dtype=float), axis=1)) >= 1.0)
+
+    if clear(want):
+        return want, delta_m
+    # candidate deltas: the breakpoints where some axis gains a cell, below delta_m, largest first
+    cands = sorted({n * float(r) * float(c) for r, c, w in zip(levers, cell, want, strict=True)
+                    for n in range(0, w + 1) if n * float(r) * float(c) < delta_m}, reverse=True)
+    for d in cands:
+        r = growth_cells(d, levers, cell)
+        if clear(r):
+            return r, d
+    return tuple(0 for _ in want), 0.0
+
+
+@dataclass
+class FallbackParams:
+    human_speed_mps: float = 1.6
+    growth_max_m: float = 0.5
+    hold: bool = True
+    stiffness_pct: float = 30.0
+
+
+class VisionFallback:
+    """The vision-lost state: the remembered map, its growth, the hold, and what telemetry says."""
+
+    def __init__(self, arm: ArmModel, params: FallbackParams) -> None:
+        self.params = params
+        self.levers = cspace_levers(arm)
+        self.active = False       # vision is stale
+        self.held = False         # protective stop of the reference (until fresh frames or release)
+        self.released = False     # an operator released the hold while vision is still lost
+        self.since = math.nan
+        self.growth_m = math.nan  # Cartesian growth of the map served now (NaN: no map / not active)
+        self.growth_cells: tuple[int, ...] = ()
+        self._base: CObstacleSnapshot | None = None
+        self._grown: CObstacleSnapshot | None = None
+        self._grown_at = -math.inf
+        self._cap_m = math.nan  # the growth that reaches the arm's cell box at the loss (set on the first call)
+        self._seq = GROWN_SEQ_BASE
+
+    @property
+    def served(self) -> bool:
+        """A grown map has been handed out since vision was lost."""
+        return self._grown is not None
+
+    @property
+    def mode(self) -> str:
+        """'' (vision fine), 'hold' (protective stop) or 'released' (moving on the grown map after release)."""
+        if not self.active:
+            return ""
+        return "hold" if self.held else "released"
+
+    def enter(self, now: float, last: CObstacleSnapshot | None) -> None:
+        """Vision went stale: remember ``last`` (the newest snapshot there was) and hold if configured."""
+        self.active, self.since = True, now
+        self.held, self.released = self.params.hold, False
+        self._base = last
+        self._grown, self._grown_at, self._cap_m = None, -math.inf, math.nan
+        self.growth_m, self.growth_cells = math.nan, ()
+
+    def leave(self) -> None:
+        """Fresh frames again: forget the remembered map; the camera's snapshots take over."""
+        self.active = self.held = self.released = False
+        self._base = self._grown = None
+        self.growth_m, self.growth_cells = math.nan, ()
+        self.since = math.nan
+
+    def release(self) -> bool:
+        """Operator release of the hold (vision still lost); False when there was nothing held."""
+        if not self.held:
+            return False
+        self.held, self.released = False, True  # the operator vouches for the path: no growth from now on
+        self._grown, self._grown_at = None, -math.inf
+        return True
+
+    def snapshot(self, now: float, q: FloatArray) -> CObstacleSnapshot | None:
+        """The remembered map grown to ``now`` (None: there never was one). Rebuilt when the growth in cells
+        changes, at most every REGROW_PERIOD_S."""
+        base = self._base
+        if base is None:
+            return None
+        if self.released:
+            self.growth_m, self.growth_cells = 0.0, ()
+            return base
+        if self._grown is not None and now - self._grown_at < REGROW_PERIOD_S:
+            return self._grown
+        p = self.params
+        cell = base.cell_size
+        if math.isnan(self._cap_m):  # once, at the configuration where vision was lost
+            top = growth_cells(p.growth_max_m, self.levers, cell)
+            self._cap_m = clear_growth(guard_cells(base, q), top, self.levers, cell, p.growth_max_m)[1]
+        used = min(p.human_speed_mps * max(0.0, base.age(now)), self._cap_m)
+        cells = growth_cells(used, self.levers, cell)
+        self._grown_at = now
+        if self._grown is not None and cells == self.growth_cells:
+            return self._grown
+        occ = dilate(base.occupied, cells) if any(cells) else base.occupied
+        self._seq -= 1
+        stats = dict(base.stats)
+        stats["occupied_cells"] = float(np.count_nonzero(occ))
+        stats["fallback_growth_m"] = used
+        self._grown = CObstacleSnapshot(occ, base.axes, base.stamp, self._seq, base.occluded, None, stats)
+        self.growth_m, self.growth_cells = used, cells
+        return self._grown
