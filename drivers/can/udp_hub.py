@@ -4,7 +4,10 @@ A CAN bus is one medium every node hears. ``virtual`` is that medium inside one 
 needs a namespace with a multicast route (docs/design.md#buses-on-one-host); SocketCAN needs ``vcan``.
 :class:`CanHub` is the
 medium as one UDP socket on ``127.0.0.1``: every datagram a node sends reaches every *other* registered node,
-in the order the hub received them, so a node never hears itself (as on CAN with own-message receive off).
+so a node never hears itself (as on CAN with own-message receive off). Ideal mode forwards in arrival order
+at once; medium mode (``bitrate``, what ``softarm sim canhub`` runs by default) puts every frame through
+:class:`~drivers.can.medium.BusMedium`: serialised at the bit rate, arbitration by id, refusals and drops
+counted. Kernel receive-buffer drops are counted too (``SO_RXQ_OVFL``), at the hub and at every node.
 
 :class:`UdpHubBus` is the python-can node. Its socket is *connected* to the hub, so the kernel drops
 datagrams from anyone else and reports a hub that is not there as ``ConnectionRefusedError`` (raised as
@@ -32,7 +35,11 @@ from typing import Any
 
 import can
 
+from .medium import BusMedium
+
 log = logging.getLogger(__name__)
+SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux: the kernel's count of datagrams dropped on this socket
+_OVFL = struct.Struct("I")
 
 VERSION = 1
 HEADER = struct.Struct("<BBBBI")
@@ -124,8 +131,10 @@ class UdpHubBus(can.BusABC):
             self._sock.close()
             raise
         self._sock.setblocking(False)
+        _enable_overflow_count(self._sock)
         self._last_tx = 0.0
         self.bad_datagrams = 0
+        self.rx_dropped = 0  # datagrams the kernel dropped because this node did not read fast enough
         self.channel_info = f"udp_hub {channel} (node {self._sock.getsockname()[1]})"
         super().__init__(channel=channel, **kwargs)
         self._hello()
@@ -155,7 +164,8 @@ class UdpHubBus(can.BusABC):
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             try:
-                buf = self._sock.recv(HEADER.size + MAX_DATA + 1)
+                buf, anc, _flags, _addr = self._sock.recvmsg(HEADER.size + MAX_DATA + 1, _ANC_SIZE)
+                self.rx_dropped = _overflow(anc, self.rx_dropped)
             except BlockingIOError:
                 buf = b""
             except ConnectionRefusedError:  # the hub went away; keep calling HELLO until it is back
@@ -192,26 +202,55 @@ class UdpHubBus(can.BusABC):
         super().shutdown()
 
 
+_ANC_SIZE = socket.CMSG_SPACE(_OVFL.size)
+
+
+def _enable_overflow_count(sock: socket.socket) -> None:
+    with contextlib.suppress(OSError):
+        sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+
+
+def _overflow(anc: list[tuple[int, int, bytes]], previous: int) -> int:
+    """The kernel's cumulative drop count from a datagram's ancillary data (unchanged without one)."""
+    for level, kind, data in anc:
+        if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(data) >= _OVFL.size:
+            return int(_OVFL.unpack_from(data)[0])
+    return previous
+
+
 @dataclass
 class HubCounters:
     datagrams: int = 0
-    frames_forwarded: int = 0
+    frames_forwarded: int = 0  # datagrams sent to nodes (a frame counts once per receiving node)
     bad_datagrams: int = 0
     send_errors: int = 0
     nodes_joined: int = 0
     nodes_left: int = 0
     nodes_timed_out: int = 0
+    refused_too_long: int = 0  # classic frames with more than 8 data bytes (ideal mode too)
+    dropped_kernel: int = 0  # datagrams the kernel dropped before the hub read them (SO_RXQ_OVFL)
 
 
 class CanHub:
-    """The shared medium: forwards every frame to every other node, in arrival order.
+    """The shared medium: forwards every frame to every other node.
 
     ``CanHub("127.0.0.1:0")`` picks a free port (see :attr:`channel`). :meth:`serve` blocks until
-    :meth:`stop`; :meth:`start` runs it on a daemon thread. One thread, one socket: order is kept.
+    :meth:`stop`; :meth:`start` runs it on a daemon thread. One thread, one socket.
+
+    With ``bitrate`` the hub behaves like the bus (:class:`~drivers.can.medium.BusMedium`): frames go out
+    one at a time at the bit rate with worst-case stuffing, competing frames in arbitration order, frames
+    classic CAN cannot carry refused (FD only with ``fd_data_bitrate``), optional bit errors with
+    retransmission; every refusal and drop counted in :meth:`stats` and logged once per reason. Without
+    it (ideal mode) frames are forwarded at once in arrival order.
     """
 
-    def __init__(self, listen: str = DEFAULT_HUB) -> None:
+    def __init__(self, listen: str = DEFAULT_HUB, *, bitrate: int | None = None,
+                 fd_data_bitrate: int | None = None, bit_error_rate: float = 0.0, seed: int | None = None) -> None:
         host, port = parse_endpoint(listen, any_port=True)
+        self.medium: BusMedium[tuple[bytes, tuple[str, int]]] | None = None
+        if bitrate is not None:
+            self.medium = BusMedium(bitrate, fd_data_bitrate=fd_data_bitrate, bit_error_rate=bit_error_rate,
+                                    seed=seed)
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._sock.bind((host, port))
@@ -219,16 +258,26 @@ class CanHub:
         except OSError:
             self._sock.close()
             raise
+        _enable_overflow_count(self._sock)
         self.address: tuple[str, int] = self._sock.getsockname()
         self.channel = f"{self.address[0]}:{self.address[1]}"
         self.counters = HubCounters()
         self._nodes: dict[tuple[str, int], float] = {}
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._warned: set[str] = set()
 
-    def stats(self) -> dict[str, int]:
-        """The counters and how many nodes are registered now (a snapshot; safe from any thread)."""
-        return {**asdict(self.counters), "nodes_now": len(self._nodes)}
+    def stats(self) -> dict[str, int | float]:
+        """The counters (and the medium's, in medium mode) and how many nodes are registered now."""
+        out: dict[str, int | float] = {**asdict(self.counters), "nodes_now": len(self._nodes)}
+        if self.medium is not None:
+            out.update({f"medium_{k}": v for k, v in self.medium.stats().items()})
+        return out
+
+    def _dropped(self, why: str) -> None:
+        if why not in self._warned:
+            self._warned.add(why)
+            log.warning("canhub %s: a frame %s (counted in stats; logged once)", self.channel, why.replace("_", " "))
 
     def start(self) -> CanHub:
         self._thread = threading.Thread(target=self.serve, name=f"softarm-canhub-{self.address[1]}", daemon=True)
@@ -248,10 +297,16 @@ class CanHub:
         self.stop()
 
     def serve(self) -> None:
-        sock, nodes, c = self._sock, self._nodes, self.counters
+        sock, nodes, c, medium = self._sock, self._nodes, self.counters, self.medium
         last_sweep = time.monotonic()
+        bufsize = HEADER.size + MAX_DATA + 1
         while not self._stop.is_set():
-            ready, _, _ = select.select([sock], [], [], 0.2)
+            timeout = 0.2
+            if medium is not None:
+                ev = medium.next_event()
+                if ev is not None:
+                    timeout = max(0.0, min(timeout, ev - time.monotonic()))
+            ready, _, _ = select.select([sock], [], [], timeout)
             now = time.monotonic()
             if now - last_sweep >= 1.0:
                 last_sweep = now
@@ -259,16 +314,15 @@ class CanHub:
                     del nodes[addr]
                     c.nodes_timed_out += 1
                     log.info("canhub %s: node %s silent for %.0f s, forgotten", self.channel, addr, NODE_TIMEOUT_S)
-            if not ready:
-                continue
-            for _ in range(256):  # drain what is queued, then look at the stop flag again
+            for _ in range(256 if ready else 0):  # drain what is queued, then look at the wire and the stop flag
                 try:
-                    buf, addr = sock.recvfrom(HEADER.size + MAX_DATA + 1, socket.MSG_DONTWAIT)
+                    buf, anc, _fl, addr = sock.recvmsg(bufsize, _ANC_SIZE, socket.MSG_DONTWAIT)
                 except (BlockingIOError, InterruptedError):
                     break
                 except OSError:  # ICMP errors from a node that went away surface here on Linux
                     c.send_errors += 1
                     continue
+                c.dropped_kernel = _overflow(anc, c.dropped_kernel)
                 c.datagrams += 1
                 kind = datagram_kind(buf)
                 if kind is None:
@@ -284,10 +338,29 @@ class CanHub:
                 nodes[addr] = now
                 if kind != KIND_FRAME:
                     continue
-                for other in nodes:
-                    if other != addr:
-                        try:
-                            sock.sendto(buf, other)
-                            c.frames_forwarded += 1
-                        except OSError:
-                            c.send_errors += 1
+                _v, _k, flags, length, can_id = HEADER.unpack_from(buf)
+                n_data = 0 if flags & F_REMOTE else length
+                if not flags & F_FD and n_data > 8:
+                    c.refused_too_long += 1
+                    self._dropped("refused_too_long")
+                    continue
+                if medium is None or flags & F_ERROR:  # ideal mode; a node's own error report is no frame
+                    self._forward(buf, addr)
+                    continue
+                why = medium.submit(can_id, n_data, (buf, addr), now, fd=bool(flags & F_FD),
+                                    extended=bool(flags & F_EXTENDED))
+                if why is not None:
+                    self._dropped(why)
+            if medium is not None:
+                for buf, addr in medium.due(time.monotonic()):
+                    self._forward(buf, addr)
+
+    def _forward(self, buf: bytes, src: tuple[str, int]) -> None:
+        c = self.counters
+        for other in self._nodes:
+            if other != src:
+                try:
+                    self._sock.sendto(buf, other)
+                    c.frames_forwarded += 1
+                except OSError:
+                    c.send_errors += 1

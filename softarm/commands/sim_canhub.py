@@ -16,6 +16,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "127.0.0.1:47400; port 0 picks a free one)")
     parser.add_argument("--stats", type=float, default=5.0, metavar="S", help="counter print period (0: never)")
     parser.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    parser.add_argument("--ideal", action="store_true",
+                        help="forward at once in arrival order (no bit timing, no arbitration) instead of "
+                             "behaving like a bus at bus.bitrate")
+    parser.add_argument("--fd", action="store_true",
+                        help="carry CAN FD frames (data phase at bus.fd_data_bitrate; implied by bus.fd)")
+    parser.add_argument("--bit-error-rate", type=float, default=0.0, metavar="BER",
+                        help="corrupt each bit with this probability (the frame is retransmitted; counted)")
+    parser.add_argument("--seed", type=int, default=None, help="seed of the bit-error injection")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -29,8 +37,11 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config)
     listen = args.listen or (cfg.bus.channel if cfg.bus.interface == "udp_hub" else DEFAULT_HUB)
+    fd = args.fd or cfg.bus.fd
     try:
-        hub = CanHub(listen)
+        hub = CanHub(listen, bitrate=None if args.ideal else cfg.bus.bitrate,
+                     fd_data_bitrate=cfg.bus.fd_data_bitrate if fd else None,
+                     bit_error_rate=args.bit_error_rate, seed=args.seed)
     except (ValueError, OSError) as e:
         print(f"softarm sim canhub: --listen {listen}: {e}")
         return 2
@@ -38,8 +49,11 @@ def run(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     hub.start()
-    print(f"canhub: listening on {hub.channel} (udp); nodes use bus.interface udp_hub, bus.channel {hub.channel}",
-          flush=True)
+    mode = "ideal (arrival order, no bit timing)" if args.ideal else (
+        f"a {cfg.bus.bitrate // 1000} kbit/s {'CAN FD' if fd else 'classic CAN'} bus"
+        + (f", bit error rate {args.bit_error_rate:g}" if args.bit_error_rate else ""))
+    print(f"canhub: listening on {hub.channel} (udp); nodes use bus.interface udp_hub, bus.channel {hub.channel}; "
+          f"medium: {mode}", flush=True)
     t_end = None if args.duration is None else time.monotonic() + args.duration
     t_stats = time.monotonic() + args.stats
     while not stop.wait(0.2):
