@@ -36,6 +36,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "experiment fig11": ("softarm.commands.experiment_fig11", "paper Fig. 11: 3-D C-space, injected C-obstacle"),
     "experiment hand": ("softarm.commands.experiment_hand", "paper Fig. 12: a simulated hand seen by the camera"),
     "experiment suite": ("softarm.commands.experiment_suite", "randomised hand-approach scenario suite"),
+    "tune": ("softarm.commands.tune", "search safety parameters for the Pareto front of safety vs task time"),
     "bench loop": ("softarm.commands.bench_loop", "real-time loop lateness and compute time"),
     "bench cobstacle": ("softarm.commands.bench_cobstacle", "C-obstacle update latency"),
     "bench codec": ("softarm.commands.bench_codec", "CAN encode/decode cost per control cycle"),

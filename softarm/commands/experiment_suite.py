@@ -27,6 +27,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--camera-kill-before", type=float, default=None, metavar="S",
                         help="pair every run with one whose camera dies S s before the working run's closest "
                              "approach (the vision-lost fallback); the summary compares the pairs")
+    parser.add_argument("--params", type=Path, default=None,
+                        help="YAML config snippet set over the hand experiments' C-Force/stiffness settings (e.g. "
+                             "softarm tune's chosen.yaml); --config cannot: the suite sets those keys itself")
     parser.add_argument("--fresh", action="store_true",
                         help="discard the runs already in --out instead of resuming from them")
 
@@ -42,6 +45,17 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     cfg = load_config(args.config)
+    params = None
+    if args.params is not None:
+        import yaml
+
+        from sim.experiments.tune import TuneError, params_from_snippet
+
+        try:
+            params = params_from_snippet(yaml.safe_load(args.params.read_text(encoding="utf-8")), str(args.params))
+        except (OSError, yaml.YAMLError, TuneError) as exc:
+            print(f"softarm experiment suite: --params: {exc}", file=sys.stderr)
+            return 2
     try:
         executor = make_executor(args.executor, workers=args.workers, address=args.address)
     except (RuntimeError, ValueError) as exc:
@@ -50,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         res = run_suite(args.out, args.seeds, cfg, first_seed=args.first_seed, methods=args.methods.split(","),
                         policies=args.policies.split(","), grid=args.grid, executor=executor,
-                        duration_s=args.duration, fresh=args.fresh, progress_out=sys.stderr,
+                        duration_s=args.duration, params=params, fresh=args.fresh, progress_out=sys.stderr,
                         camera_kill_before_s=args.camera_kill_before)
     except (StoreMismatch, ValueError) as exc:
         print(f"softarm experiment suite: {exc}", file=sys.stderr)
