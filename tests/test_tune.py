@@ -69,8 +69,8 @@ def test_snippet_reproduces_the_trial_and_loads() -> None:
 
 
 @needs_optuna
-def test_short_study_resumes_and_writes_a_snippet_check_config_accepts(tmp_path: Path,
-                                                                       capsys: pytest.CaptureFixture[str]) -> None:
+def test_short_study_resumes_and_writes_a_snippet_check_config_accepts(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
     out = tmp_path / "tune"
     base = ["tune", "--out", str(out), "--seeds", "1", "--first-seed", "1003", "--duration", "2.0",
             "--workers", "1", "--knobs", "cforce.ks,control.cforce_damping"]
@@ -89,6 +89,14 @@ def test_short_study_resumes_and_writes_a_snippet_check_config_accepts(tmp_path:
     # other trial settings into the same study: refused
     assert main([*base[:-2], "--knobs", "cforce.ks", "--trials", "4"]) == 2
     assert "other settings" in capsys.readouterr().err
+    # a setup in which every run fails stops the study at once instead of failing trial after trial
+    def broken(*_a: object, **_k: object) -> None:
+        raise RuntimeError("plant exploded")
+
+    monkeypatch.setattr("sim.experiments.executors.run_hand", broken)  # --workers 1: runs in this process
+    assert main([*base, "--trials", "5", "--study", "broken"]) == 2
+    monkeypatch.undo()
+    assert "stopping the study" in capsys.readouterr().err
     # watching without running
     assert main(["tune", "--out", str(out), "--report"]) == 0
     assert "#2" in capsys.readouterr().out

@@ -277,7 +277,10 @@ def run_study(study: Any, executor: Executor, n_trials: int, *, cfg: Config | No
                     f.write(json.dumps({"trial": trial.number, **r}, sort_keys=True) + "\n")
         if failed:
             trial.set_user_attr("failed_runs", failed[:10])
-            raise TrialFailed(f"trial {trial.number}: {len(failed)} run(s) failed, e.g. {failed[0]}")
+            msg = f"trial {trial.number}: {len(failed)} of {len(failed) + len(rows)} run(s) failed, e.g. {failed[0]}"
+            if not rows:  # nothing ran: a broken setup, not a bad point; stop instead of burning every trial
+                raise TuneError(msg + "; stopping the study (every run of the trial failed)")
+            raise TrialFailed(msg)
         obj = objectives(rows, setup.duration_s, base.t_move_s)
         trial.set_user_attr("summary", summarise(rows))
         trial.set_user_attr("wall_s", round(time.monotonic() - t0, 1))
