@@ -146,7 +146,7 @@ def test_knocked_camera_is_detected_and_makes_vision_stale(worker_cfg) -> None:
         t[0] = i / 30
         worker.process(DepthFrame("cam0", i, time.time(), cfg.camera.depth_unit_m, sim.render_counts(q, i / 30)))
         assert not worker.vision_stale(), f"frame {i}: camera in place but reported moved"
-    assert worker.stats()["pose_residual"] < 0.1 and worker.stats()["camera_moved"] == 0.0
+    assert worker.stats()["pose_residual"] < 0.05 and worker.stats()["camera_moved"] == 0.0
     # knock it: 3 cm and 2 degrees, the service keeps running
     rng = np.random.default_rng(8)
     shift, turn = _random_error(rng, 0.03, 2.0)
@@ -161,8 +161,8 @@ def test_knocked_camera_is_detected_and_makes_vision_stale(worker_cfg) -> None:
             moved_at = i
     assert moved_at is not None and moved_at <= 20, moved_at
     st = worker.stats()
-    assert st["camera_moved"] == 1.0 and st["pose_residual"] > 0.35 and st["vision_stale"] == 1.0
-    assert snap.stats["pose_residual"] > 0.35
+    assert st["camera_moved"] == 1.0 and st["pose_residual"] > 0.15 and st["vision_stale"] == 1.0
+    assert snap.stats["pose_residual"] > 0.15
 
 
 def test_hand_in_front_of_the_arm_is_not_a_moved_camera(worker_cfg) -> None:

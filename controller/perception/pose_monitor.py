@@ -8,7 +8,7 @@ nearer, not farther, so it does not count against the pose. A shift smaller than
 absorbed by the pad (and by design cannot be seen here): the map stays right.
 
 The monitor keeps an exponential average of the missing share over frames with enough footprint pixels.
-Above ``on`` for ``frames_on`` frames in a row the pose is **untrusted**: the worker reports the map as
+Above ``on`` (0.15) for ``frames_on`` (8) frames in a row the pose is **untrusted**: the worker reports the map as
 stale (the service's vision-stale fallback: slower reference, V-VST stiffness) and says why in its stats
 and status; only ``frames_off`` good frames in a row (below ``off``) trust it again, so a camera that was
 knocked and stays knocked keeps the fallback until it is recalibrated (``softarm calibrate camera``).
@@ -29,9 +29,11 @@ from controller.perception.camera_model import PinholeCamera
 
 @dataclass(frozen=True)
 class PoseMonitorSettings:
-    on: float = 0.35
-    """Averaged missing share above which a frame counts against the pose."""
-    off: float = 0.1
+    on: float = 0.15
+    """Averaged missing share above which a frame counts against the pose. Measured in simulation
+    (160x120, noise 3 mm, the hand scene, random q): 0.0 at the true pose; averaged over 5 frames after a
+    random 3 cm / 2 degree knock 0.17-0.9 (frontal camera: min 0.22, second view: min 0.17)."""
+    off: float = 0.05
     frames_on: int = 8
     frames_off: int = 30
     alpha: float = 0.25

@@ -16,6 +16,7 @@ from typing import Any
 
 from controller.config import Config
 from controller.perception.cobstacle import CObstacleSnapshot
+from controller.perception.fusion import FusedWorker
 from controller.perception.worker import PerceptionWorker, QSource
 
 log = logging.getLogger(__name__)
@@ -48,12 +49,17 @@ class PreparingWorker(PerceptionWorker):
 
 
 def service_worker(cfg: Config, service: Any, session: Any, *, publish_picture: bool = True,
-                   **kw: Any) -> PreparingWorker:
+                   **kw: Any) -> PreparingWorker | FusedWorker:
     """The worker for a running service: self-filter at the loop's estimated q, the service's C-Force
-    (whatever it is at the time of the frame: ``service.cforce`` may be swapped) prepared on its thread."""
+    (whatever it is at the time of the frame: ``service.cforce`` may be swapped) prepared on its thread.
+    With more than one camera configured, one worker per camera fused per cell (controller/perception/fusion.py)."""
 
     def prepare(s: CObstacleSnapshot) -> None:
         service.cforce.prepare(s)
+
+    if len(cfg.cameras) > 1:
+        return FusedWorker(cfg, session=session, q_source=service.joint_state, q_at=service.joint_state_at,
+                           publish_picture=publish_picture, prepare=prepare, **kw)
 
     return PreparingWorker(cfg, prepare, session=session, q_source=service.joint_state, q_at=service.joint_state_at,
                            publish_picture=publish_picture, **kw)

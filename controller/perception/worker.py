@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.config import Config
+from controller.config.perception import CameraConfig
 from controller.perception.bodies_msg import bodies_key, body_stats, encode_bodies
 from controller.perception.cobstacle import CObstacleSnapshot
 from controller.perception.mapper import CObstacleMapper
@@ -43,8 +44,12 @@ QAtSource = Callable[[float], NDArray[np.float64] | None]
 class PerceptionWorker:
     def __init__(self, cfg: Config, *, session: Any = None, q_source: QSource | None = None,
                  index: ArmDepthIndex | None = None, clock: Callable[[], float] = time.monotonic,
-                 publish_picture: bool = False, q_at: QAtSource | None = None) -> None:
+                 publish_picture: bool = False, q_at: QAtSource | None = None, camera: CameraConfig | None = None,
+                 on_snapshot: Callable[[PerceptionWorker, CObstacleSnapshot], None] | None = None) -> None:
         """``session``: an open Zenoh session to subscribe with (None: frames only via :meth:`submit`).
+        ``camera``: which configured camera (default the first); ``on_snapshot``: called on this thread with
+        each new snapshot (multi-camera fusion, controller/perception/fusion.py).
+
         ``q_source``: the configuration now (None: no self-filter, no distance estimate).
         ``q_at``: the configuration at a time on ``clock`` — preferred, because the arm keeps moving during the
         camera's latency and self-filtering at the processing-time q leaves its trailing pixels as a ghost
@@ -54,16 +59,18 @@ class PerceptionWorker:
         self.q_source = q_source
         self.q_at = q_at
         self.clock = clock
-        geom, cam = geometry_from_config(cfg)
-        self.mapper = CObstacleMapper(index if index is not None else load_or_build(cfg), geom, cam, cfg.perception,
-                                      cfg.camera)
-        self.decoder = FrameDecoder((cfg.camera.width, cfg.camera.height))
+        self.camera = c = cfg.camera if camera is None else camera
+        self.on_snapshot = on_snapshot
+        geom, cam = geometry_from_config(cfg, c)
+        self.mapper = CObstacleMapper(index if index is not None else load_or_build(cfg, camera=c), geom, cam,
+                                      cfg.perception, c)
+        self.decoder = FrameDecoder((c.width, c.height))
         # the self-filter's residual: a knocked camera makes the map untrustworthy (vision_stale)
         self.pose_monitor = PoseMonitor(cam, geom.arm, pad=cfg.perception.self_filter_pad_m, tol=self.mapper.self_tol)
-        c = cfg.camera  # identity / sequence / capture-time admission, refusals counted with the decoder's
+        # identity / sequence / capture-time admission, refusals counted with the decoder's
         self.admission = FrameAdmission(c.name, c.depth_unit_m, c.max_frame_age_ms / 1e3, c.max_clock_skew_ms / 1e3,
                                         self.decoder.rejected)
-        self.key = depth_key(cfg.zenoh.robot, cfg.camera.name)
+        self.key = depth_key(cfg.zenoh.robot, c.name)
         self._snapshot: CObstacleSnapshot | None = None
         self._slot: bytes | DepthFrame | None = None
         self._event = threading.Event()
@@ -92,7 +99,7 @@ class PerceptionWorker:
         needs. Returns the seconds it took; the snapshot is thrown away (the mapper keeps no state). The
         C-Force's kernels are warmed by ``make_cforce``."""
         t0 = time.perf_counter()
-        cam = self.cfg.camera
+        cam = self.camera
         depth = np.full((cam.height, cam.width), np.nan)
         depth[cam.height // 2:, :] = 1.0
         self.mapper.update(depth, np.zeros(self.mapper.geom.arm.n), stamp=self.clock())
@@ -112,7 +119,7 @@ class PerceptionWorker:
                 self._bodies_pub = self.session.declare_publisher(
                     bodies_key(self.cfg.zenoh.robot), congestion_control=zenoh.CongestionControl.DROP, express=True)
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="perception", daemon=True)
+        self._thread = threading.Thread(target=self._run, name=f"perception-{self.camera.name}", daemon=True)
         self._thread.start()
 
     def stop(self) -> None:
@@ -190,7 +197,9 @@ class PerceptionWorker:
             self._last_picture = now_clock
             self._pic_pub.put(encode_picture(snap, frame.stamp))
         if self._bodies_pub is not None and self.mapper.bodies is not None:  # every frame: small, for recorders
-            self._bodies_pub.put(encode_bodies(snap, frame.stamp, self.cfg.camera.name))
+            self._bodies_pub.put(encode_bodies(snap, frame.stamp, self.camera.name))
+        if self.on_snapshot is not None:
+            self.on_snapshot(self, snap)
         return snap
 
     # ------------------------------------------------------------------ output

@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 from controller.config import Config
 from controller.control.arm_model import ArmModel
 from controller.perception.cobstacle import CObstacleSnapshot
+from controller.perception.fusion import fuse
 from controller.perception.mapper import CObstacleMapper
 from controller.perception.precompute import ArmDepthIndex, geometry_from_config, load_or_build
 from sim.plant.arm import SoftArmPlant
@@ -81,58 +82,114 @@ class _Pending:
     q_capture: FloatArray
 
 
+@dataclass
+class _SimCam:
+    """One simulated camera: its sensor, its own index and mapper, frames in flight, its newest snapshot."""
+
+    name: str
+    camera: SimDepthCamera
+    mapper: CObstacleMapper
+    period: float
+    latency: float
+    next_capture: float
+    pending: deque[_Pending]
+    snapshot: CObstacleSnapshot | None = None
+    last_processed: float = -math.inf
+    seq: int = 0
+
+
 class SimVision:
-    """Camera + perception as a runner hook (``runner.hooks.append(vision.hook)``) and perception source."""
+    """Camera(s) + perception as a runner hook (``runner.hooks.append(vision.hook)``) and perception source.
+
+    Every configured camera (``camera:`` may be a list) renders the same scene from its own pose, with its
+    own rate, latency, noise stream and precomputed index; with more than one, the snapshot is their per-cell
+    fusion (controller/perception/fusion.py) over the cameras that delivered within
+    ``perception.stale_after_ms`` — :meth:`drop_camera` takes one away to show the map degrading to the
+    others."""
 
     def __init__(self, cfg: Config, scene: Scene, q_true: QSource, q_estimate: QSource | None = None, *,
                  seed: int = 0, index: ArmDepthIndex | None = None, processing_s: float = 0.0,
-                 start_s: float = 0.0, self_filter_at: str = "capture") -> None:
+                 start_s: float = 0.0, self_filter_at: str = "capture",
+                 indexes: dict[str, ArmDepthIndex] | None = None) -> None:
         """``self_filter_at``: "capture" removes the arm's own pixels at the estimate of q when the frame was
         taken (the loop keeps it; matches the frame's stamp), "processing" at the estimate when it is mapped
         (what ``PerceptionWorker`` does with its ``q_source``): with 60 ms latency and a fast arm the latter
-        leaves the arm's own trailing pixels in the frame, which map as a ghost C-obstacle right at q."""
+        leaves the arm's own trailing pixels in the frame, which map as a ghost C-obstacle right at q.
+        ``index``: the first camera's index; ``indexes``: by camera name (missing ones are loaded/built)."""
         if self_filter_at not in ("capture", "processing"):
             raise ValueError(f"self_filter_at must be 'capture' or 'processing', got {self_filter_at!r}")
         self.self_filter_at = self_filter_at
         self.cfg = cfg
-        geom, cam = geometry_from_config(cfg)
         self.arm = ArmModel.from_config(cfg.robot)
-        self.camera = SimDepthCamera(cfg.camera, self.arm, scene, seed)
-        self.mapper = CObstacleMapper(index if index is not None else load_or_build(cfg), geom, cam,
-                                      cfg.perception, cfg.camera)
+        given = dict(indexes or {})
+        if index is not None:
+            given.setdefault(cfg.camera.name, index)
+        self.cams: list[_SimCam] = []
+        for k, c in enumerate(cfg.cameras):
+            geom, cam = geometry_from_config(cfg, c)
+            ix = given.get(c.name) or load_or_build(cfg, camera=c, say=lambda _m: None)
+            self.cams.append(_SimCam(c.name, SimDepthCamera(c, self.arm, scene, seed + 7919 * k),
+                                     CObstacleMapper(ix, geom, cam, cfg.perception, c), 1.0 / c.rate_hz,
+                                     c.latency_ms * 1e-3, start_s, deque()))
+        self.camera = self.cams[0].camera
+        self.mapper = self.cams[0].mapper
         self.q_true = q_true
         self.q_estimate = q_estimate if q_estimate is not None else q_true
-        self.frame_period = 1.0 / cfg.camera.rate_hz
-        self.latency = cfg.camera.latency_ms * 1e-3
+        self.frame_period = self.cams[0].period
+        self.latency = self.cams[0].latency
         self.processing_s = processing_s
-        self._next_capture = start_s
-        self.stop_at = math.inf  # the camera dies: no frame is captured at or after this time
-        self._pending: deque[_Pending] = deque()
+        self.stop_at = math.inf  # every camera dies: no frame is captured at or after this time
+        self.stale_s = cfg.perception.stale_after_ms * 1e-3
         self._snapshot: CObstacleSnapshot | None = None
-        self.seq = 0
+        self.dead: dict[str, float] = {}
         self.processed = 0
         self.update_ms: list[float] = []
         self.log: list[dict[str, Any]] = []  # per processed frame: times, cells, distance estimate
 
+    @property
+    def seq(self) -> int:
+        return sum(c.seq for c in self.cams)
+
+    def drop_camera(self, name: str, at_s: float = 0.0) -> None:
+        """Camera ``name`` delivers nothing from ``at_s`` on (unplugged, covered, its driver died)."""
+        if name not in {c.name for c in self.cams}:
+            raise ValueError(f"no camera {name!r}")
+        self.dead[name] = at_s
+
     def hook(self, now: float) -> None:
         """Capture the frames due by ``now``, then map the ones whose latency has passed."""
-        while self._next_capture <= now + 1e-12 and self._next_capture < self.stop_at:
-            t = self._next_capture
-            self.seq += 1
-            depth = self.camera.render_metres(self.q_true(), t)
-            self._pending.append(_Pending(t + self.latency + self.processing_s, t, self.seq, depth,
+        changed = False
+        for c in self.cams:
+            while c.next_capture <= now + 1e-12:
+                t = c.next_capture
+                c.next_capture = t + c.period
+                if t >= min(self.dead.get(c.name, math.inf), self.stop_at):
+                    continue
+                c.seq += 1
+                depth = c.camera.render_metres(self.q_true(), t)
+                c.pending.append(_Pending(t + c.latency + self.processing_s, t, c.seq, depth,
                                           np.array(self.q_estimate(), dtype=float)))
-            self._next_capture = t + self.frame_period
-        while self._pending and self._pending[0].deliver_t <= now + 1e-12:
-            p = self._pending.popleft()
-            q = p.q_capture if self.self_filter_at == "capture" else np.array(self.q_estimate(), dtype=float)
-            snap = self.mapper.update(p.depth_m, q, stamp=p.capture_t, seq=p.seq)
-            self._snapshot = snap
-            self.processed += 1
-            self.update_ms.append(float(snap.stats["update_ms"]))
-            self.log.append({"t": now, "capture_t": p.capture_t, "occupied": int(snap.stats["occupied_cells"]),
-                             "occluded": int(snap.stats["occluded_cells"]),
-                             "min_distance_m": snap.min_distance_m})
+            while c.pending and c.pending[0].deliver_t <= now + 1e-12:
+                p = c.pending.popleft()
+                q = p.q_capture if self.self_filter_at == "capture" else np.array(self.q_estimate(), dtype=float)
+                c.snapshot = c.mapper.update(p.depth_m, q, stamp=p.capture_t, seq=p.seq)
+                c.last_processed = now
+                changed = True
+        if not changed:
+            return
+        if len(self.cams) == 1:
+            snap = self.cams[0].snapshot
+        else:
+            fresh = [c for c in self.cams if c.snapshot is not None and now - c.last_processed <= self.stale_s]
+            snap = fuse([c.snapshot for c in fresh], [c.name for c in fresh],  # type: ignore[misc]
+                        grey_counts=self.cfg.perception.grey_policy == "occupied")
+        assert snap is not None
+        self._snapshot = snap
+        self.processed += 1
+        self.update_ms.append(float(snap.stats["update_ms"]))
+        self.log.append({"t": now, "capture_t": snap.stamp, "occupied": int(snap.stats["occupied_cells"]),
+                         "occluded": int(snap.stats["occluded_cells"]), "min_distance_m": snap.min_distance_m,
+                         "cameras": int(snap.stats.get("cameras_fused", 1))})
 
     def latest(self) -> CObstacleSnapshot | None:
         return self._snapshot

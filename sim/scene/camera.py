@@ -7,6 +7,8 @@ Adds what makes perception hard on real hardware: Gaussian depth noise, dropped 
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -51,3 +53,13 @@ class SimDepthCamera:
         c[(c < 1) | (c > 65535)] = 0
         c[m == 0] = 0
         return c.astype(np.uint16)
+
+
+#: The second simulated view: 30 degrees to the right of and 25 cm above the default frontal camera, 1.6 m
+#: from the workspace centre, so it sees past what hides the arm from the first (config/examples/two_cameras.yaml).
+SECOND_VIEW = {"position_m": (0.8, 0.6, 1.4), "look_at_m": (0.0, 0.35, 0.0)}
+
+
+def second_view(cam: CameraConfig, name: str = "cam1") -> CameraConfig:
+    """``cam`` (intrinsics, noise, rate) moved to :data:`SECOND_VIEW` and renamed."""
+    return replace(cam, name=name, roll_deg=0.0, **SECOND_VIEW)  # type: ignore[arg-type]

@@ -141,7 +141,16 @@ def moving_forearm(period_s: float = 4.0) -> Callable[[float], Shape]:
     return at
 
 
+def held_in_front(z: float = 0.9) -> list[Shape]:
+    """A forearm and hand held between the frontal camera and the arm, ``z`` in front of its plane (coming
+    from the left): it hides much of the workspace from that camera (a grey region in C-space) and little
+    from one looking from the right (``camera.second_view``)."""
+    hand = (0.05, 0.40, z)
+    return [Capsule((-0.40, 0.25, z), hand, 0.045), Sphere(hand, 0.07)]
+
+
 PRESETS: dict[str, Callable[[], Scene]] = {
+    "occluder": lambda: Scene([*room(), *held_in_front()]),
     "empty": lambda: Scene(room()),
     "beside": lambda: Scene([*room(), *person_beside()]),
     "between": lambda: Scene([*room(), *person_between()]),

@@ -1,0 +1,244 @@
+"""Two or more depth cameras: one C-obstacle from each camera's own map, fused per cell.
+
+Each camera is mapped with its own precomputed index (its pose and intrinsics) by its own
+:class:`~controller.perception.worker.PerceptionWorker`. Per cell of the C-space grid:
+
+- **occupied** if any camera sees it occupied (an obstacle one camera sees is there, whatever the others
+  cannot see);
+- **grey** (occluded) only if *every* camera hides it: one camera's free view of a cell is a real
+  observation of empty space, so a second camera shrinks the grey region behind every obstacle;
+- **free** otherwise.
+
+Only *fresh* cameras take part: a camera whose frames stopped (older than ``perception.stale_after_ms``)
+or whose self-filter residual says it was knocked (``pose_monitor``) is left out, so losing one camera
+degrades the map to the others' views instead of blinding it; the fused map is stale only when every
+camera is. The minimum distance is the smallest of the cameras'. Body fields (issue 12's tracker) are
+taken from the camera reporting the nearest body, and are unknown (None) if any fresh camera does not
+know them: unknown must never hide a body one camera cannot track.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import logging
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.config import Config
+from controller.perception.cobstacle import CObstacleSnapshot
+from controller.perception.picture import encode_picture, picture_key
+from controller.perception.precompute import ArmDepthIndex
+from controller.perception.worker import PerceptionWorker, QAtSource, QSource
+
+log = logging.getLogger(__name__)
+Prepare = Callable[[CObstacleSnapshot], None]
+
+
+def fuse(snaps: Sequence[CObstacleSnapshot], names: Sequence[str] = (),
+         grey_counts: bool | None = None) -> CObstacleSnapshot:
+    """The per-cell fusion of the module docstring (``snaps`` on the same grid, at least one).
+
+    ``grey_counts``: whether ``occupied`` includes the grey cells (``perception.grey_policy: occupied``, the
+    default); None infers it (every snapshot's grey cells inside its occupied ones). The fusion works on
+    what each camera *saw* occupied (occupied minus grey) and on grey, and applies the policy afterwards."""
+    if not snaps:
+        raise ValueError("fuse needs at least one snapshot")
+    t0 = time.perf_counter()
+    first = snaps[0]
+    greys = [s.occluded for s in snaps]
+    if grey_counts is None:
+        grey_counts = all(g is None or not (g & ~s.occupied).any() for s, g in zip(snaps, greys, strict=True))
+    seen = [s.occupied if g is None else s.occupied & ~g for s, g in zip(snaps, greys, strict=True)]
+    seen_f = np.logical_or.reduce(seen) if len(seen) > 1 else seen[0]
+    # a camera that reports no grey array sees every cell as occupied or free
+    known = [g for g in greys if g is not None]
+    grey: NDArray[np.bool_] | None = None
+    if len(known) == len(greys):
+        grey = np.logical_and.reduce(known) & ~seen_f if len(known) > 1 else known[0]
+    occ = seen_f | grey if (grey_counts and grey is not None) else seen_f
+    dists = [s.min_distance_m for s in snaps if s.min_distance_m is not None]
+    bodies = _bodies(snaps)
+    stats: dict[str, float] = {
+        "occupied_cells": float(occ.sum()), "occluded_cells": float(grey.sum()) if grey is not None else 0.0,
+        "seen_cells": float(seen_f.sum()),
+        "update_ms": sum(float(s.stats.get("update_ms", 0.0)) for s in snaps),
+        "e2e_ms": max(float(s.stats.get("e2e_ms", math.nan)) for s in snaps),
+        "pose_residual": max((float(s.stats.get("pose_residual", math.nan)) for s in snaps), default=math.nan),
+        "cameras_fused": float(len(snaps)),
+    }
+    for name, s in zip(names, snaps, strict=False):
+        for k in ("occupied_cells", "occluded_cells", "update_ms", "obstacle_pixels", "unknown_pixels"):
+            if k in s.stats:
+                stats[f"{name}.{k}"] = float(s.stats[k])
+    stats["fuse_ms"] = (time.perf_counter() - t0) * 1e3
+    stats["update_ms"] += stats["fuse_ms"]
+    return dataclasses.replace(
+        first, occupied=occ, occluded=grey, stamp=min(s.stamp for s in snaps),  # the oldest data in it
+        seq=max(s.seq for s in snaps), min_distance_m=min(dists) if dists else None, stats=stats, **bodies)
+
+
+def _bodies(snaps: Sequence[CObstacleSnapshot]) -> dict[str, Any]:
+    status = tuple(sorted({st for s in snaps for st in s.scene_status}))
+    if any(s.separation_m is None for s in snaps):
+        return {"separation_m": None, "approach_mps": None, "nearest_link": None, "bodies": 0,
+                "static_distance_m": _min_known(s.static_distance_m for s in snaps),
+                "dynamic_distance_m": _min_known(s.dynamic_distance_m for s in snaps), "tracks": (),
+                "scene_status": status}
+    near = min(snaps, key=lambda s: float(s.separation_m))  # type: ignore[arg-type]
+    return {"separation_m": near.separation_m, "approach_mps": near.approach_mps, "nearest_link": near.nearest_link,
+            "bodies": max(s.bodies for s in snaps), "static_distance_m": _min_known(s.static_distance_m for s in snaps),
+            "dynamic_distance_m": _min_known(s.dynamic_distance_m for s in snaps), "tracks": near.tracks,
+            "scene_status": status}
+
+
+def _min_known(xs: Any) -> float | None:
+    """The minimum, or None if any is unknown (an unknown distance may be the smallest)."""
+    vals = list(xs)
+    return None if not vals or any(v is None for v in vals) else float(min(vals))
+
+
+class FusedWorker:
+    """One :class:`PerceptionWorker` per configured camera, their snapshots fused on the workers' threads.
+
+    The same face as a single worker (``start``/``stop``/``latest``/``vision_stale``/``frame_age``/``stats``/
+    ``picture``/``warm_up``), so the service does not know how many cameras there are. ``prepare`` (the
+    C-Force's per-snapshot work) runs on the fused snapshot before :meth:`latest` returns it."""
+
+    def __init__(self, cfg: Config, *, session: Any = None, q_source: QSource | None = None,
+                 q_at: QAtSource | None = None, clock: Callable[[], float] = time.monotonic,
+                 publish_picture: bool = False, prepare: Prepare | None = None,
+                 indexes: Mapping[str, ArmDepthIndex] | None = None) -> None:
+        self.cfg = cfg
+        self.clock = clock
+        self.session = session
+        self._prepare = prepare
+        self._lock = threading.Lock()
+        self.workers = [PerceptionWorker(cfg, session=session, q_source=q_source, q_at=q_at, clock=clock,
+                                         index=(indexes or {}).get(c.name), camera=c, on_snapshot=self._on_snapshot)
+                        for c in cfg.cameras]
+        self.key = ", ".join(w.key for w in self.workers)
+        self._snapshot: CObstacleSnapshot | None = None
+        self._publish_picture = publish_picture
+        self._pic_pub: Any = None
+        self._last_picture = -math.inf
+        self.fusions = 0
+        self.prepare_errors = 0
+        self.used: tuple[str, ...] = ()
+        """Cameras in the newest fused snapshot."""
+        self.degraded_events: deque[tuple[float, tuple[str, ...]]] = deque(maxlen=32)
+        self._fuse_ms: deque[float] = deque(maxlen=256)
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def warm_up(self) -> float:
+        return sum(w.warm_up() for w in self.workers)
+
+    def start(self) -> None:
+        if self.session is not None and self._publish_picture and self._pic_pub is None:
+            import zenoh
+
+            self._pic_pub = self.session.declare_publisher(
+                picture_key(self.cfg.zenoh.robot), congestion_control=zenoh.CongestionControl.DROP, express=True)
+        for w in self.workers:
+            w.start()
+
+    def stop(self) -> None:
+        for w in self.workers:
+            w.stop()
+        if self._pic_pub is not None:
+            with contextlib.suppress(Exception):
+                self._pic_pub.undeclare()
+            self._pic_pub = None
+
+    def submit(self, frame: Any, camera: str | None = None) -> None:
+        """Hand a frame to the worker of ``camera`` (default: the frame's own camera id, else the first)."""
+        name = camera or getattr(frame, "camera", None)
+        w = next((w for w in self.workers if w.camera.name == name), self.workers[0])
+        w.submit(frame)
+
+    # ------------------------------------------------------------------ fusion
+
+    def _on_snapshot(self, _worker: PerceptionWorker, _snap: CObstacleSnapshot) -> None:
+        with self._lock:  # two cameras' threads may finish together
+            now = self.clock()
+            fresh = [w for w in self.workers if w.latest() is not None and not w.vision_stale(now)]
+            if not fresh:
+                return  # nothing trustworthy: the previous fused snapshot ages into vision_stale
+            names = tuple(w.camera.name for w in fresh)
+            fused = fuse([w.latest() for w in fresh], names,  # type: ignore[misc]
+                         grey_counts=self.cfg.perception.grey_policy == "occupied")
+            # a knocked camera is left out of the map but not out of the report
+            resid = [w.pose_monitor.residual for w in self.workers if not math.isnan(w.pose_monitor.residual)]
+            fused = dataclasses.replace(fused, stats={**fused.stats, "pose_residual": max(resid, default=math.nan),
+                                                      "cameras_stale": float(len(self.workers) - len(fresh))})
+            if names != self.used:
+                self.degraded_events.append((now, names))
+                if len(names) < len(self.workers):
+                    log.warning("perception: fusing %s only (%s stale or moved)", ", ".join(names),
+                                ", ".join(w.camera.name for w in self.workers if w not in fresh))
+            self.used = names
+            self._fuse_ms.append(float(fused.stats["fuse_ms"]))
+            if self._prepare is not None:
+                try:
+                    self._prepare(fused)
+                except Exception:  # the loop's own call would redo (and report) it; never kill perception
+                    self.prepare_errors += 1
+                    log.exception("C-Force prepare failed")
+            self._snapshot = fused  # the swap the loop sees
+            self.fusions += 1
+            if self._pic_pub is not None and now - self._last_picture >= 1.0 / self.cfg.perception.monitor_rate_hz:
+                self._last_picture = now
+                self._pic_pub.put(encode_picture(fused, time.time() - (now - fused.stamp)))
+
+    # ------------------------------------------------------------------ output
+
+    def latest(self) -> CObstacleSnapshot | None:
+        return self._snapshot
+
+    def frame_age(self, now: float | None = None) -> float | None:
+        s = self._snapshot
+        return None if s is None else (self.clock() if now is None else now) - s.stamp
+
+    def vision_stale(self, now: float | None = None) -> bool:
+        """Stale only when every camera is (or nothing was fused yet): one camera left keeps vision up."""
+        return self._snapshot is None or all(w.vision_stale(now) for w in self.workers)
+
+    def stats(self) -> dict[str, float]:
+        now = self.clock()
+        out: dict[str, float] = {"cameras": float(len(self.workers)), "fusions": float(self.fusions),
+                                 "vision_stale": float(self.vision_stale(now))}
+        fresh = 0
+        for w in self.workers:
+            ws = w.stats()
+            stale = bool(ws.get("vision_stale", 1.0))
+            fresh += not stale
+            for k in ("frames_received", "frames_processed", "frames_rejected", "errors", "frame_age_ms",
+                      "update_ms_p50", "update_ms_p99", "e2e_ms_p50", "pose_residual", "camera_moved", "vision_stale"):
+                if k in ws:
+                    out[f"{w.camera.name}.{k}"] = ws[k]
+            for k in ("frames_received", "frames_processed", "frames_rejected", "errors"):
+                out[k] = out.get(k, 0.0) + ws.get(k, 0.0)
+        out["cameras_fresh"] = float(fresh)
+        out["cameras_fused"] = float(len(self.used))
+        if self._fuse_ms:
+            out["fuse_ms_p50"] = float(np.percentile(np.asarray(self._fuse_ms), 50))
+        s = self._snapshot
+        if s is not None:
+            out["frame_age_ms"] = 1e3 * (now - s.stamp)
+            out["occupied_cells"] = float(s.stats.get("occupied_cells", 0.0))
+            out["occluded_cells"] = float(s.stats.get("occluded_cells", 0.0))
+            out["min_distance_m"] = float("nan") if s.min_distance_m is None else float(s.min_distance_m)
+            out["pose_residual"] = float(s.stats.get("pose_residual", math.nan))
+        return out
+
+    def picture(self) -> bytes | None:
+        s = self._snapshot
+        return None if s is None else encode_picture(s, time.time() - (self.clock() - s.stamp))

@@ -1,0 +1,159 @@
+"""Two cameras: per-cell fusion (occupied if any sees it, grey only if all hide it), one index per camera,
+per-camera frame age, the loss (or knock) of one camera degrading to the other, the second simulated view."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from controller.config import load_config
+from controller.control.arm_model import ArmModel
+from controller.perception.calibration import perturbed
+from controller.perception.cobstacle import CObstacleSnapshot, grid_axes
+from controller.perception.fusion import FusedWorker, fuse
+from controller.perception.precompute import build_index, geometry_from_config
+from controller.perception.vision import service_worker
+from drivers.camera.wire import DepthFrame
+from sim.runners.vision_lockstep import SimVision
+from sim.scene.camera import SimDepthCamera, second_view
+from sim.scene.shapes import preset
+
+Q = np.array([0.3, -0.4, 0.5])
+
+
+def _snap(occ: list[int], grey: list[int], dist: float | None = None, **kw: object) -> CObstacleSnapshot:
+    axes = grid_axes([1.0], 4)
+    o = np.array(occ, dtype=bool)
+    g = np.array(grey, dtype=bool)
+    return CObstacleSnapshot(o | g, axes, 1.0, 1, g, dist, {"update_ms": 1.0}, **kw)  # type: ignore[arg-type]
+
+
+def test_fusion_rules_per_cell() -> None:
+    # cell:    0: A occ        1: A grey, B free   2: both grey   3: A grey, B occ
+    a = _snap([1, 0, 0, 0], [0, 1, 1, 1], 0.4)
+    b = _snap([0, 0, 0, 1], [0, 0, 1, 0], 0.2)
+    f = fuse([a, b], ["a", "b"])
+    assert f.occluded is not None
+    assert f.occluded.tolist() == [False, False, True, False]
+    assert f.occupied.tolist() == [True, False, True, True]  # grey policy "occupied" inferred: grey counts
+    assert f.min_distance_m == 0.2 and f.stats["cameras_fused"] == 2.0 and f.stats["a.update_ms"] == 1.0
+    f2 = fuse([a, b], grey_counts=False)
+    assert f2.occupied.tolist() == [True, False, False, True]
+    assert fuse([a]).occupied.tolist() == a.occupied.tolist()
+
+
+def test_fusion_body_fields_are_unknown_if_any_camera_does_not_know() -> None:
+    a = _snap([0] * 4, [0] * 4, separation_m=0.3, approach_mps=0.5, nearest_link=1, bodies=1)
+    b = _snap([0] * 4, [0] * 4, separation_m=0.6, approach_mps=0.0, nearest_link=2, bodies=1)
+    f = fuse([a, b])
+    assert (f.separation_m, f.nearest_link, f.approach_mps) == (0.3, 1, 0.5)
+    assert fuse([a, _snap([0] * 4, [0] * 4)]).separation_m is None
+
+
+@pytest.fixture(scope="module")
+def two():
+    cfg = load_config()
+    cfg = replace(cfg, perception=replace(cfg.perception, grid=16), extra_cameras=(second_view(cfg.camera),))
+    indexes = {c.name: build_index(*geometry_from_config(cfg, c)) for c in cfg.cameras}
+    return cfg, indexes
+
+
+def _frame(cfg, cam, scene: str, seq: int, q=Q, sim_cam=None) -> DepthFrame:
+    sim = SimDepthCamera(cam, ArmModel.from_config(cfg.robot), preset(scene), seed=seq)
+    if sim_cam is not None:
+        sim.cam = sim_cam
+    return DepthFrame(cam.name, seq, time.time(), cam.depth_unit_m, sim.render_counts(q, 1.0))
+
+
+def test_second_view_shrinks_the_grey_region(two) -> None:
+    cfg, indexes = two
+    fw = FusedWorker(cfg, q_source=lambda: Q, indexes=indexes, clock=lambda: 0.0)
+    w0, w1 = fw.workers
+    s0 = w0.process(_frame(cfg, cfg.cameras[0], "occluder", 1))
+    assert s0 is not None and s0.occluded is not None
+    s1 = w1.process(_frame(cfg, cfg.cameras[1], "occluder", 1))
+    assert s1 is not None and s1.occluded is not None
+    f = fw.latest()
+    assert f is not None and f.occluded is not None and fw.used == ("cam0", "cam1")
+    assert s0.occluded.sum() > 0.2 * s0.occluded.size, "the held hand should hide much from the frontal camera"
+    assert f.occluded.sum() < 0.25 * s0.occluded.sum()
+    assert not (f.occluded & ~(s0.occluded & s1.occluded)).any(), "grey only where both hide it"
+    seen0, seen1 = s0.occupied & ~s0.occluded, s1.occupied & ~s1.occluded
+    assert not ((seen0 | seen1) & ~f.occupied).any(), "an obstacle either camera sees stays occupied"
+
+
+def test_one_camera_lost_degrades_to_the_other_not_to_blind(two) -> None:
+    cfg, indexes = two
+    t = [0.0]
+    fw = FusedWorker(cfg, q_source=lambda: Q, indexes=indexes, clock=lambda: t[0])
+    w0, w1 = fw.workers
+    w0.process(_frame(cfg, cfg.cameras[0], "beside", 1))
+    w1.process(_frame(cfg, cfg.cameras[1], "beside", 1))
+    assert fw.used == ("cam0", "cam1") and not fw.vision_stale(t[0])
+    for k in range(2, 12):  # cam1 goes silent; cam0 keeps delivering
+        t[0] = k * 0.1
+        w0.process(_frame(cfg, cfg.cameras[0], "beside", k))
+    st = fw.stats()
+    assert fw.used == ("cam0",) and not fw.vision_stale(t[0])
+    assert st["cameras_fresh"] == 1.0 and st["cam1.vision_stale"] == 1.0 and st["cam1.frame_age_ms"] > 900
+    assert st["cam0.frame_age_ms"] < st["cam1.frame_age_ms"]
+    snap = fw.latest()
+    assert snap is not None and snap.stats["cameras_fused"] == 1.0 and snap.stats["cameras_stale"] == 1.0
+    assert snap.occupied.any()
+    t[0] = 5.0  # both silent now
+    assert fw.vision_stale(t[0])
+
+
+def test_knocked_camera_is_left_out_of_the_fusion(two) -> None:
+    cfg, indexes = two
+    fw = FusedWorker(cfg, q_source=lambda: Q, indexes=indexes, clock=lambda: 0.0)  # no staleness: only the knock
+    w0, w1 = fw.workers
+    knocked = perturbed(w1.mapper.cam, [0.03, -0.02, 0.01], [1.5, 1.0, -1.0])
+    for k in range(1, 16):
+        w0.process(_frame(cfg, cfg.cameras[0], "empty", k))
+        w1.process(_frame(cfg, cfg.cameras[1], "empty", k, sim_cam=knocked))
+    st = fw.stats()
+    assert st["cam1.camera_moved"] == 1.0 and st["cam0.camera_moved"] == 0.0
+    assert fw.used == ("cam0",) and not fw.vision_stale()
+    snap = fw.latest()
+    assert snap is not None and snap.stats["pose_residual"] > 0.15  # reported although left out
+
+
+def test_service_worker_fuses_when_cameras_are_a_list(two) -> None:
+    cfg, indexes = two
+
+    class Svc:
+        cforce = type("CF", (), {"prepare": staticmethod(lambda s: prepared.append(s))})()
+
+        @staticmethod
+        def joint_state() -> np.ndarray:
+            return Q
+
+        @staticmethod
+        def joint_state_at(_t: float) -> np.ndarray:
+            return Q
+
+    prepared: list[CObstacleSnapshot] = []
+    w = service_worker(cfg, Svc(), None, publish_picture=False, indexes=indexes)
+    assert isinstance(w, FusedWorker) and "camera/cam1/depth" in w.key
+    w.workers[1].process(_frame(cfg, cfg.cameras[1], "beside", 1))
+    assert prepared and prepared[-1] is w.latest()
+
+
+def test_sim_vision_two_cameras_and_a_dropped_one(two) -> None:
+    cfg, indexes = two
+    q = Q.copy()
+    v = SimVision(cfg, preset("occluder"), lambda: q, indexes=indexes)
+    assert [c.name for c in v.cams] == ["cam0", "cam1"]
+    v.drop_camera("cam1", at_s=0.5)
+    t = 0.0
+    while t < 1.2:
+        v.hook(t)
+        t += 0.01
+    used = [e["cameras"] for e in v.log]
+    assert used[0] == 2 or used[1] == 2
+    assert used[-1] == 1, "after cam1 stopped the map comes from cam0 alone"
+    assert v.log[-1]["occluded"] > max(e["occluded"] for e in v.log[:5])  # cam0 alone: the grey is back
