@@ -133,6 +133,11 @@ def worker_cfg():
     return cfg, build_index(geom, cam)
 
 
+def _df(seq: int, unit: float, counts: np.ndarray) -> DepthFrame:
+    """Stamped after rendering: under load a render can take long enough for admission to call it old."""
+    return DepthFrame("cam0", seq, time.time(), unit, counts)
+
+
 def test_knocked_camera_is_detected_and_makes_vision_stale(worker_cfg) -> None:
     cfg, index = worker_cfg
     arm = ArmModel.from_config(cfg.robot)
@@ -144,7 +149,7 @@ def test_knocked_camera_is_detected_and_makes_vision_stale(worker_cfg) -> None:
     for i, q in enumerate(qs):
         q_now[0] = q
         t[0] = i / 30
-        worker.process(DepthFrame("cam0", i, time.time(), cfg.camera.depth_unit_m, sim.render_counts(q, i / 30)))
+        worker.process(_df(i, cfg.camera.depth_unit_m, sim.render_counts(q, i / 30)))
         assert not worker.vision_stale(), f"frame {i}: camera in place but reported moved"
     assert worker.stats()["pose_residual"] < 0.05 and worker.stats()["camera_moved"] == 0.0
     # knock it: 3 cm and 2 degrees, the service keeps running
@@ -155,7 +160,7 @@ def test_knocked_camera_is_detected_and_makes_vision_stale(worker_cfg) -> None:
     for i, q in enumerate(qs):
         q_now[0] = q
         t[0] = 2.0 + i / 30
-        snap = worker.process(DepthFrame("cam0", 100 + i, time.time(), cfg.camera.depth_unit_m, sim.render_counts(q)))
+        snap = worker.process(_df(100 + i, cfg.camera.depth_unit_m, sim.render_counts(q)))
         assert snap is not None
         if worker.vision_stale() and moved_at is None:
             moved_at = i
@@ -175,6 +180,6 @@ def test_hand_in_front_of_the_arm_is_not_a_moved_camera(worker_cfg) -> None:
     scene = Scene([*preset("empty").static, Sphere((float(p[2, 0]), float(p[2, 1]), 0.15), 0.12)])
     sim = SimDepthCamera(cfg.camera, arm, scene, seed=1)
     for i in range(40):
-        worker.process(DepthFrame("cam0", i, time.time(), cfg.camera.depth_unit_m, sim.render_counts(q)))
+        worker.process(_df(i, cfg.camera.depth_unit_m, sim.render_counts(q)))
     assert worker.pose_monitor.last is not None and worker.pose_monitor.last.occluded > 20
     assert worker.stats()["camera_moved"] == 0.0

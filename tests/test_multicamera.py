@@ -65,7 +65,8 @@ def _frame(cfg, cam, scene: str, seq: int, q=Q, sim_cam=None) -> DepthFrame:
     sim = SimDepthCamera(cam, ArmModel.from_config(cfg.robot), preset(scene), seed=seq)
     if sim_cam is not None:
         sim.cam = sim_cam
-    return DepthFrame(cam.name, seq, time.time(), cam.depth_unit_m, sim.render_counts(q, 1.0))
+    counts = sim.render_counts(q, 1.0)
+    return DepthFrame(cam.name, seq, time.time(), cam.depth_unit_m, counts)  # stamped after the render
 
 
 def test_second_view_shrinks_the_grey_region(two) -> None:
