@@ -1,14 +1,13 @@
 """The bus as the wire sees it: SYNC jitter, SYNC-to-feedback latency, late replies, clean-stop EMCY.
 
-Three processes as in deployment — ``softarm sim canhub`` (medium mode: serialised at the bit rate,
-arbitration by id), ``softarm sim plant``, ``softarm controller --duration S`` — plus a tap: a hub node in
-this process that timestamps every frame as it arrives (``time.monotonic``; the tap's own scheduling adds
-to what it sees, so the figures are upper bounds on the wire's). Per configuration:
+Three processes as in deployment — ``softarm sim canhub --log`` (medium mode: serialised at the bit rate,
+arbitration by id; the log stamps every frame with the end of its last bit on the modelled wire,
+CLOCK_MONOTONIC), ``softarm sim plant``, ``softarm controller --duration S``. Per configuration:
 
 * SYNC jitter: |interval between consecutive SYNCs − period| (p50/p99/max, µs);
-* SYNC-to-feedback latency: tap time of ENCODER_FB echoing SYNC k − tap time of SYNC k;
+* SYNC-to-feedback latency: wire time of ENCODER_FB echoing SYNC k − wire time of SYNC k;
 * late replies per 10 000 cycles: the controller's own count (``late_reply``: answered an older SYNC than the
-  one before the newest) and the tap's (feedback seen after the next SYNC, the wire definition);
+  one before the newest) and the wire's (encoder feedback on the wire after the next SYNC);
 * EMCY frames (not error resets) during the run and its clean stop (must be 0);
 * the hub's counters (frames on the wire, drops by reason).
 
@@ -25,7 +24,6 @@ import os
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -48,7 +46,8 @@ def _pct(x: np.ndarray) -> dict[str, float]:
 
 
 def run_one(c: dict[str, Any], seconds: float) -> dict[str, Any]:
-    from drivers.can import open_bus
+    import can
+
     from drivers.can import protocol as p
     from sim.procs.hub import HUB_RT_PRIORITY, await_hub_address
     from sim.procs.netns import fifo_prefix, stop_processes
@@ -66,23 +65,11 @@ def run_one(c: dict[str, Any], seconds: float) -> dict[str, Any]:
         with open(hub_out, "wb") as f:
             procs.append(subprocess.Popen([*fifo_prefix(HUB_RT_PRIORITY), py, "-m", "softarm", "sim", "canhub",
                                            "--config", str(td / "hub.yaml"), "--listen", "127.0.0.1:0",
-                                           "--stats", "0"], stdout=f, stderr=subprocess.DEVNULL))
+                                           "--stats", "0", "--log", str(td / "wire.log")], stdout=f,
+                                          stderr=subprocess.DEVNULL))
         hub = await_hub_address(procs[-1], hub_out)
         conf = td / "bench.yaml"
         conf.write_text(base.replace("bus:\n", f"bus:\n  interface: udp_hub\n  channel: \"{hub}\"\n"))
-        tap = open_bus("udp_hub", hub, 1_000_000)
-        frames: list[tuple[float, int, int]] = []
-        tapping = threading.Event()
-
-        def tap_loop() -> None:
-            while not tapping.is_set():
-                m = tap.recv(0.05)
-                if m is not None:
-                    frames.append((time.monotonic(), m.arbitration_id,
-                                   (m.data[0] | m.data[1] << 8) if len(m.data) >= 2 else (m.data[0] if m.data else -1)))
-
-        th = threading.Thread(target=tap_loop, daemon=True)
-        th.start()
         procs.append(subprocess.Popen([*fifo_prefix(70), py, "-m", "softarm", "sim", "plant", "--config", str(conf),
                                        "--duration", str(seconds + 8)], stdout=subprocess.DEVNULL,
                                       stderr=subprocess.DEVNULL))
@@ -92,11 +79,13 @@ def run_one(c: dict[str, Any], seconds: float) -> dict[str, Any]:
                               "--no-telemetry", "--status-json", str(status_file)], capture_output=True,
                              timeout=seconds + 120)
         time.sleep(0.3)  # three watchdog periods after the stop: any trip would have sent its EMCY by now
-        tapping.set()
-        th.join(2.0)
-        tap.shutdown()
-        stop_processes(procs)
+        stop_processes(procs)  # SIGTERM: the hub writes its wire log and its counters
         procs.clear()
+        frames: list[tuple[float, int, int]] = []
+        for m in can.LogReader(str(td / "wire.log")):
+            d = m.data
+            frames.append((m.timestamp, m.arbitration_id,
+                           (d[0] | d[1] << 8) if len(d) >= 2 else (d[0] if d else -1)))
         if ctl.returncode != 0:
             raise RuntimeError(f"controller failed: {ctl.stderr.decode()[-2000:]}")
         status = json.loads(status_file.read_text())
@@ -109,7 +98,7 @@ def run_one(c: dict[str, Any], seconds: float) -> dict[str, Any]:
     ts = np.array([t for t, _ in sync])
     jitter = np.abs(np.diff(ts) - period) * 1e6 if ts.size > 1 else np.zeros(0)
     sync_time: dict[int, float] = {}
-    lat, late_tap, n_fb = [], 0, 0
+    lat, late_wire, n_fb = [], 0, 0
     enc_id = p.ENCODER_FB_BASE + 10
     last_sync = 0
     for t, cid, v in frames:
@@ -122,16 +111,21 @@ def run_one(c: dict[str, Any], seconds: float) -> dict[str, Any]:
             if echo in sync_time:
                 lat.append((t - sync_time[echo]) * 1e6)
             if echo != last_sync:  # a newer SYNC went out before this answer arrived
-                late_tap += 1
-    emcy = sum(1 for _, cid, v in frames if p.EMCY_BASE < cid <= p.EMCY_BASE + 127 and v != 0)
+                late_wire += 1
+    cmd_ids = {p.VALVE_CMD_BASE + n for n in (1, 2, 3)}
+    t_last_cmd = max((t for t, cid, _ in frames if cid in cmd_ids), default=0.0)  # the clean stop's safe setpoints
+    emcys = [t for t, cid, v in frames if p.EMCY_BASE < cid <= p.EMCY_BASE + 127 and v != 0]
+    emcy_stop = sum(1 for t in emcys if t > t_last_cmd)  # a watchdog the stop did not beat
+    emcy_run = len(emcys) - emcy_stop  # trips during the run (a stalled, loaded host)
     cycles = int(status["loop"]["cycles"])
     bc = status["bus_counters"]
     return {"config": c["name"], "rate_hz": c["rate"], "seconds": seconds, "cycles": cycles,
             "sync_jitter_us": _pct(jitter), "sync_to_encoder_feedback_us": _pct(np.array(lat)),
             "late_replies_per_10k_cycles_controller": round(bc["late_reply"] / max(cycles, 1) * 1e4, 2),
             "late_reply_cycles_total": bc["late_reply_cycles"],
-            "late_replies_per_10k_encoder_frames_tap": round(late_tap / max(n_fb, 1) * 1e4, 2),
-            "emcy_frames_run_and_stop": emcy, "final_state": status["state"],
+            "late_replies_per_10k_encoder_frames_wire": round(late_wire / max(n_fb, 1) * 1e4, 2),
+            "emcy_after_clean_stop": emcy_stop, "emcy_during_run": emcy_run, "final_state": status["state"],
+            "final_reason": status["reason"],
             "loop_lateness_us": status["loop"]["lateness_us"], "controller_bus_counters": bc, "hub": hub_stats}
 
 
@@ -141,7 +135,7 @@ def main() -> None:
     ap.add_argument("--only", type=int, default=None, help="index into CONFIGS")
     args = ap.parse_args()
     out: dict[str, Any] = {"what": "SYNC jitter / SYNC-to-feedback latency / late replies / clean-stop EMCY "
-                                   "through the udp_hub medium (1 Mbit/s), tap timestamps",
+                                   "through the udp_hub medium (1 Mbit/s), wire times from the hub's log",
                            "command": "python benchmarks/bus_timing.py --seconds " + f"{args.seconds:g}",
                            "loadavg_start": os.getloadavg(), "results": []}
     for i, c in enumerate(CONFIGS):

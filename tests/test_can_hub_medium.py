@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import TypeVar
 
 import can
 import pytest
@@ -14,11 +15,14 @@ from drivers.can.busload import fd_frame_time_bits, frame_bits
 from drivers.can.medium import BusMedium
 from drivers.can.udp_hub import CanHub
 
+T = TypeVar("T")
 
-def _run(m: BusMedium[int], until: float, step: float = 1e-5) -> list[tuple[float, int]]:
-    out, t = [], 0.0
+
+def _run(m: BusMedium[T], until: float, step: float = 1e-5) -> list[tuple[float, T]]:
+    out: list[tuple[float, T]] = []
+    t = 0.0
     while t <= until:
-        out += [(t, x) for x in m.due(t)]
+        out += m.due(t)
         t += step
     return out
 
@@ -29,9 +33,9 @@ def test_frames_take_their_worst_case_time_one_after_the_other() -> None:
         assert m.submit(0x100 + i, 8, i, 0.0) is None
     got = _run(m, 0.002)
     assert [x for _, x in got] == list(range(10))
-    # each 8-byte frame is 135 bit = 135 us on the wire; the k-th is out after k x 135 us
+    # each 8-byte frame is 135 bit = 135 us on the wire; the k-th is out after k x 135 us, exactly
     for k, (t, _) in enumerate(got, start=1):
-        assert t == pytest.approx(k * 135e-6, abs=1.1e-5)
+        assert t == pytest.approx(k * 135e-6, abs=1e-12)
     assert m.counters.busy_s == pytest.approx(10 * frame_bits(8) / 1e6)
 
 
@@ -61,7 +65,7 @@ def test_what_classic_can_cannot_carry_is_refused_and_counted() -> None:
     assert fd.submit(0x100, 12, 4, 0.0, fd=True) is None
     assert m.counters.refused_too_long == 1 and m.counters.refused_fd == 1 and fd.counters.refused_fd == 1
     (t, x), = _run(fd, 0.001)
-    assert x == 4 and t == pytest.approx(fd_frame_time_bits(12, 1_000_000, 5_000_000) / 1e6, abs=1.1e-5)
+    assert x == 4 and t == pytest.approx(fd_frame_time_bits(12, 1_000_000, 5_000_000) / 1e6, abs=1e-12)
 
 
 def test_a_full_queue_drops_and_counts() -> None:

@@ -115,15 +115,19 @@ class BusMedium(Generic[T]):
             return max(self._free_at, min(p.arrival for p in self._pending))
         return None
 
-    def due(self, now: float) -> list[T]:
-        """Advance the wire to ``now``; the frames whose last bit has passed, in bus order."""
-        out: list[T] = []
+    def due(self, now: float, early: float = 0.0) -> list[tuple[float, T]]:
+        """Advance the wire to ``now``; ``(end of its last bit, item)`` of every frame that passed, in bus
+        order (the time is the model's, on the caller's clock). ``early``: also hand out a frame whose end
+        is at most this far ahead (a caller that would otherwise sleep that short; the model's clock and so
+        the rate and the order stay exact)."""
+        out: list[tuple[float, T]] = []
+        now += early
         while True:
             if self._current is not None:
                 if now < self._end:
                     return out
                 if self._deliver_current:
-                    out.append(self._current.item)
+                    out.append((self._end, self._current.item))
                     self.counters.frames_on_wire += 1
                 else:
                     self._pending.append(self._current)  # corrupted: retransmitted, competes again

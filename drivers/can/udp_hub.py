@@ -38,6 +38,7 @@ import can
 from .medium import BusMedium
 
 log = logging.getLogger(__name__)
+EARLY_S = 150e-6  # medium mode: a frame may leave up to this before its modelled end (about one 8-byte frame)
 SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux: the kernel's count of datagrams dropped on this socket
 _OVFL = struct.Struct("I")
 
@@ -245,7 +246,8 @@ class CanHub:
     """
 
     def __init__(self, listen: str = DEFAULT_HUB, *, bitrate: int | None = None,
-                 fd_data_bitrate: int | None = None, bit_error_rate: float = 0.0, seed: int | None = None) -> None:
+                 fd_data_bitrate: int | None = None, bit_error_rate: float = 0.0, seed: int | None = None,
+                 capture: int = 0) -> None:
         host, port = parse_endpoint(listen, any_port=True)
         self.medium: BusMedium[tuple[bytes, tuple[str, int]]] | None = None
         if bitrate is not None:
@@ -266,12 +268,26 @@ class CanHub:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._warned: set[str] = set()
+        # with ``capture`` > 0: (time on the wire, datagram) of the first ``capture`` frames, in bus order —
+        # the end of the frame's last bit in medium mode, the forwarding time in ideal mode (CLOCK_MONOTONIC)
+        self.capture_limit = capture
+        self.captured: list[tuple[float, bytes]] = []
+        self.capture_dropped = 0
 
     def stats(self) -> dict[str, int | float]:
         """The counters (and the medium's, in medium mode) and how many nodes are registered now."""
         out: dict[str, int | float] = {**asdict(self.counters), "nodes_now": len(self._nodes)}
         if self.medium is not None:
             out.update({f"medium_{k}": v for k, v in self.medium.stats().items()})
+        return out
+
+    def captured_messages(self) -> list[can.Message]:
+        """The captured frames as python-can messages stamped with their time on the wire."""
+        out = []
+        for t, buf in self.captured:
+            m = decode_frame(buf, t, self.channel)
+            if m is not None:
+                out.append(m)
         return out
 
     def _dropped(self, why: str) -> None:
@@ -305,7 +321,7 @@ class CanHub:
             if medium is not None:
                 ev = medium.next_event()
                 if ev is not None:
-                    timeout = max(0.0, min(timeout, ev - time.monotonic()))
+                    timeout = max(0.0, min(timeout, ev - EARLY_S - time.monotonic()))
             ready, _, _ = select.select([sock], [], [], timeout)
             now = time.monotonic()
             if now - last_sweep >= 1.0:
@@ -345,17 +361,24 @@ class CanHub:
                     self._dropped("refused_too_long")
                     continue
                 if medium is None or flags & F_ERROR:  # ideal mode; a node's own error report is no frame
-                    self._forward(buf, addr)
+                    self._forward(buf, addr, now)
                     continue
                 why = medium.submit(can_id, n_data, (buf, addr), now, fd=bool(flags & F_FD),
                                     extended=bool(flags & F_EXTENDED))
                 if why is not None:
                     self._dropped(why)
             if medium is not None:
-                for buf, addr in medium.due(time.monotonic()):
-                    self._forward(buf, addr)
+                # a frame whose end is under EARLY_S away leaves now: an idle bus costs no extra wake-up (under
+                # load that wake-up can take milliseconds); the model's clock keeps rate and order exact
+                for t_wire, (buf, addr) in medium.due(time.monotonic(), EARLY_S):
+                    self._forward(buf, addr, t_wire)
 
-    def _forward(self, buf: bytes, src: tuple[str, int]) -> None:
+    def _forward(self, buf: bytes, src: tuple[str, int], t_wire: float) -> None:
+        if self.capture_limit:
+            if len(self.captured) < self.capture_limit:
+                self.captured.append((t_wire, buf))
+            else:
+                self.capture_dropped += 1
         c = self.counters
         for other in self._nodes:
             if other != src:

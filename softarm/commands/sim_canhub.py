@@ -24,6 +24,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bit-error-rate", type=float, default=0.0, metavar="BER",
                         help="corrupt each bit with this probability (the frame is retransmitted; counted)")
     parser.add_argument("--seed", type=int, default=None, help="seed of the bit-error injection")
+    parser.add_argument("--log", default=None, metavar="FILE",
+                        help="write every frame, stamped with its time on the wire (CLOCK_MONOTONIC s), to FILE "
+                             "at exit (.asc, .blf, .log, .csv: python-can's formats; at most --log-max frames)")
+    parser.add_argument("--log-max", type=int, default=2_000_000, metavar="N")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -41,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         hub = CanHub(listen, bitrate=None if args.ideal else cfg.bus.bitrate,
                      fd_data_bitrate=cfg.bus.fd_data_bitrate if fd else None,
-                     bit_error_rate=args.bit_error_rate, seed=args.seed)
+                     bit_error_rate=args.bit_error_rate, seed=args.seed, capture=args.log_max if args.log else 0)
     except (ValueError, OSError) as e:
         print(f"softarm sim canhub: --listen {listen}: {e}")
         return 2
@@ -64,5 +68,13 @@ def run(args: argparse.Namespace) -> int:
             t_stats += args.stats
             print(f"canhub: {json.dumps(hub.stats())}", flush=True)
     hub.stop()
+    if args.log:
+        import can
+
+        with can.Logger(args.log) as logger:
+            for m in hub.captured_messages():
+                logger.on_message_received(m)
+        print(f"canhub: {len(hub.captured)} frames written to {args.log}"
+              + (f", {hub.capture_dropped} past --log-max not written" if hub.capture_dropped else ""), flush=True)
     print(f"canhub: stopped: {json.dumps(hub.stats())}", flush=True)
     return 0
