@@ -38,7 +38,6 @@ from controller.perception.arm_depth import arm_segments
 from controller.perception.background import Background, render_boxes
 from controller.perception.camera_model import PinholeCamera
 from controller.perception.cobstacle import BodyTrack
-from controller.perception.scan import min_distance_pixels
 
 F32 = NDArray[np.float32]
 FloatArray = NDArray[np.float64]
@@ -103,6 +102,92 @@ def nearest_per_label(labels: NDArray[np.int32], nlab: int, depth: NDArray[np.fl
                 link[lab] = k
 
 
+@njit(cache=True, nogil=True)
+def split_static(seen: NDArray[np.float32], bg: NDArray[np.float32], band: NDArray[np.float32],
+                 boxes: NDArray[np.float32], box_band: float, rays: NDArray[np.float64], pos: NDArray[np.float64],
+                 segs: NDArray[np.float64], radii: NDArray[np.float64], dyn: NDArray[np.uint8],
+                 missing: NDArray[np.uint8], out: NDArray[np.float64]) -> None:
+    """One pass over the obstacle pixels: static (within its band of the background, where known, or of a
+    configured box), dynamic (everything else, into ``dyn``), seen behind the static scene (``missing``), and
+    the nearest static / dynamic point's distance to the capsules. ``bg`` 0 = unknown, ``boxes`` inf = none.
+    out = [static distance, dynamic distance, static count, dynamic count, known static pixels, deviating]."""
+    n = segs.shape[0]
+    lo = np.empty(3)
+    hi = np.empty(3)
+    rmax = 0.0
+    for k in range(n):
+        rmax = max(rmax, radii[k])
+    for j in range(3):
+        lo[j] = min(segs[:, 0, j].min(), segs[:, 1, j].min()) - rmax
+        hi[j] = max(segs[:, 0, j].max(), segs[:, 1, j].max()) + rmax
+    best_s, best_d = np.inf, np.inf
+    ns = nd = known = dev = 0
+    for p in range(seen.shape[0]):
+        dyn[p] = 0
+        missing[p] = 0
+        d = np.float64(seen[p])
+        if not (d > 0.0 and d < np.inf):
+            continue
+        is_static = False
+        gone = False
+        b = np.float64(bg[p])
+        if b > 0.0:
+            known += 1
+            if abs(d - b) <= band[p]:
+                is_static = True
+            else:
+                dev += 1
+                if d > b + band[p]:
+                    gone = True
+        x = np.float64(boxes[p])
+        if x < np.inf:
+            if b <= 0.0:
+                known += 1
+            if abs(d - x) <= box_band:
+                is_static = True
+            elif b <= 0.0:
+                dev += 1
+                if d > x + box_band:
+                    gone = True
+        if is_static:
+            ns += 1
+            best = best_s
+        else:
+            nd += 1
+            dyn[p] = 1
+            if gone:
+                missing[p] = 1
+            best = best_d
+        px = pos[0] + rays[p, 0] * d
+        py = pos[1] + rays[p, 1] * d
+        pz = pos[2] + rays[p, 2] * d
+        bx = max(lo[0] - px, 0.0, px - hi[0])
+        by = max(lo[1] - py, 0.0, py - hi[1])
+        bz = max(lo[2] - pz, 0.0, pz - hi[2])
+        if best > 0.0 and best < np.inf and bx * bx + by * by + bz * bz >= best * best:
+            continue
+        for k in range(n):
+            ax, ay, az = segs[k, 0, 0], segs[k, 0, 1], segs[k, 0, 2]
+            wx, wy, wz = segs[k, 1, 0] - ax, segs[k, 1, 1] - ay, segs[k, 1, 2] - az
+            ww = max(wx * wx + wy * wy + wz * wz, 1e-18)
+            qx, qy, qz = px - ax, py - ay, pz - az
+            t = min(max((qx * wx + qy * wy + qz * wz) / ww, 0.0), 1.0)
+            dx, dy, dz = qx - t * wx, qy - t * wy, qz - t * wz
+            dd = math.sqrt(dx * dx + dy * dy + dz * dz) - radii[k]
+            if dd < best:
+                best = dd
+        if is_static:
+            best_s = best
+        else:
+            best_d = best
+    out[0] = best_s
+    out[1] = best_d
+    out[2] = ns
+    out[3] = nd
+    out[4] = known
+    out[5] = dev
+
+
 def capsule_nearest(point: FloatArray, segs: FloatArray, radii: FloatArray) -> tuple[float, int, FloatArray]:
     """(surface distance, link, nearest point on that link's axis) of one point to the arm's capsules."""
     best, bl, bp = math.inf, -1, point
@@ -120,8 +205,10 @@ def capsule_nearest(point: FloatArray, segs: FloatArray, radii: FloatArray) -> t
 @dataclass
 class _Track:
     id: int
-    x: FloatArray  # (6,) position, velocity
-    p: FloatArray  # (6, 6)
+    pos: FloatArray  # (3,) filtered centroid
+    vel: FloatArray  # (3,)
+    p: FloatArray
+    """(pp, pv, vv): the covariance of every axis (isotropic noise and start: the axes share it)."""
     stamp: float
     age: int = 1
     hits: int = 1
@@ -153,12 +240,15 @@ class BodyResult:
 
 
 class Tracker:
-    """Constant-velocity Kalman tracks of body centroids, gated and greedily assigned."""
+    """Constant-velocity Kalman tracks of body centroids, gated and greedily assigned.
+
+    With isotropic process and measurement noise and an isotropic start, the 6x6 covariance is the same 2x2
+    (position, velocity) block on each axis, so it is kept as three numbers per track."""
 
     def __init__(self, accel: float, gate_m: float, max_missed: int, meas_sigma: float = 0.01,
                  vel_sigma0: float = 2.0) -> None:
         self.accel, self.gate, self.max_missed = accel, gate_m, max_missed
-        self.r = meas_sigma
+        self.r2 = meas_sigma ** 2
         self.v0 = vel_sigma0
         self.tracks: list[_Track] = []
         self.next_id = 1
@@ -167,13 +257,13 @@ class Tracker:
     def reset(self) -> None:
         self.tracks, self.stamp = [], None
 
-    def _predict(self, t: _Track, stamp: float) -> tuple[FloatArray, FloatArray]:
+    def _predict(self, t: _Track, stamp: float) -> tuple[FloatArray, FloatArray, FloatArray]:
         dt = max(stamp - t.stamp, 0.0)
-        f = np.eye(6)
-        f[:3, 3:] = dt * np.eye(3)
-        q = self.accel ** 2 * np.block([[dt ** 4 / 4 * np.eye(3), dt ** 3 / 2 * np.eye(3)],
-                                         [dt ** 3 / 2 * np.eye(3), dt ** 2 * np.eye(3)]])
-        return f @ t.x, f @ t.p @ f.T + q
+        a2 = self.accel ** 2
+        pp, pv, vv = t.p
+        p = np.array([pp + 2 * dt * pv + dt * dt * vv + a2 * dt ** 4 / 4, pv + dt * vv + a2 * dt ** 3 / 2,
+                      vv + a2 * dt * dt])
+        return t.pos + dt * t.vel, t.vel, p
 
     def update(self, meas: list[BodyMeasurement], stamp: float) -> list[tuple[_Track, BodyMeasurement | None]]:
         """Advance every track to ``stamp`` and assign ``meas``; returns (track, its measurement or None)."""
@@ -181,15 +271,14 @@ class Tracker:
             self.reset()
         self.stamp = stamp
         preds = [self._predict(t, stamp) for t in self.tracks]
-        r = self.r ** 2 * np.eye(3)
         pairs: list[tuple[float, int, int]] = []
-        for ti, (x, p) in enumerate(preds):
-            s_inv = np.linalg.inv(p[:3, :3] + r)
+        for ti, (x, _v, p) in enumerate(preds):
+            s_ = p[0] + self.r2
             for mi, m in enumerate(meas):
-                y = m.centroid - x[:3]
-                d2 = float(y @ s_inv @ y)
-                if d2 <= CHI2_3_999 and float(np.linalg.norm(y)) <= self.gate:
-                    pairs.append((d2, ti, mi))
+                y = m.centroid - x
+                e2 = float(y @ y)
+                if e2 / s_ <= CHI2_3_999 and e2 <= self.gate ** 2:
+                    pairs.append((e2 / s_, ti, mi))
         pairs.sort()
         used_t: set[int] = set()
         used_m: set[int] = set()
@@ -200,12 +289,12 @@ class Tracker:
             used_t.add(ti)
             used_m.add(mi)
             t, m = self.tracks[ti], meas[mi]
-            x, p = preds[ti]
-            s = p[:3, :3] + r
-            k = p[:, :3] @ np.linalg.inv(s)
-            t.x = x + k @ (m.centroid - x[:3])
-            t.p = (np.eye(6) - k[:, :3] @ np.eye(3, 6)) @ p
-            t.p = 0.5 * (t.p + t.p.T)
+            x, v, p = preds[ti]
+            s_ = p[0] + self.r2
+            k1, k2 = p[0] / s_, p[1] / s_
+            y = m.centroid - x
+            t.pos, t.vel = x + k1 * y, v + k2 * y
+            t.p = np.array([(1 - k1) * p[0], (1 - k1) * p[1], p[2] - k2 * p[1]])
             t.stamp, t.missed = stamp, 0
             t.age += 1
             t.hits += 1
@@ -220,7 +309,7 @@ class Tracker:
             t.missed += 1
             if t.missed > self.max_missed:
                 continue
-            t.x, t.p = preds[ti]
+            t.pos, t.vel, t.p = preds[ti]
             t.stamp = stamp
             t.age += 1
             keep.append(t)
@@ -228,9 +317,8 @@ class Tracker:
         for mi, m in enumerate(meas):
             if mi in used_m:
                 continue
-            p0 = np.diag([self.r ** 2] * 3 + [self.v0 ** 2] * 3)
-            t = _Track(self.next_id, np.r_[m.centroid, 0.0, 0.0, 0.0], p0, stamp, nearest=m.nearest - m.centroid,
-                       pixels=m.pixels)
+            t = _Track(self.next_id, m.centroid.copy(), np.zeros(3), np.array([self.r2, 0.0, self.v0 ** 2]), stamp,
+                       nearest=m.nearest - m.centroid, pixels=m.pixels)
             self.next_id += 1
             keep.append(t)
             out.append((t, m))
@@ -256,8 +344,9 @@ class BodyPerception:
         self.background_problem = background_problem
         self._missing = np.zeros((cam.height, cam.width), dtype=np.uint16)
         self.change_frames = max(1, int(round(perception.background_change_s * camera.rate_hz)))
-        if background is not None:
-            self.set_background(background)
+        self._boxes = np.ascontiguousarray((self.boxes if self.boxes is not None else
+                                            np.full((cam.height, cam.width), np.inf, np.float32)).reshape(-1))
+        self.set_background(background, background_problem)
 
     def set_background(self, bg: Background | None, problem: str | None = None) -> None:
         if bg is not None and bg.depth.shape != (self.cam.height, self.cam.width):
@@ -265,33 +354,11 @@ class BodyPerception:
         self.background = bg
         self.background_problem = problem
         self._missing[:] = 0
+        shape = (self.cam.height, self.cam.width)
+        self._bg_depth = (bg.depth if bg is not None else np.zeros(shape, np.float32)).reshape(-1)
+        self._bg_band = (bg.band if bg is not None else np.zeros(shape, np.float32)).reshape(-1)
 
     # ------------------------------------------------------------------ per frame
-
-    def static_mask(self, seen: F32) -> tuple[NDArray[np.bool_], NDArray[np.bool_], int, int]:
-        """(static, missing: seen behind the static scene, known static pixels, deviating known pixels)."""
-        obst = np.isfinite(seen) & (seen > 0)
-        static = np.zeros(seen.shape, dtype=bool)
-        missing = np.zeros(seen.shape, dtype=bool)
-        known = dev = 0
-        with np.errstate(invalid="ignore"):
-            if self.background is not None:
-                bd, band = self.background.depth, self.background.band
-                k = obst & (bd > 0)
-                on = k & (np.abs(seen - bd) <= band)
-                static |= on
-                missing |= k & (seen > bd + band)
-                known += int(k.sum())
-                dev += int((k & ~on).sum())
-            if self.boxes is not None:
-                kb = obst & np.isfinite(self.boxes)
-                onb = kb & (np.abs(seen - self.boxes) <= self.box_band)
-                static |= onb
-                missing |= kb & ~onb & (seen > self.boxes + self.box_band) & ~static
-                if self.background is None:
-                    known += int(kb.sum())
-                    dev += int((kb & ~onb).sum())
-        return static, missing & ~static, known, dev
 
     def process(self, seen: F32, q: FloatArray | None, stamp: float) -> BodyResult:
         status: list[str] = []
@@ -300,35 +367,41 @@ class BodyPerception:
         if self.background_problem:
             status.append("background_refused")
         s = np.ascontiguousarray(seen, dtype=np.float32)
-        obst = np.isfinite(s) & (s > 0)
-        static, missing, known, dev = self.static_mask(s)
-        dyn = obst & ~static
+        shape = s.shape
+        if q is None:  # no arm state: no distances, no tracks that could be trusted to mean anything
+            self.tracker.reset()
+            status.append("no_arm_state")
+            return BodyResult((), None, None, None, None, None, tuple(status), {})
+        segs = np.ascontiguousarray(arm_segments(self.arm, q))
+        radii = np.ascontiguousarray(self.arm.widths / 2.0)
+        flat = s.reshape(-1)
+        dyn8 = np.empty(flat.shape[0], dtype=np.uint8)
+        miss8 = np.empty(flat.shape[0], dtype=np.uint8)
+        res = np.empty(6)
+        split_static(flat, self._bg_depth, self._bg_band, self._boxes, self.box_band, self.rays, self.cam.position,
+                     segs, radii, dyn8, miss8, res)
+        known, dev = int(res[4]), int(res[5])
         # the change monitor: static pixels seen missing, frame after frame
+        missing = miss8.reshape(shape).view(bool)
         self._missing = np.where(missing, np.minimum(self._missing + 1, 65000), 0).astype(np.uint16)
-        changed = int((self._missing >= self.change_frames).sum())
+        changed = int((self._missing >= self.change_frames).sum()) if missing.any() else 0
         if changed >= self.min_px:
             status.append("background_changed")
         if known > 100 and dev > 0.5 * known:
             status.append("background_mismatch")
-        stats = {"static_pixels": float(static.sum()), "dynamic_pixels": float(dyn.sum()),
+        stats = {"static_pixels": float(res[2]), "dynamic_pixels": float(res[3]),
                  "background_changed_pixels": float(changed)}
-        if q is None:  # no arm state: no distances, no tracks that could be trusted to mean anything
-            self.tracker.reset()
-            status.append("no_arm_state")
-            return BodyResult((), None, None, None, None, None, tuple(status), stats)
-        segs = np.ascontiguousarray(arm_segments(self.arm, q))
-        radii = np.ascontiguousarray(self.arm.widths / 2.0)
-        n, labels, st, _c = cv2.connectedComponentsWithStats(dyn.view(np.uint8), connectivity=8)
-        body_ids = np.flatnonzero(st[:, cv2.CC_STAT_AREA] >= self.min_px)
-        body_ids = body_ids[body_ids > 0]
-        flat = s.reshape(-1)
-        inf = np.float32(np.inf)
-        sd = float(min_distance_pixels(np.where(static, s, inf).reshape(-1), self.rays, self.cam.position, segs, radii))
-        dd = float(min_distance_pixels(np.where(dyn, s, inf).reshape(-1), self.rays, self.cam.position, segs, radii))
-        static_d = max(sd, 0.0) if math.isfinite(sd) else None
-        dyn_d = max(dd, 0.0) if math.isfinite(dd) else None
+        static_d = max(float(res[0]), 0.0) if res[2] > 0 else None
+        dyn_d = max(float(res[1]), 0.0) if res[3] > 0 else None
+        dyn = dyn8.reshape(shape)
+        if res[3] >= self.min_px:
+            n, labels, st, _c = cv2.connectedComponentsWithStats(dyn, connectivity=8)
+            body_ids = np.flatnonzero(st[:, cv2.CC_STAT_AREA] >= self.min_px)
+            body_ids = body_ids[body_ids > 0]
+        else:
+            n, labels, body_ids = 0, None, np.zeros(0, dtype=np.int64)
         meas: list[BodyMeasurement] = []
-        if body_ids.size:
+        if body_ids.size and labels is not None:
             remap = np.zeros(n, dtype=np.int32)
             remap[body_ids] = np.arange(1, body_ids.size + 1, dtype=np.int32)
             lab = remap[labels].reshape(-1)
@@ -347,7 +420,7 @@ class BodyPerception:
         pairs = self.tracker.update(meas, stamp)
         tracks: list[BodyTrack] = []
         for t, mm in pairs:
-            pos = t.x[:3] + t.nearest
+            pos = t.pos + t.nearest
             if mm is not None:
                 pos = mm.nearest
                 d, lk = mm.distance, mm.link
@@ -357,14 +430,14 @@ class BodyPerception:
             _dd, _lk, axis_pt = capsule_nearest(pos, segs, radii)
             u = axis_pt - pos
             nu = float(np.linalg.norm(u))
-            v = t.x[3:]
+            v = t.vel
             approach = float(v @ u / nu) if nu > 1e-9 and t.hits >= 2 else None
             tracks.append(BodyTrack(
                 id=t.id, position=(float(pos[0]), float(pos[1]), float(pos[2])),
                 velocity=(float(v[0]), float(v[1]), float(v[2])),
-                sigma_pos_m=float(math.sqrt(max(np.max(np.diag(t.p)[:3]), 0.0))),
-                sigma_vel_mps=float(math.sqrt(max(np.max(np.diag(t.p)[3:]), 0.0))),
-                centroid=(float(t.x[0]), float(t.x[1]), float(t.x[2])), distance_m=d, nearest_link=lk,
+                sigma_pos_m=float(math.sqrt(max(float(t.p[0]), 0.0))),
+                sigma_vel_mps=float(math.sqrt(max(float(t.p[2]), 0.0))),
+                centroid=(float(t.pos[0]), float(t.pos[1]), float(t.pos[2])), distance_m=d, nearest_link=lk,
                 approach_mps=approach, pixels=t.pixels, age=t.age, missed=t.missed))
         tracks.sort(key=lambda b: b.distance_m)
         stats["bodies"] = float(len(tracks))

@@ -30,6 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--images", nargs="+", default=["160x120", "320x240"])
     parser.add_argument("--repeat", type=int, default=200, help="updates per case (between: a quarter)")
     parser.add_argument("--no-e2e", action="store_true", help="skip the Zenoh end-to-end latency run")
+    parser.add_argument("--only", choices=["all", "bodies"], default="all",
+                        help="bodies: only the static-scene/bodies cost cases, merged into an existing --out")
 
 
 def _rss_mb() -> float:
@@ -194,6 +196,59 @@ def _case(cfg: Any, grid: int, width: int, height: int, repeat: int, out: dict[s
               f"{case['occluded_cells']}", file=sys.stderr)
 
 
+def _bodies_cost(cfg: Any, width: int, height: int, grid: int = 32, frames: int = 300) -> dict[str, Any]:
+    """What the static scene, bodies and tracks add per frame: the same frames (the arm moving, a hand
+    crossing the cell, a background learned beforehand) through a mapper with perception.bodies on and one
+    with it off, interleaved; wall-clock and thread-CPU p50/p99 of the update, and the difference."""
+    import numpy as np
+
+    from controller.control.arm_model import ArmModel
+    from controller.perception.background import BackgroundLearner
+    from controller.perception.mapper import CObstacleMapper
+    from controller.perception.precompute import build_index, geometry_from_config
+    from sim.scene.camera import SimDepthCamera
+    from sim.scene.shapes import Scene, moving_forearm, moving_hand, room
+
+    c = _scaled(cfg, width, height, grid)
+    geom, cam = geometry_from_config(c)
+    index = build_index(geom, cam)
+    on = CObstacleMapper(index, geom, cam, c.perception, c.camera)
+    off = CObstacleMapper(index, geom, cam, replace(c.perception, bodies=False), c.camera)
+    arm = ArmModel.from_config(c.robot)
+    sim = SimDepthCamera(c.camera, arm, Scene(room()), seed=3)
+    learner = BackgroundLearner(cam, c.camera.depth_unit_m, c.camera.noise_m, c.perception.background_sigma)
+    rng = np.random.default_rng(1)
+    for _ in range(30):
+        q = rng.uniform(-arm.limits, arm.limits)
+        d = sim.render_metres(q).astype(np.float32)
+        learner.add(d, on.arm_mask(d, q))
+    assert on.bodies is not None
+    on.bodies.set_background(learner.result())
+    sim.scene = Scene(room(), [moving_hand(), moving_forearm()])
+    qs = [np.asarray(Q0) + 0.3 * np.sin(np.array([1.0, 1.3, 1.7]) * k / 30) for k in range(64)]
+    fr = [sim.render_metres(qs[k], k / 30).astype(np.float32) for k in range(64)]
+    on.update(fr[0], qs[0])
+    off.update(fr[0], qs[0])
+    wall: dict[str, list[float]] = {"on": [], "off": []}
+    cpu: dict[str, list[float]] = {"on": [], "off": []}
+    bodies = []
+    for k in range(frames):
+        for name, m in (("on", on), ("off", off)):
+            t, tc = time.perf_counter(), time.thread_time()
+            snap = m.update(fr[k % 64], qs[k % 64], stamp=k / 30)
+            wall[name].append(1e3 * (time.perf_counter() - t))
+            cpu[name].append(1e3 * (time.thread_time() - tc))
+            if name == "on":
+                bodies.append(snap.bodies)
+    w, cp = {k: _percentiles(v) for k, v in wall.items()}, {k: _percentiles(v) for k, v in cpu.items()}
+    return {"grid": grid, "image": f"{width}x{height}", "scene": "hand + learned background, arm moving",
+            "frames": frames, "update_ms_bodies_on": w["on"], "update_ms_bodies_off": w["off"],
+            "cpu_ms_bodies_on": cp["on"], "cpu_ms_bodies_off": cp["off"],
+            "added_ms_p50": round(w["on"]["p50"] - w["off"]["p50"], 3),
+            "added_cpu_ms_p50": round(cp["on"]["p50"] - cp["off"]["p50"], 3),
+            "mean_bodies": round(float(np.mean(bodies)), 2)}
+
+
 def _e2e(cfg: Any, frames: int = 90) -> dict[str, Any]:
     """Capture stamp -> snapshot in the worker, through Zenoh on loopback, 64^3 at 160x120, scene beside."""
     import numpy as np
@@ -291,6 +346,8 @@ def run(args: argparse.Namespace) -> int:
     from controller.perception.precompute import build_index, geometry_from_config
 
     cfg = load_config(args.config)
+    if args.only == "bodies":
+        return _run_bodies_only(cfg, args)
     # compile (or load from numba's cache) every kernel first, so no case pays for it
     t0 = time.perf_counter()
     small = _scaled(cfg, 48, 36, 8)
@@ -311,6 +368,7 @@ def run(args: argparse.Namespace) -> int:
         w, h = (int(v) for v in image.split("x"))
         for grid in args.grids:
             _case(cfg, grid, w, h, args.repeat, out)
+    out["bodies_cost"] = [_bodies_cost(cfg, *(int(v) for v in image.split("x"))) for image in args.images]
     out["accuracy"] = _accuracy(cfg)
     print(f"accuracy: {out['accuracy']}", file=sys.stderr)
     goal = [p for p in out["precompute_all"] if p["grid"] == 64 and p["image"] == "160x120"]
@@ -326,4 +384,23 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {p}", file=sys.stderr)
     else:
         print(json.dumps(out, indent=2))
+    return 0
+
+
+def _run_bodies_only(cfg: Any, args: argparse.Namespace) -> int:
+    """Only the bodies cost cases; with --json they replace ``bodies_cost`` in an existing --out."""
+    cases = []
+    for image in args.images:
+        w, h = (int(v) for v in image.split("x"))
+        case = _bodies_cost(cfg, w, h)
+        print(f"  bodies {case['image']}: added p50 {case['added_ms_p50']} ms wall, {case['added_cpu_ms_p50']} ms "
+              f"CPU (on {case['update_ms_bodies_on']}, off {case['update_ms_bodies_off']})", file=sys.stderr)
+        cases.append(case)
+    if args.json:
+        p = Path(args.out)
+        doc = json.loads(p.read_text()) if p.exists() else {}
+        doc["bodies_cost"] = cases
+        doc["bodies_cost_load_average"] = [round(v, 2) for v in os.getloadavg()]
+        doc["bodies_cost_command"] = "softarm bench cobstacle --only bodies --json"
+        p.write_text(json.dumps(doc, indent=2) + "\n")
     return 0
