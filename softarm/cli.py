@@ -39,6 +39,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "tune": ("softarm.commands.tune", "search safety parameters for the Pareto front of safety vs task time"),
     "bench loop": ("softarm.commands.bench_loop", "real-time loop lateness and compute time"),
     "bench cobstacle": ("softarm.commands.bench_cobstacle", "C-obstacle update latency"),
+    "bench bodies": ("softarm.commands.bench_bodies", "static scene, bodies and tracks against the sim's truth"),
     "bench codec": ("softarm.commands.bench_codec", "CAN encode/decode cost per control cycle"),
 }
 

@@ -9,7 +9,10 @@ Per frame, after the self-filter (the obstacle map's ``seen`` pixels):
 2. bodies: 8-connected components (OpenCV) of the dynamic mask with at least ``perception.body_min_px``
    pixels; per body its back-projected centroid and the point nearest to the arm's capsules at q, which
    link, and the Euclidean distance.
-3. tracks: a constant-velocity Kalman filter per body on its centroid (state position + velocity, white
+3. tracks: a constant-velocity Kalman filter per body on its *leading patch* — the mean of its points within
+   3 cm of its nearest distance to the arm (the centroid of the seen part moves at a fraction of the body's
+   speed while it enters the view or the arm hides part of it; the single nearest point hops a pixel at a
+   time) — state position + velocity, white
    acceleration noise ``track_accel_mps2``), gated by Mahalanobis distance (chi^2 3 dof, 99.9 %) and by
    ``track_gate_m``, greedy nearest-first assignment; a track unseen for more than ``track_max_missed``
    frames is dropped (until then it coasts: predicted, its uncertainty growing). Approach speed is the
@@ -42,6 +45,7 @@ from controller.perception.cobstacle import BodyTrack
 F32 = NDArray[np.float32]
 FloatArray = NDArray[np.float64]
 CHI2_3_999 = 16.27
+LEAD_BAND_M = 0.03
 
 
 @njit(cache=True, nogil=True)
@@ -100,6 +104,44 @@ def nearest_per_label(labels: NDArray[np.int32], nlab: int, depth: NDArray[np.fl
                 dist[lab] = dd
                 pix[lab] = p
                 link[lab] = k
+
+
+@njit(cache=True, nogil=True)
+def leading_patch(labels: NDArray[np.int32], depth: NDArray[np.float32], rays: NDArray[np.float64],
+                  pos: NDArray[np.float64], segs: NDArray[np.float64], radii: NDArray[np.float64],
+                  dmin: NDArray[np.float64], band: float, psum: NDArray[np.float64], pcnt: NDArray[np.int64]) -> None:
+    """Per label: sum and count of its points within ``band`` of its smallest distance to the arm (the
+    leading patch: its mean moves with the body without the pixel-to-pixel hops of the single nearest point)."""
+    for i in range(psum.shape[0]):
+        psum[i, 0] = 0.0
+        psum[i, 1] = 0.0
+        psum[i, 2] = 0.0
+        pcnt[i] = 0
+    n = segs.shape[0]
+    for p in range(labels.shape[0]):
+        lab = labels[p]
+        if lab <= 0:
+            continue
+        d = np.float64(depth[p])
+        if not (d > 0.0 and d < np.inf):
+            continue
+        x = pos[0] + rays[p, 0] * d
+        y = pos[1] + rays[p, 1] * d
+        z = pos[2] + rays[p, 2] * d
+        best = np.inf
+        for k in range(n):
+            ax, ay, az = segs[k, 0, 0], segs[k, 0, 1], segs[k, 0, 2]
+            wx, wy, wz = segs[k, 1, 0] - ax, segs[k, 1, 1] - ay, segs[k, 1, 2] - az
+            ww = max(wx * wx + wy * wy + wz * wz, 1e-18)
+            qx, qy, qz = x - ax, y - ay, z - az
+            t = min(max((qx * wx + qy * wy + qz * wz) / ww, 0.0), 1.0)
+            dx, dy, dz = qx - t * wx, qy - t * wy, qz - t * wz
+            best = min(best, math.sqrt(dx * dx + dy * dy + dz * dz) - radii[k])
+        if best <= dmin[lab] + band:
+            psum[lab, 0] += x
+            psum[lab, 1] += y
+            psum[lab, 2] += z
+            pcnt[lab] += 1
 
 
 @njit(cache=True, nogil=True)
@@ -205,7 +247,7 @@ def capsule_nearest(point: FloatArray, segs: FloatArray, radii: FloatArray) -> t
 @dataclass
 class _Track:
     id: int
-    pos: FloatArray  # (3,) filtered centroid
+    pos: FloatArray  # (3,) filtered point nearest to the arm
     vel: FloatArray  # (3,)
     p: FloatArray
     """(pp, pv, vv): the covariance of every axis (isotropic noise and start: the axes share it)."""
@@ -214,7 +256,7 @@ class _Track:
     hits: int = 1
     missed: int = 0
     nearest: FloatArray = field(default_factory=lambda: np.zeros(3))
-    """Offset of the measured nearest point from the centroid (moves with the body while coasting)."""
+    """Offset of the measured centroid from the nearest point (moves with the body while coasting)."""
     pixels: int = 0
 
 
@@ -225,6 +267,8 @@ class BodyMeasurement:
     distance: float
     link: int
     pixels: int
+    lead: FloatArray
+    """Mean of the points within LEAD_BAND_M of the nearest distance: what the filter tracks."""
 
 
 @dataclass(frozen=True)
@@ -275,7 +319,7 @@ class Tracker:
         for ti, (x, _v, p) in enumerate(preds):
             s_ = p[0] + self.r2
             for mi, m in enumerate(meas):
-                y = m.centroid - x
+                y = m.lead - x
                 e2 = float(y @ y)
                 if e2 / s_ <= CHI2_3_999 and e2 <= self.gate ** 2:
                     pairs.append((e2 / s_, ti, mi))
@@ -292,13 +336,13 @@ class Tracker:
             x, v, p = preds[ti]
             s_ = p[0] + self.r2
             k1, k2 = p[0] / s_, p[1] / s_
-            y = m.centroid - x
+            y = m.lead - x
             t.pos, t.vel = x + k1 * y, v + k2 * y
             t.p = np.array([(1 - k1) * p[0], (1 - k1) * p[1], p[2] - k2 * p[1]])
             t.stamp, t.missed = stamp, 0
             t.age += 1
             t.hits += 1
-            t.nearest = m.nearest - m.centroid
+            t.nearest = m.centroid - m.lead
             t.pixels = m.pixels
             out.append((t, m))
         keep: list[_Track] = []
@@ -317,8 +361,8 @@ class Tracker:
         for mi, m in enumerate(meas):
             if mi in used_m:
                 continue
-            t = _Track(self.next_id, m.centroid.copy(), np.zeros(3), np.array([self.r2, 0.0, self.v0 ** 2]), stamp,
-                       nearest=m.nearest - m.centroid, pixels=m.pixels)
+            t = _Track(self.next_id, m.lead.copy(), np.zeros(3), np.array([self.r2, 0.0, self.v0 ** 2]), stamp,
+                       nearest=m.centroid - m.lead, pixels=m.pixels)
             self.next_id += 1
             keep.append(t)
             out.append((t, m))
@@ -412,15 +456,20 @@ class BodyPerception:
             bc = np.empty((m, 3))
             bn = np.empty(m, dtype=np.int64)
             nearest_per_label(lab, m, flat, self.rays, self.cam.position, segs, radii, bd_, bp, bl, bc, bn)
+            ps = np.empty((m, 3))
+            pc = np.empty(m, dtype=np.int64)
+            leading_patch(lab, flat, self.rays, self.cam.position, segs, radii, bd_, LEAD_BAND_M, ps, pc)
             for i in range(1, m):
                 if bn[i] == 0:
                     continue
                 pt = self.cam.position + self.rays[bp[i]] * float(flat[bp[i]])
-                meas.append(BodyMeasurement(bc[i] / bn[i], pt, max(float(bd_[i]), 0.0), int(bl[i]), int(bn[i])))
+                lead = ps[i] / pc[i] if pc[i] else pt
+                meas.append(BodyMeasurement(bc[i] / bn[i], pt, max(float(bd_[i]), 0.0), int(bl[i]), int(bn[i]),
+                                            lead))
         pairs = self.tracker.update(meas, stamp)
         tracks: list[BodyTrack] = []
         for t, mm in pairs:
-            pos = t.pos + t.nearest
+            pos = t.pos
             if mm is not None:
                 pos = mm.nearest
                 d, lk = mm.distance, mm.link
@@ -437,7 +486,8 @@ class BodyPerception:
                 velocity=(float(v[0]), float(v[1]), float(v[2])),
                 sigma_pos_m=float(math.sqrt(max(float(t.p[0]), 0.0))),
                 sigma_vel_mps=float(math.sqrt(max(float(t.p[2]), 0.0))),
-                centroid=(float(t.pos[0]), float(t.pos[1]), float(t.pos[2])), distance_m=d, nearest_link=lk,
+                centroid=(float(pos[0] + t.nearest[0]), float(pos[1] + t.nearest[1]), float(pos[2] + t.nearest[2])),
+                distance_m=d, nearest_link=lk,
                 approach_mps=approach, pixels=t.pixels, age=t.age, missed=t.missed))
         tracks.sort(key=lambda b: b.distance_m)
         stats["bodies"] = float(len(tracks))
