@@ -16,6 +16,7 @@ from perception_helpers import small_config
 
 from controller.config import dump_config
 from controller.control.arm_model import ArmModel
+from controller.perception.bodies_msg import bodies_key, decode_bodies
 from controller.perception.picture import decode_picture
 from controller.perception.precompute import build_index, geometry_from_config
 from controller.perception.worker import PerceptionWorker
@@ -50,6 +51,8 @@ def test_round_trip_publisher_to_worker_snapshot(listener: tuple[Any, str]) -> N
     geom, cam = geometry_from_config(cfg)
     worker = PerceptionWorker(cfg, session=session, q_source=lambda: Q, index=build_index(geom, cam),
                               publish_picture=True)
+    bodies: list[bytes] = []
+    bsub = session.declare_subscriber(bodies_key(cfg.zenoh.robot), lambda x: bodies.append(x.payload.to_bytes()))
     worker.start()
     pub_session = open_session(connect=[ep])
     try:
@@ -72,11 +75,16 @@ def test_round_trip_publisher_to_worker_snapshot(listener: tuple[Any, str]) -> N
         assert 0.0 <= st["frame_age_ms"] < 5000.0
         assert st["e2e_ms_p50"] >= 0.0
         pic = decode_picture(worker.picture() or b"")
-        assert np.array_equal(pic.occupied, snap.occupied)
+        assert snap.occluded is not None and np.array_equal(pic.occupied, snap.occupied & ~snap.occluded)
+        assert _wait(lambda: len(bodies) >= 1)
+        doc = decode_bodies(bodies[-1])
+        assert doc["camera"] == cfg.camera.name and doc["bodies"] is not None and "no_background" in doc["status"]
+        assert st["bodies"] >= 1  # no background: the person beside *and* the room are bodies
         assert worker.vision_stale(now=time.monotonic() + cfg.perception.stale_after_ms / 1e3 + 0.1)
         pub.close()
     finally:
         worker.stop()
+        bsub.undeclare()
         pub_session.close()
 
 

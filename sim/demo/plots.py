@@ -158,6 +158,16 @@ def write_realtime_plots(out: Path, cfg: Config, sc: Any, states: list[dict[str,
                  label="true clearance to hand/forearm")
     axes[1].plot(t, np.minimum(est, 1.0) * 100, ".", color="tab:red", ms=2,
                  label="perceived nearest obstacle (table too)")
+    sep = np.array([np.nan if d.get("separation_m") is None else d["separation_m"] for d in states])
+    if np.isfinite(sep).any():
+        axes[1].plot(t, np.minimum(sep, 1.0) * 100, ".", color="tab:blue", ms=2,
+                     label="perceived separation to the nearest body (static scene excluded)")
+    appr = np.array([np.nan if d.get("approach_mps") is None else d["approach_mps"] for d in states])
+    if np.isfinite(appr).any():
+        ax_a = axes[1].twinx()
+        ax_a.plot(t, appr, color="tab:green", lw=0.8, label="approach speed (m/s, + closing)")
+        ax_a.set_ylabel("approach (m/s)")
+        ax_a.legend(fontsize=8, loc="upper right")
     axes[1].axhline(0, color="red", lw=0.8)
     axes[1].set_ylim(-1, 45)
     axes[1].set_ylabel("distance (cm)")

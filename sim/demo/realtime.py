@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from controller.config import Config, dump_config
+from sim.scene.shapes import room_static_boxes
 
 ROOT = Path(__file__).resolve().parents[1]
 MULTICAST_GROUP = "239.74.163.43"
@@ -81,7 +82,10 @@ def demo_config(cfg: Config, mode: str, listen: str, hub: str = "") -> Config:
     # Slower moves than the defaults keep the arm's motion during the camera's 60 ms latency small against
     # the self-filter pad (the worker filters at the capture-time q; see docs/experiments.md).
     ctl = replace(cfg.control, max_velocity_radps=MAX_VELOCITY, max_accel_radps2=(2.0, 2.0, 2.0))
-    per = replace(cfg.perception, enabled=True, grid=GRID, self_filter_pad_m=SELF_FILTER_PAD_M)
+    # the table and wall are configured static scene (what a deployment writes into its YAML), so the
+    # separation the monitor and plots show is to the hand and forearm, not to the table
+    per = replace(cfg.perception, enabled=True, grid=GRID, self_filter_pad_m=SELF_FILTER_PAD_M,
+                  static_boxes=room_static_boxes())
     boards = replace(cfg.boards, feedback_timeout_ms=FEEDBACK_TIMEOUT_MS, watchdog_timeout_ms=WATCHDOG_TIMEOUT_MS)
     plant = replace(cfg.plant, physics_rate_hz=PHYSICS_HZ)
     return replace(cfg, bus=bus, boards=boards, control=ctl, plant=plant, perception=per,

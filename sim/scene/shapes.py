@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from controller.config.perception import StaticBoxConfig
 from controller.perception.camera_model import PinholeCamera
 from controller.perception.raycast import render
 
@@ -101,6 +102,16 @@ def wall(z: float = -0.6) -> Box:
 def room() -> list[Shape]:
     """A table 10 cm below the arm's base (the arm stands on a pedestal) and a wall behind it."""
     return [Box((-1.2, -0.9, -0.5), (1.2, -0.10, 0.5)), wall()]
+
+
+def room_static_boxes() -> tuple[StaticBoxConfig, ...]:
+    """``room()`` as the configured static scene (``perception.static_boxes``) a deployment would write."""
+    out = []
+    for name, shape in zip(("table", "wall"), room(), strict=True):
+        assert isinstance(shape, Box)
+        lo, hi = shape.lo, shape.hi
+        out.append(StaticBoxConfig(name, (lo[0], lo[1], lo[2]), (hi[0], hi[1], hi[2])))
+    return tuple(out)
 
 
 def person_beside(x: float = 0.78, reach: float = 0.32) -> list[Shape]:
