@@ -244,6 +244,18 @@ class PerceptionWorker:
             out.update(body_stats(s))
         return out
 
+    def scene_status(self) -> dict[str, Any]:
+        """The static scene's state for the service's status: reasons, and the background in use or why not."""
+        b = self.mapper.bodies
+        s = self._snapshot
+        if b is None:
+            return {"bodies": False}
+        bg = b.background
+        learned = None if bg is None else {"frames": bg.frames, "known_fraction": round(bg.known_fraction, 4),
+                                           "created": bg.created}
+        return {"bodies": True, "status": list(s.scene_status) if s is not None else [], "background": learned,
+                "background_problem": b.background_problem, "static_boxes": len(self.cfg.perception.static_boxes)}
+
     def picture(self) -> bytes | None:
         """The newest snapshot as a compressed occupancy picture (controller.perception.picture)."""
         s = self._snapshot

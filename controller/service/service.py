@@ -587,6 +587,9 @@ class ControllerService:
         stats = getattr(src, "stats", None)
         if callable(stats):
             out["perception"] = {k: (round(v, 4) if math.isfinite(v) else None) for k, v in stats().items()}
+        scene = getattr(src, "scene_status", None)  # static scene / bodies reasons (docs/perception.md)
+        if callable(scene):
+            out["scene"] = scene()
         return out
 
     def status(self) -> dict[str, Any]:
