@@ -1,8 +1,9 @@
-"""``softarm`` command line: a registry of subcommands, each in its own module, imported only when run.
+"""The ``softarm`` command line; each subcommand lives in its own module in ``softarm.commands``.
 
-Each command module in ``softarm.commands`` provides ``add_arguments(parser)`` and ``run(args) -> int``.
-Heavy imports belong inside ``run`` so ``softarm --help`` stays instant and a robot PC without the
-simulation extras can still run ``softarm controller``.
+Each command module provides ``add_arguments(parser)`` and ``run(args) -> int`` and is imported only when
+run: heavy imports belong inside ``run`` so ``softarm --help`` stays instant and a robot PC without the
+simulation extras can still run ``softarm controller``. What ``softarm --help`` says to a user is
+:data:`ABOUT` and the command list grouped by :data:`SECTIONS`.
 """
 
 from __future__ import annotations
@@ -15,32 +16,69 @@ import sys
 import threading
 from collections.abc import Sequence
 
-# command words -> (module, one-line help)
+# command words -> (module, one-line help for a user)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "check-config": ("softarm.commands.check_config", "validate a configuration and show its CAN bus load"),
-    "controller": ("softarm.commands.controller", "run the controller service in real time on the configured bus"),
-    "monitor": ("softarm.commands.monitor", "show live telemetry from a running controller over Zenoh"),
-    "demo": ("softarm.commands.demo", "run the whole simulated system and write a report with plots"),
-    "camera": ("softarm.commands.camera", "run a depth camera driver publishing frames over Zenoh"),
+    "check-config": ("softarm.commands.check_config",
+                     "check a configuration file and show the CAN bus load it would cause"),
+    "controller": ("softarm.commands.controller",
+                   "run the controller service: reads the boards over CAN, avoids what the camera sees, "
+                   "publishes telemetry"),
+    "monitor": ("softarm.commands.monitor",
+                "watch a running controller (or demo) live in the terminal, or as JSON lines"),
+    "demo": ("softarm.commands.demo",
+             "run the whole simulated system (arm, boards, camera, a hand walking in) and write a report "
+             "with plots"),
+    "camera": ("softarm.commands.camera", "run a depth camera driver (device, file or simulated scene)"),
     "calibrate camera": ("softarm.commands.calibrate_camera",
                          "estimate the depth camera's pose from the arm itself (self-calibration)"),
     "background learn": ("softarm.commands.background_learn",
                          "learn the static scene's background depth (the cell empty of people)"),
-    "precompute": ("softarm.commands.precompute", "build the cached arm depth maps for C-obstacle mapping"),
-    "record": ("softarm.commands.record", "record telemetry to an MCAP file"),
-    "sim plant": ("softarm.commands.sim_plant", "run the simulated boards and plant on the configured bus"),
-    "sim canhub": ("softarm.commands.sim_canhub", "a CAN bus for processes on this host: the udp_hub medium"),
-    "experiment fig7": ("softarm.commands.experiment_fig7", "paper Fig. 7: static C-obstacle, 2-D C-space"),
-    "experiment fig8": ("softarm.commands.experiment_fig8", "paper Fig. 8: moving C-obstacle, 2-D C-space"),
-    "experiment table1": ("softarm.commands.experiment_table1", "paper Table I, Fig. 9-10: VST impact tests"),
-    "experiment fig11": ("softarm.commands.experiment_fig11", "paper Fig. 11: 3-D C-space, injected C-obstacle"),
-    "experiment hand": ("softarm.commands.experiment_hand", "paper Fig. 12: a simulated hand seen by the camera"),
-    "experiment suite": ("softarm.commands.experiment_suite", "randomised hand-approach scenario suite"),
+    "precompute": ("softarm.commands.precompute",
+                   "build the arm's depth maps that obstacle mapping needs (cached; done on first use otherwise)"),
+    "record": ("softarm.commands.record",
+               "record a running controller's telemetry to an MCAP file (opens in Foxglove)"),
+    "foxglove": ("softarm.commands.foxglove",
+                 "live 3-D view of a running controller in Foxglove (a local WebSocket server)"),
+    "sim plant": ("softarm.commands.sim_plant",
+                  "simulated boards and arm on the configured CAN bus, standing in for the hardware"),
+    "sim canhub": ("softarm.commands.sim_canhub",
+                   "a CAN bus for processes on this computer, without root or CAN hardware"),
+    "experiment fig7": ("softarm.commands.experiment_fig7", "paper Fig. 7: avoiding a static obstacle in 2-D C-space"),
+    "experiment fig8": ("softarm.commands.experiment_fig8", "paper Fig. 8: avoiding a moving obstacle in 2-D C-space"),
+    "experiment table1": ("softarm.commands.experiment_table1",
+                          "paper Table I, Fig. 9-10: stiffness strategies in free motion and a clamped impact"),
+    "experiment fig11": ("softarm.commands.experiment_fig11",
+                         "paper Fig. 11: a sequence of targets around an obstacle in 3-D C-space"),
+    "experiment hand": ("softarm.commands.experiment_hand",
+                        "paper Fig. 12: a hand seen by the depth camera, held off and striking"),
+    "experiment suite": ("softarm.commands.experiment_suite",
+                         "many seeded hand approaches per avoidance method and stiffness policy"),
     "tune": ("softarm.commands.tune", "search safety parameters for the Pareto front of safety vs task time"),
-    "bench loop": ("softarm.commands.bench_loop", "real-time loop lateness and compute time"),
-    "bench cobstacle": ("softarm.commands.bench_cobstacle", "C-obstacle update latency"),
-    "bench bodies": ("softarm.commands.bench_bodies", "static scene, bodies and tracks against the sim's truth"),
-    "bench codec": ("softarm.commands.bench_codec", "CAN encode/decode cost per control cycle"),
+    "bench loop": ("softarm.commands.bench_loop", "measure the control loop's timing at 500 Hz and 1 kHz"),
+    "bench cobstacle": ("softarm.commands.bench_cobstacle", "measure how fast a depth frame becomes a C-obstacle"),
+    "bench bodies": ("softarm.commands.bench_bodies",
+                     "measure the static scene, body and track estimates against the simulation's truth"),
+    "bench codec": ("softarm.commands.bench_codec", "measure the CAN encode/decode cost of one control cycle"),
+}
+
+#: what ``softarm --help`` says first, to someone who has never seen the project
+ABOUT = """\
+softarm controls a pneumatic, variable-stiffness 3-joint arm (the UNIPI SoftArm) so that it stays safe
+next to a person: a depth camera's view becomes the set of arm poses that would collide, the arm is pushed
+away from them, and its joints are made softer when it moves fast or comes close.
+
+New here? `softarm demo --out demo-out` runs everything simulated in about 25 s and writes a report; while it
+runs, `softarm monitor`, `softarm record --out run.mcap` or `softarm foxglove` in another terminal attach to
+it by themselves. Every command takes --config FILE (default: the built-in settings, the same as
+config/default.yaml) and -v for more logging; `softarm COMMAND --help` shows a command's options."""
+
+#: command word (or first word) -> heading in ``softarm --help``; a command not listed goes under "other"
+SECTIONS: dict[str, str] = {
+    "demo": "try it", "controller": "on the robot", "camera": "on the robot", "check-config": "on the robot",
+    "precompute": "on the robot", "calibrate": "on the robot", "background": "on the robot",
+    "monitor": "watch a running system", "record": "watch a running system",
+    "foxglove": "watch a running system", "sim": "simulated hardware", "experiment": "the paper's experiments",
+    "bench": "measurements", "tune": "the paper's experiments",
 }
 
 
@@ -52,15 +90,29 @@ def _groups() -> dict[str, dict[str, str]]:
     return groups
 
 
-def _top_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="softarm", description=__doc__.splitlines()[0] if __doc__ else None)
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for head, tails in _groups().items():
-        if "" in tails:
-            sub.add_parser(head, help=tails[""], add_help=False)
-        else:
-            sub.add_parser(head, help="; ".join(f"{t}: {h}" for t, h in tails.items()), add_help=False)
-    return parser
+def top_help() -> str:
+    """``softarm --help``: what the project is for, then every command under a heading, one line each."""
+    import shutil
+    import textwrap
+
+    width = max(60, min(110, shutil.get_terminal_size((100, 24)).columns))
+    words = list(COMMANDS)
+    pad = max(len(w) for w in words) + 4
+    order: dict[str, list[str]] = {}
+    for w in words:
+        order.setdefault(SECTIONS.get(w, SECTIONS.get(w.split(" ")[0], "other")), []).append(w)
+    lines = ["usage: softarm COMMAND [options]     (softarm COMMAND --help: that command's options)", ""]
+    lines += [textwrap.fill(p.replace("\n", " "), width) for p in ABOUT.split("\n\n") for p in (p, "")]
+    for heading in [*dict.fromkeys(SECTIONS.values()), "other"]:
+        if heading not in order:
+            continue
+        lines.append(f"{heading}:")
+        for w in order[heading]:
+            body = textwrap.wrap(COMMANDS[w][1], max(30, width - pad - 2))
+            lines.append(f"  {w:{pad - 2}s}{body[0]}")
+            lines += [" " * pad + b for b in body[1:]]
+        lines.append("")
+    return "\n".join(lines).rstrip() + "\n"
 
 
 def _command_parser(words: str, module_name: str, helptext: str) -> tuple[argparse.ArgumentParser, object]:
@@ -81,13 +133,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     args_in = list(sys.argv[1:] if argv is None else argv)
     groups = _groups()
     if not args_in or args_in[0] in ("-h", "--help") or args_in[0] not in groups:
-        parser = _top_parser()
         if args_in and args_in[0] not in ("-h", "--help"):
-            parser.print_usage(sys.stderr)
-            print(f"softarm: error: unknown command {args_in[0]!r}; choose from {', '.join(groups)}",
-                  file=sys.stderr)
+            print("usage: softarm COMMAND [options]", file=sys.stderr)
+            print(f"softarm: error: unknown command {args_in[0]!r}; choose from {', '.join(groups)} "
+                  "(softarm --help says what each is for)", file=sys.stderr)
             return 2
-        parser.print_help()
+        sys.stdout.write(top_help())
         return 0 if args_in else 2
     head = args_in[0]
     tails = groups[head]
@@ -95,10 +146,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         words, rest = head, args_in[1:]
     else:
         if len(args_in) < 2 or args_in[1] not in tails:
-            print(f"usage: softarm {head} {{{','.join(tails)}}} ...", file=sys.stderr)
+            asked = len(args_in) > 1 and args_in[1] in ("-h", "--help")
+            stream = sys.stdout if asked else sys.stderr
+            print(f"usage: softarm {head} {{{','.join(tails)}}} [options]", file=stream)
             for t, h in tails.items():
-                print(f"  {t:10s} {h}", file=sys.stderr)
-            return 0 if len(args_in) > 1 and args_in[1] in ("-h", "--help") else 2
+                print(f"  {t:10s} {h}", file=stream)
+            if not asked and len(args_in) > 1:
+                print(f"softarm {head}: unknown {args_in[1]!r}", file=stream)
+            return 0 if asked else 2
         words, rest = f"{head} {args_in[1]}", args_in[2:]
     module_name, helptext = COMMANDS[words]
     try:

@@ -8,6 +8,10 @@ as ``R`` in the summary, so a test that fails three times in a row is a real fai
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
 import pytest
 
 REALTIME_RERUNS = 2
@@ -17,3 +21,24 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         if item.get_closest_marker("realtime") is not None and item.get_closest_marker("flaky") is None:
             item.add_marker(pytest.mark.flaky(reruns=REALTIME_RERUNS, reruns_delay=1))
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _cwd_in_a_temp_dir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """Tests write only to temporary directories: anything written relative to the working directory (by a
+    test, or by a process it starts without its own ``cwd``; the flight recorder's default ``dir`` is
+    relative) lands in a session temp dir instead of the checkout, and the run files that demos and
+    controllers announce themselves in (drivers/zenoh_announce.py) go to a session dir too, so a test never
+    finds, or is found by, a demo running beside it."""
+    old, old_run = os.getcwd(), os.environ.get("SOFTARM_RUN_DIR")
+    d = tmp_path_factory.mktemp("cwd")
+    os.environ["SOFTARM_RUN_DIR"] = str(tmp_path_factory.mktemp("run"))
+    os.chdir(d)
+    try:
+        yield d
+    finally:
+        os.chdir(old)
+        if old_run is None:
+            os.environ.pop("SOFTARM_RUN_DIR", None)
+        else:
+            os.environ["SOFTARM_RUN_DIR"] = old_run

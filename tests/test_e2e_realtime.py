@@ -42,7 +42,8 @@ def test_plant_controller_and_zenoh_client_in_three_processes(tmp_path: Path) ->
     conf = tmp_path / "e2e.yaml"
     conf.write_text("bus:\n  interface: udp_multicast\n  channel: 239.74.163.41\n"
                     f"zenoh:\n  listen: [tcp/127.0.0.1:{port}]\n  connect: []\n"
-                    "  allow_unauthenticated: true\n")  # the development switch (sim bus): plumbing under test
+                    "  allow_unauthenticated: true\n"  # the development switch (sim bus): plumbing under test
+                    f"flight_recorder:\n  dir: {tmp_path / 'flight'}\n")
     status_file = tmp_path / "status.json"
     py = sys.executable
     procs: list[subprocess.Popen[str]] = []

@@ -119,7 +119,8 @@ class Rig:
         # the development switch: these tests fuzz the controller's own parsing from an anonymous peer
         # (the authenticated path is the demo's, tests/test_demo_realtime.py; the ACL's, test_security_acl.py)
         self.conf.write_text(common + f"zenoh:\n  listen: [{self.ctl_ep}]\n  connect: []\n"
-                             "  allow_unauthenticated: true\nperception:\n  enabled: true\n")
+                             "  allow_unauthenticated: true\nperception:\n  enabled: true\n"
+                             f"flight_recorder:\n  dir: {tmp / 'flight'}\n")  # the dumps stay in the temp dir
         cam_conf = tmp / "cam.yaml"
         cam_conf.write_text(common + f"zenoh:\n  listen: []\n  connect: [{self.ctl_ep}]\n")
         frames = tmp / "empty.npy"

@@ -11,7 +11,9 @@ Processes (each ``sys.executable -m ...``, stdout/stderr in ``OUT/logs``):
   ``udp_hub`` medium (drivers/can/udp_hub.py), one more process bound to ``127.0.0.1`` that forwards every
   frame to every other node.
 
-Zenoh: the controller listens on a free ``tcp/127.0.0.1`` port, everything else connects to it. Every peer
+Zenoh: the controller listens on a free ``tcp/127.0.0.1`` port, everything else connects to it; the plant's
+truth channel and the camera listen on their own ports, and all three are announced in the run file
+(drivers/zenoh_announce.py) so ``softarm monitor`` / ``record`` / ``foxglove`` attach by themselves. Every peer
 authenticates: the run makes its own identities (``controller.service.auth.make_credentials``: random
 passwords in a private temporary directory, removed afterwards) and gives each process the role of
 docs/security.md — the director is ``operator``, the monitor ``viewer``, the camera ``camera``; the
@@ -97,15 +99,16 @@ class Procs:
     """The processes this run started; stopped by pid (SIGTERM, as systemd would, then SIGKILL), always.
     Not SIGINT: a shell starts background jobs with SIGINT ignored, and their children inherit that."""
 
-    def __init__(self, logs: Path, wrap: Callable[[list[str]], list[str]]) -> None:
+    def __init__(self, logs: Path, wrap: Callable[[list[str]], list[str]], cwd: Path | None = None) -> None:
         self.logs, self.wrap = logs, wrap
+        self.cwd = cwd or ROOT  # the run's own directory: whatever a process writes relative stays in the run
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
 
     def start(self, name: str, argv: list[str], stdout: Path | None = None,
               prefix: list[str] | None = None) -> subprocess.Popen[bytes]:
         out = open(stdout or self.logs / f"{name}.out", "wb")  # noqa: SIM115 - closed with the process
         err = open(self.logs / f"{name}.err", "wb")  # noqa: SIM115
-        p = subprocess.Popen(self.wrap([*(prefix or []), sys.executable, *argv]), cwd=ROOT, stdout=out, stderr=err)
+        p = subprocess.Popen(self.wrap([*(prefix or []), sys.executable, *argv]), cwd=self.cwd, stdout=out, stderr=err)
         out.close()
         err.close()
         self.procs[name] = p
@@ -142,6 +145,7 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
     import tempfile
 
     from controller.service.auth import make_credentials
+    from drivers.zenoh_announce import withdraw
     from drivers.zenoh_session import free_tcp_port
     from sim.demo.node import END_AT_S, PLANT_RT_PRIORITY
     from sim.procs.hub import HUB_RT_PRIORITY, await_hub_address, hub_args
@@ -149,6 +153,7 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
     from sim.runners.vision_lockstep import build_index
 
     t_wall = time.monotonic()
+    out = out.resolve()  # the processes run in it: every path handed to them must not depend on the cwd
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
@@ -158,6 +163,9 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
     tep = ep
     while tep == ep:
         tep = f"tcp/127.0.0.1:{free_tcp_port()}"  # the plant's truth channel listens here
+    cep = tep
+    while cep in (ep, tep):
+        cep = f"tcp/127.0.0.1:{free_tcp_port()}"  # the camera listens here too: viewers get its frames directly
     eps = ["--connect", ep, "--connect", tep]
     ctl_conf, plant_conf = out / "demo-controller.yaml", out / "demo-plant.yaml"
     role_conf = {r: out / f"demo-{r}.yaml" for r in ("operator", "viewer", "camera")}
@@ -172,10 +180,11 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
     director_rc: int | None = None
     interrupted = False
     killed_mono: float | None = None
+    run_path: Path | None = None
     creds = make_credentials(Path(tempfile.mkdtemp(prefix="softarm-demo-")))
     with contextlib.ExitStack() as cleanup, _namespace(mode) as wrap:
         cleanup.callback(shutil.rmtree, creds.directory, True)
-        procs = Procs(logs, wrap)
+        procs = Procs(logs, wrap, cwd=out)
         try:
             hub = ""
             if mode == "hub":
@@ -183,6 +192,8 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
                 hub = await_hub_address(procs.procs["canhub"], hub_file)
             cfg = demo_config(base, mode, ep, hub)
             cfg = replace(cfg, zenoh=replace(cfg.zenoh, config_file=str(creds.controller_file)))
+            # a fault's flight-recorder dump belongs to this run, not to the directory the demo was started in
+            cfg = replace(cfg, flight_recorder=replace(cfg.flight_recorder, dir=str(out / "flight")))
             ctl_conf.write_text(dump_config(cfg))
             plant_conf.write_text(dump_config(replace(cfg, zenoh=replace(cfg.zenoh, config_file=str(
                 creds.listener_file)))))
@@ -203,10 +214,14 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
                                     "--timeout", str(safety)], stdout=telemetry_file)
             procs.start("camera", ["-m", "softarm", "camera", "--config", str(role_conf["camera"]), "--source",
                                    "sim",
-                                   "--truth", *eps])
+                                   "--truth", *eps, "--listen", cep])
             progress(f"demo: started {', '.join(f'{n} (pid {p.pid})' for n, p in procs.procs.items())}; "
-                     f"Zenoh: controller {ep}, plant truth {tep}" + (f"; CAN hub udp {hub}" if hub else "")
+                     f"Zenoh: controller {ep}, plant truth {tep}, camera {cep}"
+                     + (f"; CAN hub udp {hub}" if hub else "")
                      + "; every peer logs in with this run's own credentials (operator, viewer, camera)")
+            # Zenoh peers do not forward for each other: a viewer connects to every publisher it wants
+            run_path = _announce(cfg.zenoh.robot, [ep, tep, cep], out, progress,
+                                 viewer=(role_conf["viewer"], creds.peer_files["viewer"]))
             d = procs.start("director", ["-m", "sim.demo.node", "director", "--config", str(role_conf["operator"]),
                                          *eps,
                                          "--duration", "20", "--out", str(director_file)])
@@ -234,6 +249,8 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
             interrupted = True
             progress("demo: interrupted; stopping every process")
         finally:
+            if run_path is not None:
+                withdraw(run_path)
             for name in ("director", "camera", "controller", "plant", "monitor", "canhub"):
                 if name in procs.procs and not (name == "camera" and killed_mono is not None):
                     rcs[name] = procs.stop(name)
@@ -253,3 +270,23 @@ def _telemetry_lines(path: Path) -> int:
             return sum(1 for _ in f)
     except OSError:
         return 0
+
+
+def _announce(robot: str, endpoints: list[str], out: Path, progress: Callable[[str], None],
+              viewer: tuple[Path, Path]) -> Path | None:
+    """Write the run file that lets ``softarm monitor`` / ``record`` / ``foxglove`` find this run by
+    themselves (with the run's viewer identity: the controller admits no anonymous peer), and print the
+    lines to paste where the run file is not seen (another user, a container)."""
+    from drivers.zenoh_announce import announce
+
+    viewer_conf, viewer_creds = viewer
+    try:
+        path: Path | None = announce(robot, "demo", endpoints, out=str(out), client_config=str(viewer_conf),
+                                     zenoh_config_file=str(viewer_creds))
+        found = f"they find this run by themselves through {path}"
+    except OSError as exc:
+        path, found = None, f"no run file ({exc})"
+    eps = f"--config {viewer_conf} " + " ".join(f"--connect {e}" for e in endpoints)
+    progress(f"demo: attach from another terminal while it runs ({found}):\n"
+             f"  softarm monitor {eps}\n  softarm record --out run.mcap {eps}\n  softarm foxglove {eps}")
+    return path

@@ -138,6 +138,17 @@ class McapRecorder:
         self.counts[key] += 1
         self.maybe_flush()
 
+    def write_message(self, topic: str, schema: dict[str, Any], doc: dict[str, Any],
+                      log_time_ns: int | None = None) -> None:
+        """Record a message built here (the Foxglove topics of softarm/clients/foxglove_topics.py)."""
+        t = time.time_ns() if log_time_ns is None else log_time_ns
+        ch = self._channel(topic, schema)
+        self._seq[ch] += 1
+        data = json.dumps(doc, separators=(",", ":"), allow_nan=False).encode()
+        self._w.add_message(ch, log_time=t, data=data, publish_time=t, sequence=self._seq[ch])
+        self.counts[topic] += 1
+        self.maybe_flush()
+
     def maybe_flush(self) -> None:
         now = time.monotonic()
         if now >= self._next_flush:
@@ -224,9 +235,12 @@ class ZenohCapture:
     Depth frames are skipped unless ``depth`` is True.
     """
 
-    def __init__(self, session: Any, robot: str, recorder: McapRecorder, *, depth: bool = False) -> None:
+    def __init__(self, session: Any, robot: str, recorder: McapRecorder, *, depth: bool = False,
+                 topics: Any = None) -> None:
         self.recorder = recorder
         self.depth = depth
+        self.topics = topics  # a FoxgloveTopics: also record the Foxglove view's topics (same layout)
+        self.derive_errors = 0
         self.skipped_depth = 0
         self._q: queue.SimpleQueue[tuple[str, bytes, int]] = queue.SimpleQueue()
         root = f"softarm/{robot}"
@@ -257,6 +271,12 @@ class ZenohCapture:
             return 0
         while True:
             self.recorder.write(item[0], item[1], item[2])
+            if self.topics is not None:
+                try:
+                    for topic, schema, doc in self.topics.feed(item[0], item[1], item[2]):
+                        self.recorder.write_message(topic, schema, doc, item[2])
+                except ValueError:  # e.g. a NaN the converter let through: the raw sample is recorded anyway
+                    self.derive_errors += 1
             n += 1
             try:
                 item = self._q.get_nowait()

@@ -21,7 +21,8 @@ from pathlib import Path
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=int, default=60, help="frames to learn from (default 60)")
-    parser.add_argument("--source", default="sim", choices=["sim", "zenoh"])
+    parser.add_argument("--source", default="sim", choices=["sim", "zenoh"],
+                        help="sim: the simulated camera and scene; zenoh: the camera's frames (default sim)")
     parser.add_argument("--scene", default="empty", help="sim source: the scene preset (default empty)")
     parser.add_argument("--q", type=float, nargs=3, default=None, metavar=("Q1", "Q2", "Q3"),
                         help="the arm's configuration while learning (rad)")

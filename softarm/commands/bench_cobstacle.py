@@ -25,9 +25,12 @@ Q0 = (0.3, -0.4, 0.5)
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="write the results to --out")
-    parser.add_argument("--out", default="benchmarks/cobstacle.json")
-    parser.add_argument("--grids", type=int, nargs="+", default=[32, 64])
-    parser.add_argument("--images", nargs="+", default=["160x120", "320x240"])
+    parser.add_argument("--out", default="benchmarks/cobstacle.json", metavar="FILE",
+                        help="where --json writes the results (default benchmarks/cobstacle.json)")
+    parser.add_argument("--grids", type=int, nargs="+", default=[32, 64], metavar="N",
+                        help="C-space grid sizes to measure, N cells per joint (default 32 64)")
+    parser.add_argument("--images", nargs="+", default=["160x120", "320x240"], metavar="WxH",
+                        help="depth image sizes to measure (default 160x120 320x240)")
     parser.add_argument("--repeat", type=int, default=200, help="updates per case (between: a quarter)")
     parser.add_argument("--no-e2e", action="store_true", help="skip the Zenoh end-to-end latency run")
     parser.add_argument("--only", choices=["all", "bodies"], default="all",

@@ -22,7 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", nargs="?", const="benchmarks/codec.json", default=None, metavar="FILE",
                         help="also write the figures as JSON (default FILE: benchmarks/codec.json)")
     parser.add_argument("--cycles", type=int, default=20000, help="cycles per repeat (default 20000)")
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=5, help="timed repetitions; the median is reported")
 
 
 def _time_us(fn: Callable[[], None], cycles: int, repeats: int) -> dict[str, float]:

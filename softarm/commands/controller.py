@@ -29,6 +29,7 @@ def run(args: argparse.Namespace) -> int:
 
     from controller.config import load_config, with_overrides
     from controller.service.realtime import run_service
+    from drivers.zenoh_announce import announce, withdraw
 
     cfg = load_config(args.config)
     if args.duration is not None and args.duration <= 0:
@@ -49,11 +50,27 @@ def run(args: argparse.Namespace) -> int:
         print(f"controller: perception on: camera '{cfg.camera.name}', grid {cfg.perception.grid}^3, C-Force "
               f"'{cfg.cforce.method}' (the arm depth index is built and cached on first use)", flush=True)
 
-    def started(svc: object) -> None:
-        print("controller: loop started (Ctrl-C to stop)", flush=True)
+    run_path = None
 
-    status = run_service(cfg, duration=args.duration, rate_hz=args.rate, telemetry=not args.no_telemetry,
-                         on_started=started)
+    def started(svc: object) -> None:
+        nonlocal run_path
+        print("controller: loop started (Ctrl-C to stop)", flush=True)
+        if args.no_telemetry or not z.listen:
+            return
+        eps = " ".join(f"--connect {e}" for e in z.listen)
+        try:  # lets softarm monitor / record / foxglove on this host find it without --connect
+            run_path = announce(z.robot, "controller", list(z.listen))
+            where = f"found by themselves through {run_path}, or"
+        except OSError as exc:
+            where = f"no run file: {exc};"
+        print(f"controller: attach ({where} with): softarm monitor {eps}", flush=True)
+
+    try:
+        status = run_service(cfg, duration=args.duration, rate_hz=args.rate, telemetry=not args.no_telemetry,
+                             on_started=started)
+    finally:
+        if run_path is not None:
+            withdraw(run_path)
     lp = status["loop"]
     print(f"controller: stopped in state {status['state']} ({status['reason']}); {lp['cycles']} cycles, lateness "
           f"p50/p99/p99.9 {lp['lateness_us']['p50']}/{lp['lateness_us']['p99']}/{lp['lateness_us']['p999']} µs, "

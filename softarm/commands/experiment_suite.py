@@ -12,7 +12,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=Path,
                         help="output directory (runs.jsonl as runs finish; results.json, summary.md, suite.png)")
     parser.add_argument("--seeds", type=int, default=20, help="number of scenarios (seeds first-seed..)")
-    parser.add_argument("--first-seed", type=int, default=0)
+    parser.add_argument("--first-seed", type=int, default=0, help="seed of the first scenario (default 0)")
     parser.add_argument("--methods", default="md,pd", help="comma-separated C-Force methods")
     parser.add_argument("--policies", default="MAX,CF-VST,combined", help="comma-separated stiffness policies")
     parser.add_argument("--grid", type=int, default=24, help="C-space cells per joint axis")
