@@ -32,8 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="multi-objective TPE (good for short studies) or NSGA-II (by generations)")
     parser.add_argument("--population", type=int, default=16, help="NSGA-II generation size; TPE: 2x its "
                                                                    "random start (at most 16)")
-    parser.add_argument("--sampler-seed", type=int, default=0)
-    parser.add_argument("--executor", choices=["local", "ray"], default="local")
+    parser.add_argument("--sampler-seed", type=int, default=0, help="seed of the search's sampler (default 0)")
+    parser.add_argument("--executor", choices=["local", "ray"], default="local",
+                        help="run the trials in local worker processes or as Ray tasks (default local)")
     parser.add_argument("--address", default=None, help="Ray cluster to join (default: local Ray on loopback)")
     parser.add_argument("--workers", type=int, default=2, help="local worker processes / local Ray CPUs")
     parser.add_argument("--pick", default="knee", help="the point written to chosen.yaml: 'knee' (nearest the "
