@@ -30,10 +30,11 @@ from typing import Any
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="write the results to --out")
-    parser.add_argument("--out", default="benchmarks/bodies.json")
+    parser.add_argument("--out", default="benchmarks/bodies.json", metavar="FILE",
+                        help="where --json writes the results (default benchmarks/bodies.json)")
     parser.add_argument("--runs", type=int, default=20, help="approach runs per speed (default 20)")
     parser.add_argument("--seconds", type=float, default=60.0, help="false-body run length (default 60 s)")
-    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=1, help="random seed of the runs (default 1)")
 
 
 def run(args: argparse.Namespace) -> int:

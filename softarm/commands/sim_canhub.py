@@ -27,7 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--log", default=None, metavar="FILE",
                         help="write every frame, stamped with its time on the wire (CLOCK_MONOTONIC s), to FILE "
                              "at exit (.asc, .blf, .log, .csv: python-can's formats; at most --log-max frames)")
-    parser.add_argument("--log-max", type=int, default=2_000_000, metavar="N")
+    parser.add_argument("--log-max", type=int, default=2_000_000, metavar="N",
+                        help="--log keeps the first N frames (default 2000000); later ones are counted, not kept")
 
 
 def run(args: argparse.Namespace) -> int:
