@@ -94,7 +94,7 @@ def _until(pred: Callable[[], bool], timeout: float = 5.0) -> None:
 
 
 def test_the_hub_at_1_mbit_carries_no_more_than_the_bus_and_accounts_for_a_burst() -> None:
-    with CanHub("127.0.0.1:0", bitrate=1_000_000) as hub:
+    with CanHub("127.0.0.1:0", bitrate=1_000_000, capture=10_000) as hub:
         a, b = open_bus("udp_hub", hub.channel, 1_000_000), open_bus("udp_hub", hub.channel, 1_000_000)
         try:
             _until(lambda: hub.stats()["nodes_now"] == 2)
@@ -112,6 +112,7 @@ def test_the_hub_at_1_mbit_carries_no_more_than_the_bus_and_accounts_for_a_burst
                 got += 1
                 t_last = time.monotonic()
             st = hub.stats()
+            wire = hub.captured_messages()
         finally:
             a.shutdown()
             b.shutdown()
@@ -122,3 +123,7 @@ def test_the_hub_at_1_mbit_carries_no_more_than_the_bus_and_accounts_for_a_burst
     lost = n - got
     assert lost == st["dropped_kernel"] + st["medium_dropped_queue_full"] + b.rx_dropped, (lost, st)  # type: ignore[attr-defined]
     assert st["medium_frames_on_wire"] == got + b.rx_dropped  # type: ignore[attr-defined]
+    # the wire log: every frame on the wire, in bus order, at least one frame time apart (135 us at 8 bytes)
+    assert len(wire) == st["medium_frames_on_wire"]
+    gaps = [b.timestamp - a.timestamp for a, b in zip(wire, wire[1:], strict=False)]
+    assert min(gaps) >= frame_bits(8) / 1e6 - 1e-9
