@@ -54,21 +54,31 @@ def fuse(snaps: Sequence[CObstacleSnapshot], names: Sequence[str] = (),
     t0 = time.perf_counter()
     first = snaps[0]
     greys = [s.occluded for s in snaps]
+    # per camera: None = no grey array, False = an all-free grey array (the usual case: skip the grid work)
+    gs = [g if g is not None and g.any() else None for g in greys]  # the non-empty grey arrays
+    has = [g is not None for g in gs]
     if grey_counts is None:
-        grey_counts = all(g is None or not (g & ~s.occupied).any() for s, g in zip(snaps, greys, strict=True))
-    seen = [s.occupied if g is None else s.occupied & ~g for s, g in zip(snaps, greys, strict=True)]
-    seen_f = np.logical_or.reduce(seen) if len(seen) > 1 else seen[0]
-    # a camera that reports no grey array sees every cell as occupied or free
-    known = [g for g in greys if g is not None]
-    grey: NDArray[np.bool_] | None = None
-    if len(known) == len(greys):
-        grey = np.logical_and.reduce(known) & ~seen_f if len(known) > 1 else known[0]
-    occ = seen_f | grey if (grey_counts and grey is not None) else seen_f
+        grey_counts = all(g is None or not (g & ~s.occupied).any() for s, g in zip(snaps, gs, strict=True))
+    seen = [s.occupied & ~g if g is not None else s.occupied for s, g in zip(snaps, gs, strict=True)]
+    seen_f = seen[0]
+    for a in seen[1:]:
+        seen_f = seen_f | a
+    grey: NDArray[np.bool_] | None
+    if any(g is None for g in greys):  # a camera without grey information sees every cell as occupied or free
+        grey = None
+    elif not all(has):
+        grey = next(g for g, h in zip(greys, has, strict=True) if not h)  # all False already (immutable, shared)
+    else:
+        grey = greys[0] & ~seen_f  # type: ignore[operator]
+        for g in greys[1:]:
+            grey &= g  # type: ignore[operator]
+    occ = seen_f | grey if (grey_counts and grey is not None and all(has)) else seen_f
     dists = [s.min_distance_m for s in snaps if s.min_distance_m is not None]
     bodies = _bodies(snaps)
     stats: dict[str, float] = {
-        "occupied_cells": float(occ.sum()), "occluded_cells": float(grey.sum()) if grey is not None else 0.0,
-        "seen_cells": float(seen_f.sum()),
+        "occupied_cells": float(np.count_nonzero(occ)),
+        "occluded_cells": float(np.count_nonzero(grey)) if grey is not None and all(has) else 0.0,
+        "seen_cells": float(np.count_nonzero(seen_f)),
         "update_ms": sum(float(s.stats.get("update_ms", 0.0)) for s in snaps),
         "e2e_ms": max(float(s.stats.get("e2e_ms", math.nan)) for s in snaps),
         "pose_residual": max((float(s.stats.get("pose_residual", math.nan)) for s in snaps), default=math.nan),

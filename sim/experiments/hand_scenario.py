@@ -291,6 +291,11 @@ def run_hand(cfg: Config, sc: HandScenario, method: str, policy: str, index: Any
                       rec.series("pt").copy() * (100.0 / cfg.pressure.pt_max_bar), cl, forces,
                       [(e["t"], e["min_distance_m"]) for e in vision.log], vision.processed, fallback=modes)
         run.metrics = hand_metrics(run, np.asarray(sc.q_b), tol_rad)
+        # grey (hidden) share of the C-space per processed frame: what a second camera shrinks
+        cells = float(cfg.perception.grid) ** len(cfg.robot.links)
+        grey = np.asarray([e["occluded"] / cells for e in vision.log]) if vision.log else np.zeros(1)
+        run.metrics.update(cameras=len(cfg.cameras), grey_share_mean=float(grey.mean()),
+                           grey_share_max=float(grey.max()))
         if not keep_trace:
             run.force_n = {}
         return run

@@ -35,6 +35,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-e2e", action="store_true", help="skip the Zenoh end-to-end latency run")
     parser.add_argument("--only", choices=["all", "bodies"], default="all",
                         help="bodies: only the static-scene/bodies cost cases, merged into an existing --out")
+    parser.add_argument("--two-cameras", action="store_true",
+                        help="only the two-camera case (the default camera + sim/scene/camera.second_view, each with "
+                             "its own index, fused per cell) against one camera, at --grids / --images; with --json "
+                             "it is merged into --out under 'two_cameras', the other results are kept")
 
 
 def _rss_mb() -> float:
@@ -340,6 +344,59 @@ def _accuracy(cfg: Any, grid: int = 32, trials: int = 20) -> dict[str, Any]:
                     "plane, noise-free, no arm in the image (nothing self-filtered)"}
 
 
+def _two_cameras(cfg: Any, grid: int, width: int, height: int, repeat: int) -> dict[str, Any]:
+    """Per frame: one camera's update vs two cameras' updates + the per-cell fusion, on the same frames."""
+    import numpy as np
+
+    from controller.control.arm_model import ArmModel
+    from controller.perception.fusion import fuse
+    from controller.perception.mapper import CObstacleMapper
+    from controller.perception.precompute import build_index, geometry_from_config
+    from sim.scene.camera import SimDepthCamera, second_view
+    from sim.scene.shapes import preset
+
+    c = _scaled(cfg, width, height, grid)
+    cams = [c.camera, second_view(c.camera)]
+    arm = ArmModel.from_config(c.robot)
+    mappers, build_s = [], []
+    for cam in cams:
+        t0 = time.perf_counter()
+        geom, pc = geometry_from_config(c, cam)
+        mappers.append(CObstacleMapper(build_index(geom, pc), geom, pc, c.perception, cam))
+        build_s.append(round(time.perf_counter() - t0, 2))
+    q = np.asarray(Q0)
+    res: dict[str, Any] = {"grid": grid, "image": f"{width}x{height}", "second_view": list(cams[1].position_m),
+                           "precompute_s": build_s, "scenes": {}}
+    grey_policy = c.perception.grey_policy == "occupied"
+    for scene in ("beside", "occluder"):
+        frames = [[SimDepthCamera(cam, arm, preset(scene), seed=k).render_metres(q).astype(np.float32)
+                   for k in range(8)] for cam in cams]
+        one, second, two, fuse_ms = [], [], [], []
+        for i in range(repeat):
+            t0 = time.perf_counter()
+            s0 = mappers[0].update(frames[0][i % 8], q)
+            t1 = time.perf_counter()
+            s1 = mappers[1].update(frames[1][i % 8], q)
+            t2 = time.perf_counter()
+            f = fuse([s0, s1], ["cam0", "cam1"], grey_counts=grey_policy)
+            t3 = time.perf_counter()
+            one.append((t1 - t0) * 1e3)
+            second.append((t2 - t1) * 1e3)
+            two.append((t3 - t0) * 1e3)
+            fuse_ms.append((t3 - t2) * 1e3)
+        n = float(s0.occupied.size)
+        res["scenes"][scene] = {
+            "one_camera_ms": _percentiles(one), "second_camera_alone_ms": _percentiles(second),
+            "two_cameras_ms": _percentiles(two), "fuse_ms": _percentiles(fuse_ms),
+            "ratio_p50": round(float(np.percentile(two, 50) / np.percentile(one, 50)), 3),
+            "grey_share_one": round(float(s0.stats["occluded_cells"]) / n, 4),
+            "grey_share_two": round(float(f.stats["occluded_cells"]) / n, 4),
+            "occupied_share_one": round(float(s0.stats["occupied_cells"]) / n, 4),
+            "occupied_share_two": round(float(f.stats["occupied_cells"]) / n, 4)}
+        print(f"two cameras {grid}^3 {width}x{height} {scene}: {res['scenes'][scene]}", file=sys.stderr)
+    return res
+
+
 def run(args: argparse.Namespace) -> int:
     import platform
 
@@ -351,6 +408,21 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     if args.only == "bodies":
         return _run_bodies_only(cfg, args)
+    if args.two_cameras:
+        two = {"load_average_at_start": [round(v, 2) for v in os.getloadavg()],
+               "command": "softarm bench cobstacle --two-cameras --json --grids 64 --images 160x120",
+               "cases": [_two_cameras(cfg, g, int(im.split("x")[0]), int(im.split("x")[1]), args.repeat)
+                         for im in args.images for g in args.grids],
+               "load_average_at_end": [round(v, 2) for v in os.getloadavg()]}
+        if args.json:
+            p = Path(args.out)
+            doc = json.loads(p.read_text()) if p.exists() else {}
+            doc["two_cameras"] = two
+            p.write_text(json.dumps(doc, indent=2) + "\n")
+            print(f"wrote {p} (two_cameras)", file=sys.stderr)
+        else:
+            print(json.dumps(two, indent=2))
+        return 0
     # compile (or load from numba's cache) every kernel first, so no case pays for it
     t0 = time.perf_counter()
     small = _scaled(cfg, 48, 36, 8)
