@@ -183,3 +183,78 @@ def test_hand_in_front_of_the_arm_is_not_a_moved_camera(worker_cfg) -> None:
         worker.process(_df(i, cfg.camera.depth_unit_m, sim.render_counts(q)))
     assert worker.pose_monitor.last is not None and worker.pose_monitor.last.occluded > 20
     assert worker.stats()["camera_moved"] == 0.0
+
+
+# ---------------------------------------------------------------------------------------------- live (Zenoh)
+
+def test_live_calibration_moves_the_arm_and_pairs_settled_frames(tmp_path: Path) -> None:
+    """``--source live`` against a stand-in service: it answers cmd/move by moving q there over 0.3 s,
+    publishes telemetry state (q, qd) and depth frames rendered at its q by a camera that is really 2.5 cm /
+    1.5 degrees off the configured pose; the command must move through the views and recover the pose."""
+    import subprocess
+    import sys
+    import threading
+
+    from controller.service.telemetry import SCHEMA_VERSION, keys
+    from drivers.camera.publisher import DepthPublisher
+    from drivers.zenoh_session import free_tcp_port, open_session
+
+    cfg = load_config()
+    arm = ArmModel.from_config(cfg.robot)
+    truth = perturbed(PinholeCamera.from_config(cfg.camera), [0.015, -0.01, 0.017], [0.9, -1.0, 0.6])
+    sim = SimDepthCamera(cfg.camera, arm, preset("empty"), seed=4)
+    sim.cam = truth
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    s = open_session(listen=[ep], connect=[])
+    k = keys(cfg.zenoh.robot)
+    state = {"q": np.zeros(3), "from": np.zeros(3), "to": np.zeros(3), "t0": 0.0, "moves": 0}
+    lock = threading.Lock()
+
+    def on_move(sample: object) -> None:
+        doc = json.loads(sample.payload.to_bytes())  # type: ignore[attr-defined]
+        with lock:
+            state.update({"from": state["q"].copy(), "to": np.asarray(doc["q"], float), "t0": time.time()})
+            state["moves"] += 1
+
+    sub = s.declare_subscriber(f"{k['cmd']}/move", on_move)
+    pub_state = s.declare_publisher(k["state"])
+    cam_pub = DepthPublisher(s, cfg.zenoh.robot, cfg.camera.name, cfg.camera.depth_unit_m)
+    stop = threading.Event()
+
+    def plant() -> None:
+        n = 0
+        while not stop.is_set():
+            with lock:
+                a = min(1.0, (time.time() - state["t0"]) / 0.3)
+                q_prev = state["q"].copy()
+                state["q"] = state["from"] + a * (state["to"] - state["from"])
+                q = state["q"].copy()
+            qd = (q - q_prev) / 0.02
+            pub_state.put(json.dumps({"v": SCHEMA_VERSION, "q": q.tolist(), "qd": qd.tolist()}))
+            if n % 2 == 0:
+                cam_pub.publish(sim.render_counts(q))
+            n += 1
+            time.sleep(0.02)
+
+    th = threading.Thread(target=plant, daemon=True)
+    th.start()
+    cfg_file = _write_cfg(tmp_path)
+    try:
+        p = subprocess.run([sys.executable, "-m", "softarm", "calibrate", "camera", "--config", str(cfg_file),
+                            "--source", "live", "--views", "6", "--settle-s", "0.2", "--json", "--connect", ep],
+                           capture_output=True, text=True, timeout=180)
+    finally:
+        stop.set()
+        th.join(5)
+        sub.undeclare()
+        pub_state.undeclare()
+        cam_pub.close()
+        s.close()
+    assert p.returncode == 0, p.stderr
+    assert state["moves"] == 6 and p.stderr.count("view ") == 6
+    rep = json.loads(p.stdout)
+    est = PinholeCamera.from_config(replace(cfg.camera, position_m=tuple(rep["config"]["position_m"]),
+                                            look_at_m=tuple(rep["config"]["look_at_m"]),
+                                            roll_deg=rep["config"]["roll_deg"]))
+    assert np.linalg.norm(est.position - truth.position) <= 5e-3
+    assert rotation_angle_deg(est.rotation, truth.rotation) <= 0.5
