@@ -179,6 +179,7 @@ perception:
   fallback_growth_max_m: 0.5
   fallback_hold: true
   fallback_stiffness_pct: 50.0
+  isolation: process
   monitor_rate_hz: 2.0
 cforce:
   method: md

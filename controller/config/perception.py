@@ -116,4 +116,7 @@ class PerceptionConfig:
                                          "an operator sends release (false: keep moving at stale_speed_scale)")
     fallback_stiffness_pct: float = spec(50.0, lo=1.0, hi=100.0, unit="%",
                                          doc="vision lost: P_t while held (never the V-VST maximum)")
+    isolation: str = spec("process", choices=["process", "thread"],
+                          doc="softarm controller: perception (depth frames, eq. 2) in its own process, handing "
+                              "snapshots over shared memory, or a thread of the loop's process")
     monitor_rate_hz: float = spec(2.0, lo=0.1, hi=30.0, unit="Hz", doc="occupancy picture publish rate")

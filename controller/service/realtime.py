@@ -27,6 +27,37 @@ from drivers.can import open_bus
 log = logging.getLogger(__name__)
 
 
+def _start_perception(cfg: Config, svc: ControllerService, session: Any, telemetry: bool, own_session: bool) -> Any:
+    """The perception worker of a running service, started: in its own process (``perception.isolation:
+    process``, the default: the loop's process never sees a depth frame) or as a thread beside the loop.
+    A caller's own Zenoh session (tests) has endpoints the config does not name, so the child could not
+    find the camera through it: that case runs the thread."""
+    log.info("perception: loading the arm depth index (grid %d^3; built and cached on first use)", cfg.perception.grid)
+    worker: Any
+    if cfg.perception.isolation == "process" and not own_session:
+        log.info("perception: the caller's Zenoh session is not described by the config: perception runs as a "
+                 "thread")
+    if cfg.perception.isolation == "process" and own_session:
+        from controller.perception.process import PerceptionProcess
+        from controller.perception.shm import q_history_for
+
+        svc.q_history = q_history_for(svc.rate_hz, svc.arm.n, shared=True)
+        worker = PerceptionProcess(cfg, lambda snap: svc.cforce.prepare(snap), svc.q_history,  # cforce may be swapped
+                                   publish_picture=telemetry)
+        where = "its own process"
+    else:
+        from controller.perception.vision import service_worker
+
+        worker = service_worker(cfg, svc, session, publish_picture=telemetry)
+        where = "a thread of the loop's process"
+    log.info("perception: kernels ready in %.1f s in %s (compiled on a fresh install, cached after)",
+             worker.warm_up(), where)
+    svc.perception = worker
+    worker.start()
+    log.info("perception: subscribed to %s", worker.key)
+    return worker
+
+
 def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | None = None,
                 bus: Any = None, session: Any = None, telemetry: bool = True,
                 on_started: Callable[[ControllerService], None] | None = None,
@@ -62,17 +93,9 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
     if own_session:
         z = cfg.zenoh
         session = open_session(mode=z.mode, listen=z.listen, connect=z.connect, config_file=z.config_file or None)
-    worker = None
+    worker: Any = None
     if vision:
-        from controller.perception.vision import service_worker
-
-        log.info("perception: loading the arm depth index (grid %d^3; built and cached on first use)",
-                 cfg.perception.grid)
-        worker = service_worker(cfg, svc, session, publish_picture=telemetry)
-        log.info("perception: kernels ready in %.1f s (compiled on a fresh install, cached after)", worker.warm_up())
-        svc.perception = worker
-        worker.start()
-        log.info("perception: subscribed to %s", worker.key)
+        worker = _start_perception(cfg, svc, session, telemetry, own_session)
     pub_prio = max(1, cfg.loop.rt_priority - 10) if cfg.loop.rt_priority > 0 else 0
     remote = RemoteInterface(svc, session, publisher_rt_priority=pub_prio) if session is not None else None
     loop = FixedRateLoop(svc.cycle, WallClock(cfg.loop.spin_us * 1e-6), svc.rate_hz, svc.stats)
@@ -122,6 +145,7 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
             signal.signal(sig, h)
         if worker is not None:
             worker.stop()
+            svc.q_history.close()
         if svc.flight is not None:
             svc.flight.recorder.close()
         status = svc.status()

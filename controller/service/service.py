@@ -42,6 +42,7 @@ from controller.control.estimator import JointEstimator
 from controller.control.trajectory import PointToPoint
 from controller.perception.cobstacle import CObstacleSnapshot
 from controller.safety.bus_plausibility import BusPlausibility
+from controller.perception.shm import QHistory, q_history_for
 from controller.safety.plausibility import MotionCheck
 from controller.safety.reference_hold import ReferenceHold, SaturationWatch
 from controller.safety.stiffness import ConstantStiffness, StiffnessPolicy, make_stiffness_policy
@@ -170,10 +171,9 @@ class ControllerService:
         self.stats = LoopStats(self.rate_hz)
         self.recorder = recorder
         self.flight: ServiceTap | None = None  # the flight recorder tap, set by run_service (never lock-step)
-        # ~1 s of (t, q) so perception can self-filter at a frame's capture time (joint_state_at)
-        hist = max(16, int(self.rate_hz))
-        self._q_hist_t = np.full(hist, -math.inf)
-        self._q_hist = np.zeros((hist, n))
+        # ~1 s of (t, q) so perception can self-filter at a frame's capture time (joint_state_at); run_service
+        # swaps in a shared-memory ring when perception runs in its own process
+        self.q_history: QHistory = q_history_for(self.rate_hz, n, shared=False)
         # queues between the loop and the non-real-time world
         self.commands: deque[tuple[Command, ReplySlot | None]] = deque(maxlen=64)
         self.telemetry: DropOldestQueue[StateSample] = DropOldestQueue(cfg.zenoh.telemetry_queue)
@@ -353,9 +353,7 @@ class ControllerService:
         if state != State.INIT:
             link.send_setpoints(self.p_cmd_ag.tolist(), self.p_cmd_ant.tolist())
         self._syncing = state != State.INIT
-        i = self.cycle_count % self._q_hist_t.size
-        self._q_hist[i] = self.estimator.q
-        self._q_hist_t[i] = now
+        self.q_history.write(now, self.estimator.q)
         if self.recorder is not None:
             self._record(now)
         if self.flight is not None:
@@ -562,18 +560,8 @@ class ControllerService:
     def joint_state_at(self, t: float) -> FloatArray:
         """The estimated q of the newest cycle at or before ``t`` (loop clock), from ~1 s of history; the
         oldest entry when ``t`` is older, the current q when there is no history yet. Any thread."""
-        for _ in range(3):
-            ts = self._q_hist_t.copy()
-            valid = np.isfinite(ts)
-            if not valid.any():
-                break
-            before = valid & (ts <= t)
-            j = int(np.argmax(np.where(before, ts, -math.inf))) if before.any() else \
-                int(np.argmin(np.where(valid, ts, math.inf)))
-            q = self._q_hist[j].copy()
-            if self._q_hist_t[j] == ts[j]:  # not overwritten by the loop while we copied it
-                return q
-        return self.joint_state()
+        q = self.q_history.at(t)
+        return q if q is not None else self.joint_state()
 
     # ------------------------------------------------------------------ status (any thread)
     def vision_status(self) -> dict[str, Any]:
