@@ -125,9 +125,12 @@ def test_channel_refuses_what_does_not_fit() -> None:
         ch.close()
 
 
-def _channel_writer(name: str, n: int, done: Any) -> None:
+def _channel_writer(name: str, seconds: float, ready: Any, done: Any) -> None:
     ch = SnapshotChannel.attach(name, ChannelLayout((8, 8, 8)))
-    for k in range(1, n + 1):
+    ready.set()
+    k, t_end = 0, time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        k += 1
         ch.write(_snap(k, bool(k % 2)))
     done.set()
     ch.close()
@@ -136,17 +139,16 @@ def _channel_writer(name: str, n: int, done: Any) -> None:
 def test_snapshot_read_while_another_process_writes_is_consistent() -> None:
     ch = SnapshotChannel.create(ChannelLayout((8, 8, 8)))
     ctx = mp.get_context("spawn")
-    done = ctx.Event()
-    p = ctx.Process(target=_channel_writer, args=(ch.name, 3000, done))
+    ready, done = ctx.Event(), ctx.Event()
+    p = ctx.Process(target=_channel_writer, args=(ch.name, 2.0, ready, done))
     p.start()
     try:
+        assert ready.wait(60)
         seen = bad = 0
         after = 0
-        while not done.is_set() or after < 3000:
+        while not done.is_set():
             after, s = ch.read(AXES, after=after)
             if s is None:
-                if done.is_set():
-                    break
                 continue
             seen += 1
             k = s.seq

@@ -42,7 +42,7 @@ READY_TIMEOUT_S = 600.0  # a fresh install builds the arm depth index first (min
 
 
 def _child_main(cfg_text: str, hist_name: str, hist_size: int, channel_name: str, shape: tuple[int, ...],
-                conn: Any, publish_picture: bool) -> None:
+                conn: Any, publish_picture: bool, zenoh_config_file: str | None) -> None:
     """Entry point of the perception process (spawned: a fresh interpreter, nothing inherited).
 
     ``conn`` is one end of a socket pair: this side sends ``r`` once ready and ``s`` per snapshot; the parent
@@ -72,8 +72,7 @@ def _child_main(cfg_text: str, hist_name: str, hist_size: int, channel_name: str
                     conn.send_bytes(b"s")
             return snap
 
-    session = open_session(mode="client", listen=[], connect=child_endpoints(cfg),
-                           config_file=cfg.zenoh.config_file or None)
+    session = open_session(mode="client", listen=[], connect=child_endpoints(cfg), config_file=zenoh_config_file)
     worker = ChannelWorker(cfg, session=session, q_at=lambda t: hist.at(t), publish_picture=publish_picture)
     warm = worker.warm_up()
     worker.start()
@@ -110,7 +109,9 @@ class PerceptionProcess:
     the work done in a child process. ``prepare`` runs on this process's receiver thread, before the swap."""
 
     def __init__(self, cfg: Config, prepare: Prepare, q_history: QHistory, *, publish_picture: bool = False,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 zenoh_config_file: str | None = None, clock: Callable[[], float] = time.monotonic) -> None:
+        """``zenoh_config_file``: the child's own Zenoh config (its login to the controller's session:
+        ``controller.service.internal_peer``); None = no credentials."""
         if q_history.shm is None:
             raise ValueError("PerceptionProcess needs a shared-memory QHistory (QHistory.create)")
         self.cfg = cfg
@@ -118,6 +119,7 @@ class PerceptionProcess:
         self._prepare = prepare
         self._hist = q_history
         self._publish_picture = publish_picture
+        self._zenoh_config_file = zenoh_config_file
         self.clock = clock
         geom, _ = geometry_from_config(cfg)
         self._axes = geom.axes
@@ -145,7 +147,7 @@ class PerceptionProcess:
         proc = self._ctx.Process(
             target=_child_main, name="softarm-perception", daemon=True,
             args=(dump_config(self.cfg), hist.name, hist.size, self._channel.name, self._layout.shape, theirs,
-                  self._publish_picture))
+                  self._publish_picture, self._zenoh_config_file))
         proc.start()
         theirs.close()  # the child's end: EOF here when the child dies
         self._proc, self._conn = proc, mine

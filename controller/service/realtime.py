@@ -18,6 +18,7 @@ from typing import Any
 from controller.config import Config
 from controller.service.clock import WallClock
 from controller.service.flight_recorder import FlightRecorder, ServiceTap
+from controller.service.internal_peer import InternalPeer, NoInternalLogin, internal_peer
 from controller.service.loop import FixedRateLoop
 from controller.service.rt import RtReport, prepare_thread, restore_thread
 from controller.service.service import ControllerService
@@ -27,23 +28,36 @@ from drivers.can import open_bus
 log = logging.getLogger(__name__)
 
 
-def _start_perception(cfg: Config, svc: ControllerService, session: Any, telemetry: bool, own_session: bool) -> Any:
+def _perception_login(cfg: Config, own_session: bool) -> InternalPeer | None:
+    """The perception process's per-run login when it will run as a process; None: it runs as a thread (a
+    caller's own Zenoh session — tests — has endpoints the config does not name; mutual TLS has no per-run
+    login)."""
+    if not (cfg.perception.enabled and cfg.perception.isolation == "process"):
+        return None
+    if not own_session:
+        log.info("perception: the caller's Zenoh session is not described by the config: it runs as a thread")
+        return None
+    try:
+        return internal_peer(cfg.zenoh.config_file)
+    except NoInternalLogin as exc:
+        log.warning("perception: %s", exc)
+        return None
+
+
+def _start_perception(cfg: Config, svc: ControllerService, session: Any, telemetry: bool,
+                      login: InternalPeer | None) -> Any:
     """The perception worker of a running service, started: in its own process (``perception.isolation:
-    process``, the default: the loop's process never sees a depth frame) or as a thread beside the loop.
-    A caller's own Zenoh session (tests) has endpoints the config does not name, so the child could not
-    find the camera through it: that case runs the thread."""
+    process``, the default: the loop's process never sees a depth frame; ``login`` says how it dials the
+    controller's session) or as a thread beside the loop (``login`` None)."""
     log.info("perception: loading the arm depth index (grid %d^3; built and cached on first use)", cfg.perception.grid)
     worker: Any
-    if cfg.perception.isolation == "process" and not own_session:
-        log.info("perception: the caller's Zenoh session is not described by the config: perception runs as a "
-                 "thread")
-    if cfg.perception.isolation == "process" and own_session:
+    if login is not None:
         from controller.perception.process import PerceptionProcess
         from controller.perception.shm import q_history_for
 
         svc.q_history = q_history_for(svc.rate_hz, svc.arm.n, shared=True)
         worker = PerceptionProcess(cfg, lambda snap: svc.cforce.prepare(snap), svc.q_history,  # cforce may be swapped
-                                   publish_picture=telemetry)
+                                   publish_picture=telemetry, zenoh_config_file=login.child_config_file)
         where = "its own process"
     else:
         from controller.perception.vision import service_worker
@@ -90,12 +104,14 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
         svc.flight = ServiceTap(FlightRecorder.from_config(cfg.flight_recorder, svc.rate_hz, svc.arm.n), svc)
     hooks = SystemdHooks()  # READY / STATUS / WATCHDOG / STOPPING; a no-op outside systemd
     own_session = session is None and (telemetry or vision)
+    login = _perception_login(cfg, own_session)
     if own_session:
         z = cfg.zenoh
-        session = open_session(mode=z.mode, listen=z.listen, connect=z.connect, config_file=z.config_file or None)
+        session = open_session(mode=z.mode, listen=z.listen, connect=z.connect, config_file=z.config_file or None,
+                               extra=login.session_extra if login is not None else None)
     worker: Any = None
     if vision:
-        worker = _start_perception(cfg, svc, session, telemetry, own_session)
+        worker = _start_perception(cfg, svc, session, telemetry, login)
     pub_prio = max(1, cfg.loop.rt_priority - 10) if cfg.loop.rt_priority > 0 else 0
     remote = RemoteInterface(svc, session, publisher_rt_priority=pub_prio) if session is not None else None
     loop = FixedRateLoop(svc.cycle, WallClock(cfg.loop.spin_us * 1e-6), svc.rate_hz, svc.stats)
@@ -146,6 +162,8 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
         if worker is not None:
             worker.stop()
             svc.q_history.close()
+        if login is not None:
+            login.close()
         if svc.flight is not None:
             svc.flight.recorder.close()
         status = svc.status()

@@ -41,8 +41,8 @@ from controller.control.arm_model import ArmModel
 from controller.control.estimator import JointEstimator
 from controller.control.trajectory import PointToPoint
 from controller.perception.cobstacle import CObstacleSnapshot
-from controller.safety.bus_plausibility import BusPlausibility
 from controller.perception.shm import QHistory, q_history_for
+from controller.safety.bus_plausibility import BusPlausibility
 from controller.safety.plausibility import MotionCheck
 from controller.safety.reference_hold import ReferenceHold, SaturationWatch
 from controller.safety.stiffness import ConstantStiffness, StiffnessPolicy, make_stiffness_policy
