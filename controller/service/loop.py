@@ -12,6 +12,7 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -53,6 +54,7 @@ class LoopStats:
         self.max_lateness = 0.0
         self.started_at: float | None = None
         self.last_wake: float | None = None
+        self.phases: Any = None  # a CyclePhases the loop body fills (the service's), reported with the rest
 
     def record(self, wake: float, lateness: float, compute: float) -> None:
         i = self.cycles % self.capacity
@@ -92,6 +94,7 @@ class LoopStats:
             "overruns": self.overruns,
             "missed_periods": self.missed_periods,
             "overruns_per_min": round(self.overruns / elapsed * 60.0, 3) if elapsed > 0 else 0.0,
+            **(self.phases.summary() if self.phases is not None else {}),
         }
 
 

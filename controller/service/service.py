@@ -51,6 +51,7 @@ from controller.service.boards_layout import layout_from_config
 from controller.service.commands import Command, reply_payload
 from controller.service.flight_recorder import ServiceTap
 from controller.service.loop import LoopStats
+from controller.service.phases import CyclePhases
 from controller.service.supervisor import Health, State, Supervisor, SupervisorLimits
 from controller.service.telemetry import DropOldestQueue, StateSample, body_fields
 from drivers.can import BoardLink, BoardState, NmtCommand
@@ -169,6 +170,8 @@ class ControllerService:
         self._acting = False  # F_R != 0 in the previous cycle
         self._q_att = np.zeros(n)  # the leashed attractor point
         self.stats = LoopStats(self.rate_hz)
+        self.phases = CyclePhases()
+        self.stats.phases = self.phases
         self.recorder = recorder
         self.flight: ServiceTap | None = None  # the flight recorder tap, set by run_service (never lock-step)
         # ~1 s of (t, q) so perception can self-filter at a frame's capture time (joint_state_at); run_service
@@ -304,8 +307,11 @@ class ControllerService:
 
     def cycle(self, now: float) -> None:
         link = self.link
+        ph = self.phases
+        ph.begin()
         if self._syncing:
             link.send_sync(now)
+        ph.mark(0)  # sync
         link.poll(now)
         enc = link.encoder
         if enc is not None:
@@ -315,6 +321,7 @@ class ControllerService:
             if pr is not None:
                 self.p_meas_ag[j], self.p_meas_ant[j] = pr.p_ag_bar, pr.p_ant_bar
         self._bus_implausible = self.bus_check.update(enc, link.pressure)
+        ph.mark(1)  # poll: receive, decode, estimate, bus plausibility
         self._fill_health(now)
         self.health.q[:] = self.estimator.q
         while self.commands:
@@ -332,6 +339,7 @@ class ControllerService:
         if state == State.WAITING_FOR_BOARDS and now >= self._nmt_due:
             self._nmt_due = now + NMT_RETRY_S
             link.send_nmt(NmtCommand.START)
+        ph.mark(2)  # supervise: health, commands, vision, supervisor
         if state == State.RUNNING:
             self._control(now)
         else:
@@ -350,8 +358,10 @@ class ControllerService:
                 self.hold.clear()
             if state != State.RUNNING:
                 self.trajectory.hold(self.estimator.q, now)
+        ph.mark(3)  # control: reference, Arimoto, C-Force, stiffness, muscle inverse
         if state != State.INIT:
             link.send_setpoints(self.p_cmd_ag.tolist(), self.p_cmd_ant.tolist())
+        ph.mark(4)  # send
         self._syncing = state != State.INIT
         self.q_history.write(now, self.estimator.q)
         if self.recorder is not None:
@@ -360,6 +370,8 @@ class ControllerService:
             self.flight.after_cycle(now)
         if self.cycle_count % self.decimation == 0:
             self._sample(now)
+        ph.mark(5)  # record: q history, recorder, flight recorder, telemetry enqueue
+        ph.end()
         self.cycle_count += 1
 
     def _control(self, now: float) -> None:

@@ -71,6 +71,8 @@ LOOP = _obj("softarm.telemetry.Loop", {
     "v": {"const": 1}, "seq": {"type": "integer"}, "t": _NUM, "rate_hz": _NUM, "cycles": {"type": "integer"},
     "window": {"type": "integer"}, "lateness_us": _PCT, "compute_us": _PCT, "period_us": _PCT,
     "overruns": {"type": "integer"}, "missed_periods": {"type": "integer"}, "overruns_per_min": _NUM,
+    "phases_us": {"type": "object", "additionalProperties": _PCT}, "off_cpu_us": _PCT,
+    "phase_window": {"type": "integer"},
     "state": {"type": "string"}, "telemetry_dropped": {"type": "integer"}, "telemetry_published": {"type": "integer"},
     "bus_drops": {"type": "object"}, "commands_rejected": {"type": ["object", "integer"]},
     "commands_rejected_by": {"type": "object"},

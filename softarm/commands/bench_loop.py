@@ -41,6 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(udp_hub on 127.0.0.1), thread (plant inside the controller process, virtual bus); "
                              "auto: netns where possible, else hub")
     parser.add_argument("--no-subscriber-runs", action="store_true", help="only the runs without a subscriber")
+    parser.add_argument("--perception", action="store_true",
+                        help="as the service really runs: perception on (its own process, perception.isolation), "
+                             "a simulated camera publishing depth frames at camera.rate_hz")
     parser.add_argument(WORKER_FLAG, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--worker-rate", type=float, default=500.0, help=argparse.SUPPRESS)
     parser.add_argument("--worker-thread-plant", action="store_true", help=argparse.SUPPRESS)
@@ -98,10 +101,13 @@ def _figures(status: dict[str, Any], seconds: float) -> dict[str, Any]:
             "overruns_per_min": round(lp["overruns"] / max(seconds, 1e-9) * 60.0, 2),
             "final_state": status["state"], "final_reason": status["reason"],
             "transitions": status.get("transitions", []), "rt": status.get("rt", {}),
-            "telemetry": status.get("telemetry", {})}
+            "telemetry": status.get("telemetry", {}),
+            "phases_us": lp.get("phases_us", {}), "off_cpu_us": lp.get("off_cpu_us", {}),
+            "perception": (status.get("vision") or {}).get("perception")}
 
 
-def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber: bool) -> dict[str, Any]:
+def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber: bool,
+         perception: bool = False) -> dict[str, Any]:
     """One run: ``netns`` (plant and controller processes on udp_multicast in a private namespace), ``hub``
     (the same on udp_hub through a ``softarm sim canhub`` process on 127.0.0.1) or ``thread`` (the plant in
     a thread of the controller process on the virtual bus)."""
@@ -136,7 +142,8 @@ def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber:
         from controller.service.auth import make_credentials
 
         creds = make_credentials(Path(td) / "zenoh")
-        conf.write_text(base + f"\n{bus}zenoh:\n  listen: [tcp/127.0.0.1:{port}]\n  connect: []\n"
+        per = "perception:\n  enabled: true\n" if perception else ""
+        conf.write_text(base + f"\n{bus}{per}zenoh:\n  listen: [tcp/127.0.0.1:{port}]\n  connect: []\n"
                         f"  config_file: '{creds.controller_file}'\n")
         viewer_conf = Path(td) / "viewer.yaml"
         viewer_conf.write_text(f"zenoh:\n  config_file: '{creds.peer_files['viewer']}'\n")
@@ -152,6 +159,12 @@ def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber:
             time.sleep(1.0)
         ctl = subprocess.Popen(wrap(worker), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         procs.append(ctl)
+        if perception:  # the camera logs in as the camera role; frames of the 'beside' scene at camera.rate_hz
+            cam_conf = Path(td) / "camera.yaml"
+            cam_conf.write_text(f"{per}zenoh:\n  config_file: '{creds.peer_files['camera']}'\n")
+            procs.append(subprocess.Popen(wrap([py, "-m", "softarm", "camera", "--config", str(cam_conf), "--source",
+                                                "sim", "--scene", "beside", "--connect", f"tcp/127.0.0.1:{port}"]),
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         mon = None
         if subscriber:
             time.sleep(1.0 if transport == "thread" else 0.5)
@@ -241,8 +254,9 @@ def run(args: argparse.Namespace) -> int:
     runs = []
     for rate in rates:
         for sub in (False,) if args.no_subscriber_runs else (False, True):
-            fig = _run(transport, args.config or "", rate, args.seconds, sub)
+            fig = _run(transport, args.config or "", rate, args.seconds, sub, args.perception)
             fig["subscriber"] = sub
+            fig["perception_on"] = args.perception
             runs.append(fig)
             lat, comp = fig["lateness_us"], fig["compute_us"]
             print(f"  {rate:6g} Hz  subscriber={'yes' if sub else 'no ':3s}  lateness p50/p99/p99.9/max "
@@ -250,14 +264,25 @@ def run(args: argparse.Namespace) -> int:
                   f"{comp['p50']}/{comp['p99']} µs  overruns {fig['overruns']} ({fig['overruns_per_min']}/min)  "
                   f"state {fig['final_state']} ({fig['final_reason']})"
                   + (f"  received {fig['subscriber_received']}" if sub else ""), flush=True)
+            ph = fig["phases_us"]
+            if ph:
+                print("           phases p50/p99 µs: " + "  ".join(f"{k} {v['p50']}/{v['p99']}" for k, v in ph.items())
+                      + f"  off-CPU p50/p99/max {fig['off_cpu_us'].get('p50')}/{fig['off_cpu_us'].get('p99')}/"
+                        f"{fig['off_cpu_us'].get('max')}", flush=True)
+            if args.perception and fig["perception"]:
+                pc = fig["perception"]
+                print(f"           perception: {pc.get('frames_processed', 0):.0f} frames mapped, update p50 "
+                      f"{pc.get('update_ms_p50', float('nan')):.2f} ms", flush=True)
     null = null_bus_cycle_us()
     print(f"  loop body without bus transport (null bus, running): p50 {null['p50']} µs, p99 {null['p99']} µs")
     doc = {"benchmark": "loop", "mode": mode, "seconds_per_run": args.seconds, "runs": runs,
            "body_without_transport_us": null,
-           "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform()},
+           "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform(),
+                       "load_avg_1_5_15": [round(x, 2) for x in os.getloadavg()]},
            "transport": transport,
            "command": "softarm bench loop" + "".join(f" --rate {r:g}" for r in (args.rate or []))
-                      + f" --transport {transport} --seconds {args.seconds:g} --json",
+                      + f" --transport {transport} --seconds {args.seconds:g}"
+                      + (" --perception" if args.perception else "") + " --json",
            "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

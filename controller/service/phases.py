@@ -1,0 +1,63 @@
+"""Where a cycle's time goes: per-phase durations and the time the loop thread was off the CPU.
+
+``ControllerService.cycle`` marks its phase boundaries; each mark is one ``perf_counter`` and one store into
+a preallocated ring (no allocation, ~0.2 µs). Per cycle it also reads the thread's CPU clock twice: the
+difference between the cycle's wall time and the CPU time the loop thread got is time it *wanted* to run
+and did not — waiting for the GIL (another thread of this process held it), preempted by another process,
+or blocked in a system call. CPython has no GIL-wait counter, so this is the measurable upper bound of the
+GIL's share; with perception in its own process the GIL part of it is what the telemetry publisher and the
+Zenoh callbacks still cost. Percentiles are computed on demand by a non-real-time reader.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from controller.service.loop import percentiles
+
+#: the phases of ``ControllerService.cycle``, in order
+PHASES = ("sync", "poll", "supervise", "control", "send", "record")
+
+
+class CyclePhases:
+    """Ring buffers of the last ``capacity`` cycles: seconds per phase and off-CPU seconds per cycle."""
+
+    def __init__(self, capacity: int = 1 << 15) -> None:
+        self.capacity = capacity
+        self.durations = np.zeros((capacity, len(PHASES)))
+        self.off_cpu = np.zeros(capacity)
+        self.cycles = 0
+        self._row = 0
+        self._last = 0.0
+        self._t0 = 0.0
+        self._cpu0 = 0.0
+
+    def begin(self) -> None:
+        self._row = self.cycles % self.capacity
+        self.durations[self._row] = 0.0
+        self._cpu0 = time.thread_time()
+        self._t0 = self._last = time.perf_counter()
+
+    def mark(self, phase: int) -> None:
+        """End of phase ``phase`` (an index into PHASES); a skipped phase keeps 0 for this cycle."""
+        t = time.perf_counter()
+        self.durations[self._row, phase] = t - self._last
+        self._last = t
+
+    def end(self) -> None:
+        wall = time.perf_counter() - self._t0
+        cpu = time.thread_time() - self._cpu0
+        self.off_cpu[self._row] = wall - cpu if wall > cpu else 0.0
+        self.cycles += 1
+
+    def summary(self) -> dict[str, object]:
+        """µs percentiles per phase and of the off-CPU time, over the ring window."""
+        n = min(self.cycles, self.capacity)
+        d = self.durations[:n].copy()
+        return {
+            "phases_us": {name: percentiles(d[:, k]).as_dict(1e6) for k, name in enumerate(PHASES)},
+            "off_cpu_us": percentiles(self.off_cpu[:n].copy()).as_dict(1e6),
+            "phase_window": n,
+        }
