@@ -371,7 +371,16 @@ def _two_cameras(cfg: Any, grid: int, width: int, height: int, repeat: int) -> d
     for scene in ("beside", "occluder"):
         frames = [[SimDepthCamera(cam, arm, preset(scene), seed=k).render_metres(q).astype(np.float32)
                    for k in range(8)] for cam in cams]
-        one, second, two, fuse_ms = [], [], [], []
+        one, second, two, fuse_ms, par = [], [], [], [], []
+        from concurrent.futures import ThreadPoolExecutor
+
+        pool = ThreadPoolExecutor(2)  # what FusedWorker does: one thread per camera (the kernels release the GIL)
+        for i in range(repeat):
+            t0 = time.perf_counter()
+            futs = [pool.submit(mappers[j].update, frames[j][i % 8], q) for j in range(2)]
+            fuse([f.result() for f in futs], ["cam0", "cam1"], grey_counts=grey_policy)
+            par.append((time.perf_counter() - t0) * 1e3)
+        pool.shutdown()
         for i in range(repeat):
             t0 = time.perf_counter()
             s0 = mappers[0].update(frames[0][i % 8], q)
@@ -388,7 +397,9 @@ def _two_cameras(cfg: Any, grid: int, width: int, height: int, repeat: int) -> d
         res["scenes"][scene] = {
             "one_camera_ms": _percentiles(one), "second_camera_alone_ms": _percentiles(second),
             "two_cameras_ms": _percentiles(two), "fuse_ms": _percentiles(fuse_ms),
+            "two_cameras_parallel_wall_ms": _percentiles(par),
             "ratio_p50": round(float(np.percentile(two, 50) / np.percentile(one, 50)), 3),
+            "ratio_parallel_wall_p50": round(float(np.percentile(par, 50) / np.percentile(one, 50)), 3),
             "grey_share_one": round(float(s0.stats["occluded_cells"]) / n, 4),
             "grey_share_two": round(float(f.stats["occluded_cells"]) / n, 4),
             "occupied_share_one": round(float(s0.stats["occupied_cells"]) / n, 4),
