@@ -129,108 +129,166 @@ def _save(fig: Any, out: Path, name: str) -> str:
 def write_realtime_plots(out: Path, cfg: Config, sc: Any, states: list[dict[str, Any]], t: NDArray[np.float64],
                          truth: list[dict[str, Any]], forces: dict[str, tuple[Any, Any]],
                          summary: dict[str, Any]) -> list[str]:
-    """The real-time hand demo: joints vs reference, distance, F_R, stiffness, contact force, lateness; workspace."""
+    """The real-time hand demo: joints vs reference, distances, approach speed, F_R, stiffness, contact force,
+    lateness (``hand_timeline.png``); the arm and the bodies in the workspace (``hand_workspace.png``)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Circle
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Circle, Rectangle
 
     from controller.control.arm_model import ArmModel
     from sim.experiments.hand_scenario import ISO
+    from sim.scene.shapes import Box, room
 
     def col(key: str) -> NDArray[np.float64]:
-        return np.array([[np.nan if x is None else x for x in d[key]] for d in states], dtype=float)
+        return np.array([[np.nan if x is None else x for x in (d.get(key) or [None] * 3)] for d in states],
+                        dtype=float)
+
+    def scalar(key: str) -> NDArray[np.float64]:
+        return np.array([np.nan if d.get(key) is None else float(d[key]) for d in states], dtype=float)
 
     tt = np.array([d["t"] for d in truth])
-    fig, axes = plt.subplots(6, 1, figsize=(10, 14), sharex=True)
+    fig, axes = plt.subplots(7, 1, figsize=(10, 17), sharex=True,
+                             gridspec_kw={"height_ratios": [1.3, 1.3, 0.8, 1, 0.9, 0.9, 1]})
     q, qr = col("q"), col("q_ref")
     for j in range(3):
         axes[0].plot(t, qr[:, j], color=COLORS[j], lw=1.0, ls="--")
-        axes[0].plot(t, q[:, j], color=COLORS[j], lw=1.6, label=f"q{j + 1}")
-    axes[0].set_ylabel("q (rad)\n— meas, -- ref")
-    axes[0].legend(fontsize=8, ncol=3, loc="lower left")
-    for tr in summary.get("targets", []):
+        axes[0].plot(t, q[:, j], color=COLORS[j], lw=1.6, label=f"q{j + 1} measured")
+    axes[0].plot([], [], color="0.3", lw=1.0, ls="--", label="reference (dashed, per joint)")
+    axes[0].set_ylabel("joint angle (rad)")
+    targets = summary.get("targets", [])
+    for i, tr in enumerate(targets):
         for ax in axes:
-            ax.axvline(tr["t_cmd_s"], color="0.5", lw=0.6)
-    est = np.array([np.nan if d.get("min_distance_m") is None else d["min_distance_m"] for d in states])
-    axes[1].plot(tt, np.array([d["clearance_m"] for d in truth]) * 100, color="k", lw=1.4,
-                 label="true clearance to hand/forearm")
-    axes[1].plot(t, np.minimum(est, 1.0) * 100, ".", color="tab:red", ms=2,
-                 label="perceived nearest obstacle (table too)")
-    sep = np.array([np.nan if d.get("separation_m") is None else d["separation_m"] for d in states])
+            ax.axvline(tr["t_cmd_s"], color="0.45", lw=0.8, ls=":")
+        axes[0].annotate(f"T{i + 1} sent", xy=(tr["t_cmd_s"], 1.0), xycoords=("data", "axes fraction"),
+                         xytext=(3, -11), textcoords="offset points", fontsize=8, color="0.25")
+    if targets:
+        axes[0].plot([], [], color="0.45", lw=0.8, ls=":", label="move command sent (dotted, all panels)")
+    axes[0].legend(fontsize=7, ncol=3, loc="lower left")
+
+    clear = np.array([d["clearance_m"] for d in truth]) * 100
+    est, sep = scalar("min_distance_m") * 100, scalar("separation_m") * 100
+    dyn = scalar("dynamic_distance_m") * 100
+    axes[1].plot(tt, clear, color="k", lw=1.6, label="true clearance arm – hand/forearm (simulation)")
     if np.isfinite(sep).any():
-        axes[1].plot(t, np.minimum(sep, 1.0) * 100, ".", color="tab:blue", ms=2,
-                     label="perceived separation to the nearest body (static scene excluded)")
-    appr = np.array([np.nan if d.get("approach_mps") is None else d["approach_mps"] for d in states])
-    if np.isfinite(appr).any():
-        ax_a = axes[1].twinx()
-        ax_a.plot(t, appr, color="tab:green", lw=0.8, label="approach speed (m/s, + closing)")
-        ax_a.set_ylabel("approach (m/s)")
-        ax_a.legend(fontsize=8, loc="upper right")
-    axes[1].axhline(0, color="red", lw=0.8)
-    axes[1].set_ylim(-1, 45)
+        axes[1].plot(t, sep, ".", color="tab:blue", ms=3, label="perceived separation to the nearest tracked body")
+    elif np.isfinite(dyn).any():
+        axes[1].plot(t, dyn, ".", color="tab:blue", ms=3, label="perceived nearest moving obstacle")
+    axes[1].plot(t, est, ".", color="tab:red", ms=1.5, alpha=0.5,
+                 label="perceived nearest obstacle point of any kind (the table is ~8 cm below)")
+    finite = np.concatenate([x[np.isfinite(x)] for x in (clear, sep, est, dyn)])
+    top = float(min(max(finite.max() if finite.size else 50.0, 10.0), 150.0)) * 1.08
+    axes[1].set_ylim(0, top)
     axes[1].set_ylabel("distance (cm)")
-    axes[1].legend(fontsize=8)
+    axes[1].legend(fontsize=7, loc="center right")
+
+    appr = scalar("approach_mps")
+    if np.isfinite(appr).any():
+        axes[2].plot(t, appr, color="tab:green", lw=1.0, label="approach speed of the nearest body")
+        axes[2].axhline(0, color="0.5", lw=0.6)
+        axes[2].legend(fontsize=7, loc="upper right")
+    else:
+        axes[2].text(0.5, 0.5, "no body tracking in this run's telemetry", transform=axes[2].transAxes,
+                     ha="center", va="center", fontsize=8, color="0.4")
+    axes[2].set_ylabel("approach (m/s)\n> 0 closing")
+
     fr = np.abs(col("f_r"))
     for j in range(3):
-        axes[2].plot(t, fr[:, j], color=COLORS[j], lw=1.2, label=f"|F_R,{j + 1}|")
-    axes[2].set_ylabel("|F_R| (Nm)")
-    axes[2].legend(fontsize=8, ncol=3)
+        axes[3].plot(t, fr[:, j], color=COLORS[j], lw=1.2, label=f"joint {j + 1}")
+    axes[3].set_ylabel("|F_R| (Nm)")
+    axes[3].legend(fontsize=7, ncol=3, loc="upper right", title="repulsive C-Force", title_fontsize=7)
     sp = col("stiffness_pct")
     for j in range(3):
-        axes[3].plot(t, sp[:, j], color=COLORS[j], lw=1.2, label=f"joint {j + 1}")
-    axes[3].set_ylim(0, 105)
-    axes[3].set_ylabel("stiffness (%)")
-    axes[3].legend(fontsize=8, ncol=3)
-    drew = False
+        axes[4].plot(t, sp[:, j], color=COLORS[j], lw=1.2, label=f"joint {j + 1}")
+    axes[4].set_ylim(0, 105)
+    axes[4].set_ylabel("stiffness\n(% of MAX)")
+    axes[4].legend(fontsize=7, ncol=3, loc="lower right")
+
+    drew, peak = False, 0.0
     for region, (ft, f) in forces.items():
         if np.size(f) and np.max(f) > 1.0:
-            axes[4].plot(ft, f, lw=1.2, label=f"{region} (peak {np.max(f):.0f} N)")
+            peak = max(peak, float(np.max(f)))
+            axes[5].plot(ft, f, lw=1.2, label=f"{region} (peak {np.max(f):.0f} N)")
             drew = True
-    axes[4].axhline(ISO["hand"]["transient_n"], color="red", lw=0.8, ls="--", label="ISO hand transient 280 N")
-    axes[4].axhline(ISO["hand"]["quasi_static_n"], color="orange", lw=0.8, ls="--", label="quasi-static 140 N")
+    axes[5].axhline(ISO["hand"]["transient_n"], color="red", lw=0.8, ls="--", label="ISO/TS 15066 hand, transient")
+    axes[5].axhline(ISO["hand"]["quasi_static_n"], color="orange", lw=0.8, ls="--", label="hand, quasi-static")
     if not drew:
-        axes[4].text(0.5, 0.5, "no contact", transform=axes[4].transAxes, ha="center")
-    axes[4].set_ylim(0, 320)
-    axes[4].set_ylabel("contact force (N)")
-    axes[4].legend(fontsize=7, loc="upper right")
-    lat = np.array([d.get("lateness_us") or np.nan for d in states], dtype=float)
-    axes[5].plot(t, lat, ".", ms=2, color="0.3")
-    axes[5].set_ylabel("loop lateness (µs)\n(sampled)")
-    axes[5].set_xlabel("scenario time (s): 0 = the hand starts moving")
+        axes[5].text(0.5, 0.45, "no contact", transform=axes[5].transAxes, ha="center", fontsize=9)
+    axes[5].set_ylim(0, max(320.0, peak * 1.1))
+    axes[5].set_ylabel("contact force (N)")
+    axes[5].legend(fontsize=7, loc="upper right", ncol=3)
+
+    lat = scalar("lateness_us") / 1e3
+    axes[6].plot(t, np.maximum(lat, 1e-3), ".", ms=2, color="0.3", label="lateness of every 10th cycle (telemetry)")
+    lp = (summary.get("loop") or {}).get("lateness_us") or {}
+    for key, style, name in (("p99", "--", "p99"), ("max", "-", "maximum")):
+        if lp.get(key) is not None:
+            v = float(lp[key]) / 1e3
+            axes[6].axhline(max(v, 1e-3), color="tab:red", lw=0.9, ls=style,
+                            label=f"all cycles' {name}: {v:.2f} ms (loop statistics)")
+    axes[6].set_yscale("log")
+    hi = max([float(np.nanmax(lat)) if np.isfinite(lat).any() else 1.0] + [float(v) / 1e3 for v in
+             (lp.get("max"), lp.get("p99")) if v is not None])
+    axes[6].set_ylim(5e-4, max(hi, 1.0) * 300)  # room above the data for the legend
+    axes[6].set_ylabel("loop wake-up\nlateness (ms)")
+    axes[6].legend(fontsize=7, loc="upper right")
+    axes[6].set_xlabel("scenario time (s): 0 = the hand starts moving")
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.suptitle(f"Real-time demo ({summary['mode']}): a hand at {sc.speed_mps} m/s, seen only by the camera")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.985))
     names = [_save(fig, out, "hand_timeline.png")]
 
     arm = ArmModel.from_config(cfg.robot)
-    fig, ax = plt.subplots(figsize=(7, 6))
+    fig, ax = plt.subplots(figsize=(8, 6))
     cmap = plt.get_cmap("viridis")
     t_end = float(max(t[-1] if t.size else 1.0, tt[-1] if tt.size else 1.0))
-    for ts in np.arange(0.0, t_end, 0.5):
+    pts: list[NDArray[np.float64]] = []
+    last_bodies: list[tuple[float, float]] = []
+    for ts in np.arange(0.0, t_end + 1e-9, 1.0):
         i = int(np.argmin(np.abs(tt - ts)))
         c = cmap(ts / t_end)
         p = arm.joint_positions(np.asarray(truth[i]["q"]))
-        ax.plot(p[:, 0], p[:, 1], "-o", color=c, lw=2, ms=3, alpha=0.8)
+        pts.append(p)
+        ax.plot(p[:, 0], p[:, 1], "-o", color=c, lw=2.5, ms=3, alpha=0.75)
+        where = [tuple(np.round(b["pos"], 2)) for b in truth[i]["bodies"]]
+        if where == last_bodies:
+            continue  # the hand has not moved since the last snapshot: drawn once
+        last_bodies = where
         for b in truth[i]["bodies"]:
             x, y = b["pos"]
+            pts.append(np.array([[x - b["radius"], y - b["radius"]], [x + b["radius"], y + b["radius"]]]))
             if b["kind"] == "circle":
-                ax.add_patch(Circle((x, y), b["radius"], fill=False, color=c, lw=1))
+                ax.add_patch(Circle((x, y), b["radius"], fill=False, color=c, lw=1.3))
             else:
                 dx, dy = b["half_length"] * np.cos(b["angle"]), b["half_length"] * np.sin(b["angle"])
-                ax.plot([x - dx, x + dx], [y - dy, y + dy], color=c, lw=1, alpha=0.6)
-    ax.add_patch(plt.Rectangle((-0.8, -0.3), 1.6, 0.2, color="0.85"))
-    ax.set_xlim(-0.8, 1.0)
-    ax.set_ylim(-0.3, 0.9)
+                ax.plot([x - dx, x + dx], [y - dy, y + dy], color=c, lw=5, alpha=0.35, solid_capstyle="round")
+                pts.append(np.array([[x - dx, y - dy], [x + dx, y + dy]]))
+    allp = np.vstack(pts) if pts else np.zeros((1, 2))
+    x0, x1 = float(allp[:, 0].min()) - 0.1, float(allp[:, 0].max()) + 0.1
+    y0, y1 = min(float(allp[:, 1].min()), -0.1) - 0.08, float(allp[:, 1].max()) + 0.1
+    for name, shape in zip(("table", "wall"), room(), strict=False):
+        if name == "table" and isinstance(shape, Box):  # the wall stands behind the arm plane: not drawn
+            lo, hi = shape.lo, shape.hi
+            ax.add_patch(Rectangle((max(lo[0], x0 - 1), max(lo[1], y0 - 1)), min(hi[0], x1 + 1) - max(lo[0], x0 - 1),
+                                   min(hi[1], y1 + 1) - max(lo[1], y0 - 1), color="0.85", zorder=0))
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
     ax.set_aspect("equal")
+    fig.set_size_inches(9.0, min(9.0, max(3.5, 7.6 * (y1 - y0) / (x1 - x0) + 1.3)))  # no empty bands
     ax.grid(lw=0.3)
     sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0, t_end))
-    fig.colorbar(sm, ax=ax, fraction=0.04, label="scenario time (s), every 0.5 s")
-    ax.set_title("True arm (plant) and hand/forearm, from the plant's truth channel")
+    fig.colorbar(sm, ax=ax, fraction=0.04, shrink=0.75, label="scenario time (s): a snapshot every 1 s")
+    ax.legend(handles=[Line2D([], [], color="0.3", lw=2.5, marker="o", ms=3, label="arm (true q): base, joints, tip"),
+                       Line2D([], [], color="0.3", lw=0, marker="o", ms=9, mfc="none", label="hand (drawn when moved)"),
+                       Line2D([], [], color="0.3", lw=5, alpha=0.35, label="forearm"),
+                       Rectangle((0, 0), 1, 1, color="0.85", label="table (static scene)")],
+              fontsize=8, loc="lower right")
+    ax.set_title("The true arm (plant) and the hand/forearm, from the plant's truth channel")
     ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
+    ax.set_ylabel("y (m), up")
     fig.tight_layout()
     names.append(_save(fig, out, "hand_workspace.png"))
     plt.close("all")

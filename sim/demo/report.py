@@ -7,6 +7,8 @@ stamped on CLOCK_MONOTONIC, the clock the scenario start ``t0_mono`` is taken on
 from __future__ import annotations
 
 import json
+import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -71,6 +73,7 @@ def build_report(out: Path, cfg: Config, *, mode: str, why: str, rcs: dict[str, 
         forces[region] = (tt, np.array([d["force_peak_n"].get(region, 0.0) for d in truth]))
     peak = max((float(f.max()) for _t, f in forces.values() if f.size), default=0.0)
     iso = iso_check(forces)
+    load_end = _loadavg()
     est = [d["min_distance_m"] for d in st if d.get("min_distance_m") is not None]
     vis = status.get("vision", {}) if status else {}
     per = vis.get("perception", {}) if isinstance(vis, dict) else {}
@@ -94,7 +97,9 @@ def build_report(out: Path, cfg: Config, *, mode: str, why: str, rcs: dict[str, 
             "min_clearance_m": float(clear.min()) if clear.size else None,
             "min_estimated_distance_m": float(min(est)) if est else None,
             "contact": bool(peak > 1.0), "peak_force_n": peak, "iso": iso,
+            # no contact: nothing to compare with the limits; said so instead of an empty "iso" beside "true"
             "within_iso": all(v["within_limits"] for v in iso.values()),
+            "iso_note": "no contact, so no force to check" if not iso else "checked per touched region",
             "camera_frames_processed": per.get("frames_processed"),
             "max_f_r_nm": [float(x) for x in np.nanmax(np.abs(series(st, "f_r")), axis=0)] if st else None,
             "min_stiffness_pct": float(np.nanmin(series(st, "stiffness_pct"))) if st else None,
@@ -106,6 +111,8 @@ def build_report(out: Path, cfg: Config, *, mode: str, why: str, rcs: dict[str, 
         "supervisor": {"final_state": status.get("state") if status else None,
                        "reason": status.get("reason") if status else None},
         "wall_time_s": round(wall_s, 2),
+        "host": {"cpus": os.cpu_count(), "load_avg_1_5_15_at_end": load_end,
+                 "encoder_resolution_rad": 2 * math.pi / cfg.plant.encoder_counts_per_rev},
     }
     if camera_killed_mono is not None:
         summary["camera_kill"] = camera_kill_summary(st, t, camera_killed_mono - (offset or 0.0))
@@ -140,51 +147,124 @@ def _read(path: Path) -> dict[str, Any]:
         return {}
 
 
+def _loadavg() -> list[float] | None:
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return None
+
+
+def _err(x: float | None, res: float) -> str:
+    """A final error for people: an exact 0 is the encoder reading the target, said so, not '0.0000'."""
+    if x is None:
+        return "-"
+    if x < 0.5 * res:
+        return f"0 (within the encoder's {res * 1e3:.2f} mrad step)"
+    return f"{x * 1e3:.1f} mrad" if x < 0.1 else f"{x:.3f} rad"
+
+
+def _int(x: Any) -> str:
+    return "-" if x is None else f"{int(round(float(x))):d}"
+
+
+def _rt_line(rt: Any, host: dict[str, Any]) -> str:
+    """The run's real-time conditions: SCHED_FIFO, mlockall, gc.freeze and the host's load."""
+    if not isinstance(rt, dict) or not rt:
+        conditions = "real-time set-up not reported by the controller"
+    else:
+        fifo = (f"SCHED_FIFO priority {rt.get('priority')}" if rt.get("sched_fifo") else
+                "**no SCHED_FIFO** (not permitted here: the loop ran at normal priority)")
+        mem = "memory locked (mlockall)" if rt.get("memory_locked") else "**memory not locked** (mlockall refused)"
+        gc = "gc frozen" if rt.get("gc_frozen") else "gc not frozen"
+        conditions = f"{fifo}, {mem}, {gc}"
+        if rt.get("warnings"):
+            conditions += " — " + "; ".join(str(w) for w in rt["warnings"])
+    load = host.get("load_avg_1_5_15_at_end")
+    load_s = (f"host load average {load[0]:g} / {load[1]:g} / {load[2]:g} (1 / 5 / 15 min) on {host.get('cpus')} "
+              "CPUs at the end" if load else "host load unknown")
+    return f"Real-time conditions: {conditions}; {load_s}; no PREEMPT_RT kernel assumed."
+
+
+def _shows(s: dict[str, Any]) -> str:
+    """The "what this run shows" paragraph."""
+    h, targets = s["hand"], s["targets"]
+    reached = sum(1 for x in targets if x["reached"])
+    parts = [f"A simulated hand moved at {h['speed_mps']:g} m/s into the arm's path while the arm was commanded "
+             f"through {len(targets)} targets; the controller knew of the hand only through the simulated depth "
+             f"camera. {reached} of {len(targets)} targets were reached."]
+    if h["min_clearance_m"] is not None:
+        parts.append(f"The arm kept at least {_cm(h['min_clearance_m'])} from the hand and forearm"
+                     + (", without touching them." if not h["contact"] else
+                        f"; it touched them with a peak force of {h['peak_force_n']:.0f} N, "
+                        + ("within" if h["within_iso"] else "ABOVE") + " the ISO/TS 15066 limits."))
+    else:
+        parts.append("No plant truth was recorded, so the clearance is unknown.")
+    if h.get("max_f_r_nm") and h.get("min_stiffness_pct") is not None:
+        parts.append(f"The repulsive C-Force reached {max(h['max_f_r_nm']):.2f} Nm and CF-VST softened the joints "
+                     f"to {h['min_stiffness_pct']:.0f} % of MAX while the hand was near.")
+    return " ".join(parts)
+
+
 def write_realtime_report(path: Path, s: dict[str, Any], plots: list[str]) -> None:
     h, lp = s["hand"], s["loop"]
+    host = s.get("host", {})
+    res = float(host.get("encoder_resolution_rad") or 2 * math.pi / 65536)
     lines = ["# softarm demo (real time, across processes)", "",
-             f"Mode: **{s['mode']}** — {s['mode_reason']}. Wall time {s['wall_time_s']} s.", "",
+             "## What this run shows", "", _shows(s), "",
+             f"Mode: **{s['mode']}** — {s['mode_reason']}. Wall time {s['wall_time_s']:.1f} s. "
+             + _rt_line(lp.get("rt"), host), "",
              "## Processes", "", "| process | pid | exit code |", "|---|---|---|"]
     lines += [f"| {n} | {p['pid']} | {p['exit_code']} |" for n, p in s["processes"].items()]
     lines += ["", "## Targets", "",
-              "| # | q_target (rad) | note | stiffness | reached | final error (rad) | overshoot (%) | settling (s) |",
+              "| # | q_target (rad) | note | stiffness | reached | final error | overshoot (%) | settling (s) |",
               "|---|---|---|---|---|---|---|---|"]
     for i, x in enumerate(s["targets"]):
-        lines.append(f"| {i + 1} | {x['q_target']} | {x['note']} | {x['stiffness_policy']} | "
-                     f"{'yes' if x['reached'] else 'NO'} | {_n(x['final_error_rad'], '.4f')} | "
-                     f"{_n(x['overshoot_pct'], '.2f')} | "
-                     f"{x['settling_time_s']} |")
+        lines.append(f"| {i + 1} | {x['q_target']} | {x['note']} | {x['stiffness_policy'] or '-'} | "
+                     f"{'yes' if x['reached'] else 'NO'} | {_err(x['final_error_rad'], res)} | "
+                     f"{_n(x['overshoot_pct'], '.1f')} | {_n(x['settling_time_s'], '.2f')} |")
     if not s["targets"]:
         lines.append(f"| - | no target evaluated (director: {s['director']}) | | | | | | |")
+    lines += ["", "Final error: the largest joint's |q − q_target| at the end of the segment, from the encoder "
+              f"(resolution {res * 1e3:.3f} mrad, so a reading on the target is exactly 0)."]
     iso = "; ".join(f"{r}: transient {v['transient_peak_n']:.0f}/{v['transient_limit_n']:.0f} N, quasi-static "
                     f"{v['quasi_static_peak_n']:.0f}/{v['quasi_static_limit_n']:.0f} N" for r, v in h["iso"].items())
+    max_fr = ", ".join(f"{x:.2f}" for x in h["max_f_r_nm"]) if h.get("max_f_r_nm") else "-"
     lines += ["", "## The hand", "", h["scenario"] + f". Camera {h['camera_rate_hz']:g} Hz, "
               f"{h['camera_latency_ms']:g} ms latency; perception grid {h['perception_grid']}^3; physics "
               f"{h['physics_rate_hz']:g} Hz; feedback timeout {h['feedback_timeout_ms']:g} ms, board watchdog "
               f"{h['watchdog_timeout_ms']:g} ms (relaxed for a PC without a real-time kernel; defaults 20 / 50 ms).",
               "",
-              f"- true minimum clearance arm–hand/forearm: {_cm(h['min_clearance_m'])}; nearest obstacle the "
-              f"camera-fed C-obstacle reported: {_cm(h['min_estimated_distance_m'])} (the table counts too)",
+              f"- true minimum clearance arm–hand/forearm: {_cm(h['min_clearance_m'])}; nearest obstacle point the "
+              f"camera-fed C-obstacle reported: {_cm(h['min_estimated_distance_m'])} (the table under the arm "
+              "counts too, so this is not the distance to the hand)",
               f"- contact: {'YES' if h['contact'] else 'no'}; peak contact force {h['peak_force_n']:.1f} N",
-              f"- ISO/TS 15066 ({h['region']}): {'within limits' if h['within_iso'] else 'EXCEEDED'}"
-              + (f" ({iso})" if iso else " (no contact)"),
-              f"- max |F_R| per joint {h['max_f_r_nm']} Nm; lowest stiffness {h['min_stiffness_pct']} % (CF-VST)",
-              f"- camera frames processed by the controller: {h['camera_frames_processed']}", "",
+              f"- ISO/TS 15066 ({h['region']}): "
+              + (f"{'within limits' if h['within_iso'] else 'EXCEEDED'} ({iso})" if iso else
+                 "no contact, so no force to check against the limits (hand 280 N transient, 140 N quasi-static)"),
+              f"- largest |F_R| per joint: {max_fr} Nm; lowest stiffness "
+              f"{_n(h['min_stiffness_pct'], '.0f')} % of MAX (CF-VST)",
+              f"- camera frames processed by the controller: {_int(h['camera_frames_processed'])}", "",
               "## Loop", ""]
     lat = lp.get("lateness_us") or {}
-    lines += [f"{lp.get('rate_hz')} Hz, {lp.get('cycles')} cycles: wake-up lateness p50 {lat.get('p50')} µs, p99 "
-              f"{lat.get('p99')} µs, p99.9 {lat.get('p999')} µs, max {lat.get('max')} µs; {lp.get('overruns')} "
-              f"overruns. Final supervisor state: {s['supervisor']['final_state']} ({s['supervisor']['reason']}).", "",
+    lines += [f"{_n(lp.get('rate_hz'), 'g')} Hz, {_int(lp.get('cycles'))} cycles: wake-up lateness p50 "
+              f"{_us(lat.get('p50'))}, p99 {_us(lat.get('p99'))}, p99.9 {_us(lat.get('p999'))}, max "
+              f"{_us(lat.get('max'))}; {_int(lp.get('overruns'))} overruns (cycles that ended after the next "
+              f"deadline). Final supervisor state: {s['supervisor']['final_state']} ({s['supervisor']['reason']}). "
+              "The timeline's lateness panel shows every 10th cycle (what telemetry carries), so its peak can be "
+              "far below this maximum.", "",
               "## Telemetry", "",
               f"Recorded by the monitor process: {s['telemetry']['received_state']} state, "
               f"{s['telemetry']['received_loop']} loop, {s['telemetry']['received_truth']} plant-truth samples, "
-              f"{s['telemetry']['received_pictures']} C-obstacle pictures. Controller time (CLOCK_MONOTONIC) minus "
-              f"scenario time: {s['telemetry']['time_offset_s']} s (the scenario start).", "",
+              f"{s['telemetry']['received_pictures']} C-obstacle pictures. Times in the plots are scenario time "
+              "(0 = the hand starts moving); the controller stamps telemetry on CLOCK_MONOTONIC, on which the "
+              f"scenario started at {_n(s['telemetry']['time_offset_s'], '.2f')} s.", "",
               "## Self-filter timing", "",
               "The perception worker removes the arm's own pixels at the configuration the loop estimated when "
               "the frame was *captured* (`ControllerService.joint_state_at(stamp)`, ~1 s of q history), not when "
               "it is processed 60+ ms later; otherwise a moving arm's trailing pixels map as a ghost C-obstacle "
-              "right at q. The perceived nearest obstacle includes the table under the arm.", ""]
+              "right at q. The perceived nearest obstacle includes the table under the arm.", "",
+              "## Commands sent", "",
+              "What the director sent over Zenoh (`cmd/<op>`) and the controller's reply:", ""]
     for c in s["commands"]:
         lines.append(f"- `cmd/{c['op']}` {json.dumps(c['payload'])} → ok={c['reply'].get('ok')} "
                      f"{c['reply'].get('reason') or ''}")
@@ -205,6 +285,13 @@ def write_realtime_report(path: Path, s: dict[str, Any], plots: list[str]) -> No
 
 def _n(x: float | None, fmt: str) -> str:
     return "-" if x is None else f"{x:{fmt}}"
+
+
+def _us(x: Any) -> str:
+    if x is None:
+        return "-"
+    x = float(x)
+    return f"{x / 1e3:.1f} ms" if x >= 1000 else f"{x:.0f} µs"
 
 
 def _cm(x: float | None) -> str:
