@@ -111,6 +111,7 @@ def build_report(out: Path, cfg: Config, *, mode: str, why: str, rcs: dict[str, 
         "supervisor": {"final_state": status.get("state") if status else None,
                        "reason": status.get("reason") if status else None},
         "wall_time_s": round(wall_s, 2),
+        "flight_dumps": sorted(p.name for p in (out / "flight").glob("*.json")) if (out / "flight").is_dir() else [],
         "host": {"cpus": os.cpu_count(), "load_avg_1_5_15_at_end": load_end,
                  "encoder_resolution_rad": 2 * math.pi / cfg.plant.encoder_counts_per_rev},
     }
@@ -199,6 +200,12 @@ def _shows(s: dict[str, Any]) -> str:
                         + ("within" if h["within_iso"] else "ABOVE") + " the ISO/TS 15066 limits."))
     else:
         parts.append("No plant truth was recorded, so the clearance is unknown.")
+    sup = s.get("supervisor") or {}
+    if sup.get("final_state") == "fault":
+        dumps = s.get("flight_dumps") or []
+        parts.append(f"The controller ended in FAULT ({sup.get('reason')})"
+                     + (f"; the flight recorder wrote {len(dumps)} dump(s) to flight/ in this directory." if dumps
+                        else ".") + " See the real-time conditions below: a loaded host can stall the loop.")
     if h.get("max_f_r_nm") and h.get("min_stiffness_pct") is not None:
         parts.append(f"The repulsive C-Force reached {max(h['max_f_r_nm']):.2f} Nm and CF-VST softened the joints "
                      f"to {h['min_stiffness_pct']:.0f} % of MAX while the hand was near.")

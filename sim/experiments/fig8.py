@@ -63,9 +63,11 @@ def plot_fig8(sc: Scenario, runs: dict[str, Run], out: Path) -> None:
                 a.plot(b[:, 0], b[:, 1], color="red", lw=1.5)
                 a.plot(*r.q[-1], "x", color="red", ms=14, mew=3, zorder=7)
                 if notes:
-                    a.annotate(f"{st['label']} collides (true obstacle, solid)", r.q[-1], xytext=(10, 30),
-                               textcoords="offset points", color="red", fontsize=9,
-                               arrowprops={"arrowstyle": "->", "color": "red"})
+                    # the text goes to the empty lower middle of the plot, away from the inset (upper left)
+                    a.annotate(f"{st['label']} collides\n(the true obstacle then: solid red)", r.q[-1],
+                               xytext=(0.74, 0.2), textcoords="axes fraction", color="red", fontsize=9,
+                               ha="center", arrowprops={"arrowstyle": "->", "color": "red"},
+                               bbox={"boxstyle": "round", "fc": "white", "ec": "red", "alpha": 0.85})
 
     draw(ax, True)
     zoom = ax.inset_axes((0.03, 0.56, 0.42, 0.42))
@@ -89,13 +91,13 @@ def plot_fig8(sc: Scenario, runs: dict[str, Run], out: Path) -> None:
         st = STYLE.get(name, STYLE["none"])
         axc.plot(r.t, r.clearance, color=st["color"], ls=st["ls"], lw=st["lw"] * 0.7, label=st["label"])
         axf.plot(r.t, np.linalg.norm(r.f_r, axis=1), color=st["color"], ls=st["ls"], lw=st["lw"] * 0.7)
-    axc.axhline(0.0, color="red", lw=0.8)
+    axc.axhline(0.0, color="red", lw=0.8, label="collision (clearance 0)")
     axc.set_ylim(-0.05, 1.0)
     axc.set_ylabel("clearance to true obstacle (rad)")
     axc.grid(True, lw=0.3)
     axc.legend(fontsize=7, ncol=2)
     axf.set_xlabel("t (s)")
-    axf.set_ylabel("|F_R|")
+    axf.set_ylabel("|F_R| (rad/s²)\nunit-mass point")
     axf.grid(True, lw=0.3)
     axc.set_xlim(0, t_end)
     fig.tight_layout()

@@ -266,19 +266,27 @@ def plot_fig10(hit: dict[str, Trace], task: Table1Task, out: Path) -> None:
         axz.plot((tr.force_t - t0) * 1e3, tr.force_n, color=c, lw=1.2, ls=ls)
         sel = tr.t >= tr.t_step - 0.3
         axs.plot(tr.t[sel] - t0, tr.pt_pct[sel], color=c, lw=1.2, ls=ls)
-    ax.set_xlim(-0.2, task.impulse_window_s)
-    ax.set_ylabel("contact force (N)")
+    t_range = (-0.4, task.impulse_window_s)  # the force and stiffness panels share one time range
+    ax.set_xlim(*t_range)
+    f_all = np.concatenate([tr.force_n for tr in hit.values()]) if hit else np.zeros(1)
+    lo, hi = min(-5.0, float(np.min(f_all)) * 1.1), max(10.0, float(np.max(f_all)) * 1.08)
+    for a in (ax, axz):
+        a.set_ylim(lo, hi)  # every reading in view, negative ones on a grey band that says what they are
+        a.axhspan(lo, 0, color="0.92", zorder=0)
+    ax.text(0.99, 0.02, "below 0: the spring-mounted plate swinging back past its rest position (no push on "
+            "the arm)", transform=ax.transAxes, ha="right", va="bottom", fontsize=7, color="0.35")
+    ax.set_ylabel("force plate reading (N)")
     ax.set_title("Fig. 10: the same step into the clamped, spring-mounted force sensor")
-    ax.legend(fontsize=8, ncol=3)
+    ax.legend(fontsize=8, ncol=3, loc="upper right")
     ax.grid(True, lw=0.3)
     axz.set_xlim(-5, 60)
-    axz.set_xlabel("time from impact (ms): the impact")
+    axz.set_xlabel("time from impact (ms) — zoom on the first 60 ms")
     axz.set_ylabel("force (N)")
     axz.grid(True, lw=0.3)
-    axs.set_xlim(-0.4, task.impulse_window_s)
+    axs.set_xlim(*t_range)
     axs.set_ylim(0, 105)
     axs.set_xlabel("time from impact (s)")
-    axs.set_ylabel("stiffness (%)")
+    axs.set_ylabel("stiffness (% of MAX)")
     axs.grid(True, lw=0.3)
     fig.tight_layout()
     fig.savefig(out, dpi=130)

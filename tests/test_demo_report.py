@@ -1,0 +1,106 @@
+"""The real-time demo's report.md and plots, from a synthetic run: written for people (issue 17)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controller.config import load_config
+from sim.demo.report import _err, write_realtime_report
+
+
+def _summary(rt: dict[str, Any], iso: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "mode": "realtime/hub", "mode_reason": "test", "wall_time_s": 21.234,
+        "processes": {"controller": {"pid": 1, "exit_code": 0}},
+        "targets": [{"q_target": [0.1, 0.2, 0.3], "note": "n", "stiffness_policy": "cf_vst", "reached": True,
+                     "final_error_rad": 0.0, "overshoot_pct": 2.345, "settling_time_s": 3.2619}],
+        "loop": {"rate_hz": 500.0, "cycles": 10000, "lateness_us": {"p50": 3.0, "p99": 120.0, "p999": 900.0,
+                                                                     "max": 64800.0}, "overruns": 3, "rt": rt},
+        "hand": {"scenario": "slow hand", "speed_mps": 0.5, "region": "hand", "camera_rate_hz": 30.0,
+                 "camera_latency_ms": 60.0, "perception_grid": 32, "physics_rate_hz": 1000.0,
+                 "feedback_timeout_ms": 100.0, "watchdog_timeout_ms": 100.0, "min_clearance_m": 0.14,
+                 "min_estimated_distance_m": 0.08, "contact": bool(iso), "peak_force_n": 0.0, "iso": iso,
+                 "within_iso": True, "camera_frames_processed": 393.0, "max_f_r_nm": [1.5, 0.5, 0.0],
+                 "min_stiffness_pct": 31.0},
+        "telemetry": {"received_state": 600, "received_loop": 20, "received_truth": 2000, "received_pictures": 40,
+                      "time_offset_s": 266.58},
+        "commands": [{"op": "move", "payload": {"q": [0.1, 0.2, 0.3], "id": "demo-1"}, "reply": {"ok": True}}],
+        "director": {}, "supervisor": {"final_state": "ready", "reason": "done"},
+        "host": {"cpus": 2, "load_avg_1_5_15_at_end": [3.5, 2.0, 1.0], "encoder_resolution_rad": 2 * np.pi / 65536},
+    }
+
+
+def test_report_reads_like_a_report(tmp_path: Path) -> None:
+    path = tmp_path / "report.md"
+    write_realtime_report(path, _summary({"sched_fifo": False, "memory_locked": False, "gc_frozen": True,
+                                          "warnings": ["SCHED_FIFO refused (EPERM)"]}, {}), [])
+    text = path.read_text()
+    assert text.index("## What this run shows") < text.index("## Processes")
+    assert "kept at least 14.0 cm" in text and "1 of 1 targets were reached" in text
+    assert "**no SCHED_FIFO**" in text and "**memory not locked**" in text and "3.5 / 2 / 1" in text
+    assert "frames processed by the controller: 393\n" in text  # an integer, not 393.0
+    assert "0 (within the encoder's" in text and "0.0000" not in text
+    assert "no contact, so no force to check" in text
+    assert "64.8 ms" in text and "every 10th cycle" in text  # the max, and why the plot's peak is lower
+    assert "266.58 s" in text and "minus" not in text  # the clock offset explained, not "controller minus..."
+    self_filter, commands = text.index("## Self-filter timing"), text.index("## Commands sent")
+    assert self_filter < commands < text.index("`cmd/move`")  # the command list has its own heading
+
+
+def test_report_with_rt_and_contact(tmp_path: Path) -> None:
+    iso = {"hand": {"transient_peak_n": 120.4, "transient_limit_n": 280.0, "quasi_static_peak_n": 40.0,
+                    "quasi_static_limit_n": 140.0, "within_limits": True}}
+    path = tmp_path / "report.md"
+    s = _summary({"sched_fifo": True, "priority": 80, "memory_locked": True, "gc_frozen": True}, iso)
+    s["hand"]["peak_force_n"] = 120.4
+    write_realtime_report(path, s, ["hand_timeline.png"])
+    text = path.read_text()
+    assert "SCHED_FIFO priority 80, memory locked (mlockall)" in text and "within the ISO/TS 15066" in text
+    assert "transient 120/280 N" in text and "![hand_timeline.png](hand_timeline.png)" in text
+
+
+def test_a_fault_is_said_up_front(tmp_path: Path) -> None:
+    s = _summary({}, {})
+    s["supervisor"] = {"final_state": "fault", "reason": "encoder feedback stale (100.0 ms)"}
+    s["flight_dumps"] = ["flight-1.json"]
+    write_realtime_report(tmp_path / "r.md", s, [])
+    head = (tmp_path / "r.md").read_text().split("## Processes")[0]
+    assert "ended in FAULT (encoder feedback stale" in head and "1 dump(s) to flight/" in head
+    assert "real-time set-up not reported" in head
+
+
+def test_final_error_formatting() -> None:
+    res = 2 * np.pi / 65536
+    assert _err(None, res) == "-" and _err(0.0, res).startswith("0 (within")
+    assert _err(0.0123, res) == "12.3 mrad" and _err(0.25, res) == "0.250 rad"
+
+
+def test_plots_from_telemetry_with_and_without_new_fields(tmp_path: Path) -> None:
+    from sim.demo.node import scenario
+    from sim.demo.plots import write_realtime_plots
+
+    cfg = load_config()
+    t = np.linspace(0.0, 10.0, 200)
+    states: list[dict[str, Any]] = []
+    for i, ti in enumerate(t):
+        d: dict[str, Any] = {"t": ti, "q": [0.1 * np.sin(ti), 0.2, 0.1], "q_ref": [0.1, 0.2, 0.1],
+                             "f_r": [0.0, 0.1, 0.0], "stiffness_pct": [100.0, 80.0, 60.0], "min_distance_m": 0.08,
+                             "lateness_us": 5.0 + i}
+        if i % 2:  # half the samples from a controller that also tracks bodies
+            d.update(separation_m=0.3, approach_mps=0.1)
+        states.append(d)
+    truth = [{"t": ti, "q": [0.1, 0.2, 0.1], "clearance_m": 0.8 - 0.05 * ti, "force_peak_n": {"hand": 0.0},
+              "bodies": [{"kind": "circle", "pos": [0.7 - 0.02 * ti, 0.48], "radius": 0.045, "angle": 0.0,
+                          "half_length": 0.0},
+                         {"kind": "capsule", "pos": [0.85, 0.48], "radius": 0.04, "angle": 3.14, "half_length": 0.12}]}
+             for ti in t]
+    forces = {"hand": (t, np.zeros_like(t))}
+    summary = {"mode": "realtime/hub", "targets": [{"t_cmd_s": 1.0}],
+               "loop": {"lateness_us": {"p99": 120.0, "max": 64800.0}}}
+    names = write_realtime_plots(tmp_path, cfg, scenario(), states, t, truth, forces, summary)
+    assert names == ["hand_timeline.png", "hand_workspace.png"]
+    for n in names:
+        assert (tmp_path / n).stat().st_size > 20_000
