@@ -271,9 +271,10 @@ def write_realtime_plots(out: Path, cfg: Config, sc: Any, states: list[dict[str,
     y0, y1 = min(float(allp[:, 1].min()), -0.1) - 0.08, float(allp[:, 1].max()) + 0.1
     for name, shape in zip(("table", "wall"), room(), strict=False):
         if name == "table" and isinstance(shape, Box):  # the wall stands behind the arm plane: not drawn
-            lo, hi = shape.lo, shape.hi
-            ax.add_patch(Rectangle((max(lo[0], x0 - 1), max(lo[1], y0 - 1)), min(hi[0], x1 + 1) - max(lo[0], x0 - 1),
-                                   min(hi[1], y1 + 1) - max(lo[1], y0 - 1), color="0.85", zorder=0))
+            blo, bhi = shape.lo, shape.hi
+            ax.add_patch(Rectangle((max(blo[0], x0 - 1), max(blo[1], y0 - 1)),
+                                   min(bhi[0], x1 + 1) - max(blo[0], x0 - 1),
+                                   min(bhi[1], y1 + 1) - max(blo[1], y0 - 1), color="0.85", zorder=0))
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
     ax.set_aspect("equal")
