@@ -107,8 +107,15 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
     login = _perception_login(cfg, own_session)
     if own_session:
         z = cfg.zenoh
+        from drivers.camera.wire import frame_size
+
+        # no message over 4 MiB (or twice the largest depth frame) is reassembled at all (Zenoh default: 1 GiB)
+        rx_max = max(4 << 20, 2 * max(frame_size(c.width, c.height) for c in cfg.cameras))
+        extra: dict[str, Any] = {"transport/link/rx/max_message_size": rx_max}
+        if login is not None:
+            extra.update(login.session_extra)
         session = open_session(mode=z.mode, listen=z.listen, connect=z.connect, config_file=z.config_file or None,
-                               extra=login.session_extra if login is not None else None)
+                               extra=extra)
     worker: Any = None
     if vision:
         worker = _start_perception(cfg, svc, session, telemetry, login)
