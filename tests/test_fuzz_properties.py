@@ -133,7 +133,8 @@ def test_depth_decoder_on_mutated_frames(seed: int, pos: int, byte: int, cut: in
                                  st.floats(allow_nan=True, allow_infinity=True),
                                  st.sampled_from([0.001, 0.00101, 1.0, 1e-5]), st.floats(0.0, 5.0)),
                        max_size=30))
-def test_admission_only_lets_fresh_increasing_frames_through(frames: list[tuple[str, int, float, float, float]]) -> None:
+def test_admission_only_lets_fresh_increasing_frames_through(
+        frames: list[tuple[str, int, float, float, float]]) -> None:
     counts: dict[str, int] = {}
     adm = FrameAdmission("cam0", 0.001, 1.0, 0.1, counts)
     now = 1.8e9
@@ -239,7 +240,8 @@ def test_config_text_is_either_data_or_one_bounded_config_error(data: bytes) -> 
         assert len(str(exc)) <= MAX_MESSAGE_CHARS + 60
 
 
-yaml_docs = st.recursive(st.none() | st.booleans() | st.integers(-10**500, 10**500) | st.floats() | st.text(max_size=30),
+yaml_docs = st.recursive(st.none() | st.booleans() | st.integers(-10**500, 10**500) | st.floats()
+                         | st.text(max_size=30),
                          lambda k: st.lists(k, max_size=4) | st.dictionaries(st.text(max_size=12), k, max_size=4),
                          max_leaves=25)
 sections = st.sampled_from(["loop", "zenoh", "camera", "boards", "pressure", "robot", "bus", "control", "cforce"])
