@@ -42,3 +42,35 @@ def _cwd_in_a_temp_dir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Pat
             os.environ.pop("SOFTARM_RUN_DIR", None)
         else:
             os.environ["SOFTARM_RUN_DIR"] = old_run
+
+
+#: modules whose runs are the experiments' own traces (Table I, Fig. 9-12, lock-step demo and control runs):
+#: every controller service they create must end without a bus-plausibility fault (issue 14: the physical
+#: limits of controller/safety/bus_plausibility.py must never fire on physics the simulated arm can do)
+_TRACE_MODULES = ("test_experiment_", "test_control_lockstep", "test_demo", "test_loop_cforce",
+                  "test_service_cforce_damping", "test_plant_contact")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _no_false_bus_plausibility_faults(request: pytest.FixtureRequest) -> object:
+    name = request.module.__name__.rsplit(".", 1)[-1]
+    if not name.startswith(_TRACE_MODULES):
+        yield None
+        return
+    from controller.service.service import ControllerService
+
+    seen: list[ControllerService] = []
+    orig = ControllerService.__init__
+
+    def init(self: ControllerService, *a: object, **kw: object) -> None:
+        orig(self, *a, **kw)  # type: ignore[arg-type]
+        seen.append(self)
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(ControllerService, "__init__", init)
+    try:
+        yield seen
+    finally:
+        mp.undo()
+    faults = [(dict(s.bus_check.faults), s.bus_check.peak_speed_radps) for s in seen if s.bus_check.faults]
+    assert not faults, f"bus plausibility faulted on the experiments' own traces: {faults}"
