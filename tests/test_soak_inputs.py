@@ -40,6 +40,9 @@ HOSTILE = [f'{{"q": [{BIG}, 0.2, 0.1]}}'.encode(), f'{{"q": [{"9" * 5000}, 0.2, 
            '{"q": [0, 0, 0]}'.encode("utf-16"), b'{"q": [NaN, 0, 0]}', b'{"q": [0, 0, 1e999]}']
 
 pytestmark = pytest.mark.realtime
+#: which input classes the soak sends (docs/faults.md measures them one at a time with this variable):
+#: can, cmd, depth, anon (the default: all four at once), depth32 (only 32 MiB frames), cmd1m (only 1 MB commands)
+MIX = set(os.environ.get("SOFTARM_SOAK_MIX", "can,cmd,depth,anon").split(","))
 
 
 def _wait(cond: Callable[[], bool], timeout: float) -> bool:
@@ -148,8 +151,8 @@ def test_soak_hostile_inputs_at_running_processes(tmp_path: Path) -> None:
         counts = {"can": 0, "cmd_put": 0, "cmd_get": 0, "cmd_get_answered": 0, "depth": 0, "anonymous": 0}
 
         can_p = subprocess.Popen([PY, "-m", "sim.faults.fuzz", "can", "--config", str(conf), "--count",
-                                  str(int(SOAK_S * 800)), "--rate", "800", "--seed", "14"], cwd=ROOT,
-                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                  str(int(SOAK_S * 800) if "can" in MIX else 0), "--rate", "800", "--seed", "14"],
+                                 cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         procs["canfuzz"] = can_p  # type: ignore[assignment]
         dk = depth_key(cfg.zenoh.robot, cfg.camera.name)
         good = encode_frame(DepthFrame(cfg.camera.name, 10**6, time.time(), cfg.camera.depth_unit_m,
@@ -164,7 +167,11 @@ def test_soak_hostile_inputs_at_running_processes(tmp_path: Path) -> None:
             i += 1
             payload = rng.choice(HOSTILE) if rng.random() < 0.5 else rng.randbytes(rng.randrange(1, 300))
             opname = rng.choice(["move", "stiffness", "stop", "bogus", "x" * 200])
-            if rng.random() < 0.7:
+            if "cmd1m" in MIX:
+                payload, opname = b"x" * (1 << 20), "move"
+            if "cmd" not in MIX and "cmd1m" not in MIX:
+                pass
+            elif rng.random() < 0.7:
                 op.put(f"{key}/cmd/{opname}" if opname != "stop" else f"{key}/cmd/bogus", payload)
                 counts["cmd_put"] += 1
             else:
@@ -184,9 +191,13 @@ def test_soak_hostile_inputs_at_running_processes(tmp_path: Path) -> None:
                      4: encode_frame(DepthFrame(name, seq, now, 1.0, zero)),
                      5: huge if i % 120 == 5 else rng.randbytes(rng.randrange(1, 4000))}[kind]
             seq += 1
-            cam.put(dk, frame)
-            counts["depth"] += 1
-            if i % 10 == 0:
+            if "depth32" in MIX and i % 25 == 0:  # one 32 MiB frame every ~0.5 s
+                cam.put(dk, huge)
+                counts["depth"] += 1
+            if "depth" in MIX:
+                cam.put(dk, frame)
+                counts["depth"] += 1
+            if "anon" in MIX and i % 10 == 0:
                 anon.put(f"{key}/cmd/stop", b"{}")
                 anon.put(dk, good)
                 counts["anonymous"] += 2
@@ -194,6 +205,7 @@ def test_soak_hostile_inputs_at_running_processes(tmp_path: Path) -> None:
         can_out, can_err = can_p.communicate(timeout=60)
         assert can_p.returncode == 0, can_err[-2000:]
         counts["can"] = json.loads(can_out.strip().splitlines()[-1])["sent"]
+        figures_mix = sorted(MIX)
         time.sleep(0.5)
         st1, t1 = get(op, f"{key}/status")[0], time.monotonic()
         sniff_stop.set()
@@ -207,7 +219,8 @@ def test_soak_hostile_inputs_at_running_processes(tmp_path: Path) -> None:
         pmax = cfg.pressure.p_max_bar
         bad = [s for s in setpoints if not (0.0 <= s[0] <= pmax + 1e-9 and 0.0 <= s[1] <= pmax + 1e-9)]
         per = st1["vision"].get("perception", {})
-        figures = {"inputs": counts, "setpoints_seen": len(setpoints), "setpoints_out_of_range": len(bad),
+        figures = {"mix": figures_mix, "inputs": counts, "setpoints_seen": len(setpoints),
+                   "setpoints_out_of_range": len(bad),
                    "loop_cycles": cycles, "loop_rate_share": round(rate_share, 4),
                    "baseline_rate_share": round(base_share, 4), "run_lateness_us": st1["loop"]["lateness_us"],
                    "overruns": st1["loop"]["overruns"] - st0["loop"]["overruns"], "baseline_overruns": base_overruns,
@@ -226,9 +239,10 @@ def test_soak_hostile_inputs_at_running_processes(tmp_path: Path) -> None:
         # on a host shared with other work the baseline says what the host left over)
         assert rate_share >= 0.9 * min(1.0, base_share), figures
         assert counts["cmd_get_answered"] == counts["cmd_get"], (counts, unanswered)
-        assert per.get("rejected_camera_id", 0) > 0 and per.get("rejected_stamp_old", 0) > 0
-        assert per.get("rejected_stamp_future", 0) > 0 and per.get("rejected_depth_unit", 0) > 0
-        assert per.get("rejected_seq_replay", 0) > 0
+        if "depth" in MIX:
+            assert per.get("rejected_camera_id", 0) > 0 and per.get("rejected_stamp_old", 0) > 0
+            assert per.get("rejected_stamp_future", 0) > 0 and per.get("rejected_depth_unit", 0) > 0
+            assert per.get("rejected_seq_replay", 0) > 0
         assert per.get("frames_processed", 0) <= 1  # only the first of the replayed frames was ever good
     finally:
         for s in sessions:
