@@ -329,6 +329,11 @@ def test_admission_refuses_replays_and_allows_a_camera_restart() -> None:
     # the driver restarts (sequence from 0) after a gap: admitted once its stamps are newer
     assert adm.admit(_frame(seq=0, stamp=t + 2.0), t + 2.05) and adm.restarts == 1
     assert not adm.admit(_frame(seq=11, stamp=t + 0.03), t + 2.06)  # the old frame replayed: refused
+    # an old (high) sequence number with a fresh stamp after a gap is no restart: refused
+    adm2 = FrameAdmission("cam0", 0.001, 1.0, 0.1, counts)
+    assert adm2.admit(_frame(seq=5000, stamp=t), t + 0.01)
+    assert not adm2.admit(_frame(seq=4000, stamp=t + 3.0), t + 3.01)
+    assert adm2.admit(_frame(seq=3, stamp=t + 3.1), t + 3.11) and adm2.restarts == 1
 
 
 def test_worker_counts_admission_refusals_with_the_decoder(tmp_path: Path) -> None:

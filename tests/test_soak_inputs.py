@@ -156,10 +156,17 @@ def test_soak_hostile_inputs_at_running_processes(tmp_path: Path) -> None:
         procs["canfuzz"] = can_p  # type: ignore[assignment]
         dk = depth_key(cfg.zenoh.robot, cfg.camera.name)
         good = encode_frame(DepthFrame(cfg.camera.name, 10**6, time.time(), cfg.camera.depth_unit_m,
-                                       np.full((H, W), 3900, np.uint16)))
+                                       np.full((H, W), 3900, np.uint16)))  # stamped now: fresh for 1 s
         huge = HEADER.pack(MAGIC, 1, HEADER_SIZE, b"cam0", 1, time.time(), 4096, 4096, 0.001, 0) + bytes(
             2 * 4096 * 4096)
         unanswered: list[tuple[str, bytes, int]] = []
+
+        def perception() -> dict[str, float]:
+            return dict(get(op, f"{key}/status")[0]["vision"].get("perception", {}))
+
+        if "depth" in MIX:  # one good frame, processed, then its exact replay (refused: seq_replay)
+            cam.put(dk, good)
+            assert _wait(lambda: perception().get("frames_processed", 0) >= 1, 20.0), perception()
         t_end = time.monotonic() + SOAK_S
         seq = 10**6 + 1
         i = 0
@@ -184,7 +191,8 @@ def test_soak_hostile_inputs_at_running_processes(tmp_path: Path) -> None:
             now = time.time()
             zero = np.zeros((H, W), np.uint16)
             name = cfg.camera.name
-            frame = {0: good,  # an exact replay of one frame
+            frame = {0: good if i % 12 == 0 else encode_frame(  # an exact replay; its sequence, freshly stamped
+                         DepthFrame(name, 10**6, now, cfg.camera.depth_unit_m, zero)),
                      1: encode_frame(DepthFrame("cam9", seq, now, 0.001, zero)),
                      2: encode_frame(DepthFrame(name, seq, now - 3600.0, 0.001, zero)),
                      3: encode_frame(DepthFrame(name, seq, 1.7e308, 0.001, zero)),

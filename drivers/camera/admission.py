@@ -5,9 +5,10 @@ frame stamped an hour ago or in the future (a forged or broken clock), or one wh
 pixel. :class:`FrameAdmission` refuses each with a reason, counted like the wire decoder's:
 
 - ``camera_id``: the frame's camera id is not the configured camera's name;
-- ``seq_replay``: its sequence number does not exceed the last admitted one — unless the camera restarted
-  (sequence back to a low value), which is admitted only when its capture time is newer than the last
-  admitted frame's and no frame was admitted for :data:`RESTART_GAP_S` (a replay carries an old stamp);
+- ``seq_replay``: its sequence number does not exceed the last admitted one — unless the camera driver
+  restarted (its sequence starts again at 0): a sequence below :data:`RESTART_MAX_SEQ` is admitted when its
+  capture time is newer than the last admitted frame's and no frame was admitted for :data:`RESTART_GAP_S`
+  (an exact replay carries an old stamp; an old sequence number with a new stamp is refused);
 - ``stamp_old`` / ``stamp_future``: capture time (Unix seconds) older than ``max_age_s`` or more than
   ``max_skew_s`` ahead of this host's clock — replays and clock jumps, including 0 and 1.7e308;
 - ``depth_unit``: a depth unit other than the configured one (1 % tolerance).
@@ -25,6 +26,7 @@ from .wire import DepthFrame
 
 ADMISSION_REASONS = ("camera_id", "seq_replay", "stamp_old", "stamp_future", "depth_unit")
 RESTART_GAP_S = 1.0  # a camera driver restart takes longer than this; a replay within it is refused
+RESTART_MAX_SEQ = 64  # a restarted driver counts from 0: only sequences below this can be a restart
 
 
 class FrameAdmission:
@@ -51,7 +53,8 @@ class FrameAdmission:
         if not age >= -self.max_skew_s:
             return "stamp_future"
         if self.last_seq is not None and frame.seq <= self.last_seq and not (
-                frame.stamp > self.last_stamp and now_wall - self.last_admit_wall >= RESTART_GAP_S):
+                frame.seq < RESTART_MAX_SEQ and frame.stamp > self.last_stamp
+                and now_wall - self.last_admit_wall >= RESTART_GAP_S):
             return "seq_replay"
         return ""
 
