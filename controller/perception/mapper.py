@@ -73,9 +73,17 @@ class CObstacleMapper:
         # less reach times the optical axis' in-plane part, less the link radius
         in_plane = float(np.linalg.norm(cam.rotation[:2, 2]))
         self.near_depth = max(base_depth - float(geom.arm.reach) * in_plane - float(geom.model_radius.max()), 1e-3)
-        self.kernels = tuple(disc_kernel(e * cam.fx / max(self.near_depth - e, 1e-3) + 1.5,
-                                         e * cam.fy / max(self.near_depth - e, 1e-3) + 1.5) for e in self.eps_links)
-        self.margin_px = (self.kernels[-1].shape[1] // 2, self.kernels[-1].shape[0] // 2)
+        radii = [(e * cam.fx / max(self.near_depth - e, 1e-3) + 1.5, e * cam.fy / max(self.near_depth - e, 1e-3) + 1.5)
+                 for e in self.eps_links]
+        self.margin_radii = tuple(radii)
+        # incremental discs: link l's disc is link l-1's grown by the difference, one small erode more per link
+        # instead of one large erode per link. On the pixel lattice disc(a) + disc(b + sqrt 2) covers
+        # disc(a + b) (split p at the lattice point of p a/|p| truncated toward zero), so each step adds 1.5 px.
+        steps = [disc_kernel(*radii[0])]
+        for (ax, ay), (bx, by) in zip(radii[:-1], radii[1:], strict=True):
+            steps.append(disc_kernel(max(bx - ax, 0.0) + 1.5, max(by - ay, 0.0) + 1.5))
+        self.kernels = tuple(steps)
+        self.margin_px = (sum(k.shape[1] // 2 for k in self.kernels), sum(k.shape[0] // 2 for k in self.kernels))
         self.ring_px = ring_width_px(self.self_pad, cam.fx, cam.fy, self.near_depth)
         self.rays = cam.ray_dirs().reshape(-1, 3)
         self.shape = tuple(len(a) for a in geom.axes)

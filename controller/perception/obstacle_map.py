@@ -84,7 +84,8 @@ def fill_small_holes(o: F32, holes: Mask, arm: Mask, fill_px: int) -> tuple[F32,
 
 def build_obstacle_map(depth: F32, arm: Mask | None, fill_px: int, kernels: tuple[NDArray[np.uint8], ...],
                        max_range: float, arm_back: NDArray[np.float64] | None = None) -> ObstacleMap:
-    """``arm_back``: per pixel, the deepest a return on the arm's silhouette can be (far + tolerance; -inf off
+    """``kernels``: per link the *step* disc that grows the previous link's margin into this one's.
+    ``arm_back``: per pixel, the deepest a return on the arm's silhouette can be (far + tolerance; -inf off
     the arm). A dropout there that its neighbours would fill with something behind the arm is the arm: the
     ray stops at the arm or in front of it."""
     d = np.asarray(depth, dtype=np.float32)
@@ -104,15 +105,14 @@ def build_obstacle_map(depth: F32, arm: Mask | None, fill_px: int, kernels: tupl
     links: list[F32] = []
     unk: list[Mask] = []
     any_unknown = bool(unknown.any())
-    u8 = unknown.view(np.uint8)
-    for k in kernels:
+    cur, cur_u = obst, unknown
+    for k in kernels:  # incremental: each link's margin is the previous link's grown by its step kernel
         if k.size > 1:
-            links.append(np.asarray(cv2.erode(obst, k, borderType=cv2.BORDER_CONSTANT, borderValue=float("inf")),
-                                    dtype=np.float32))
-            unk.append(cv2.dilate(u8, k, borderType=cv2.BORDER_CONSTANT, borderValue=0).view(bool)
-                       if any_unknown else unknown)
-        else:
-            links.append(obst)
-            unk.append(unknown)
+            cur = np.asarray(cv2.erode(cur, k, borderType=cv2.BORDER_CONSTANT, borderValue=float("inf")),
+                             dtype=np.float32)
+            if any_unknown:
+                cur_u = cv2.dilate(cur_u.view(np.uint8), k, borderType=cv2.BORDER_CONSTANT, borderValue=0).view(bool)
+        links.append(cur)
+        unk.append(cur_u)
     return ObstacleMap(seen, tuple(links), tuple(unk), int(own.sum()), int(unknown.sum()),
                        int((np.isfinite(seen) & (seen > 0)).sum()), None if arm is None else own)

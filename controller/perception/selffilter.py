@@ -37,10 +37,28 @@ def arm_pixels(depth: F32, valid: Mask, near0: NDArray[np.float64], far0: NDArra
     """The valid pixels the arm explains. ``near0/far0``: the physical arm rendered at q; ``nearp/farp``:
     grown by the pad (inf / -inf off the arm); ``ring_px``: the pad's width in pixels (rounded up)."""
     d = np.asarray(depth, dtype=np.float32)
+    out = np.zeros(d.shape, dtype=bool)
+    foot = np.isfinite(nearp) | np.isfinite(near0)
+    rows, cols = np.flatnonzero(foot.any(axis=1)), np.flatnonzero(foot.any(axis=0))
+    if rows.size == 0:
+        return out
+    # work on the footprint's bounding box (plus the 3x3 neighbourhoods): the arm covers a small part of
+    # the image and every test below is local
+    v0, v1 = max(int(rows[0]) - 2, 0), min(int(rows[-1]) + 3, d.shape[0])
+    u0, u1 = max(int(cols[0]) - 2, 0), min(int(cols[-1]) + 3, d.shape[1])
+    box = (slice(v0, v1), slice(u0, u1))
+    out[box] = _arm_pixels_box(d[box], valid[box], near0[box], far0[box], nearp[box], farp[box], sigma, unit,
+                               pad_m, ring_px)
+    return out
+
+
+def _arm_pixels_box(d: F32, valid: Mask, near0: NDArray[np.float64], far0: NDArray[np.float64],
+                    nearp: NDArray[np.float64], farp: NDArray[np.float64], sigma: float, unit: float, pad_m: float,
+                    ring_px: int) -> Mask:
+    d = np.ascontiguousarray(d)
+    valid = np.ascontiguousarray(valid)
     sil = np.isfinite(near0)
     sv = sil & valid
-    if not sv.any() and not np.isfinite(nearp).any():
-        return np.zeros(d.shape, dtype=bool)
     tol1 = 5.0 * sigma + 2.0 * unit
     with np.errstate(invalid="ignore"):
         resid = np.where(sv, near0 - d, 0.0).astype(np.float32)  # > 0: in front of the arm's surface

@@ -29,7 +29,7 @@ from sim.plant.arm import SoftArmPlant
 from sim.plant.contact import Obstacle, ObstacleSpec
 from sim.runners.lockstep import LockstepRunner
 from sim.runners.vision_lockstep import SimVision, plant_scene
-from sim.scene.shapes import room
+from sim.scene.shapes import Shape, room
 
 FloatArray = NDArray[np.float64]
 
@@ -238,9 +238,11 @@ def hand_config(cfg: Config, method: str, ks: float = TAPER_KS, damping: float =
 
 
 def run_hand(cfg: Config, sc: HandScenario, method: str, policy: str, index: Any, *, keep_trace: bool = True,
-             tol_rad: float = 0.05, params: Mapping[str, Any] | None = None) -> HandRun:
+             tol_rad: float = 0.05, params: Mapping[str, Any] | None = None,
+             camera_only: list[Shape] | None = None) -> HandRun:
     """Run one scenario; ``cfg`` must already carry the experiment grid (``experiment_config``). ``params``:
-    dotted config keys set over :func:`hand_config`'s settings (``softarm tune`` searches them)."""
+    dotted config keys set over :func:`hand_config`'s settings (``softarm tune`` searches them).
+    ``camera_only``: extra shapes the camera sees but the physics does not (benchmarks/grey_policy.py)."""
     cfg = with_keys(hand_config(cfg, method), params or {})
     pol, lo, hi = POLICIES[policy]
     period = 1.0 / cfg.loop.rate_hz
@@ -248,8 +250,8 @@ def run_hand(cfg: Config, sc: HandScenario, method: str, policy: str, index: Any
     parts = _bodies(plant, sc)
     runner = LockstepRunner(cfg, plant=plant, cforce=make_cforce(cfg.cforce),
                             stiffness=policy_for(cfg, pol, lo, hi, period), record_s=sc.duration_s + 1.0)
-    vision = SimVision(cfg, plant_scene(plant, room()), lambda: plant.q, lambda: runner.service.estimator.q,
-                       seed=sc.seed, index=index)
+    vision = SimVision(cfg, plant_scene(plant, [*room(), *(camera_only or [])]), lambda: plant.q,
+                       lambda: runner.service.estimator.q, seed=sc.seed, index=index)
     if sc.camera_kill_s is not None:
         vision.stop_at = sc.camera_kill_s
         runner.service.perception = StaleAfter(vision, cfg.perception.stale_after_ms * 1e-3)
