@@ -49,7 +49,7 @@ def announce(robot: str, role: str, endpoints: list[str], *, directory: Path | N
     path = run_file(robot, role, d)
     pid = os.getpid() if pid is None else pid
     doc = {"format": FORMAT, "version": VERSION, "robot": robot, "role": role, "endpoints": list(endpoints),
-           "pid": pid, "pid_start": _start_ticks(pid), "host": socket.gethostname(),
+           "pid": pid, "pid_start": _start_ticks(pid), "host": socket.gethostname(), "netns": net_namespace(),
            "started_unix": round(time.time(), 3), **extra}
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
@@ -72,6 +72,14 @@ def _start_ticks(pid: int) -> str | None:
     except OSError:
         return None
     return stat.rsplit(")", 1)[-1].split()[19]  # fields after "(comm)": state is field 3, starttime 22
+
+
+def net_namespace() -> str | None:
+    """This process's network namespace ("net:[inode]"): loopback endpoints only mean something inside it."""
+    try:
+        return os.readlink("/proc/self/ns/net")
+    except OSError:
+        return None
 
 
 def pid_alive(pid: int, start: str | None = None) -> bool:
@@ -97,20 +105,33 @@ class Discovery:
     skipped: list[str] = field(default_factory=list)
 
     @property
+    def chosen(self) -> list[dict[str, Any]]:
+        """The system to attach to: the newest live demo (its file names all its endpoints), else the newest
+        controller. Several systems of one robot name on one host are unrelated: never merged."""
+        for role in ("demo", "controller"):
+            docs = sorted((d for d in self.live if d.get("role") == role),
+                          key=lambda d: -float(d.get("started_unix", 0.0)))
+            if docs:
+                return docs[:1]
+        return sorted(self.live, key=lambda d: -float(d.get("started_unix", 0.0)))[:1]
+
+    @property
     def endpoints(self) -> list[str]:
-        """Every live announcement's endpoints, newest first, without duplicates."""
+        """The chosen system's endpoints, without duplicates."""
         seen: dict[str, None] = {}
-        for doc in sorted(self.live, key=lambda d: -float(d.get("started_unix", 0.0))):
+        for doc in self.chosen:
             for ep in doc.get("endpoints", []):
                 seen.setdefault(str(ep), None)
         return list(seen)
 
     def describe(self) -> str:
-        """One line for a person: which process announced what."""
+        """One line for a person: which process announced what (and how many others are running)."""
         if not self.live:
             return f"nothing running announced itself in {self.directory}"
-        parts = [f"softarm {d.get('role')} (pid {d.get('pid')}) in {d.get('_path')}" for d in self.live]
-        return "announced by " + "; ".join(parts)
+        parts = [f"softarm {d.get('role')} (pid {d.get('pid')}) in {d.get('_path')}" for d in self.chosen]
+        others = len(self.live) - len(self.chosen)
+        return "announced by " + "; ".join(parts) + (
+            f"; {others} other announcement(s) here too (the newest demo wins; --connect chooses)" if others else "")
 
 
 def discover(robot: str, directory: Path | None = None) -> Discovery:
@@ -134,6 +155,9 @@ def discover(robot: str, directory: Path | None = None) -> Discovery:
             if doc.get("host") not in (None, socket.gethostname()) or not pid_alive(
                     pid, start if isinstance(start, str) else None):
                 found.skipped.append(f"{path}: stale (pid {pid} is not running)")
+                continue
+            if doc.get("netns") not in (None, net_namespace()):
+                found.skipped.append(f"{path}: in another network namespace ({doc.get('netns')})")
                 continue
             doc["_path"] = str(path)
             found.live.append(doc)

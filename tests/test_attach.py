@@ -29,12 +29,28 @@ def test_announce_discover_withdraw(tmp_path: Path) -> None:
     announce("other", "demo", ["tcp/127.0.0.1:9"], directory=tmp_path)
     found = discover("armx", tmp_path)
     assert len(found.live) == 2 and not found.skipped
-    assert sorted(found.endpoints) == ["tcp/127.0.0.1:1234", "tcp/127.0.0.1:1235"]  # merged, no duplicate
+    assert found.endpoints == ["tcp/127.0.0.1:1234", "tcp/127.0.0.1:1235"]  # the demo's: it names them all
     assert "softarm demo" in found.describe() and str(path) in found.describe()
+    assert "1 other announcement(s)" in found.describe()
     withdraw(path, pid=os.getpid() + 1)  # not ours: stays
     assert path.exists()
     withdraw(path)
     assert not path.exists()
+
+
+def test_the_newest_system_is_chosen_and_other_namespaces_ignored(tmp_path: Path) -> None:
+    old = announce("armx", "demo", ["tcp/127.0.0.1:1"], directory=tmp_path)
+    doc = json.loads(old.read_text())
+    doc["started_unix"] -= 100
+    old.write_text(json.dumps(doc))
+    new = old.with_name("armx.demo2.json")
+    doc.update(role="demo", endpoints=["tcp/127.0.0.1:2"], started_unix=doc["started_unix"] + 50)
+    new.write_text(json.dumps(doc))
+    assert discover("armx", tmp_path).endpoints == ["tcp/127.0.0.1:2"]  # never a merge of two systems
+    doc.update(netns="net:[1]", started_unix=doc["started_unix"] + 100, endpoints=["tcp/127.0.0.1:3"])
+    (tmp_path / "armx.ns.json").write_text(json.dumps(doc))
+    found = discover("armx", tmp_path)
+    assert found.endpoints == ["tcp/127.0.0.1:2"] and any("another network namespace" in s for s in found.skipped)
 
 
 def test_stale_and_malformed_run_files_are_skipped(tmp_path: Path) -> None:

@@ -43,7 +43,7 @@ def resolve(connect: list[str] | None, config_path: str | None, cfg: Any) -> Att
         return Attach(tuple(cfg.zenoh.connect), f"zenoh.connect of {config_path}")
     found = discover(cfg.zenoh.robot)
     if found.live:
-        creds = next((str(d["zenoh_config_file"]) for d in found.live
+        creds = next((str(d["zenoh_config_file"]) for d in found.chosen
                       if isinstance(d.get("zenoh_config_file"), str) and Path(d["zenoh_config_file"]).is_file()), None)
         return Attach(tuple(found.endpoints), found.describe() + ("; its viewer credentials" if creds else ""), creds)
     stale = f"; ignored {len(found.skipped)} stale run file(s)" if found.skipped else ""
