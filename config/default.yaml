@@ -91,6 +91,10 @@ loop:
   rt_priority: 80
   lock_memory: true
   overrun_fault_count: 50
+  cpu_affinity: []
+  degrade_overruns: 5
+  degrade_window_s: 1.0
+  degrade_speed_scale: 0.5
 control:
   kp_nm_per_rad:
   - 60.0
@@ -179,6 +183,8 @@ perception:
   fallback_growth_max_m: 0.5
   fallback_hold: true
   fallback_stiffness_pct: 50.0
+  cpu_affinity: []
+  nice: 5
   isolation: process
   monitor_rate_hz: 2.0
 cforce:

@@ -14,6 +14,14 @@ class LoopConfig:
     rt_priority: int = spec(80, lo=0, hi=99, doc="SCHED_FIFO priority; 0 keeps the default scheduler")
     lock_memory: bool = spec(True, doc="mlockall when permitted")
     overrun_fault_count: int = spec(50, lo=1, hi=100000, doc="consecutive overrun cycles before a fault")
+    cpu_affinity: tuple[int, ...] = spec([], lo=0, hi=4095,
+                                         doc="CPUs the loop thread is pinned to (e.g. an isolcpus core); [] = any")
+    degrade_overruns: int = spec(5, lo=1, hi=100000,
+                                 doc="this many overruns within degrade_window_s: the loop is degraded (slower "
+                                     "reference) instead of faulting")
+    degrade_window_s: float = spec(1.0, lo=0.01, hi=60.0, unit="s", doc="overrun window of the degraded mode")
+    degrade_speed_scale: float = spec(0.5, lo=0.05, hi=1.0,
+                                      doc="loop degraded: the reference's joint speed limits times this")
 
 
 @dataclass(frozen=True)

@@ -116,6 +116,9 @@ class PerceptionConfig:
                                          "an operator sends release (false: keep moving at stale_speed_scale)")
     fallback_stiffness_pct: float = spec(50.0, lo=1.0, hi=100.0, unit="%",
                                          doc="vision lost: P_t while held (never the V-VST maximum)")
+    cpu_affinity: tuple[int, ...] = spec([], lo=0, hi=4095,
+                                         doc="isolation process: CPUs the perception process runs on; [] = any")
+    nice: int = spec(5, lo=0, hi=19, doc="isolation process: the perception process's nice value (below the loop)")
     isolation: str = spec("process", choices=["process", "thread"],
                           doc="softarm controller: perception (depth frames, eq. 2) in its own process, handing "
                               "snapshots over shared memory, or a thread of the loop's process")

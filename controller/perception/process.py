@@ -23,6 +23,7 @@ import contextlib
 import logging
 import math
 import multiprocessing as mp
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -55,6 +56,7 @@ def _child_main(cfg_text: str, hist_name: str, hist_size: int, channel_name: str
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s perception[%(process)d] %(levelname)s %(message)s")
     cfg = config_from_dict(yaml.safe_load(cfg_text))
+    _schedule(cfg.perception.cpu_affinity, cfg.perception.nice)  # before any thread: they inherit it
     hist = QHistory.attach(hist_name, hist_size, len(cfg.robot.links))
     channel = SnapshotChannel.attach(channel_name, ChannelLayout(shape))
 
@@ -92,6 +94,21 @@ def _child_main(cfg_text: str, hist_name: str, hist_size: int, channel_name: str
             session.close()
         channel.close()
         hist.close()
+
+
+def _schedule(cpus: tuple[int, ...], nice: int) -> None:
+    """The perception process below the loop: its own CPUs if configured, and a nice value (never SCHED_FIFO:
+    a frame's work must never preempt the loop thread)."""
+    if cpus:
+        try:
+            os.sched_setaffinity(0, set(cpus))
+        except (AttributeError, OSError, ValueError) as exc:
+            log.warning("perception: CPU affinity %s refused (%s)", sorted(cpus), exc)
+    if nice:
+        try:
+            os.nice(nice)
+        except OSError as exc:
+            log.warning("perception: nice %d refused (%s)", nice, exc)
 
 
 def child_endpoints(cfg: Config) -> list[str]:

@@ -128,7 +128,7 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
     sys.setswitchinterval(max(1e-4, min(old_switch, 0.25 / svc.rate_hz)))
 
     def body() -> None:
-        rt_box.append(prepare_thread(cfg.loop.rt_priority, cfg.loop.lock_memory))
+        rt_box.append(prepare_thread(cfg.loop.rt_priority, cfg.loop.lock_memory, cpus=cfg.loop.cpu_affinity))
         try:
             loop.run(duration=duration)
         finally:

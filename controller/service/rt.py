@@ -26,11 +26,26 @@ class RtReport:
     priority: int = 0
     memory_locked: bool = False
     gc_frozen: bool = False
+    cpus: list[int] = field(default_factory=list)  # the CPUs the thread may run on (after pinning, if any)
     warnings: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, object]:
         return {"sched_fifo": self.sched_fifo, "priority": self.priority, "memory_locked": self.memory_locked,
-                "gc_frozen": self.gc_frozen, "warnings": list(self.warnings)}
+                "gc_frozen": self.gc_frozen, "cpus": list(self.cpus), "warnings": list(self.warnings)}
+
+
+def pin_cpus(cpus: tuple[int, ...] | list[int]) -> tuple[list[int], str]:
+    """Restrict the calling thread (Linux: threads it starts later inherit it) to ``cpus``; empty: leave it.
+    Returns the CPUs it may run on and a warning when the request could not be applied."""
+    if not hasattr(os, "sched_setaffinity"):
+        return [], "CPU affinity is not supported on this platform" if cpus else ""
+    why = ""
+    if cpus:
+        try:
+            os.sched_setaffinity(0, set(cpus))
+        except (OSError, ValueError) as exc:
+            why = f"CPU affinity {sorted(cpus)} refused ({exc}); running on the CPUs the process had"
+    return sorted(os.sched_getaffinity(0)), why
 
 
 def set_fifo(priority: int) -> tuple[bool, str]:
@@ -59,9 +74,14 @@ def lock_memory() -> tuple[bool, str]:
     return True, ""
 
 
-def prepare_thread(priority: int, lock: bool, freeze_gc: bool = True, quiet: bool = False) -> RtReport:
-    """Call from the loop thread after start-up allocation is done (``quiet``: refusals logged at INFO)."""
+def prepare_thread(priority: int, lock: bool, freeze_gc: bool = True, quiet: bool = False,
+                   cpus: tuple[int, ...] = ()) -> RtReport:
+    """Call from the loop thread after start-up allocation is done (``quiet``: refusals logged at INFO).
+    ``cpus``: pin the loop thread to these CPUs (an isolated core: docs/deploy.md "CPU isolation")."""
     rep = RtReport()
+    rep.cpus, why = pin_cpus(cpus)
+    if why:
+        rep.warnings.append(why)
     ok, why = set_fifo(priority)
     rep.sched_fifo, rep.priority = ok, priority if ok else 0
     if why and priority > 0:

@@ -49,6 +49,7 @@ from controller.safety.stiffness import ConstantStiffness, StiffnessPolicy, make
 from controller.safety.vision_fallback import FallbackParams, VisionFallback
 from controller.service.boards_layout import layout_from_config
 from controller.service.commands import Command, reply_payload
+from controller.service.degrade import LoopDegrade
 from controller.service.flight_recorder import ServiceTap
 from controller.service.loop import LoopStats
 from controller.service.phases import CyclePhases
@@ -171,6 +172,7 @@ class ControllerService:
         self._q_att = np.zeros(n)  # the leashed attractor point
         self.stats = LoopStats(self.rate_hz)
         self.phases = CyclePhases()
+        self.degrade = LoopDegrade(cfg.loop.degrade_overruns, cfg.loop.degrade_window_s)
         self.stats.phases = self.phases
         self.recorder = recorder
         self.flight: ServiceTap | None = None  # the flight recorder tap, set by run_service (never lock-step)
@@ -334,6 +336,7 @@ class ControllerService:
             self.replies.put(reply_payload(cmd.op, ok, why, cmd.id, state))
         if self.perception is not None:
             self._watch_vision(now)
+        self._watch_loop(now)
         sup = self.supervisor
         state = sup.step(self.health, now)
         if state == State.WAITING_FOR_BOARDS and now >= self._nmt_due:
@@ -439,7 +442,27 @@ class ControllerService:
                 self._resume(now, "vision back: resumed")
             else:
                 self.supervisor.note(now, "vision back")
-        self.speed_scale = self.cfg.perception.stale_speed_scale if stale else 1.0
+        self._apply_speed_scale(now)
+
+    def _watch_loop(self, now: float) -> None:
+        """Degrade (a slower reference) while the loop overruns often; back to full speed once it keeps time."""
+        if not self.degrade.update(now, self.stats.overruns):
+            return
+        self.supervisor.note(now, f"loop degraded: {self.degrade.overruns} overruns within "
+                                  f"{self.degrade.window_s:g} s, reference speed x{self.cfg.loop.degrade_speed_scale:g}"
+                             if self.degrade.degraded else "loop keeps time again: full reference speed")
+        self._apply_speed_scale(now)
+
+    def _apply_speed_scale(self, now: float) -> None:
+        """The reference's speed limits: the smallest scale any degraded condition asks for."""
+        scale = 1.0
+        if self.vision_stale:
+            scale = min(scale, self.cfg.perception.stale_speed_scale)
+        if self.degrade.degraded:
+            scale = min(scale, self.cfg.loop.degrade_speed_scale)
+        if scale == self.speed_scale:
+            return
+        self.speed_scale = scale
         np.multiply(self._vmax0, self.speed_scale, out=self.trajectory.vmax)
         tr = self.trajectory
         if not tr.done(now) and not self.hold.active:  # re-plan the segment under way with the new limit
@@ -617,5 +640,6 @@ class ControllerService:
                       "timeout_s": self.cfg.control.stall_timeout_s},
             "rate_hz": self.rate_hz,
             "telemetry": {"queued": self.telemetry.put_count, "dropped": self.telemetry.dropped},
-            "loop": self.stats.summary(),
+            "loop": {**self.stats.summary(), "degraded": self.degrade.degraded,
+                     "degrade_episodes": self.degrade.episodes},
         }
