@@ -158,3 +158,25 @@ def test_sim_vision_two_cameras_and_a_dropped_one(two) -> None:
     assert used[0] == 2 or used[1] == 2
     assert used[-1] == 1, "after cam1 stopped the map comes from cam0 alone"
     assert v.log[-1]["occluded"] > max(e["occluded"] for e in v.log[:5])  # cam0 alone: the grey is back
+
+
+def test_neither_view_marks_the_arm_itself() -> None:
+    """The second view must not turn the arm (or the table it stands over) into a ghost at the arm's own
+    configuration: that would hold the arm off every target near it (at the experiments' 32^3 grid; at 16^3
+    a cell's own extent widens the margin so far that the table near the base can reach the arm's cell)."""
+    from controller.perception.mapper import CObstacleMapper
+
+    cfg = load_config()
+    cfg = replace(cfg, perception=replace(cfg.perception, grid=32), extra_cameras=(second_view(cfg.camera),))
+    indexes = {c.name: build_index(*geometry_from_config(cfg, c)) for c in cfg.cameras}
+    arm = ArmModel.from_config(cfg.robot)
+    rng = np.random.default_rng(5)
+    for cam in cfg.cameras:
+        geom, pc = geometry_from_config(cfg, cam)
+        m = CObstacleMapper(indexes[cam.name], geom, pc, cfg.perception, cam)
+        sim = SimDepthCamera(cam, arm, preset("empty"), seed=2)
+        for _ in range(12):
+            q = rng.uniform(-0.9, 0.9, 3)
+            snap = m.update(sim.render_metres(q).astype(np.float32), q)
+            idx = tuple(int(np.argmin(np.abs(a - v))) for a, v in zip(geom.axes, q, strict=True))
+            assert not snap.occupied[idx], (cam.name, q)

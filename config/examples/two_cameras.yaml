@@ -1,4 +1,4 @@
-# Two depth cameras: the default frontal one and a second 30 degrees to its right and 25 cm higher
+# Two depth cameras: the default frontal one and a second 26 degrees to its right at the same height
 # (sim/scene/camera.py SECOND_VIEW). Each has its own precomputed index (softarm precompute builds both);
 # the controller fuses them per cell (controller/perception/fusion.py): occupied if either sees it occupied,
 # grey only if both hide it. Drive each with its own driver:
@@ -9,5 +9,5 @@ camera:
     position_m: [0.0, 0.35, 1.6]
     look_at_m: [0.0, 0.35, 0.0]
   - name: cam1
-    position_m: [0.8, 0.6, 1.4]
+    position_m: [0.7, 0.35, 1.45]
     look_at_m: [0.0, 0.35, 0.0]
