@@ -27,7 +27,9 @@ def test_defaults_are_unknown() -> None:
 def test_known_values_pass_through() -> None:
     f = body_fields(_snap(separation_m=0.4, approach_mps=1.2, nearest_link=2, bodies=1, static_distance_m=0.08))
     assert f == {"separation_m": 0.4, "approach_mps": 1.2, "nearest_link": 2, "bodies": 1,
-                 "static_distance_m": 0.08, "dynamic_distance_m": f["dynamic_distance_m"]}
+                 "static_distance_m": 0.08, "dynamic_distance_m": f["dynamic_distance_m"], "scene": ""}
+    assert body_fields(_snap(scene_status=("no_background", "background_refused")))["scene"] == \
+        "no_background,background_refused"
     assert math.isnan(f["dynamic_distance_m"])
     # tracker ran, no body in view: separation inf (known), count 0
     f = body_fields(_snap(separation_m=math.inf, bodies=0))

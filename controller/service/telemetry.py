@@ -121,6 +121,7 @@ class StateSample:
     bodies: int = -1
     static_distance_m: float = math.nan
     dynamic_distance_m: float = math.nan
+    scene: str = ""                  # static-scene reasons, comma-separated ("" ok / no perception)
     camera_pose_residual: float = math.nan  # self-filter residual (pose_monitor): ~0 while the camera is in place
 
     # vision-lost fallback and reference hold (issue 20; older producers leave the defaults)
@@ -141,7 +142,8 @@ def body_fields(snap: Any) -> dict[str, Any]:
             # the count is known only when the tracker ran, i.e. separation is known (inf: no body in view)
             "bodies": -1 if sep is None else int(getattr(snap, "bodies", 0)),
             "static_distance_m": fl(getattr(snap, "static_distance_m", None)),
-            "dynamic_distance_m": fl(getattr(snap, "dynamic_distance_m", None))}
+            "dynamic_distance_m": fl(getattr(snap, "dynamic_distance_m", None)),
+            "scene": ",".join(getattr(snap, "scene_status", ()))}
 
 
 def _r(a: FloatArray, nd: int = 5) -> list[float | None]:
@@ -174,6 +176,7 @@ def encode_state(s: StateSample) -> bytes:
         "nearest_link": s.nearest_link if s.nearest_link >= 0 else None,
         "bodies": s.bodies if s.bodies >= 0 else None,
         "static_distance_m": _f(s.static_distance_m, 4), "dynamic_distance_m": _f(s.dynamic_distance_m, 4),
+        "scene": s.scene or None,
         "camera_pose_residual": _f(s.camera_pose_residual, 4),
         "fallback": s.fallback or None, "hold": s.hold or None, "fallback_growth_m": _f(s.fallback_growth_m, 4),
     }

@@ -120,7 +120,8 @@ def render(state: dict[str, Any] | None, loop: dict[str, Any] | None, reply: dic
             f"{_n(state.get('perception_e2e_ms'), '.1f', ' ms')}",
             f"bodies: {_n(state.get('bodies'), 'd')}   separation {_n(state.get('separation_m'), '.3f', ' m')}   "
             f"approach {_n(state.get('approach_mps'), '+.2f', ' m/s')}   nearest link "
-            f"{_n(state.get('nearest_link'), 'd')}   static {_n(state.get('static_distance_m'), '.3f', ' m')}",
+            f"{_n(state.get('nearest_link'), 'd')}   static {_n(state.get('static_distance_m'), '.3f', ' m')}   "
+            f"scene {state.get('scene') or 'ok'}",
             f"vision {_vision(state)}   hold {state.get('hold') or 'no'}   speed x"
             f"{_n(state.get('speed_scale'), 'g')}   stall {state.get('stall') or 'no'}",
         ]
