@@ -267,3 +267,19 @@ def test_bodies_payload_is_strict_versioned_json(index_geom: tuple[object, objec
     assert "NaN" not in raw.decode() and "Infinity" not in raw.decode()
     with pytest.raises(ValueError):
         decode_bodies(json.dumps({**doc, "v": 2}))
+
+
+def test_background_learn_command_writes_a_loadable_background(tmp_path: Path) -> None:
+    from controller.config import load_config
+    from softarm.cli import main
+
+    cfg_file = tmp_path / "cfg.yaml"
+    cfg_file.write_text(f"perception:\n  grid: 8\n  cache_dir: {tmp_path}\n")
+    out = tmp_path / "bg.npz"
+    assert main(["background", "learn", "--config", str(cfg_file), "--frames", "5", "--sweep",
+                 "--out", str(out)]) == 0
+    cfg = load_config(cfg_file)
+    cam = PinholeCamera.from_config(cfg.camera)
+    bg = load_background(out, background_key(cam, cfg.camera.depth_unit_m), (cam.height, cam.width))
+    assert bg.frames == 5 and bg.known_fraction > 0.9
+    assert main(["background", "learn", "--config", str(cfg_file), "--frames", "2"]) == 2
