@@ -38,8 +38,9 @@ class PoseMonitorSettings:
     frames_off: int = 30
     alpha: float = 0.25
     """Weight of the newest frame in the average."""
-    min_pixels: int = 40
-    """Frames whose unoccluded footprint has fewer valid pixels carry no evidence (arm hidden or off-image)."""
+    min_pixels: int = 0
+    """Frames whose unoccluded footprint has fewer valid pixels carry no evidence (arm hidden or off-image);
+    0: one per 500 image pixels, at least 8 (38 at 160x120, where the whole arm covers ~200)."""
 
 
 class PoseMonitor:
@@ -60,7 +61,8 @@ class PoseMonitor:
             return self.untrusted
         a = arm_agreement(self.cam, self.arm, q, depth_m, pad=self.pad, tol=self.tol)
         self.last = a
-        if a.matched + a.missing < self.s.min_pixels:
+        need = self.s.min_pixels or max(8, self.cam.pixels // 500)
+        if a.matched + a.missing < need:
             return self.untrusted
         x = a.missing_fraction
         self.residual = x if math.isnan(self.residual) else (1 - self.s.alpha) * self.residual + self.s.alpha * x
