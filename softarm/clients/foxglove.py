@@ -19,6 +19,7 @@ from typing import Any
 
 from softarm.clients.foxglove_topics import SCHEMAS, FoxgloveTopics, Message, passthrough
 from softarm.clients.mcap_schemas import schema_for
+from softarm.clients.recorder import declare_viewer
 
 MISSING_SDK = ("softarm foxglove needs the Foxglove SDK (the 'foxglove' extra): "
                "pip install 'softarm[foxglove]'  (or: pip install foxglove-sdk)")
@@ -66,7 +67,7 @@ class FoxgloveBridge:
             self._channel(topic, schema)
         for tail in ("telemetry/state", "telemetry/loop", "cmd/reply"):
             self._channel(f"{root}/{tail}", schema_for(f"{root}/{tail}"))
-        self._subs = [session.declare_subscriber(f"{root}/**", self._on_sample),
+        self._subs = [*declare_viewer(session, self.robot, self._on_sample),
                       session.liveliness().declare_subscriber(f"{root}/alive", self._on_alive, history=True)]
 
     @property

@@ -228,8 +228,31 @@ def recover(src: str | Path, dst: str | Path) -> int:
     return n
 
 
+def subscription_keys(robot: str) -> list[str]:
+    """What a viewer subscribes to, key by key rather than ``softarm/<robot>/**``: an access-controlled
+    controller (docs/security.md) admits a subscriber only on key expressions its rules name, and denies a
+    broader one outright (seen: a ``**`` recorder got nothing from the authenticated demo). Keys this
+    identity may not see (operators' commands, depth for non-cameras) simply deliver nothing."""
+    root = f"softarm/{robot}"
+    return [f"{root}/telemetry/**", f"{root}/cmd/reply", f"{root}/perception/**", f"{root}/camera/*/depth"]
+
+
+def declare_viewer(session: Any, robot: str, callback: Any) -> list[Any]:
+    """Subscribers on :func:`subscription_keys` plus the operators' commands (``cmd/*`` without the reply,
+    which has its own subscriber: a sample is never delivered twice)."""
+    reply = f"softarm/{robot}/cmd/reply"
+
+    def commands(sample: Any) -> None:
+        if str(sample.key_expr) != reply:
+            callback(sample)
+
+    return [*(session.declare_subscriber(k, callback) for k in subscription_keys(robot)),
+            session.declare_subscriber(f"softarm/{robot}/cmd/*", commands)]
+
+
 class ZenohCapture:
-    """Subscribes to ``softarm/<robot>/**`` (and the liveliness token) and hands samples to a recorder.
+    """Subscribes to the robot's keys (:func:`subscription_keys`, and the liveliness token) and hands samples
+    to a recorder.
 
     Zenoh callbacks only enqueue (they must not wait on disk); :meth:`pump` writes from the caller's thread.
     Depth frames are skipped unless ``depth`` is True.
@@ -244,7 +267,7 @@ class ZenohCapture:
         self.skipped_depth = 0
         self._q: queue.SimpleQueue[tuple[str, bytes, int]] = queue.SimpleQueue()
         root = f"softarm/{robot}"
-        self._subs = [session.declare_subscriber(f"{root}/**", self._on_sample),
+        self._subs = [*declare_viewer(session, robot, self._on_sample),
                       session.liveliness().declare_subscriber(f"{root}/alive", self._on_alive, history=True)]
 
     def _on_sample(self, sample: Any) -> None:
