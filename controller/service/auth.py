@@ -97,7 +97,7 @@ def controller_acl() -> dict[str, Any]:
         "default_permission": "deny",
         "rules": [
             {"id": "telemetry", "permission": "allow", "flows": both, "messages": ["put", "declare_subscriber"],
-             "key_exprs": ["softarm/*/telemetry/**", "softarm/*/cmd/reply"]},
+             "key_exprs": ["softarm/*/telemetry/**", "softarm/*/cmd/reply", "softarm/*/perception/occupancy"]},
             {"id": "status", "permission": "allow", "flows": both,
              "messages": ["query", "declare_queryable", "reply"], "key_exprs": ["softarm/*/status"]},
             {"id": "alive", "permission": "allow", "flows": both,

@@ -197,9 +197,11 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
             ctl_conf.write_text(dump_config(cfg))
             plant_conf.write_text(dump_config(replace(cfg, zenoh=replace(cfg.zenoh, config_file=str(
                 creds.listener_file)))))
+            camera_listen = _listening_peer(creds, "camera")
             for role, path in role_conf.items():
                 path.write_text(dump_config(replace(cfg, zenoh=replace(
-                    cfg.zenoh, listen=(), connect=(ep, tep), config_file=str(creds.peer_files[role])))))
+                    cfg.zenoh, listen=(), connect=(ep, tep),
+                    config_file=str(camera_listen if role == "camera" else creds.peer_files[role])))))
             t_idx = time.monotonic()
             build_index(cfg)  # the controller's perception loads it from the cache (built here once, with a message)
             progress(f"demo: arm depth index for the perception grid {cfg.perception.grid}^3 ready "
@@ -289,4 +291,19 @@ def _announce(robot: str, endpoints: list[str], out: Path, progress: Callable[[s
     eps = f"--config {viewer_conf} " + " ".join(f"--connect {e}" for e in endpoints)
     progress(f"demo: attach from another terminal while it runs ({found}):\n"
              f"  softarm monitor {eps}\n  softarm record --out run.mcap {eps}\n  softarm foxglove {eps}")
+    return path
+
+
+def _listening_peer(creds: Any, role: str) -> Path:
+    """``role``'s identity plus the run's user dictionary: the camera also listens (viewers take its depth
+    frames directly, since Zenoh peers do not forward for each other) and must authenticate who connects."""
+    import json
+    import os
+
+    doc = json.loads(creds.peer_files[role].read_text())
+    doc["transport"]["auth"]["usrpwd"]["dictionary_file"] = str(creds.dictionary_file)
+    path = creds.directory / f"peer-{role}-listening.json5"
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        json.dump(doc, f)
     return path
