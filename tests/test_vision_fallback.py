@@ -12,6 +12,7 @@ from controller.control.arm_model import ArmModel
 from controller.perception.cobstacle import CObstacleSnapshot, grid_axes
 from controller.safety.reference_hold import ReferenceHold, SaturationWatch
 from controller.safety.vision_fallback import (
+    AwayGate,
     FallbackParams,
     VisionFallback,
     cspace_levers,
@@ -140,3 +141,18 @@ def test_saturation_watch_engages_and_resumes() -> None:
     assert not w.may_resume(1.2, [10.0, 0.0, 0.0])
     assert not w.may_resume(1.4, [10.0, 0.0, 0.0])
     assert w.may_resume(1.51, [10.0, 0.0, 0.0])
+
+
+def test_away_gate_holds_towards_and_moves_away_or_in_free_space() -> None:
+    g = AwayGate(resume_s=0.3)
+    f = [0.0, 0.0, -1.0]  # the remembered body pushes q3 down
+    assert g.must_hold(f, [0.0, 0.0, 0.5])      # the task leads into it
+    assert not g.must_hold(f, [0.5, 0.0, 0.0])  # across it: neither towards nor away
+    assert not g.must_hold(f, [0.0, 0.0, -0.5])
+    assert not g.must_hold([0.0, 0.0, 0.0], [1.0, 0.0, 0.0])  # nothing remembered near
+    # moving on again needs F_R zero or the task leading away, without interruption, for resume_s
+    assert not g.may_move(0.0, f, [0.0, 0.0, -0.5])
+    assert not g.may_move(0.2, f, [0.0, 0.0, -0.5])
+    assert not g.may_move(0.25, f, [0.5, 0.0, 0.0])  # across: the timer restarts
+    assert not g.may_move(0.3, [0.0, 0.0, 0.0], [0.5, 0.0, 0.0])
+    assert g.may_move(0.61, [0.0, 0.0, 0.0], [0.5, 0.0, 0.0])

@@ -15,9 +15,12 @@ when vision was lost (a C-obstacle that contains q gives no usable repulsion dir
 right next to the arm, so F_R pushes the arm away from it once; the map does not chase the arm (a
 blind arm shoved on and on by a growing field is not a protective stop).
 
-:class:`VisionFallback` also says what the service should do meanwhile (``held``: a protective stop of the
-reference until frames return or an operator releases it; the stiffness while held is
-``fallback_stiffness_pct``, never the V-VST maximum) and reports it (``mode``, ``growth_m``). After a
+:class:`VisionFallback` also says what the service should do meanwhile and reports it (``mode``,
+``growth_m``): motion only *away* from the remembered bodies — the reference holds (a protective stop) while
+its direction has a component against F_R of the grown map (:class:`AwayGate`), and moves on, at the
+reduced stale speed, while F_R is zero (no remembered body within the C-Force radius) or the task leads away
+from it; until frames return or an operator releases it. The stiffness meanwhile is
+``fallback_stiffness_pct``, never the V-VST maximum. After a
 release the last map is served as it was seen, ungrown, and keeps its repulsion: the operator has vouched
 that nothing moved into the arm's way, not that the bodies seen have gone.
 """
@@ -139,10 +142,13 @@ class VisionFallback:
 
     @property
     def mode(self) -> str:
-        """'' (vision fine), 'hold' (protective stop) or 'released' (moving on the grown map after release)."""
+        """'' (vision fine), 'hold' (protective stop), 'away' (moving on, only away from the remembered bodies)
+        or 'released' (an operator released it: moving on the last map as seen)."""
         if not self.active:
             return ""
-        return "hold" if self.held else "released"
+        if self.released:
+            return "released"
+        return "hold" if self.held else "away"
 
     def enter(self, now: float, last: CObstacleSnapshot | None) -> None:
         """Vision went stale: remember ``last`` (the newest snapshot there was) and hold if configured."""
@@ -160,8 +166,8 @@ class VisionFallback:
         self.since = math.nan
 
     def release(self) -> bool:
-        """Operator release of the hold (vision still lost); False when there was nothing held."""
-        if not self.held:
+        """Operator release (vision still lost); False when there was nothing to release."""
+        if not self.active or self.released:
             return False
         self.held, self.released = False, True  # the operator vouches for the path: no growth from now on
         self._grown, self._grown_at = None, -math.inf
@@ -196,3 +202,44 @@ class VisionFallback:
         self._grown = CObstacleSnapshot(occ, base.axes, base.stamp, self._seq, base.occluded, None, stats)
         self.growth_m, self.growth_cells = used, cells
         return self._grown
+
+
+#: |cos| of the angle between the task direction and F_R below which the motion counts as neither towards
+#: nor away (hysteresis between holding and moving on)
+AWAY_COS = 0.1
+
+
+class AwayGate:
+    """Vision lost: may the reference move on? Only away from the remembered bodies: not when its direction
+    ``d`` (target - hold point) has a component against F_R of the grown map beyond AWAY_COS; it moves on
+    again once F_R is zero or ``d`` leads away from it for ``resume_s`` without interruption."""
+
+    def __init__(self, resume_s: float) -> None:
+        self.resume_s = resume_s
+        self._ok_since = math.nan
+
+    def reset(self) -> None:
+        self._ok_since = math.nan
+
+    @staticmethod
+    def towards(f_r: FloatArray | list[float], d: FloatArray | list[float]) -> float:
+        """cos of the angle between d and -F_R (> 0: d leads towards the remembered bodies); 0 when F_R or d
+        is zero."""
+        f = [float(x) for x in f_r]
+        v = [float(x) for x in d]
+        nf = math.sqrt(sum(x * x for x in f))
+        nd = math.sqrt(sum(x * x for x in v))
+        if nf == 0.0 or nd == 0.0:
+            return 0.0
+        return -sum(a * b for a, b in zip(f, v, strict=True)) / (nf * nd)
+
+    def must_hold(self, f_r: FloatArray | list[float], d: FloatArray | list[float]) -> bool:
+        return self.towards(f_r, d) > AWAY_COS
+
+    def may_move(self, now: float, f_r: FloatArray | list[float], d: FloatArray | list[float]) -> bool:
+        if self.towards(f_r, d) > -AWAY_COS and any(float(x) != 0.0 for x in f_r):
+            self._ok_since = math.nan
+            return False
+        if self._ok_since != self._ok_since:
+            self._ok_since = now
+        return now - self._ok_since >= self.resume_s

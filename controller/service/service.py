@@ -46,7 +46,7 @@ from controller.safety.bus_plausibility import BusPlausibility
 from controller.safety.plausibility import MotionCheck
 from controller.safety.reference_hold import ReferenceHold, SaturationWatch
 from controller.safety.stiffness import ConstantStiffness, StiffnessPolicy, make_stiffness_policy
-from controller.safety.vision_fallback import FallbackParams, VisionFallback
+from controller.safety.vision_fallback import AwayGate, FallbackParams, VisionFallback
 from controller.service.boards_layout import layout_from_config
 from controller.service.commands import Command, reply_payload
 from controller.service.degrade import LoopDegrade
@@ -160,6 +160,7 @@ class ControllerService:
         self._blind_policy: StiffnessPolicy = ConstantStiffness(cfg.pressure.pt_max_bar, pc.fallback_stiffness_pct,
                                                                 name="fallback_low")
         self.hold = ReferenceHold(n, c.hold_yield_rad)
+        self.away = AwayGate(c.hold_resume_s)
         self.sat_watch = SaturationWatch(force_limits(cfg.cforce.max_force_nm, n).tolist(), c.hold_no_progress_s,
                                          c.hold_resume_s, c.stall_progress_rad)
         # progress watch (stall detection)
@@ -258,8 +259,11 @@ class ControllerService:
             return True, ""
         if cmd.op == "release":
             if not self.fallback.release():
-                return False, "nothing to release: the reference is not held for lost vision"
-            self._resume(now, "vision lost: released by the operator, moving on the grown map")
+                return False, "nothing to release: vision is not lost (or already released)"
+            if self.hold.reason == "vision_lost":
+                self._resume(now, "vision lost: released by the operator, moving on the last map as seen")
+            else:
+                self.supervisor.note(now, "vision lost: released by the operator, moving on the last map as seen")
             return True, ""
         return False, f"unknown command {cmd.op!r}"
 
@@ -407,6 +411,8 @@ class ControllerService:
             self._damp_along_repulsion(qd)
         self.pt[:] = self.active_policy.total_pressure(qd, self.f_r)
         self._watch_progress(now, q)  # sets self._acting (F_R != 0) for this cycle
+        if self.vision_stale:
+            self._watch_blind(now, q)
         if self.cfg.control.hold_on_saturation:
             self._watch_hold(now, q)
         if self.motion_check.enabled:
@@ -428,6 +434,7 @@ class ControllerService:
         if stale:
             last = self._snap if self._snap is not None else self.perception.latest()  # type: ignore[union-attr]
             self.fallback.enter(now, last)
+            self.away.reset()
             if self.fallback.held:
                 self.hold.engage("vision_lost", now)
                 self.supervisor.note(now, "vision lost: protective stop, holding on the grown last map")
@@ -478,6 +485,25 @@ class ControllerService:
             h.clear()
             self.sat_watch.reset(now)
         self.supervisor.note(now, note)
+
+    def _watch_blind(self, now: float, q: FloatArray) -> None:
+        """Vision lost: motion only away from the remembered bodies (controller.safety.vision_fallback.AwayGate)."""
+        fb, h = self.fallback, self.hold
+        if not fb.params.hold or fb.released or h.reason in ("saturated", "no_progress"):
+            return
+        held = h.reason == "vision_lost"
+        start = h.q if held and h.placed else q
+        d = [a - b for a, b in zip(self.trajectory.target.tolist(), start.tolist(), strict=True)]
+        if held:
+            if max(abs(x) for x in d) > self.cfg.control.target_tolerance_rad and \
+                    self.away.may_move(now, self.f_r, d):
+                fb.held = False
+                self._resume(now, "vision lost: moving on, away from the remembered bodies")
+        elif self.away.must_hold(self.f_r, d):
+            fb.held = True
+            self.away.reset()
+            h.engage("vision_lost", now)
+            self.supervisor.note(now, "vision lost: protective stop, the task leads towards remembered bodies")
 
     def _watch_hold(self, now: float, q: FloatArray) -> None:
         """No creeping into a held-off body: a saturated F_R (or no progress while it acts) holds the reference;
@@ -582,7 +608,7 @@ class ControllerService:
         """The policy P_t comes from now: the configured one, or V-VST while vision is stale."""
         if self.vision_stale:
             mode = self.cfg.perception.stale_stiffness
-            if self.fallback.held or mode == "low":
+            if not self.fallback.released or mode == "low":
                 return self._blind_policy  # never V-VST's maximum against a pinned person
             if mode == "v_vst":
                 return self._fallback
