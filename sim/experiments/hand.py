@@ -51,7 +51,11 @@ COLORS = {"MAX": "black", "CF-VST": "tab:red", "combined": "tab:purple"}
 
 def run_hand_experiment(out_dir: Path, cfg: Config | None = None, *, method: str = "md", grid: int = 32,
                         cases: list[str] | None = None, policies: list[str] | None = None, plots: bool = True,
-                        progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+                        progress: Callable[[str], None] | None = None, camera_kill_before_s: float | None = None,
+                        suite_seeds: list[int] | None = None) -> dict[str, Any]:
+    """Fig. 12's cases per policy; with ``camera_kill_before_s`` each also with the camera killed that long
+    before its closest approach (``sim.experiments.camera_kill``), and ``suite_seeds`` adds the suite's
+    scenarios of those seeds as cases (``seed<N>``)."""
     cfg = experiment_config(cfg or load_config(), grid=grid)
     t_wall = time.perf_counter()
     index = build_index(cfg)
@@ -61,9 +65,37 @@ def run_hand_experiment(out_dir: Path, cfg: Config | None = None, *, method: str
                                       "noise_m": cfg.camera.noise_m,
                                       "invalid_fraction": cfg.camera.invalid_fraction},
                            "iso_ts_15066": ISO, "cases": {}, "figures": []}
-    for case in cases or list(CASES):
-        sc = CASES[case]
+    todo: dict[str, HandScenario] = {c: CASES[c] for c in (cases if cases is not None else
+                                                         ([] if suite_seeds else list(CASES)))}
+    if suite_seeds:
+        from sim.experiments.suite import draw_scenario
+
+        arm = ArmModel.from_config(cfg.robot)
+        todo.update({f"seed{s}": draw_scenario(s, arm) for s in suite_seeds})
+    for case, sc in todo.items():
         runs: dict[str, HandRun] = {}
+        if camera_kill_before_s is not None:
+            from sim.experiments.camera_kill import pair_metrics, plot_pairs, run_pair
+
+            pairs = {pol: run_pair(cfg, sc, method, pol, index, camera_kill_before_s)
+                     for pol in policies or list(POLICIES)}
+            doc.setdefault("camera_kill", {"before_s": camera_kill_before_s, "cases": {}})
+            doc["camera_kill"]["cases"][case] = {"scenario": scenario_dict(sc),
+                                                 "policies": {p: pair_metrics(*ab) for p, ab in pairs.items()}}
+            for pol, (w, k) in pairs.items():
+                if not progress:
+                    continue
+                wm, km = w.metrics, k.metrics
+                progress(f"{case} {pol}: camera working peak {wm['peak_force_n']:.1f} N clearance "
+                         f"{wm['min_clearance_m'] * 100:.1f} cm | killed at {k.scenario.camera_kill_s:.2f} s "
+                         f"peak {km['peak_force_n']:.1f} N clearance {km['min_clearance_m'] * 100:.1f} cm, "
+                         f"fallback {km['fallback_modes']} hold {km['hold_reasons']}")
+            if plots:
+                name = f"camera_kill_{case}.png"
+                plot_pairs(f"{case}: {sc.region} {sc.speed_mps:.2f} m/s, camera killed {camera_kill_before_s} s "
+                           f"before closest approach ({method})", pairs, out_dir / name)
+                doc["figures"].append(name)
+            continue
         for pol in policies or list(POLICIES):
             runs[pol] = run_hand(cfg, sc, method, pol, index)
             m = runs[pol].metrics
