@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 from softarm.cli import main
 
@@ -36,3 +37,9 @@ def test_demo_duration_budget_skips_targets(tmp_path: Path) -> None:
     assert main(["demo", "--mode", "lockstep", "--out", str(out), "--fast", "--duration", "3"]) == 0
     s = json.loads((out / "summary.json").read_text())
     assert 1 <= len(s["targets"]) < 5
+
+
+def test_camera_kill_needs_the_realtime_demo(tmp_path: Path, capsys: Any) -> None:
+    assert main(["demo", "--mode", "lockstep", "--camera-kill", "1", "--out", str(tmp_path)]) == 2
+    assert main(["demo", "--camera-kill", "-1", "--out", str(tmp_path)]) == 2
+    assert "--camera-kill" in capsys.readouterr().out
