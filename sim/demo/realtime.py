@@ -228,8 +228,10 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
                                          *eps,
                                          "--duration", "20", "--out", str(director_file)])
             t_next = time.monotonic() + 2.0
-            t_kill = None if camera_kill_s is None else time.monotonic() + camera_kill_s
+            t_kill: float | None = None  # the kill timer starts when the director has started the scenario
             while d.poll() is None:
+                if camera_kill_s is not None and t_kill is None and _scenario_started(logs / "director.out"):
+                    t_kill = time.monotonic() + camera_kill_s
                 if t_kill is not None and killed_mono is None and time.monotonic() >= t_kill:
                     killed_mono = time.monotonic()
                     rcs["camera"] = procs.stop("camera")
@@ -264,6 +266,14 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
 
     return build_report(out, cfg, mode=mode, why=why, rcs=rcs, pids=pids, director_rc=director_rc,
                         wall_s=time.monotonic() - t_wall, camera_killed_mono=killed_mono)
+
+
+def _scenario_started(path: Path) -> bool:
+    """The director has printed that the plant started the scenario (its t = 0)."""
+    try:
+        return "scenario started" in path.read_text(errors="replace")
+    except OSError:
+        return False
 
 
 def _telemetry_lines(path: Path) -> int:

@@ -132,7 +132,7 @@ def camera_kill_summary(st: list[dict[str, Any]], t: np.ndarray, t_kill: float) 
     lost = next((ti for ti, d in after if d.get("vision_stale")), None)
     growth = [d["fallback_growth_m"] for _ti, d in after if d.get("fallback_growth_m") is not None]
     pct = [max(d["stiffness_pct"]) for _ti, d in after if d.get("vision_stale") and d.get("stiffness_pct")
-           and None not in d["stiffness_pct"]]
+           and None not in d["stiffness_pct"] and d.get("state", "running") == "running"]  # (not the safe P_t)
     return {"killed_at_s": round(t_kill, 3), "vision_lost_at_s": None if lost is None else round(lost, 3),
             "detect_s": None if lost is None else round(lost - t_kill, 3),
             "fallback_modes": sorted({d["fallback"] for _ti, d in after if d.get("fallback")}),
