@@ -213,6 +213,39 @@ stiffness:
   k2: 1.0
   gamma: 0.5
   rise_limit_pct_per_s: 0.0
+safety:
+  contact_detection: true
+  observer_gain_per_s: 100.0
+  contact_threshold_nm:
+  - 4.5
+  - 1.8
+  - 0.3
+  contact_release_ratio: 0.5
+  contact_limit_margin_rad: 0.03
+  reaction:
+  - retract
+  - hold
+  retract_rad: 0.1
+  reaction_stiffness_pct: 30.0
+  hold_escalate_s: 0.2
+  resume_clear_s: 1.0
+  resume_clear_m: 0.15
+  ssm: false
+  human_speed_mps: 1.6
+  processing_s: 0.015
+  stopping_time_s: 0.25
+  stopping_distance_m: 0.05
+  intrusion_m: 0.0
+  sensor_uncertainty_m: 0.03
+  robot_uncertainty_m: 0.01
+  unknown_speed_scale: 0.5
+  resume_speed_rate_per_s: 2.0
+  pfl: false
+  body_region: hand
+  preemptive_stiffness: false
+  preempt_distance_m: 0.2
+  preempt_ttc_s: 0.3
+
 flight_recorder:
   enabled: true
   dir: flight

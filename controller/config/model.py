@@ -10,6 +10,7 @@ from controller.config.loop import ControlConfig, LoopConfig
 from controller.config.perception import CameraConfig, PerceptionConfig
 from controller.config.recorder import FlightRecorderConfig
 from controller.config.robot import MuscleConfig, PlantConfig, PressureConfig, RobotConfig
+from controller.config.safety import SafetyConfig
 from controller.config.schema import ConfigError, spec
 from controller.config.zenoh import ZenohConfig
 
@@ -29,6 +30,7 @@ class Config:
     perception: PerceptionConfig = spec(PerceptionConfig())
     cforce: CForceConfig = spec(CForceConfig())
     stiffness: StiffnessConfig = spec(StiffnessConfig())
+    safety: SafetyConfig = spec(SafetyConfig())
     flight_recorder: FlightRecorderConfig = spec(FlightRecorderConfig())
     extra_cameras: tuple[CameraConfig, ...] = spec(
         [], doc="the cameras after the first; in YAML write `camera:` as a list instead (the loader splits it)")

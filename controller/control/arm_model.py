@@ -3,7 +3,14 @@
 Convention (shared by controller, plant, camera and C-space code): joint 1 sits at ``robot.base_xy_m``;
 q = 0 points every link straight up (+y); positive angles turn counter-clockwise about +z (out of the
 plane), so link i points along (-sin theta_i, cos theta_i) with theta_i = q_1 + ... + q_i. Links are
-uniform rods with their mass at mid-length.
+uniform rods with their mass at mid-length; each link's inertia about its centre is that of a rounded box
+of length L + w and width w, m ((L + w)^2 + w^2) / 12 — what the simulated plant's rigid bodies use
+(pymunk's segment moment), so M(q) here and the plant's dynamics agree for the nominal parameters.
+
+Dynamics (for the contact observer, controller/safety/contact.py): M(q) qdd + C(q, qd) qd + G(q) = tau + tau_ext.
+In absolute angles theta = S q (S lower-triangular ones) the inertia is M_theta = B o cos(theta_i - theta_l)
++ diag(I), B_il = sum_{k >= max(i, l)} m_k l_i^(k) l_l^(k) with l_i^(k) = L_i (i < k) or L_i / 2 (i = k);
+M(q) = S^T M_theta S. The observer needs p = M qd and C^T qd = d/dq (1/2 qd^T M qd) at fixed qd.
 """
 
 from __future__ import annotations
@@ -82,6 +89,63 @@ class ArmModel:
                 dy = -float(np.dot(self.lengths[j:i], s[j:i])) - 0.5 * self.lengths[i] * s[i]
                 g[j] += self.masses[i] * self.gravity * dy
         return g
+
+    @property
+    def link_inertia(self) -> FloatArray:
+        """Each link's moment of inertia about its centre (kg m^2), as the plant's bodies have it."""
+        return self.masses * ((self.lengths + self.widths) ** 2 + self.widths ** 2) / 12.0
+
+    def _b_matrix(self) -> FloatArray:
+        n = self.n
+        b = np.zeros((n, n))
+        for k in range(n):
+            lk = np.where(np.arange(n) < k, self.lengths, 0.5 * self.lengths)
+            lk[k + 1:] = 0.0
+            b += self.masses[k] * np.outer(lk, lk)
+        return b
+
+    def mass_matrix(self, q: FloatArray) -> FloatArray:
+        """M(q) (n x n, kg m^2) in relative joint coordinates."""
+        theta = np.cumsum(np.asarray(q, dtype=float))
+        mt = self._b_matrix() * np.cos(theta[:, None] - theta[None, :]) + np.diag(self.link_inertia)
+        s = np.tril(np.ones((self.n, self.n)))
+        return np.asarray(s.T @ mt @ s)
+
+    def coriolis_transpose_qd(self, q: FloatArray, qd: FloatArray) -> FloatArray:
+        """C(q, qd)^T qd = d/dq (1/2 qd^T M(q) qd) at fixed qd (Nm): the term the momentum observer integrates."""
+        theta = np.cumsum(np.asarray(q, dtype=float))
+        w = np.cumsum(np.asarray(qd, dtype=float))
+        sn = np.sin(theta[:, None] - theta[None, :])
+        d_theta = -np.sum(self._b_matrix() * sn * np.outer(w, w), axis=1)
+        return np.asarray(np.cumsum(d_theta[::-1])[::-1])  # S^T d_theta
+
+    def coriolis_matrix(self, q: FloatArray, qd: FloatArray, h: float = 1e-6) -> FloatArray:
+        """C(q, qd) from the Christoffel symbols of M (numerical dM/dq); M_dot - 2C is skew (tests)."""
+        n = self.n
+        q = np.asarray(q, dtype=float)
+        dm = np.zeros((n, n, n))  # dm[k] = dM/dq_k
+        for k in range(n):
+            e = np.zeros(n)
+            e[k] = h
+            dm[k] = (self.mass_matrix(q + e) - self.mass_matrix(q - e)) / (2 * h)
+        c = np.zeros((n, n))
+        for i in range(n):
+            for j in range(n):
+                c[i, j] = sum(0.5 * (dm[k][i, j] + dm[j][i, k] - dm[i][k, j]) * qd[k] for k in range(n))
+        return c
+
+    def effective_mass(self, q: FloatArray, link: int, s: float = 1.0, direction: FloatArray | None = None) -> float:
+        """The arm's effective mass (kg) at fraction ``s`` of link ``link`` along ``direction`` (default: the
+        link's normal, how a body across the arm meets it): 1 / (u^T J M^-1 J^T u) (ISO/TS 15066 Annex A)."""
+        q = np.asarray(q, dtype=float)
+        jac = self.point_jacobian(q, link, s)
+        if direction is None:
+            th = float(np.sum(q[: link + 1]))
+            direction = np.array([-np.cos(th), -np.sin(th)])  # perpendicular to the link (-sin th, cos th)
+        u = np.asarray(direction, dtype=float)
+        u = u / max(float(np.linalg.norm(u)), 1e-12)
+        inv = float(u @ jac @ np.linalg.solve(self.mass_matrix(q), jac.T @ u))
+        return 1.0 / max(inv, 1e-9)
 
     def within_limits(self, q: FloatArray, margin: float = 0.0) -> bool:
         return bool(np.all(np.abs(q) <= self.limits + margin))

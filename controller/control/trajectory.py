@@ -4,6 +4,10 @@ All joints move along ``q0 + s(t) (q1 - q0)`` with one normalised profile ``s`` 
 and arrive together; ``s`` is limited so that no joint exceeds its ``max_velocity`` or ``max_accel``
 (control.*). Retargeting starts a new segment from the current reference (position continuous; the
 Arimoto law damps the measured velocity, not the reference's, so a velocity step there is harmless).
+
+Time scaling (:meth:`set_rate`): the profile advances at ``rate`` times the clock, so the safety layer's speed
+and separation monitoring slows the reference along its path (0 = a protective stop on the path, 1 = the
+planned profile) without re-planning; with the rate never changed the reference is exactly the planned one.
 """
 
 from __future__ import annotations
@@ -32,6 +36,9 @@ class PointToPoint:
         self.q_ref = self.q0.copy()
         self.qd_ref = np.zeros(n)
         self._delta = np.zeros(n)
+        self.rate = 1.0
+        self._tau0 = 0.0  # profile time reached when the rate last changed
+        self._t_set = 0.0  # clock time of that change (the segment's start if it never changed)
 
     @property
     def target(self) -> FloatArray:
@@ -45,6 +52,21 @@ class PointToPoint:
         self.qd_ref[:] = 0.0
         self._delta[:] = 0.0
         self.t0, self.duration = t, 0.0
+        self._tau0, self._t_set = 0.0, t
+
+    def set_rate(self, rate: float, t: float) -> None:
+        """Run the profile at ``rate`` (>= 0) times the clock from ``t`` on (position continuous)."""
+        rate = max(0.0, float(rate))
+        if rate == self.rate:
+            return
+        self._tau0 = self._profile_time(t)
+        self._t_set = t
+        self.rate = rate
+
+    def _profile_time(self, t: float) -> float:
+        if self.rate == 1.0 and self._tau0 == 0.0:
+            return t - self.t0  # the unscaled case, exactly as planned
+        return self._tau0 + (t - self._t_set) * self.rate
 
     def move_to(self, target: FloatArray | tuple[float, ...], t: float) -> float:
         """Start a segment from the current reference to ``target`` at time ``t``; returns its duration."""
@@ -54,6 +76,7 @@ class PointToPoint:
         dist = np.abs(self._delta)
         moving = dist > 1e-12
         self.t0 = t
+        self._tau0, self._t_set = 0.0, t
         if not np.any(moving):
             self.duration = 0.0
             return 0.0
@@ -68,7 +91,7 @@ class PointToPoint:
 
     def update(self, t: float) -> FloatArray:
         """Reference at time ``t`` (also stored in ``q_ref``/``qd_ref``)."""
-        tau = t - self.t0
+        tau = self._profile_time(t)
         if tau >= self.duration or self.duration <= 0.0:
             s, sd = 1.0, 0.0
         elif tau <= 0.0:
@@ -84,8 +107,8 @@ class PointToPoint:
                 s, sd = 1.0 - 0.5 * sa * r * r, sa * r
         np.multiply(self._delta, s, out=self.q_ref)
         self.q_ref += self.q0
-        np.multiply(self._delta, sd, out=self.qd_ref)
+        np.multiply(self._delta, sd * self.rate, out=self.qd_ref)
         return self.q_ref
 
     def done(self, t: float) -> bool:
-        return t - self.t0 >= self.duration - 1e-9
+        return self._profile_time(t) >= self.duration - 1e-9

@@ -2,10 +2,10 @@
 
 Keys ``softarm/<robot>/cmd/<op>`` with a JSON object payload (docs/telemetry.md):
 ``move {"q": [q1, q2, q3]}``, ``stiffness {"policy": "max"|"constant"|..., "pct": 68}``, ``stop {}``,
-``reset {}``, ``release {}`` (end the protective stop after vision loss); any may carry ``"id"`` (echoed
-in the reply). Validation runs in the Zenoh callback thread
-(never in the loop): known op, a JSON object, no unknown fields, finite numbers, joint targets inside the
-limits, and a token-bucket rate limit. Accepted commands go to the loop through a queue.
+``reset {}``, ``resume {}`` (after a contact reaction), ``release {}`` (end the protective stop after vision
+loss); any may carry ``"id"`` (echoed in the reply). Validation runs in the Zenoh callback thread (never in
+the loop): known op, a JSON object, no unknown fields, finite numbers, joint targets inside the limits, and a
+token-bucket rate limit. Accepted commands go to the loop through a queue.
 
 Every input is bounded before it is parsed (docs/security.md, "Input bounds"): the payload's size is
 checked on its length, it must be UTF-8, its bracket nesting is counted before ``json.loads``, and number
@@ -29,6 +29,7 @@ FIELDS: dict[str, set[str]] = {
     "stop": {"id"},
     "reset": {"id"},
     "release": {"id"},
+    "resume": {"id"},  # after a contact reaction: back to the interrupted target (controller/safety/layer.py)
 }
 
 

@@ -43,6 +43,8 @@ from controller.control.trajectory import PointToPoint
 from controller.perception.cobstacle import CObstacleSnapshot
 from controller.perception.shm import QHistory, q_history_for
 from controller.safety.bus_plausibility import BusPlausibility
+from controller.safety.contact import ContactEvent
+from controller.safety.layer import SafetyLayer
 from controller.safety.plausibility import MotionCheck
 from controller.safety.reference_hold import ReferenceHold, SaturationWatch
 from controller.safety.stiffness import ConstantStiffness, StiffnessPolicy, make_stiffness_policy
@@ -82,7 +84,7 @@ class CycleRecorder:
     """Preallocated per-cycle arrays for lock-step runs and the demo (not used by the production loop)."""
 
     FIELDS = ("q", "qd", "q_ref", "q_target", "tau_c", "f_r", "tau", "tau_achieved", "p_cmd_ag", "p_cmd_ant",
-              "p_meas_ag", "p_meas_ant", "pt")
+              "p_meas_ag", "p_meas_ant", "pt", "residual")
 
     def __init__(self, capacity: int, n: int = 3) -> None:
         self.capacity = capacity
@@ -199,6 +201,8 @@ class ControllerService:
         self._damp_beta = cfg.control.cforce_damping
         self._damp_w = [math.sqrt(k) for k in cfg.control.kd_nms_per_rad[:n]] if self._damp_beta > 0.0 else None
         self._force_lim = force_limits(cfg.cforce.max_force_nm, n).tolist()
+        # contact detection and reaction, SSM, PFL, pre-emptive softening (controller/safety/layer.py)
+        self.safety = SafetyLayer(cfg, self.arm, self.muscles, self.period)
         self.motion_check = MotionCheck(n, c.motion_check_s, c.motion_check_error_rad, c.motion_check_rad)
         self._implausible = ""
         self.bus_check = BusPlausibility(cfg.robot.max_joint_speed_radps, self.period, cfg.pressure.sensor_range_bar,
@@ -240,6 +244,7 @@ class ControllerService:
                     self.trajectory.hold(self.estimator.q, now)
                 elif self.hold.active:  # the new segment starts where the arm is held, not where q_ref ran on
                     self.trajectory.hold(self.hold.q, now)
+                self.safety.operator_move()  # a new move takes over from a contact reaction
                 if self.hold.reason in ("saturated", "no_progress"):  # a new target: the operator's new intent
                     self.hold.clear()
                     self.sat_watch.reset(now)
@@ -265,6 +270,8 @@ class ControllerService:
             else:
                 self.supervisor.note(now, "vision lost: released by the operator, moving on the last map as seen")
             return True, ""
+        if cmd.op == "resume":
+            return self.safety.request_resume()
         return False, f"unknown command {cmd.op!r}"
 
     def stop_bus(self) -> None:
@@ -363,6 +370,8 @@ class ControllerService:
             self.hold.unplace()
             if self.hold.reason in ("saturated", "no_progress"):
                 self.hold.clear()
+            if self.safety.reacting:
+                self.safety.reset()
             if state != State.RUNNING:
                 self.trajectory.hold(self.estimator.q, now)
         ph.mark(3)  # control: reference, Arimoto, C-Force, stiffness, muscle inverse
@@ -384,6 +393,11 @@ class ControllerService:
     def _control(self, now: float) -> None:
         est = self.estimator
         q, qd = est.q, est.qd
+        snap = self.perception.latest() if self.perception is not None else None
+        ev = self.safety.step(now, q, qd, self.p_meas_ag, self.p_meas_ant, self.trajectory, snap,
+                              self.perception is not None)
+        if ev is not None:
+            self._on_contact(ev, now)
         q_ref = self.trajectory.update(now)
         if self.hold.active:  # protective stop: the hold point, never the reference running on
             q_ref = self.hold.point(q)
@@ -400,7 +414,6 @@ class ControllerService:
                     self._q_att[j] = q[j] + x * s
                 q_ref = self._q_att
         self.tau_c[:] = self.controller.torque(q, qd, q_ref)
-        snap = self.perception.latest() if self.perception is not None else None
         self._snap = snap
         self.cobstacle_age = snap.age(now) if snap is not None else math.nan
         if self.vision_stale:  # the last map, grown at the assumed human speed (controller.safety.vision_fallback)
@@ -410,6 +423,7 @@ class ControllerService:
         if self._damp_w is not None:
             self._damp_along_repulsion(qd)
         self.pt[:] = self.active_policy.total_pressure(qd, self.f_r)
+        self.safety.limit(self.tau, self.pt, self.controller.gravity)
         self._watch_progress(now, q)  # sets self._acting (F_R != 0) for this cycle
         if self.vision_stale:
             self._watch_blind(now, q)
@@ -422,6 +436,12 @@ class ControllerService:
         # MuscleModel.command's scalar twin, straight into the working arrays (bitwise the same result)
         self.saturated = self.muscles.command_into(q, self.tau, self.pt, self.p_cmd_ag, self.p_cmd_ant,
                                                    self.tau_achieved)
+
+    def _on_contact(self, ev: ContactEvent, now: float) -> None:
+        """A contact the safety layer detected: a supervisor event and a flight-recorder dump."""
+        self.supervisor.note_event(now, "contact", f"{ev.reason}; reaction {'+'.join(self.cfg.safety.reaction)}")
+        if self.flight is not None:
+            self.flight.recorder.trigger(f"contact: {ev.reason}", now)
 
     def _watch_vision(self, now: float) -> None:
         """Enter/leave the vision-stale fallback on the source's flag (sources without one never go stale)."""
@@ -574,7 +594,8 @@ class ControllerService:
 
     def _record(self, now: float) -> None:
         assert self.recorder is not None
-        self.recorder.record(now, STATE_CODES[self.supervisor.state], self._values())
+        self.recorder.record(now, STATE_CODES[self.supervisor.state], {**self._values(),
+                                                                       "residual": self.safety.residual})
 
     def _sample(self, now: float) -> None:
         st = self.stats
@@ -601,7 +622,8 @@ class ControllerService:
             policy=str(self.active_policy.name), cforce=str(self.cforce.name), cobstacle_age_s=self.cobstacle_age,
             lateness_us=float(st.lateness[i]) * 1e6, compute_us=float(st.compute[i]) * 1e6, overruns=st.overruns,
             vision_stale=self.vision_stale, speed_scale=self.speed_scale, stall=self.stalled,
-            fallback=self.fallback.mode, hold=self.hold.reason, fallback_growth_m=self.fallback.growth_m, **vis))
+            fallback=self.fallback.mode, hold=self.hold.reason, fallback_growth_m=self.fallback.growth_m, **vis,
+            **self.safety.telemetry()))
 
     @property
     def active_policy(self) -> StiffnessPolicy:
@@ -661,6 +683,8 @@ class ControllerService:
             "vision": self.vision_status(),
             "hold": {"reason": self.hold.reason or None,
                      "since": None if math.isnan(self.hold.since) else round(self.hold.since, 4)},
+            "safety": self.safety.status(),
+            "events": [{"t": round(t, 4), "kind": k, "reason": r} for t, k, r in self.supervisor.events[-10:]],
             "stall": {"kind": self.stalled or None,
                       "since": None if math.isnan(self.stall_since) else round(self.stall_since, 4),
                       "timeout_s": self.cfg.control.stall_timeout_s},

@@ -67,6 +67,13 @@ class Supervisor:
         self.since = 0.0
         self.transitions: list[tuple[float, State, str]] = []  # bounded: trimmed to the last 64
         self._pending_start = False
+        self.events: list[tuple[float, str, str]] = []  # (t, kind, reason): e.g. contacts; bounded to 64
+
+    def note_event(self, now: float, kind: str, reason: str) -> None:
+        """Record a safety event that does not change the state (a contact the arm reacted to)."""
+        self.events.append((now, kind, reason))
+        if len(self.events) > 64:
+            del self.events[0]
 
     # -- requests from commands (called by the loop thread when it drains the command queue) --
     def request_start(self) -> tuple[bool, str]:

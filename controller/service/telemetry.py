@@ -123,6 +123,14 @@ class StateSample:
     dynamic_distance_m: float = math.nan
     scene: str = ""                  # static-scene reasons, comma-separated ("" ok / no perception)
     camera_pose_residual: float = math.nan  # self-filter residual (pose_monitor): ~0 while the camera is in place
+    # safety layer (controller/safety/layer.py): reaction stage, contact residual, SSM
+    reaction: str = ""               # "", "retract", "hold" or "float"
+    contact: bool = False            # the contact detector is active
+    residual_nm: FloatArray | None = None
+    ssm: str = "off"                 # off, clear, limited, stop, unknown, reacting
+    safety_speed_scale: float = 1.0
+    ssm_distance_m: float = math.nan  # the separation SSM used (the body's, or the nearest seen point)
+    protective_distance_m: float = math.nan
 
     # vision-lost fallback and reference hold (issue 20; older producers leave the defaults)
     fallback: str = ""               # "", "hold" (protective stop) or "released" (operator release, still blind)
@@ -179,6 +187,10 @@ def encode_state(s: StateSample) -> bytes:
         "scene": s.scene or None,
         "camera_pose_residual": _f(s.camera_pose_residual, 4),
         "fallback": s.fallback or None, "hold": s.hold or None, "fallback_growth_m": _f(s.fallback_growth_m, 4),
+        "reaction": s.reaction or None, "contact": s.contact,
+        "residual_nm": None if s.residual_nm is None else _r(s.residual_nm, 3), "ssm": s.ssm,
+        "safety_speed_scale": round(s.safety_speed_scale, 3), "ssm_distance_m": _f(s.ssm_distance_m, 4),
+        "protective_distance_m": _f(s.protective_distance_m, 4),
     }
     return json.dumps(doc, separators=(",", ":"), allow_nan=False).encode()
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -78,6 +78,10 @@ def run_fig11(out_dir: Path, cfg: Config | None = None, sc: Fig11Scenario | None
               progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     sc = sc or Fig11Scenario()
     cfg = plain_cforce_config(cfg or load_config(), sc.method)
+    # the paper's set-up: no safety layer (the injected snapshot carries no separation, which SSM would read
+    # as unknown and slow the arm down)
+    cfg = replace(cfg, safety=replace(cfg.safety, contact_detection=False, ssm=False, pfl=False,
+                                      preemptive_stiffness=False))
     t_wall = time.perf_counter()
     period = 1.0 / cfg.loop.rate_hz
     plant = SoftArmPlant(cfg, q0=sc.start)

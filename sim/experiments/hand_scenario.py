@@ -237,13 +237,33 @@ def hand_config(cfg: Config, method: str, ks: float = TAPER_KS, damping: float =
                    stiffness=replace(cfg.stiffness, k2=k2))
 
 
+#: the safety layers a hand run can have on top of the paper's avoidance (docs/safety.md): none ("paper"),
+#: contact detection + reaction, SSM + PFL + pre-emptive softening, or all of them
+SAFETY_VARIANTS: dict[str, dict[str, bool]] = {
+    "paper": {"contact_detection": False, "ssm": False, "pfl": False, "preemptive_stiffness": False},
+    "detect": {"contact_detection": True, "ssm": False, "pfl": False, "preemptive_stiffness": False},
+    "ssm": {"contact_detection": False, "ssm": True, "pfl": True, "preemptive_stiffness": True},
+    "all": {"contact_detection": True, "ssm": True, "pfl": True, "preemptive_stiffness": True},
+}
+
+
+def safety_config(cfg: Config, variant: str) -> Config:
+    """``cfg`` with the safety functions of ``variant`` (a key of :data:`SAFETY_VARIANTS`) on, the others off."""
+    if variant not in SAFETY_VARIANTS:
+        raise ValueError(f"safety variant must be one of {', '.join(SAFETY_VARIANTS)}, got {variant!r}")
+    v = SAFETY_VARIANTS[variant]
+    return replace(cfg, safety=replace(cfg.safety, contact_detection=v["contact_detection"], ssm=v["ssm"],
+                                       pfl=v["pfl"], preemptive_stiffness=v["preemptive_stiffness"]))
+
+
 def run_hand(cfg: Config, sc: HandScenario, method: str, policy: str, index: Any, *, keep_trace: bool = True,
              tol_rad: float = 0.05, params: Mapping[str, Any] | None = None,
-             camera_only: list[Shape] | None = None) -> HandRun:
+             camera_only: list[Shape] | None = None, safety: str = "paper") -> HandRun:
     """Run one scenario; ``cfg`` must already carry the experiment grid (``experiment_config``). ``params``:
     dotted config keys set over :func:`hand_config`'s settings (``softarm tune`` searches them).
-    ``camera_only``: extra shapes the camera sees but the physics does not (benchmarks/grey_policy.py)."""
-    cfg = with_keys(hand_config(cfg, method), params or {})
+    ``camera_only``: extra shapes the camera sees but the physics does not (benchmarks/grey_policy.py).
+    ``safety`` picks the safety layers first (:data:`SAFETY_VARIANTS`; "paper": the paper's avoidance alone)."""
+    cfg = with_keys(safety_config(hand_config(cfg, method), safety), params or {})
     pol, lo, hi = POLICIES[policy]
     period = 1.0 / cfg.loop.rate_hz
     plant = SoftArmPlant(cfg, seed=sc.seed, q0=sc.q_a)
@@ -298,6 +318,7 @@ def run_hand(cfg: Config, sc: HandScenario, method: str, policy: str, index: Any
         grey = np.asarray([e["occluded"] / cells for e in vision.log]) if vision.log else np.zeros(1)
         run.metrics.update(cameras=len(cfg.cameras), grey_share_mean=float(grey.mean()),
                            grey_share_max=float(grey.max()))
+        run.metrics.update(safety_metrics(runner.service, forces))
         if not keep_trace:
             run.force_n = {}
         return run
@@ -343,6 +364,25 @@ def _held_s(run: HandRun) -> float:
             nxt = run.fallback[i + 1][0] if i + 1 < len(run.fallback) else end
             total += nxt - t
     return round(total, 4)
+
+
+def safety_metrics(svc: Any, forces: dict[str, tuple[FloatArray, FloatArray]],
+                   threshold_n: float = 1.0) -> dict[str, Any]:
+    """What the safety layer did: its contact events, and the detection delay after the first touch (the
+    first force above ``threshold_n`` on any body part, or the controller's start if it touched before) —
+    None without touch or detection."""
+    events = [e for e in svc.safety.events if "link" in e]
+    touch = [float(t[np.flatnonzero(f > threshold_n)[0]]) for t, f in forces.values() if np.any(f > threshold_n)]
+    t_touch = min(touch) if touch else None
+    runs = [t for t, st, _ in svc.supervisor.transitions if st.value == "running"]
+    if t_touch is not None and runs and t_touch < runs[0]:
+        t_touch = runs[0]  # touching before the controller runs (a body placed on the arm): onset = start
+    after = [e["t"] for e in events if t_touch is not None and e["t"] >= t_touch - 0.05]
+    before = [e["t"] for e in events if t_touch is None or e["t"] < t_touch - 0.05]
+    return {"contact_events": events, "resumes": [e for e in svc.safety.events if "resumed" in e],
+            "first_touch_s": t_touch,
+            "detection_delay_s": (after[0] - t_touch) if after and t_touch is not None else None,
+            "detections_without_touch": len(before)}
 
 
 def scenario_dict(sc: HandScenario) -> dict[str, Any]:

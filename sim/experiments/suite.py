@@ -118,7 +118,20 @@ def compare_kill(rows: list[dict[str, Any]], speeds: Mapping[int, float]) -> dic
     return out
 
 
-def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+def run_key(r: dict[str, Any]) -> str:
+    """``method/policy`` for the paper's avoidance alone, ``method/policy+safety`` with a safety layer."""
+    safety = r.get("safety", "paper")
+    return f"{r['method']}/{r['policy']}" + ("" if safety == "paper" else f"+{safety}")
+
+
+SPEED_BINS = ((0.0, 0.5), (0.5, 1.0), (1.0, math.inf))
+
+
+def _quasi_static_peak(r: dict[str, Any]) -> float:
+    return max((v["quasi_static_peak_n"] for v in r["iso"].values()), default=0.0)
+
+
+def summarise(rows: list[dict[str, Any]], speeds: dict[int, float] | None = None) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for key in sorted({_key(r) for r in rows}):
         rs = [r for r in rows if _key(r) == key]

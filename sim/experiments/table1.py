@@ -102,6 +102,7 @@ class Trace:
     t_step: float = 0.0
     t_impact: float | None = None
     frames: int = 0
+    contacts: list[dict[str, Any]] = field(default_factory=list)  # the safety layer's contact events
 
 
 def _run(cfg: Config, task: Table1Task, strategy: str, contact: bool, index: Any) -> Trace:
@@ -138,7 +139,8 @@ def _run(cfg: Config, task: Table1Task, strategy: str, contact: bool, index: Any
         fr = np.concatenate([np.zeros(max(0, n - len(fr_log))), np.ravel(fr_log)[-n:]]) if fr_log else np.zeros(n)
         tr = Trace(t, rec.series("q")[:, 0].copy(), rec.series("q_ref")[:, 0].copy(),
                    rec.series("pt")[:, 0] * (100.0 / cfg.pressure.pt_max_bar), fr, t_step=t_step,
-                   frames=vision.processed if vision else 0)
+                   frames=vision.processed if vision else 0,
+                   contacts=[e for e in runner.service.safety.events if "link" in e])
         if contact and plant.contact_history is not None:
             h = plant.contact_history
             tr.force_t, tr.force_n = h.arrays()
@@ -170,9 +172,13 @@ def contact_metrics(tr: Trace, task: Table1Task) -> dict[str, float | None]:
 
 def run_table1(out_dir: Path, cfg: Config | None = None, task: Table1Task | None = None,
                strategies: list[str] | None = None, plots: bool = True,
-               progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+               progress: Callable[[str], None] | None = None, detector: bool = False) -> dict[str, Any]:
+    """The paper's Table I; ``detector``: the contact observer and its reaction on (otherwise the paper's
+    set-up: no safety layer beyond the stiffness policy)."""
     task = task or Table1Task()
     cfg = step_config(experiment_config(cfg or load_config(), grid=task.grid))
+    cfg = replace(cfg, safety=replace(cfg.safety, contact_detection=detector, ssm=False, pfl=False,
+                                      preemptive_stiffness=False))
     # the contact runs press the arm into the clamped plate for 3 s on purpose: a blocked joint, which the
     # service's motion check (controller/safety/plausibility.py) would rightly stop after 0.2 s
     cfg = replace(cfg, control=replace(cfg.control, motion_check_s=0.0))
@@ -190,6 +196,9 @@ def run_table1(out_dir: Path, cfg: Config | None = None, task: Table1Task | None
         m["stiffness_pct_at_step"] = float(np.mean(hit[name].pt_pct[sel])) if sel.any() else math.nan
         m["min_stiffness_pct_contact_run"] = float(np.min(hit[name].pt_pct))
         m["camera_frames"] = hit[name].frames
+        m["detections_free_run"] = len(free[name].contacts)
+        d = hit[name].contacts
+        m["detection_delay_contact_s"] = (d[0]["t"] - hit[name].t_impact) if d and hit[name].t_impact else None
         res[name] = m
         if progress:
             progress(f"{name:8s} overshoot {m['overshoot_pct']:6.2f} %  mean error {m['mean_error_rad']:.3f} rad  "
@@ -200,7 +209,7 @@ def run_table1(out_dir: Path, cfg: Config | None = None, task: Table1Task | None
         plot_fig9(free, task, out_dir / "fig9_step.png")
         plot_fig10(hit, task, out_dir / "fig10_contact.png")
         figures = ["fig9_step.png", "fig10_contact.png"]
-    doc = {"experiment": "table1", "task": asdict(task), "cforce_method": cfg.cforce.method,
+    doc = {"experiment": "table1", "task": asdict(task), "cforce_method": cfg.cforce.method, "detector": detector,
            "cforce_torque": "not applied (stiffness only, as in the paper's VST tests)",
            "stiffness": {"k1": cfg.stiffness.k1, "k2": cfg.stiffness.k2},
            "strategies": res, "paper": PAPER, "figures": figures,

@@ -167,6 +167,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"configuration: {path or 'embedded defaults'}")
     for line in lines:
         print(line)
+    from controller.safety.config_check import safety_warnings
+
+    for w in safety_warnings(cfg):
+        print(f"WARNING: {w}")
     if problems:
         for prob in problems:
             print(f"REFUSED: {prob}")

@@ -12,6 +12,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="comma-separated subset of MAX,MIN,V-VST,CF-VSTa,CF-VSTb (default: all)")
     parser.add_argument("--grid", type=int, default=32, help="C-space cells per joint axis for the camera's CF-VST")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNGs")
+    parser.add_argument("--detector", action="store_true",
+                        help="contact observer and reaction on (docs/safety.md); default: the paper's set-up")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -20,7 +22,7 @@ def run(args: argparse.Namespace) -> int:
 
     names = args.strategies.split(",") if args.strategies else None
     res = run_table1(args.out, load_config(args.config), Table1Task(grid=args.grid), names, plots=not args.no_plots,
-                     progress=print)
+                     progress=print, detector=args.detector)
     print((args.out / "table1.md").read_text(encoding="utf-8"))
     print(f"wrote {args.out / 'results.json'} in {res['wall_s']} s")
     return 0

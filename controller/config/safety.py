@@ -1,0 +1,68 @@
+"""Safety functions beyond avoidance: contact detection and reaction, speed and separation monitoring (SSM),
+power and force limiting (PFL), pre-emptive softening (docs/safety.md). Every function can be switched off
+(``softarm check-config`` warns when one is)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from controller.config.schema import ConfigError, spec
+
+REACTIONS = ("hold", "float", "retract")
+BODY_REGIONS = ("hand", "forearm", "chest")
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    contact_detection: bool = spec(True, doc="generalized-momentum observer on the joints; reacts to a contact")
+    observer_gain_per_s: float = spec(100.0, lo=1.0, hi=2000.0, unit="1/s",
+                                      doc="K_O: the residual follows the external torque with this bandwidth")
+    contact_threshold_nm: tuple[float, ...] = spec([4.5, 1.8, 0.3], lo=0.01, hi=1000.0, unit="Nm", length=3,
+                                                   doc="|residual_j| above this is a contact")
+    contact_release_ratio: float = spec(0.5, lo=0.05, hi=1.0,
+                                        doc="a contact has ended when every |residual_j| < ratio * threshold")
+    contact_limit_margin_rad: float = spec(0.03, lo=0.0, hi=0.5, unit="rad",
+                                           doc="a joint this close to its hard stop is not used for detection")
+    reaction: tuple[str, ...] = spec(["retract", "hold"], choices=list(REACTIONS),
+                                     doc="stages run in order on a contact: hold (stop the reference, minimum "
+                                         "stiffness), float (gravity compensation only, minimum stiffness), "
+                                         "retract (move retract_rad away along the residual)")
+    retract_rad: float = spec(0.1, lo=0.0, hi=1.0, unit="rad", doc="how far a retract moves (joint space)")
+    reaction_stiffness_pct: float = spec(30.0, lo=1.0, hi=100.0, unit="%", doc="stiffness while reacting")
+    hold_escalate_s: float = spec(0.2, lo=0.0, hi=10.0, unit="s",
+                                  doc="a hold still pressed this long turns to float (a clamp is released); "
+                                      "0 = never")
+    resume_clear_s: float = spec(1.0, lo=0.0, hi=600.0, unit="s",
+                                 doc="resume the task by itself once the contact has been clear this long "
+                                     "(and the separation, when known, above resume_clear_m); 0 = only on "
+                                     "the operator's resume command")
+    resume_clear_m: float = spec(0.15, lo=0.0, hi=5.0, unit="m", doc="separation needed for an automatic resume")
+    ssm: bool = spec(False, doc="speed and separation monitoring (ISO/TS 15066 5.5.4); needs a perception source")
+    human_speed_mps: float = spec(1.6, lo=0.0, hi=5.0, unit="m/s", doc="v_h when no approach speed is measured")
+    processing_s: float = spec(0.015, lo=0.0, hi=1.0, unit="s",
+                               doc="perception time per frame (mapping + C-Force prepare), part of T_r")
+    stopping_time_s: float = spec(0.25, lo=0.0, hi=5.0, unit="s", doc="T_s measured on the plant at full speed")
+    stopping_distance_m: float = spec(0.05, lo=0.0, hi=2.0, unit="m", doc="B measured on the plant at full speed")
+    intrusion_m: float = spec(0.0, lo=0.0, hi=1.0, unit="m", doc="C: reach of a body part before it is seen")
+    sensor_uncertainty_m: float = spec(0.03, lo=0.0, hi=1.0, unit="m", doc="Z_d: separation measurement error")
+    robot_uncertainty_m: float = spec(0.01, lo=0.0, hi=1.0, unit="m", doc="Z_r: arm position error")
+    unknown_speed_scale: float = spec(0.5, lo=0.0, hi=1.0,
+                                      doc="reference speed scale while the separation is unknown")
+    resume_speed_rate_per_s: float = spec(2.0, lo=0.1, hi=1000.0, unit="1/s",
+                                          doc="how fast the speed scale may rise again (it falls at once)")
+    pfl: bool = spec(False, doc="power and force limiting: cap the arm's speed near a person (Annex A)")
+    body_region: str = spec("hand", choices=list(BODY_REGIONS), doc="the region PFL protects (its limits)")
+    preemptive_stiffness: bool = spec(False, doc="soften from separation and time to contact (composes with "
+                                                "the configured policy: the lower P_t wins)")
+    preempt_distance_m: float = spec(0.2, lo=0.0, hi=5.0, unit="m",
+                                     doc="separation at which pre-emptive softening starts")
+    preempt_ttc_s: float = spec(0.3, lo=0.0, hi=10.0, unit="s",
+                                doc="time to contact at which the arm is already at the reaction stiffness")
+
+    def validate(self) -> None:
+        if not self.reaction:
+            raise ConfigError("reaction: needs at least one stage (hold, float or retract)")
+        for stage in self.reaction[:-1]:
+            if stage != "retract":
+                raise ConfigError(f"reaction: {stage!r} never ends, so it can only be the last stage "
+                                  f"(got {list(self.reaction)})")

@@ -1,0 +1,207 @@
+"""Contact detection from proprioception: a generalized-momentum observer (De Luca / Haddadin).
+
+The arm's dynamics M(q) qdd + C(q, qd) qd + G(q) = tau + tau_ext give, for the momentum p = M(q) qd,
+dp/dt = tau + C^T qd - G + tau_ext. The residual
+
+    r = K_O (p - p0 - integral(tau + C^T qd - G + r) dt)
+
+follows tau_ext through a first-order lag of bandwidth K_O (dr/dt = K_O (tau_ext - r)) and needs neither
+the joint acceleration nor the inverse of M. Here tau is what the muscles give at the *measured* pressures
+and q (``MuscleModel.torque``, the model the actuator inverse uses) minus the passive joint damping at the
+measured P_t (``robot.damping_max_nms`` scaled by P_t / P_t,max, as the plant has it); M, C^T qd and G come
+from ``ArmModel``. The discrete form integrates one sampling interval exactly for a constant tau_ext:
+r_k = a r_(k-1) + (1 - a) ((p_k - p_(k-1)) / dt - mean(beta_(k-1), beta_k)), a = exp(-K_O dt),
+beta = tau + C^T qd - G (trapezoid: the pressures ramp inside a period).
+
+Detection: any joint's |r_j| above its threshold ``safety.contact_threshold_nm[j]`` in one sample raises
+it; it clears when every |r_j| has fallen below ``contact_release_ratio`` times its threshold (hysteresis).
+Isolation: a force on link k gives r = J_k^T F, which is zero on the joints outboard of k, so the contacted
+link is the most distal joint whose residual exceeds its threshold. A joint within
+``contact_limit_margin_rad`` of its hard stop is not used (the stop's reaction is an external torque too).
+The thresholds were set against the model error that the perturbed plant produces in fast free motion
+(docs/safety.md).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.control.actuator import MuscleModel
+from controller.control.arm_model import ArmModel
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ContactEvent:
+    """A detection: when, which link (0-based), the residual then (Nm) and the joint that tripped."""
+
+    t: float
+    link: int
+    residual_nm: tuple[float, ...]
+    joint: int
+
+    @property
+    def reason(self) -> str:
+        r = ", ".join(f"{x:+.2f}" for x in self.residual_nm)
+        return f"contact on link {self.link + 1} (external torque [{r}] Nm, joint {self.joint + 1} over threshold)"
+
+
+class MomentumObserver:
+    """The residual r (Nm per joint) from q, qd and the measured muscle pressures, one update per sample."""
+
+    def __init__(self, arm: ArmModel, muscles: MuscleModel, damping_max_nms: FloatArray | tuple[float, ...],
+                 pt_max_bar: float, gain_per_s: float) -> None:
+        if not gain_per_s > 0.0:
+            raise ValueError(f"observer gain must be > 0, got {gain_per_s}")
+        self.arm, self.muscles, self.gain = arm, muscles, float(gain_per_s)
+        self._damp_per_bar = np.asarray(damping_max_nms, dtype=float) / pt_max_bar
+        self.r = np.zeros(arm.n)
+        self.tau_model = np.zeros(arm.n)
+        self._p: list[float] | None = None
+        self._beta = [0.0] * arm.n
+        self._t = math.nan
+        # the per-cycle path works on Python floats (3 joints: ~8x cheaper than the numpy forms, which
+        # stay as the reference: ArmModel.mass_matrix / coriolis_transpose_qd / gravity_torque, tests)
+        b = arm._b_matrix()
+        self._b = [[float(x) for x in row] for row in b]
+        self._inertia = [float(x) for x in arm.link_inertia]
+        m, L = arm.masses, arm.lengths
+        outboard = np.concatenate([np.cumsum(m[::-1])[::-1][1:], [0.0]])
+        self._gc = [float(x) for x in -arm.gravity * (L * outboard + 0.5 * m * L)]
+        self._dpb = [float(x) for x in self._damp_per_bar]
+        mu = muscles
+        self._mus = ([float(x) for x in mu.radius], mu.area * 1e5, mu.a, mu.b, mu.k, mu.eps0, mu.l0, 1.0 / mu.k)
+
+    def reset(self) -> None:
+        """Forget the history (after a gap or a NaN): the next sample restarts at r = 0."""
+        self._p = None
+        self.r[:] = 0.0
+        self._t = math.nan
+
+    @property
+    def initialised(self) -> bool:
+        return self._p is not None
+
+    def joint_torque(self, q: FloatArray, qd: FloatArray, p_ag: FloatArray, p_ant: FloatArray) -> FloatArray:
+        """tau the muscles and the passive damping exert at the measured pressures (Nm)."""
+        tau = self.muscles.torque(q, p_ag, p_ant)
+        return np.asarray(tau - self._damp_per_bar * (np.asarray(p_ag) + np.asarray(p_ant)) * qd)
+
+    def momentum_terms(self, q: list[float], qd: list[float], p_ag: list[float],
+                       p_ant: list[float]) -> tuple[list[float], list[float], list[float]]:
+        """(p = M qd, beta = tau + C^T qd - G, tau) on Python floats: the numpy forms' arithmetic."""
+        n = len(q)
+        th, w = [0.0] * n, [0.0] * n
+        a_th = a_w = 0.0
+        for j in range(n):
+            a_th += q[j]
+            a_w += qd[j]
+            th[j], w[j] = a_th, a_w
+        b, inertia = self._b, self._inertia
+        p_th, d_th = [0.0] * n, [0.0] * n
+        for i in range(n):
+            bi = b[i]
+            acc = inertia[i] * w[i]
+            dacc = 0.0
+            for k in range(n):
+                x = th[i] - th[k]
+                acc += bi[k] * math.cos(x) * w[k]
+                dacc -= bi[k] * math.sin(x) * w[i] * w[k]
+            p_th[i], d_th[i] = acc, dacc
+        radius, ab, a, bb, kk, eps0, l0, e_hi = self._mus
+        p, beta, tau = [0.0] * n, [0.0] * n, [0.0] * n
+        sp = sd = sg = 0.0
+        for j in range(n - 1, -1, -1):
+            sp += p_th[j]
+            sd += d_th[j]
+            sg += self._gc[j] * math.sin(th[j])
+            r = radius[j]
+            d = r * q[j] / l0
+            e = eps0 + d
+            e = 0.0 if e < 0.0 else (e_hi if e > e_hi else e)
+            u = 1.0 - kk * e
+            c_ag = ab * (a * u * u - bb)
+            c_ag = 0.0 if c_ag < 0.0 else c_ag
+            e = eps0 - d
+            e = 0.0 if e < 0.0 else (e_hi if e > e_hi else e)
+            u = 1.0 - kk * e
+            c_ant = ab * (a * u * u - bb)
+            c_ant = 0.0 if c_ant < 0.0 else c_ant
+            tj = r * (p_ag[j] * c_ag - p_ant[j] * c_ant) - self._dpb[j] * (p_ag[j] + p_ant[j]) * qd[j]
+            p[j], tau[j] = sp, tj
+            beta[j] = tj + sd - sg
+        return p, beta, tau
+
+    def update(self, t: float, q: FloatArray, qd: FloatArray, p_ag: FloatArray, p_ant: FloatArray,
+               max_gap_s: float = 0.05) -> FloatArray:
+        """One sample at time ``t``; returns r (kept in ``self.r``). Non-finite input or a gap resets."""
+        qs, qds, pa, pb = q.tolist(), qd.tolist(), p_ag.tolist(), p_ant.tolist()
+        if not all(math.isfinite(x) for x in (*qs, *qds, *pa, *pb)):
+            self.reset()
+            return self.r
+        p, beta, tau = self.momentum_terms(qs, qds, pa, pb)
+        out_r, out_tau = self.r, self.tau_model
+        for j, x in enumerate(tau):
+            out_tau[j] = x
+        dt = t - self._t
+        if self._p is None or not (0.0 < dt <= max_gap_s):
+            self._p, self._beta, self._t = p, beta, t
+            out_r[:] = 0.0
+            return out_r
+        a = math.exp(-self.gain * dt)
+        p0, b0 = self._p, self._beta
+        for j in range(len(p)):
+            est = (p[j] - p0[j]) / dt - 0.5 * (beta[j] + b0[j])
+            out_r[j] = a * float(out_r[j]) + (1.0 - a) * est
+        self._p, self._beta, self._t = p, beta, t
+        return out_r
+
+
+class ContactDetector:
+    """Per-joint thresholds with hysteresis and contacted-link isolation on top of a residual."""
+
+    def __init__(self, threshold_nm: FloatArray | tuple[float, ...], release_ratio: float,
+                 limits: FloatArray | tuple[float, ...], limit_margin_rad: float) -> None:
+        if not (0.0 < release_ratio <= 1.0):
+            raise ValueError(f"release ratio must be in (0, 1], got {release_ratio}")
+        self.on = [float(x) for x in threshold_nm]
+        if not all(x > 0.0 for x in self.on):
+            raise ValueError(f"contact thresholds must be > 0, got {self.on}")
+        self.off = [x * release_ratio for x in self.on]
+        self._near = [float(x) - limit_margin_rad for x in limits]
+        self.active = False
+        self.event: ContactEvent | None = None
+
+    def reset(self) -> None:
+        self.active, self.event = False, None
+
+    def _magnitudes(self, r: FloatArray, q: FloatArray) -> list[float]:
+        """|r_j|, 0 for a joint at its hard stop."""
+        return [abs(x) if abs(qj) < lim else 0.0 for x, qj, lim in zip(r.tolist(), q.tolist(), self._near,
+                                                                        strict=True)]
+
+    def update(self, t: float, r: FloatArray, q: FloatArray) -> ContactEvent | None:
+        """The new event when a contact starts this sample, else None (``active`` says whether one lasts)."""
+        mag = self._magnitudes(r, q)
+        if self.active:
+            if all(m < off for m, off in zip(mag, self.off, strict=True)):
+                self.active = False
+            return None
+        rel = [m / on for m, on in zip(mag, self.on, strict=True)]
+        if max(rel) <= 1.0:
+            return None
+        self.active = True
+        # the most distal joint carrying a clear share of its threshold: outboard joints see no torque
+        link = max(j for j, x in enumerate(rel) if x > 0.5)
+        joint = max(range(len(rel)), key=rel.__getitem__)
+        self.event = ContactEvent(t, link, tuple(float(x) for x in r), joint)
+        return self.event
+
+    def clear_below(self, r: FloatArray, q: FloatArray) -> bool:
+        """True when every usable joint's residual is under its release level."""
+        return all(m < off for m, off in zip(self._magnitudes(r, q), self.off, strict=True))

@@ -1,0 +1,297 @@
+"""The safety layer the loop calls every running cycle: contact detection and reaction, speed and separation
+monitoring (SSM), power and force limiting (PFL) and pre-emptive softening (docs/safety.md).
+
+Two calls from ``ControllerService._control``: :meth:`SafetyLayer.step` before the reference is evaluated
+(observer, detector, reaction stages, the reference's speed scale — all through the trajectory's own
+methods: ``hold``, ``move_to``, ``set_rate``), and :meth:`SafetyLayer.limit` once tau and P_t are computed
+(float: tau = G(q) only; reacting: P_t at most the reaction stiffness; pre-emptive P_t cap).
+
+Reaction stages (``safety.reaction``, run in order; only ``retract`` ends by itself):
+``retract`` moves ``retract_rad`` along the residual (the direction the contact pushes: the arm yields),
+``hold`` stops the reference where the arm is, ``float`` leaves gravity compensation alone. All at the
+reaction stiffness. A hold still pressed for ``hold_escalate_s`` turns to float (a clamp is let go); a new
+contact during a reaction starts the stages again from where the arm is. The task resumes on the operator's
+``resume`` or by itself once the contact has been clear for ``resume_clear_s`` and the separation (when
+perception measures one) is above ``resume_clear_m``.
+
+SSM: S_p(v_r) = v_h (T_r + T_s) + v_r T_r + B(v_r) + C + Z_d + Z_r with B(v_r) = B v_r / v_nom (the measured
+full-speed stopping distance B scaled down, conservative for a braking distance growing with v^2); the
+largest v_r with separation >= S_p(v_r) sets the reference's speed scale v_r / v_nom, 0 (protective stop)
+below S_p(0); v_h is the measured approach speed, ``human_speed_mps`` (1.6) when there is none. T_r =
+camera latency + one frame + processing + two loop periods + valve dead time. Separation unknown with a
+perception source attached (no snapshot yet, or no separation in it): ``unknown_speed_scale``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.config import Config
+from controller.control.actuator import MuscleModel
+from controller.control.arm_model import ArmModel
+from controller.control.trajectory import PointToPoint
+from controller.safety.contact import ContactDetector, ContactEvent, MomentumObserver
+from controller.safety.iso import pfl_max_speed
+
+FloatArray = NDArray[np.float64]
+RETRACT_LIMIT_MARGIN_RAD = 0.05
+
+
+@dataclass(frozen=True)
+class Separation:
+    """What the layer knows of the nearest body: distance (m), approach speed (m/s), nearest link."""
+
+    distance_m: float | None
+    approach_mps: float | None
+    nearest_link: int | None
+    measured: bool  # True: separation_m from perception; False: the nearest seen point (fallback)
+
+
+def separation_of(snap: Any) -> Separation:
+    """The snapshot's separation fields when it has them (``separation_m``, ``approach_mps``,
+    ``nearest_link``; None = unknown), else its nearest seen point ``min_distance_m``."""
+    if snap is None:
+        return Separation(None, None, None, False)
+    sep = getattr(snap, "separation_m", None)
+    if sep is not None and not math.isnan(sep):  # inf: the tracker ran and saw no body
+        app = getattr(snap, "approach_mps", None)
+        link = getattr(snap, "nearest_link", None)
+        return Separation(float(sep), None if app is None or not math.isfinite(app) else float(app),
+                          None if link is None else int(link), True)
+    md = getattr(snap, "min_distance_m", None)
+    return Separation(float(md) if md is not None and math.isfinite(md) else None, None, None, False)
+
+
+class SafetyLayer:
+    def __init__(self, cfg: Config, arm: ArmModel, muscles: MuscleModel, period_s: float) -> None:
+        s = self.cfg = cfg.safety
+        self.arm, self.period = arm, period_s
+        self.observer = MomentumObserver(arm, muscles, cfg.robot.damping_max_nms, cfg.pressure.pt_max_bar,
+                                         s.observer_gain_per_s) if s.contact_detection else None
+        self.detector = ContactDetector(s.contact_threshold_nm, s.contact_release_ratio, arm.limits,
+                                        s.contact_limit_margin_rad)
+        self.residual = np.zeros(arm.n)
+        self.pt_max = cfg.pressure.pt_max_bar
+        self.pt_react = self.pt_max * s.reaction_stiffness_pct / 100.0
+        self.pt_cap = math.inf
+        self.reaction = ""          # the stage running now ('' = none)
+        self._stage = 0
+        self._stage_t0 = 0.0
+        self._saved_target: FloatArray | None = None
+        self._clear_since = math.nan
+        self._resume_now = False
+        self.last_event: ContactEvent | None = None
+        self.events: deque[dict[str, Any]] = deque(maxlen=32)
+        # SSM / PFL
+        c = cfg.camera
+        self.t_r = c.latency_ms / 1e3 + 1.0 / c.rate_hz + s.processing_s + 2.0 * period_s + \
+            cfg.plant.valve_dead_time_s
+        reach_out = np.cumsum(arm.lengths[::-1])[::-1]  # joint j to the tip
+        self.v_nom = float(np.sum(np.asarray(cfg.control.max_velocity_radps) * reach_out))
+        self.speed_scale = 1.0
+        self.ssm_state = "off"
+        self.s_p = math.nan
+        self.separation = Separation(None, None, None, False)
+        self._lim = np.asarray(arm.limits, dtype=float) - RETRACT_LIMIT_MARGIN_RAD
+        self._pfl_cache: tuple[int, int | None, float] = (-1, None, 1.0)
+
+    @property
+    def reacting(self) -> bool:
+        return bool(self.reaction)
+
+    # ------------------------------------------------------------------ per cycle
+    def step(self, now: float, q: FloatArray, qd: FloatArray, p_ag: FloatArray, p_ant: FloatArray,
+             traj: PointToPoint, snap: Any, perception_attached: bool) -> ContactEvent | None:
+        """Observer, detection, reaction stages and the reference's speed scale; the new contact (or None)."""
+        ev = None
+        if self.observer is not None:
+            r = self.observer.update(now, q, qd, p_ag, p_ant)
+            self.residual[:] = r
+            ev = self.detector.update(now, r, q)
+        if ev is not None:
+            self._on_contact(ev, now, q, traj)
+        self.separation = separation_of(snap) if perception_attached else Separation(None, None, None, False)
+        if self.reaction:
+            self._run_stages(now, q, traj)
+        self._speed(now, q, traj, perception_attached)
+        self._preempt()
+        return ev
+
+    def limit(self, tau: FloatArray, pt: FloatArray, gravity: FloatArray) -> None:
+        """Reaction and pre-emptive limits on this cycle's tau and P_t (in place)."""
+        if self.reaction == "float":
+            tau[:] = gravity
+        cap = self.pt_cap
+        if self.reaction:
+            cap = min(cap, self.pt_react)
+        if cap < math.inf:
+            np.minimum(pt, cap, out=pt)
+
+    # ------------------------------------------------------------------ reactions
+    def _on_contact(self, ev: ContactEvent, now: float, q: FloatArray, traj: PointToPoint) -> None:
+        if not self.reaction:
+            self._saved_target = traj.target.copy()
+        self.last_event = ev
+        self.events.append({"t": round(ev.t, 4), "link": ev.link + 1, "joint": ev.joint + 1,
+                            "residual_nm": [round(x, 3) for x in ev.residual_nm], "reaction": self.cfg.reaction[0]})
+        self._start_stage(0, now, q, traj)
+
+    def _start_stage(self, i: int, now: float, q: FloatArray, traj: PointToPoint) -> None:
+        self._stage, self._stage_t0 = i, now
+        self.reaction = stage = self.cfg.reaction[i]
+        self._clear_since = math.nan
+        traj.set_rate(1.0, now)
+        traj.hold(q, now)
+        if stage == "retract":
+            r = self.residual
+            norm = float(np.linalg.norm(r))
+            if norm > 0.0 and self.cfg.retract_rad > 0.0:
+                # along the residual, short of the joint limits, and never back against it (a joint already
+                # beyond the margin stays where it is rather than being pulled into the contact)
+                step = self.cfg.retract_rad * r / norm
+                goal = np.where(step > 0.0, np.maximum(q, np.minimum(q + step, self._lim)),
+                                np.minimum(q, np.maximum(q + step, -self._lim)))
+                traj.move_to(goal, now)
+
+    def _run_stages(self, now: float, q: FloatArray, traj: PointToPoint) -> None:
+        stage = self.reaction
+        if stage == "retract" and traj.done(now) and self._stage + 1 < len(self.cfg.reaction):
+            self._start_stage(self._stage + 1, now, q, traj)
+        elif stage == "hold" and self.detector.active and self.cfg.hold_escalate_s > 0.0 and \
+                now - self._stage_t0 >= self.cfg.hold_escalate_s:
+            self.reaction = "float"
+        if self.reaction == "float":
+            traj.hold(q, now)  # the reference follows the arm: no jump when it resumes
+        # resume: the operator's command, or clear (no contact, separation known and large) long enough
+        sep = self.separation.distance_m
+        # the separation counts only when it is a body's (the nearest seen point is often the table)
+        clear = not self.detector.active and (not self.separation.measured or
+                                              sep is not None and sep >= self.cfg.resume_clear_m)
+        if not clear:
+            self._clear_since = math.nan
+        elif self._clear_since != self._clear_since:
+            self._clear_since = now
+        auto = self.cfg.resume_clear_s > 0.0 and clear and now - self._clear_since >= self.cfg.resume_clear_s
+        if self._resume_now or auto:
+            self._resume(now, q, traj, "operator" if self._resume_now else "clear")
+
+    def request_resume(self) -> tuple[bool, str]:
+        """The operator's resume (applied by the next cycle); refused while the contact is still there."""
+        if not self.reaction:
+            return False, "no contact reaction to resume from"
+        if self.detector.active:
+            return False, "contact still detected (residual above the release level)"
+        self._resume_now = True
+        return True, ""
+
+    def operator_move(self) -> None:
+        """The operator sent a new move: it ends a contact reaction (the move is the resume)."""
+        if self.reaction:
+            self.events.append({"t": None, "resumed": "move command"})
+            self.reaction, self._resume_now, self._saved_target = "", False, None
+
+    def _resume(self, now: float, q: FloatArray, traj: PointToPoint, why: str) -> None:
+        self._resume_now = False
+        self.reaction = ""
+        self.events.append({"t": round(now, 4), "resumed": why})
+        traj.hold(q, now)
+        if self._saved_target is not None:
+            traj.move_to(self._saved_target, now)
+        self._saved_target = None
+
+    def reset(self) -> None:
+        """Forget reactions and the observer's history (after a stop, fault or reset)."""
+        self.reaction, self._resume_now, self._saved_target = "", False, None
+        self.detector.reset()
+        if self.observer is not None:
+            self.observer.reset()
+
+    # ------------------------------------------------------------------ reporting (telemetry thread copies)
+    def telemetry(self) -> dict[str, Any]:
+        sep = self.separation.distance_m
+        return {"reaction": self.reaction, "contact": self.detector.active, "residual_nm": self.residual.copy(),
+                "ssm": self.ssm_state, "safety_speed_scale": self.speed_scale,
+                "ssm_distance_m": math.nan if sep is None else sep, "protective_distance_m": self.s_p}
+
+    def status(self) -> dict[str, Any]:
+        s = self.cfg
+        return {"contact_detection": s.contact_detection, "reaction": list(s.reaction),
+                "reacting": self.reaction or None, "contact": self.detector.active, "ssm": self.ssm_state,
+                "speed_scale": round(self.speed_scale, 3),
+                "reaction_time_s": round(self.t_r, 4), "events": list(self.events)[-10:]}
+
+    # ------------------------------------------------------------------ SSM, PFL, pre-emptive stiffness
+    def protective_distance(self, v_r: float, v_h: float) -> float:
+        """S_p (m) for robot speed v_r and human speed v_h."""
+        s = self.cfg
+        b = s.stopping_distance_m * min(1.0, v_r / self.v_nom)
+        return v_h * (self.t_r + s.stopping_time_s) + v_r * self.t_r + b + s.intrusion_m + \
+            s.sensor_uncertainty_m + s.robot_uncertainty_m
+
+    def _speed(self, now: float, q: FloatArray, traj: PointToPoint, attached: bool) -> None:
+        s = self.cfg
+        target = 1.0
+        if self.reaction:
+            target, self.ssm_state = 1.0, "reacting"
+        elif attached and s.ssm:
+            sep = self.separation
+            if sep.distance_m is None:
+                target, self.ssm_state, self.s_p = s.unknown_speed_scale, "unknown", math.nan
+            else:
+                v_h = sep.approach_mps if sep.approach_mps is not None else s.human_speed_mps
+                v_h = max(0.0, v_h)
+                base = self.protective_distance(0.0, v_h)
+                self.s_p = base
+                v_allowed = (sep.distance_m - base) / (self.t_r + s.stopping_distance_m / self.v_nom)
+                target = min(1.0, max(0.0, v_allowed / self.v_nom))
+                self.ssm_state = "stop" if target <= 0.0 else ("limited" if target < 1.0 else "clear")
+        else:
+            self.ssm_state = "off"
+        if attached and s.pfl and not self.reaction:
+            target = min(target, self._pfl_scale(q))
+        # falls at once, rises at a bounded rate
+        if target < self.speed_scale:
+            self.speed_scale = target
+        else:
+            self.speed_scale = min(target, self.speed_scale + s.resume_speed_rate_per_s * self.period)
+        traj.set_rate(self.speed_scale, now)
+
+    def _pfl_scale(self, q: FloatArray) -> float:
+        """Speed scale so that the nearest link's tip moves no faster than v_rel,max (Annex A); recomputed when
+        the nearest link changes or every 50 cycles (the effective mass changes with q)."""
+        link = self.separation.nearest_link
+        key = int(round(float(np.sum(q)) * 20.0))  # ~0.05 rad bins of the configuration
+        ck, cl, cv = self._pfl_cache
+        if ck == key and cl == link:
+            return cv
+        links = [link] if link is not None and 0 <= link < self.arm.n else list(range(self.arm.n))
+        m_r = max(self.arm.effective_mass(q, k, 1.0) for k in links)
+        v = pfl_max_speed(self.cfg.body_region, m_r)
+        scale = min(1.0, v / self.v_nom)
+        self._pfl_cache = (key, link, scale)
+        return scale
+
+    def _preempt(self) -> None:
+        """P_t cap from separation and time to contact: reaction stiffness at 0 m or at preempt_ttc_s, none
+        beyond preempt_distance_m and preempt_ttc_s (linear in between, the lower of the two)."""
+        s = self.cfg
+        sep = self.separation
+        if not s.preemptive_stiffness or sep.distance_m is None or not sep.measured:
+            # only a measured body separation: the nearest seen point is often the table or a wall
+            self.pt_cap = math.inf
+            return
+        d = max(0.0, sep.distance_m - s.sensor_uncertainty_m)
+        v_h = sep.approach_mps if sep.approach_mps is not None else s.human_speed_mps
+        f = 1.0
+        if s.preempt_distance_m > 0.0:
+            f = min(f, d / s.preempt_distance_m)
+        if v_h > 0.0 and s.preempt_ttc_s > 0.0:
+            f = min(f, (d / v_h) / s.preempt_ttc_s)
+        f = max(0.0, f)
+        self.pt_cap = math.inf if f >= 1.0 else self.pt_react + f * (self.pt_max - self.pt_react)

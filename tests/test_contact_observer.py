@@ -1,0 +1,157 @@
+"""The generalized-momentum contact observer (controller/safety/contact.py) and its arm model.
+
+Model consistency with the simulated plant, the residual tracking an external torque, no detection in fast
+free motion on a perturbed plant (the controller's model nominal), detection of a hand contact within 10 ms
+of its onset, and contacted-link isolation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from controller.config import Config, load_config
+from controller.control.actuator import MuscleModel
+from controller.control.arm_model import ArmModel
+from controller.safety.contact import ContactDetector, MomentumObserver
+from sim.plant.arm import SoftArmPlant
+from sim.plant.contact import ObstacleSpec
+from sim.plant.perturb import PERTURBATIONS, perturbed_config
+from sim.runners.lockstep import LockstepRunner
+
+CFG = load_config()
+ARM = ArmModel.from_config(CFG.robot)
+
+
+def test_mass_matrix_is_symmetric_positive_and_coriolis_identity() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        q, qd = rng.uniform(-1, 1, 3), rng.uniform(-2, 2, 3)
+        m = ARM.mass_matrix(q)
+        assert np.allclose(m, m.T) and np.all(np.linalg.eigvalsh(m) > 0)
+        c = ARM.coriolis_matrix(q, qd)
+        h = 1e-6
+        m_dot = (ARM.mass_matrix(q + h * qd) - ARM.mass_matrix(q - h * qd)) / (2 * h)
+        n = m_dot - 2 * c
+        assert np.allclose(n, -n.T, atol=1e-7)  # M_dot - 2C skew: the passivity property the observer uses
+        assert np.allclose(c.T @ qd, ARM.coriolis_transpose_qd(q, qd), atol=1e-7)
+
+
+def test_arm_model_dynamics_match_the_plant() -> None:
+    """With the muscles empty, qdd of the plant = M^-1 (tau_ext - C qd - G) of the model."""
+    plant = SoftArmPlant(CFG, q0=(0.3, -0.4, 0.5), qd0=(0.8, -0.6, 1.0), p0_bar=(0.0, 0.0))
+    tau_ext = np.array([0.9, -0.4, 0.12])
+    plant.set_external_torque(tau_ext)
+    q, qd = plant.q, plant.qd
+    dt = 2e-3
+    plant.step(dt)
+    qdd_plant = (plant.qd - qd) / dt
+    qdd_model = np.linalg.solve(ARM.mass_matrix(q), tau_ext - ARM.coriolis_matrix(q, qd) @ qd - ARM.gravity_torque(q))
+    assert np.allclose(qdd_plant, qdd_model, rtol=0.05, atol=0.3)
+
+
+def _runner(cfg: Config, plant_cfg: Config | None = None, q0: tuple[float, float, float] = (0.0, 0.0, 0.0),
+            **plant_kw: object) -> LockstepRunner:
+    plant = SoftArmPlant(plant_cfg or cfg, q0=q0, **plant_kw)  # type: ignore[arg-type]
+    r = LockstepRunner(cfg, plant=plant, record_s=20)
+    r.start()
+    return r
+
+
+def test_residual_tracks_an_external_torque_and_isolates_the_link() -> None:
+    cfg = replace(CFG, safety=replace(CFG.safety, reaction=("hold",)))
+    r = _runner(cfg)
+    try:
+        s = r.service
+        s.move_to((0.3, 0.2, 0.1))
+        r.run(2.0)
+        small = np.array([1.0, 0.5, 0.1])  # under every threshold: estimated, not a contact
+        r.plant.set_external_torque(small)
+        r.run(0.2)
+        assert np.allclose(s.safety.residual, small, atol=0.25), s.safety.residual
+        assert not s.safety.events
+        r.plant.set_external_torque((6.0, 2.5, 0.0))  # a push on link 2: nothing on joint 3
+        r.run(0.05)
+        ev = s.safety.last_event
+        assert ev is not None and ev.link == 1, ev
+        assert s.safety.reaction == "hold"
+        assert s.supervisor.events and "contact on link 2" in s.supervisor.events[-1][2]
+    finally:
+        r.close()
+
+
+def test_isolation_picks_the_most_distal_loaded_joint() -> None:
+    det = ContactDetector((1.0, 1.0, 1.0), 0.5, ARM.limits, 0.03)
+    ev = det.update(0.0, np.array([5.0, 0.1, 0.05]), np.zeros(3))
+    assert ev is not None and ev.link == 0
+    det.reset()
+    ev = det.update(0.0, np.array([5.0, 3.0, 1.2]), np.zeros(3))
+    assert ev is not None and ev.link == 2
+    # hysteresis: stays active until every joint is under half its threshold
+    assert det.update(0.1, np.array([0.8, 0.2, 0.1]), np.zeros(3)) is None and det.active
+    det.update(0.2, np.array([0.4, 0.2, 0.1]), np.zeros(3))
+    assert not det.active
+    # a joint at its hard stop is ignored (the stop's reaction is an external torque too)
+    det.reset()
+    assert det.update(0.0, np.array([5.0, 0.0, 0.0]), np.array([0.99, 0.0, 0.0])) is None
+
+
+def test_observer_resets_on_nan_and_gaps() -> None:
+    obs = MomentumObserver(ARM, MuscleModel.from_config(CFG.muscles, CFG.pressure), CFG.robot.damping_max_nms,
+                           CFG.pressure.pt_max_bar, 100.0)
+    z, p = np.zeros(3), np.full(3, 2.0)
+    obs.update(0.0, z, z, p, p)
+    obs.update(0.002, z, z, p, p)
+    assert obs.initialised
+    obs.update(0.004, z, z, np.array([np.nan, 2.0, 2.0]), p)
+    assert not obs.initialised and np.all(obs.r == 0.0)
+    obs.update(0.006, z, z, p, p)
+    obs.update(0.5, z, z, p, p)  # a gap: restart, no jump
+    assert np.all(obs.r == 0.0)
+
+
+FULL_SPEED = [(0.9, 0.9, 0.9), (-0.9, -0.9, -0.9), (0.9, -0.9, 0.9), (-0.9, 0.9, -0.9), (0.0, 0.0, 0.0)]
+
+
+@pytest.mark.parametrize("pert", PERTURBATIONS, ids=[p.name for p in PERTURBATIONS])
+def test_no_detection_in_fast_free_motion_on_a_perturbed_plant(pert: object) -> None:
+    """The controller's model nominal, the plant's masses, muscle force and valve lag off by up to 20 / 15 / 50 %,
+    full-speed moves across the workspace: no contact is detected."""
+    r = _runner(CFG, perturbed_config(CFG, pert))  # type: ignore[arg-type]
+    try:
+        for q in FULL_SPEED:
+            r.service.move_to(q)
+            r.run(2.2)
+        res = np.abs(r.recorder.series("residual"))
+        assert not r.service.safety.events, r.service.safety.events
+        assert r.service.safety.reaction == ""
+        assert np.all(res.max(axis=0) < np.asarray(CFG.safety.contact_threshold_nm))
+    finally:
+        r.close()
+
+
+@pytest.mark.parametrize("pert", [PERTURBATIONS[0], PERTURBATIONS[1], PERTURBATIONS[6]],
+                         ids=["nominal", "heavy-weak", "light-strong-slow"])
+def test_hand_contact_detected_within_10_ms(pert: object) -> None:
+    """The arm swings into a resting ISO hand (0.6 kg, 75 N/mm on a kinematic mount); detection follows the
+    first touch (> 1 N) within 10 ms."""
+    r = _runner(CFG, perturbed_config(CFG, pert), q0=(0.6, 0.2, 0.1))  # type: ignore[arg-type]
+    try:
+        p = ARM.joint_positions(np.array([0.0, 0.0, 0.0]))
+        centre = 0.5 * (p[2] + p[3]) + np.array([0.02 + 0.045, 0.0])  # beside link 3 when the arm is upright
+        hand = r.plant.add_obstacle(ObstacleSpec("circle", 0.045, 0.0, (float(centre[0]), float(centre[1])), 0.0,
+                                                 0.6, 75e3, 50.0))
+        r.service.move_to((-0.6, -0.2, -0.1))
+        r.run(2.0)
+        t, f = hand.history.arrays()
+        touch = np.flatnonzero(f > 1.0)
+        assert touch.size, "the arm did not reach the hand"
+        t_touch = float(t[touch[0]])
+        events = [e for e in r.service.safety.events if "link" in e]
+        assert events, f"no detection (peak force {f.max():.0f} N)"
+        assert 0.0 <= events[0]["t"] - t_touch <= 0.010, (events[0], t_touch)
+        assert events[0]["link"] >= 2  # 1-based: link 2 or 3 (the hand sits beside link 3)
+    finally:
+        r.close()

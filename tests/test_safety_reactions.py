@@ -1,0 +1,274 @@
+"""Contact reactions (hold / float / retract), the supervisor event, the flight-recorder dump and resuming;
+speed and separation monitoring, PFL and pre-emptive softening (controller/safety/layer.py)."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from controller.config import Config, ConfigError, config_from_dict, load_config
+from controller.control.actuator import MuscleModel
+from controller.control.arm_model import ArmModel
+from controller.control.trajectory import PointToPoint
+from controller.safety.iso import ISO, impact_peak_force, pfl_max_speed
+from controller.safety.layer import SafetyLayer
+from controller.service.commands import Command
+from controller.service.flight_recorder import FlightRecorder, ServiceTap
+from controller.service.telemetry import decode, encode_state
+from sim.runners.lockstep import LockstepRunner
+
+CFG = load_config()
+PUSH = (8.0, 3.0, 0.0)  # a push on link 2, well above the thresholds
+
+
+def _cfg(**safety: object) -> Config:
+    return replace(CFG, safety=replace(CFG.safety, **safety))  # type: ignore[arg-type]
+
+
+def _pushed(cfg: Config, push: tuple[float, float, float] = PUSH) -> LockstepRunner:
+    r = LockstepRunner(cfg, q0=(0.0, 0.0, 0.0), record_s=20)
+    r.start()
+    r.service.move_to((0.5, 0.3, 0.2))
+    r.run(0.5)  # under way
+    r.plant.set_external_torque(push)
+    r.run_until(lambda: r.service.safety.reacting, 0.1)
+    assert r.service.safety.reacting, "the push was not detected"
+    return r
+
+
+@pytest.mark.parametrize("bad", [["hold", "retract"], ["float", "hold"], [], ["jump"]])
+def test_reaction_config_is_validated(bad: list[str]) -> None:
+    with pytest.raises(ConfigError):
+        config_from_dict({"safety": {"reaction": bad}})
+
+
+def test_hold_stops_the_reference_at_reaction_stiffness() -> None:
+    r = _pushed(_cfg(reaction=("hold",), hold_escalate_s=0.0, resume_clear_s=0.0))
+    try:
+        s = r.service
+        q_hold = s.trajectory.target.copy()
+        r.run(0.2)
+        assert s.safety.reaction == "hold"
+        assert np.allclose(s.trajectory.target, q_hold) and np.allclose(s.trajectory.q_ref, q_hold)
+        assert np.all(s.pt <= CFG.pressure.pt_max_bar * CFG.safety.reaction_stiffness_pct / 100 + 1e-9)
+        s._sample(r.t)
+        doc = decode(encode_state(s.telemetry.drain()[-1]))
+        assert doc["reaction"] == "hold" and doc["contact"] is True and len(doc["residual_nm"]) == 3
+        ev = s.supervisor.events[-1]
+        assert ev[1] == "contact" and "link 2" in ev[2] and "hold" in ev[2]
+        assert s.status()["safety"]["reacting"] == "hold"
+    finally:
+        r.close()
+
+
+def test_float_leaves_gravity_compensation_only_and_yields() -> None:
+    r = _pushed(_cfg(reaction=("float",), resume_clear_s=0.0))
+    try:
+        s = r.service
+        q0 = s.estimator.q.copy()
+        r.run(0.3)
+        assert s.safety.reaction == "float"
+        assert np.allclose(s.tau, s.controller.gravity)
+        assert s.estimator.q[0] - q0[0] > 0.05  # pushed along +q1 and nothing resists but the muscles' spring
+    finally:
+        r.close()
+
+
+def test_retract_moves_along_the_residual_then_holds_and_a_pressed_hold_floats() -> None:
+    # a push on joint 2 the arm can still resist at the reaction stiffness (joint 2's torque there ~2.8 Nm)
+    r = _pushed(_cfg(reaction=("retract", "hold"), retract_rad=0.1, hold_escalate_s=0.2, resume_clear_s=0.0),
+                push=(0.0, 2.5, 0.0))
+    try:
+        s = r.service
+        q_det = s.estimator.q.copy()
+        res = s.safety.residual.copy()
+        goal = s.trajectory.target.copy()
+        step = goal - q_det
+        assert s.safety.reaction == "retract"
+        assert float(step @ res) > 0.0 and np.linalg.norm(step) == pytest.approx(0.1, abs=0.01)
+        seen = []
+        for _ in range(400):
+            r.step()
+            if not seen or seen[-1] != s.safety.reaction:
+                seen.append(s.safety.reaction)
+        # retract ends by itself, the hold is still pressed after 0.2 s and lets go
+        assert seen[:3] == ["retract", "hold", "float"], seen
+    finally:
+        r.close()
+
+
+def test_resume_by_operator_and_automatically(tmp_path: Path) -> None:
+    # operator: refused while pressed, accepted when clear, back to the interrupted target
+    r = _pushed(_cfg(reaction=("hold",), hold_escalate_s=0.0, resume_clear_s=0.0))
+    try:
+        s = r.service
+        s.submit(Command("resume"))
+        r.step()
+        assert s.safety.reacting and s.replies.put_count >= 1
+        r.plant.set_external_torque((0.0, 0.0, 0.0))
+        r.run_until(lambda: not s.safety.detector.active, 0.5)
+        s.submit(Command("resume"))
+        r.run(0.01)
+        assert not s.safety.reacting
+        assert np.allclose(s.trajectory.target, (0.5, 0.3, 0.2))
+        r.run(2.0)
+        assert np.max(np.abs(s.estimator.q - (0.5, 0.3, 0.2))) < 0.03
+    finally:
+        r.close()
+    # automatic: clear for resume_clear_s, then the target again; the flight recorder dumped the contact
+    cfg = _cfg(reaction=("hold",), hold_escalate_s=0.0, resume_clear_s=0.3)
+    r = LockstepRunner(cfg, q0=(0.0, 0.0, 0.0), record_s=20)
+    rec = FlightRecorder(tmp_path, 500.0, pre_s=0.2, post_s=0.1)
+    r.service.flight = ServiceTap(rec, r.service)
+    try:
+        r.start()
+        s = r.service
+        s.move_to((0.5, 0.3, 0.2))
+        r.run(0.5)
+        r.plant.set_external_torque(PUSH)
+        r.run(0.1)
+        assert s.safety.reacting
+        r.plant.set_external_torque((0.0, 0.0, 0.0))
+        r.run(0.2)
+        assert s.safety.reacting  # clear, but not yet for 0.3 s
+        r.run(0.5)
+        assert not s.safety.reacting
+        assert any(e.get("resumed") == "clear" for e in s.safety.events)
+        r.run(2.0)
+        assert np.max(np.abs(s.estimator.q - (0.5, 0.3, 0.2))) < 0.03
+        assert rec.flush(5.0)
+        dumps = sorted(tmp_path.glob("*.json"))
+        assert dumps and "contact" in json.loads(dumps[0].read_text())["reason"]
+    finally:
+        rec.close()
+        r.close()
+
+
+# ---------------------------------------------------------------------------------------------------- SSM etc.
+def _layer(**safety: object) -> tuple[SafetyLayer, PointToPoint]:
+    cfg = _cfg(**safety)
+    arm = ArmModel.from_config(cfg.robot)
+    layer = SafetyLayer(cfg, arm, MuscleModel.from_config(cfg.muscles, cfg.pressure), 0.002)
+    traj = PointToPoint(cfg.control.max_velocity_radps, cfg.control.max_accel_radps2)
+    traj.move_to((0.8, 0.0, 0.0), 0.0)
+    return layer, traj
+
+
+def _snap(sep: float | None, approach: float | None = None, link: int | None = None,
+          min_d: float | None = None) -> SimpleNamespace:
+    return SimpleNamespace(separation_m=sep, approach_mps=approach, nearest_link=link, min_distance_m=min_d)
+
+
+def _run_layer(layer: SafetyLayer, traj: PointToPoint, snap: object, seconds: float = 0.5) -> None:
+    z, p = np.zeros(3), np.full(3, 2.5)
+    for k in range(int(seconds / 0.002)):
+        layer.step(k * 0.002, z, z, p, p, traj, snap, True)
+
+
+def test_ssm_stops_below_the_protective_distance_and_resumes_above() -> None:
+    layer, traj = _layer(ssm=True, pfl=False)
+    v_h = 1.0
+    sp0 = layer.protective_distance(0.0, v_h)
+    # S_p(0) = v_h (T_r + T_s) + C + Z_d + Z_r, with T_r from the camera and loop figures
+    c = CFG.camera
+    t_r = c.latency_ms / 1e3 + 1 / c.rate_hz + CFG.safety.processing_s + 2 * 0.002 + CFG.plant.valve_dead_time_s
+    assert layer.t_r == pytest.approx(t_r)
+    s = CFG.safety
+    assert sp0 == pytest.approx(v_h * (t_r + s.stopping_time_s) + s.intrusion_m + s.sensor_uncertainty_m
+                                + s.robot_uncertainty_m)
+    _run_layer(layer, traj, _snap(sp0 - 0.01, v_h))
+    assert layer.ssm_state == "stop" and layer.speed_scale == 0.0 and traj.rate == 0.0
+    _run_layer(layer, traj, _snap(sp0 + 0.05, v_h))
+    assert layer.ssm_state == "limited" and 0.0 < layer.speed_scale < 1.0
+    _run_layer(layer, traj, _snap(math.inf, None), 1.0)  # tracker ran, no body: clear
+    assert layer.ssm_state == "clear" and layer.speed_scale == 1.0
+    # the measured approach speed replaces v_h = 1.6; without it the default is used
+    _run_layer(layer, traj, _snap(0.5, None))
+    assert layer.s_p == pytest.approx(layer.protective_distance(0.0, 1.6))
+
+
+def test_ssm_falls_back_to_the_nearest_seen_point_and_to_unknown() -> None:
+    layer, traj = _layer(ssm=True, pfl=False)
+    _run_layer(layer, traj, _snap(None, min_d=0.05))
+    assert layer.ssm_state == "stop"  # nearest seen point at 5 cm with v_h = 1.6 m/s
+    _run_layer(layer, traj, _snap(None, min_d=None), 1.0)
+    assert layer.ssm_state == "unknown" and layer.speed_scale == pytest.approx(CFG.safety.unknown_speed_scale)
+    _run_layer(layer, traj, None, 0.1)
+    assert layer.ssm_state == "unknown"
+
+
+def test_pfl_formula_and_cap() -> None:
+    m_r = 0.4
+    hand = ISO["hand"]
+    mu = 1.0 / (1.0 / hand["mass_kg"] + 1.0 / m_r)
+    v = pfl_max_speed("hand", m_r)
+    assert v == pytest.approx(hand["transient_n"] / math.sqrt(mu * hand["stiffness_npm"]))
+    assert impact_peak_force("hand", m_r, v) == pytest.approx(hand["transient_n"])
+    # a heavier arm link or a stiffer region gives a lower speed
+    assert pfl_max_speed("hand", 2.0) < v
+    layer, traj = _layer(ssm=False, pfl=True, body_region="chest")
+    _run_layer(layer, traj, _snap(2.0, 0.0, 2), 0.1)
+    m_eff = ArmModel.from_config(CFG.robot).effective_mass(np.zeros(3), 2, 1.0)
+    assert layer.speed_scale == pytest.approx(min(1.0, pfl_max_speed("chest", m_eff) / layer.v_nom))
+
+
+def test_preemptive_softening_from_separation_and_time_to_contact() -> None:
+    layer, traj = _layer(ssm=False, pfl=False, preemptive_stiffness=True, preempt_distance_m=0.2, preempt_ttc_s=0.3)
+    pt = np.full(3, CFG.pressure.pt_max_bar)
+    _run_layer(layer, traj, _snap(1.0, 0.1), 0.01)
+    layer.limit(np.zeros(3), pt, np.zeros(3))
+    assert np.all(pt == CFG.pressure.pt_max_bar)  # far and slow: untouched
+    _run_layer(layer, traj, _snap(0.5, 2.0), 0.01)  # 0.5 m away at 2 m/s: 0.24 s to contact
+    layer.limit(np.zeros(3), pt, np.zeros(3))
+    assert np.all(pt < CFG.pressure.pt_max_bar)
+    pt[:] = CFG.pressure.pt_max_bar
+    _run_layer(layer, traj, _snap(0.02, 0.0), 0.01)  # touching distance: reaction stiffness
+    layer.limit(np.zeros(3), pt, np.zeros(3))
+    assert np.allclose(pt, layer.pt_react)
+    # the nearest seen point alone (often the table) does not soften the arm
+    pt[:] = CFG.pressure.pt_max_bar
+    _run_layer(layer, traj, _snap(None, min_d=0.02), 0.01)
+    layer.limit(np.zeros(3), pt, np.zeros(3))
+    assert np.all(pt == CFG.pressure.pt_max_bar)
+
+
+def test_trajectory_rate_scales_the_profile() -> None:
+    a = PointToPoint((1.0, 1.0, 1.0), (4.0, 4.0, 4.0))
+    b = PointToPoint((1.0, 1.0, 1.0), (4.0, 4.0, 4.0))
+    a.move_to((0.5, 0.0, 0.0), 0.0)
+    b.move_to((0.5, 0.0, 0.0), 0.0)
+    b.set_rate(0.5, 0.0)
+    assert np.allclose(a.update(0.2), b.update(0.4))
+    b.set_rate(0.0, 0.4)
+    assert np.allclose(b.update(1.0), a.update(0.2))  # stopped on the path
+    assert not b.done(5.0)
+    b.set_rate(1.0, 1.0)
+    assert np.allclose(b.update(1.3), a.update(0.5))
+
+
+def test_check_config_warns_about_disabled_safety_functions() -> None:
+    from controller.safety.config_check import safety_warnings
+
+    on = replace(CFG, perception=replace(CFG.perception, enabled=True),
+                 stiffness=replace(CFG.stiffness, policy="cf_vst"),
+                 safety=replace(CFG.safety, ssm=True, pfl=True, preemptive_stiffness=True))
+    assert safety_warnings(on) == []
+    off = replace(on, safety=replace(on.safety, contact_detection=False, ssm=False))
+    w = safety_warnings(off)
+    assert any("contact_detection" in x for x in w) and any("safety.ssm" in x for x in w)
+    assert any("perception.enabled" in x for x in safety_warnings(CFG))
+
+
+def test_strike_bound_two_mass_model() -> None:
+    """Without the hand's damper the two-mass strike peaks at v m_R sqrt(k / (m_H + m_R)) (closed form)."""
+    from sim.experiments.strike import analytic_limp_peak
+
+    v, m_h, m_r, k = 2.0, 0.6, 1.0, 75e3
+    assert analytic_limp_peak(v, m_h, m_r, k, 0.0) == pytest.approx(v * m_r * math.sqrt(k / (m_h + m_r)), rel=1e-3)
+    assert analytic_limp_peak(v, m_h, 2 * m_r, k, 0.0) > analytic_limp_peak(v, m_h, m_r, k, 0.0)
