@@ -233,8 +233,8 @@ safety:
   ssm: false
   human_speed_mps: 1.6
   processing_s: 0.015
-  stopping_time_s: 0.25
-  stopping_distance_m: 0.05
+  stopping_time_s: 0.5
+  stopping_distance_m: 0.17
   intrusion_m: 0.0
   sensor_uncertainty_m: 0.03
   robot_uncertainty_m: 0.01

@@ -41,8 +41,11 @@ class SafetyConfig:
     human_speed_mps: float = spec(1.6, lo=0.0, hi=5.0, unit="m/s", doc="v_h when no approach speed is measured")
     processing_s: float = spec(0.015, lo=0.0, hi=1.0, unit="s",
                                doc="perception time per frame (mapping + C-Force prepare), part of T_r")
-    stopping_time_s: float = spec(0.25, lo=0.0, hi=5.0, unit="s", doc="T_s measured on the plant at full speed")
-    stopping_distance_m: float = spec(0.05, lo=0.0, hi=2.0, unit="m", doc="B measured on the plant at full speed")
+    stopping_time_s: float = spec(0.5, lo=0.0, hi=5.0, unit="s",
+                                  doc="T_s: protective stop from full speed until every |qd| < 0.05 rad/s, "
+                                      "measured on the plant (0.43-0.50 s, docs/safety.md)")
+    stopping_distance_m: float = spec(0.17, lo=0.0, hi=2.0, unit="m",
+                                      doc="B: the tip's travel in that stop, measured (0.075-0.167 m)")
     intrusion_m: float = spec(0.0, lo=0.0, hi=1.0, unit="m", doc="C: reach of a body part before it is seen")
     sensor_uncertainty_m: float = spec(0.03, lo=0.0, hi=1.0, unit="m", doc="Z_d: separation measurement error")
     robot_uncertainty_m: float = spec(0.01, lo=0.0, hi=1.0, unit="m", doc="Z_r: arm position error")
