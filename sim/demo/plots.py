@@ -38,15 +38,17 @@ def write_plots(out: Path, rec: CycleRecorder, lateness_us: NDArray[np.float64],
         ax.set_ylim(-lim[j] - 0.1, lim[j] + 0.1)
         ax.set_ylabel(f"q{j + 1} (rad)")
         ax.grid(alpha=0.3)
-    axes[-1].legend(loc="lower right", ncol=3, fontsize=8)
     for i, tr in enumerate(summary.get("targets", [])):
         for ax in axes:
-            ax.axvline(tr["t_cmd_s"], color="0.5", lw=0.6, alpha=0.6)
+            ax.axvline(tr["t_cmd_s"], color="0.5", lw=0.6, alpha=0.6, label="move command sent" if i == 0 else None)
         label = f"T{i + 1}" + (f" {tr['stiffness_policy']}" if tr.get("stiffness_policy", "max") != "max" else "")
         axes[0].annotate(label, xy=(tr["t_cmd_s"], 1.0), xycoords=("data", "axes fraction"), xytext=(3, -12),
                          textcoords="offset points", fontsize=8, color="0.3")
+    axes[-1].legend(loc="lower right", ncol=4, fontsize=8)
+    axes[0].plot([], [], color="r", alpha=0.15, lw=6, label="beyond the joint limit")
+    axes[0].legend(loc="lower left", fontsize=8)
     axes[-1].set_xlabel("time (s)")
-    fig.suptitle("Joint angles vs reference (Arimoto PD + gravity compensation)")
+    fig.suptitle("Joint angles vs reference (Arimoto PD + gravity compensation); T1-T5: the targets")
     fig.tight_layout()
     names.append(_save(fig, out, "joints.png"))
 
@@ -107,6 +109,11 @@ def write_plots(out: Path, rec: CycleRecorder, lateness_us: NDArray[np.float64],
         a1.set_ylabel("cycles")
         a1.legend(fontsize=8)
         a1.set_title(f"Loop lateness at {lp['rate_hz']:g} Hz ({lp['overruns']} overruns)")
+    else:
+        a1.text(0.5, 0.5, "lock-step run on simulated time:\nno wake-up lateness to show", ha="center",
+                va="center", transform=a1.transAxes, fontsize=10, color="0.35")
+        a1.set_xticks([])
+        a1.set_yticks([])
     if compute_us.size:
         hi = max(float(np.percentile(compute_us, 99.9)) * 1.5, 10.0)
         a2.hist(np.clip(compute_us, 0, hi), bins=80, color="#2ca02c", log=True)
@@ -114,7 +121,8 @@ def write_plots(out: Path, rec: CycleRecorder, lateness_us: NDArray[np.float64],
         a2.axvline(lp["compute_us"]["p99"], color="k", ls="--", lw=1, label=f"p99 {lp['compute_us']['p99']} µs")
         a2.set_xlabel("controller compute per cycle (µs)")
         a2.legend(fontsize=8)
-        a2.set_title("Controller cycle (CAN poll → setpoints + SYNC)")
+        a2.set_ylabel("cycles")
+        a2.set_title("Controller cycle (CAN poll → setpoints + SYNC), wall-clock on this host")
     fig.tight_layout()
     names.append(_save(fig, out, "loop_timing.png"))
     plt.close("all")
