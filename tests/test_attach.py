@@ -110,7 +110,7 @@ def publisher() -> Iterator[str]:
         seq = 0
         while not stop.is_set():
             doc: dict[str, Any] = {"v": 1, "seq": seq, "t": seq * 0.01, "state": "running", "q": [0.1, 0.2, 0.3],
-                                   "f_r": [0.0, 0.5, 0.0], "separation_m": 0.25}
+                                   "f_r": [0.0, 0.5, 0.0], "separation_m": 0.25, "contact_events": 3}
             pub.put(json.dumps(doc).encode())
             seq += 1
             time.sleep(0.01)
@@ -133,7 +133,8 @@ def test_monitor_count_counts_views_shown(publisher: str, capsys: pytest.Capture
     views = out.split("softarm monitor — Ctrl-C to quit")
     with_data = [v for v in views if "q (rad)" in v]
     assert len(with_data) == 3  # three updates shown, not three messages taken in before the first draw
-    assert "separation_m 0.25" in with_data[-1]  # a field this monitor does not know is shown, not dropped
+    assert "contact_events 3" in with_data[-1]  # a field this monitor does not know is shown, not dropped
+    assert "separation 0.250 m" in with_data[-1] and "separation_m" not in with_data[-1]  # known: shown once
     assert "STATE RUNNING" in with_data[-1].upper()
     assert f"connecting to {publisher} (from --connect)" in err
 

@@ -59,7 +59,8 @@ _SHOWN = {"v", "key", "seq", "t", "cycle", "state", "reason", "q", "qd", "q_ref"
           "tau_achieved", "saturated", "p_cmd_ag", "p_cmd_ant", "p_meas_ag", "p_meas_ant", "pt", "stiffness_pct",
           "policy", "cforce", "cobstacle_age_s", "lateness_us", "compute_us", "overruns", "vision_stale",
           "speed_scale", "stall", "min_distance_m", "occupied_cells", "occluded_cells", "perception_update_ms",
-          "perception_e2e_ms", "hold", "fallback", "fallback_growth_m"}
+          "perception_e2e_ms", "hold", "fallback", "fallback_growth_m", "bodies", "separation_m", "approach_mps",
+          "nearest_link", "static_distance_m", "scene"}
 
 
 def _extra_fields(state: dict[str, Any]) -> str:
