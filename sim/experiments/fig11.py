@@ -180,6 +180,8 @@ def plot_fig11(sc: Fig11Scenario, snap: CObstacleSnapshot, q: FloatArray, fr: Fl
     ax.set_xlim(-1, 1)
     ax.set_ylim(-1, 1)
     ax.set_zlim(-1, 1)
+    for setter in (ax.set_xticks, ax.set_yticks, ax.set_zticks):
+        setter([-1.0, -0.5, 0.0, 0.5, 1.0])  # fewer ticks: the corner labels no longer run into each other
     ax.set_xlabel("q1 (rad)")
     ax.set_ylabel("q2 (rad)")
     ax.set_zlabel("q3 (rad)")
@@ -190,12 +192,12 @@ def plot_fig11(sc: Fig11Scenario, snap: CObstacleSnapshot, q: FloatArray, fr: Fl
     th = np.linspace(0, 2 * np.pi, 200)
     a2.fill(sc.centre[0] + sc.semi_axes[0] * np.cos(th), sc.centre[1] + sc.semi_axes[1] * np.sin(th),
             color="0.85", label="C-obstacle (projection)")
-    a2.plot(q[:, 0], q[:, 1], color="tab:blue", lw=1.6)
+    a2.plot(q[:, 0], q[:, 1], color="tab:blue", lw=1.6, label="trajectory (real plant)")
     if idx.size:
         a2.quiver(q[idx, 0], q[idx, 1], f[:, 0], f[:, 1], color="tab:red", angles="xy", scale_units="xy", scale=1,
-                  width=0.003)
-    a2.plot(*sc.start[:2], "o", color="tab:green", ms=8)
-    a2.plot(tg[:, 0], tg[:, 1], "*", color="tab:orange", ms=14)
+                  width=0.003, label="C-Force (40 Nm = 0.25 rad)")
+    a2.plot(*sc.start[:2], "o", color="tab:green", ms=8, label="start")
+    a2.plot(tg[:, 0], tg[:, 1], "*", color="tab:orange", ms=14, ls="none", label="targets")
     for i, p in enumerate(tg):
         a2.annotate(f"T{i + 1}", p[:2], xytext=(6, 6), textcoords="offset points")
     a2.set_xlim(-1, 1)
@@ -204,7 +206,7 @@ def plot_fig11(sc: Fig11Scenario, snap: CObstacleSnapshot, q: FloatArray, fr: Fl
     a2.grid(True, lw=0.3)
     a2.set_xlabel("q1 (rad)")
     a2.set_ylabel("q2 (rad)")
-    a2.legend(fontsize=8, loc="lower right")
+    a2.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3)  # outside: no target hidden
     a2.set_title("q1-q2 projection", fontsize=10)
     fig.suptitle("Fig. 11: 3-D C-space, injected ellipsoid C-obstacle; the arm's trajectory and its C-Forces")
     fig.tight_layout()
