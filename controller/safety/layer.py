@@ -107,15 +107,23 @@ class SafetyLayer:
 
     # ------------------------------------------------------------------ per cycle
     def step(self, now: float, q: FloatArray, qd: FloatArray, p_ag: FloatArray, p_ant: FloatArray,
-             traj: PointToPoint, snap: Any, perception_attached: bool) -> ContactEvent | None:
-        """Observer, detection, reaction stages and the reference's speed scale; the new contact (or None)."""
+             traj: PointToPoint, snap: Any, perception_attached: bool, defer: bool = False) -> ContactEvent | None:
+        """Observer, detection, reaction stages and the reference's speed scale; the new contact (or None).
+        ``defer``: a driven joint has not moved at all for a while (the motion check's window is open): a
+        stuck encoder or a blocked joint, which the motion check faults on — the contact is recorded but no
+        reaction starts, since a reaction's new reference would restart that check and hide the fault."""
         ev = None
         if self.observer is not None:
             r = self.observer.update(now, q, qd, p_ag, p_ant)
             self.residual[:] = r
             ev = self.detector.update(now, r, q)
         if ev is not None:
-            self._on_contact(ev, now, q, traj)
+            if defer:
+                self.events.append({"t": round(ev.t, 4), "link": ev.link + 1, "joint": ev.joint + 1,
+                                    "residual_nm": [round(x, 3) for x in ev.residual_nm],
+                                    "reaction": "none (a driven joint is not moving: left to the motion check)"})
+            else:
+                self._on_contact(ev, now, q, traj)
         self.separation = separation_of(snap) if perception_attached else Separation(None, None, None, False)
         if self.reaction:
             self._run_stages(now, q, traj)
@@ -162,7 +170,9 @@ class SafetyLayer:
     def _run_stages(self, now: float, q: FloatArray, traj: PointToPoint) -> None:
         stage = self.reaction
         if stage == "retract" and traj.done(now) and self._stage + 1 < len(self.cfg.reaction):
-            self._start_stage(self._stage + 1, now, q, traj)
+            # the next stage starts at the retract's goal, not at the measured q: a joint that did not move
+            # (stuck encoder, blocked joint) keeps its error, and the motion check still catches it
+            self._start_stage(self._stage + 1, now, traj.target.copy(), traj)
         elif stage == "hold" and self.detector.active and self.cfg.hold_escalate_s > 0.0 and \
                 now - self._stage_t0 >= self.cfg.hold_escalate_s:
             self.reaction = "float"

@@ -28,6 +28,11 @@ class MotionCheck:
         for j in range(len(self._t0)):
             self._t0[j] = math.nan
 
+    def stalled_for(self, now: float) -> float:
+        """How long the longest-open window has run (s; 0 when none): a driven joint that has not moved."""
+        open_t = [now - t for t in self._t0 if t == t]
+        return max(open_t, default=0.0)
+
     def update(self, now: float, q: Sequence[float], error: Sequence[float], exempt: bool) -> str:
         """The fault reason ('' when plausible). ``error`` = q_ref - q; ``exempt``: a C-Force acts."""
         if exempt:

@@ -394,8 +394,10 @@ class ControllerService:
         est = self.estimator
         q, qd = est.q, est.qd
         snap = self.perception.latest() if self.perception is not None else None
+        mc = self.motion_check
         ev = self.safety.step(now, q, qd, self.p_meas_ag, self.p_meas_ant, self.trajectory, snap,
-                              self.perception is not None)
+                              self.perception is not None,
+                              defer=mc.enabled and mc.stalled_for(now) >= 0.5 * mc.window_s)
         if ev is not None:
             self._on_contact(ev, now)
         q_ref = self.trajectory.update(now)
