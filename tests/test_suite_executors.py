@@ -85,3 +85,12 @@ def test_run_store_refuses_foreign_files(tmp_path: Path) -> None:
     again = RunStore(tmp_path, {"a": 1})
     assert again.select([(1, "md", "MAX")]) == [{"seed": 1, "method": "md", "policy": "MAX", "x": [1.5, 2]}]
     again.close()
+
+
+def test_config_keys_the_suite_sets_itself_are_named() -> None:
+    from controller.config import Config, with_keys
+    from sim.experiments.suite import ignored_config_keys
+
+    assert ignored_config_keys(Config()) == []
+    cfg = with_keys(Config(), {"cforce.ks": 0.3, "control.cforce_damping": 2.0, "cforce.radius_rad": 0.4})
+    assert ignored_config_keys(cfg) == ["cforce.ks", "control.cforce_damping"]  # radius: the suite keeps it

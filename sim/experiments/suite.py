@@ -151,6 +151,23 @@ def summarise(rows: list[dict[str, Any]], speeds: dict[int, float] | None = None
     return out
 
 
+#: keys ``hand_config`` / ``policy_for`` set for every run, whatever the ``--config`` file says
+HAND_CONFIG_KEYS = ("cforce.method", "cforce.ks", "cforce.max_force_nm", "cforce.taper", "control.cforce_damping",
+                    "control.cforce_leash_rad", "stiffness.policy", "stiffness.min_pct", "stiffness.max_pct",
+                    "stiffness.k2")
+
+
+def ignored_config_keys(cfg: Config) -> list[str]:
+    """Keys of ``cfg`` that differ from the defaults but that the suite sets itself (use ``--params``)."""
+    default = Config()
+    out = []
+    for key in HAND_CONFIG_KEYS:
+        sec, name = key.split(".")
+        if getattr(getattr(cfg, sec), name) != getattr(getattr(default, sec), name):
+            out.append(key)
+    return out
+
+
 def suite_jobs(scenarios: Sequence[HandScenario], methods: Sequence[str], policies: Sequence[str],
                params: Mapping[str, Any] | None = None, kill_before_s: float | None = None) -> list[RunJob]:
     """Every method x policy on every scenario (the same approaches: a paired comparison)."""

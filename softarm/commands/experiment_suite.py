@@ -45,6 +45,13 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     cfg = load_config(args.config)
+    from sim.experiments.suite import ignored_config_keys
+
+    ignored = ignored_config_keys(cfg)
+    if ignored:
+        print(f"softarm experiment suite: warning: {args.config} sets {', '.join(ignored)}, which the hand "
+              "experiments set for every run (hand_config); they are not used — pass such keys with --params FILE",
+              file=sys.stderr)
     params = None
     if args.params is not None:
         import yaml
