@@ -81,3 +81,16 @@ def test_joint_limit_only_checked_when_running() -> None:
     sup.step(h, 0.0)
     sup.step(h, 0.002)
     assert sup.state == State.READY  # resting against a limit is no reason to refuse a move back
+
+
+def test_a_note_never_overwrites_why_the_arm_faulted() -> None:
+    sup = running()
+    sup.note(0.005, "vision lost: protective stop")
+    assert sup.reason == "vision lost: protective stop"  # running: the note is the reason
+    h = healthy()
+    h.encoder_age_s = 0.5
+    sup.step(h, 0.006)
+    assert sup.state == State.FAULT and "encoder feedback stale" in sup.reason
+    sup.note(0.008, "vision back: resumed")
+    assert "encoder feedback stale" in sup.reason  # latched
+    assert sup.transitions[-1][2] == "vision back: resumed"  # still logged

@@ -109,8 +109,10 @@ class Supervisor:
 
     def note(self, now: float, reason: str) -> None:
         """A degraded mode inside the current state (e.g. running on a protective stop after vision loss):
-        the reason changes and the change is logged in ``transitions``; the state does not."""
-        self.reason = reason
+        the reason changes and the change is logged in ``transitions``; the state does not. In ``fault`` and
+        ``safe_stop`` the latched reason stays what it is (it says why the arm stopped); the note is logged."""
+        if self.state not in (State.FAULT, State.SAFE_STOP):
+            self.reason = reason
         self.transitions.append((now, self.state, reason))
         if len(self.transitions) > 64:
             del self.transitions[0]
