@@ -478,3 +478,35 @@ def test_can_fd_bus_carries_the_cyclic_frames_as_fd() -> None:
     finally:
         c.shutdown()
         d.shutdown()
+
+
+def test_kernel_filters_only_on_socketcan() -> None:
+    """socketcan gets the link's receive ids as kernel filters; other interfaces are left to the link's own
+    id lookup (python-can would filter them in software on every frame)."""
+    import can
+
+    from drivers.can.link import install_kernel_filters
+
+    class SocketcanBus(can.BusABC):  # stands in for python-can's class of that name (no socketcan here)
+        def __init__(self) -> None:
+            super().__init__(channel="fake")
+            self.applied: list[dict[str, object]] | None = None
+
+        def send(self, msg: can.Message, timeout: float | None = None) -> None:
+            return None
+
+        def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+            return None, True
+
+        def _apply_filters(self, filters: object) -> None:
+            self.applied = list(filters) if filters else None  # type: ignore[call-overload]
+
+    fake = SocketcanBus()
+    assert install_kernel_filters(fake, [0x181, 0x701, 0x081])
+    assert fake.applied == [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in (0x081, 0x181, 0x701)]
+    virtual = can.Bus(interface="virtual", channel="kernel-filter-test", receive_own_messages=False)
+    try:
+        assert not install_kernel_filters(virtual, [0x181])
+        assert virtual.filters is None
+    finally:
+        virtual.shutdown()

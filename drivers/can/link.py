@@ -21,7 +21,7 @@ import contextlib
 import logging
 import math
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -128,6 +128,17 @@ class _Tx:
     counter: int = field(default=0)
 
 
+def install_kernel_filters(bus: can.BusABC, ids: Iterable[int]) -> bool:
+    """On socketcan, accept only ``ids`` (11-bit) in the kernel (CAN_RAW_FILTER), so frames of other nodes on
+    the bus never wake the loop or cost it a system call; error frames still arrive (CAN_RAW_ERR_FILTER is
+    separate). Other interfaces filter in python-can's software path on every frame — slower than the
+    link's own id lookup — so they are left unfiltered. True when kernel filters are in place."""
+    if type(bus).__name__ != "SocketcanBus":
+        return False
+    bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(ids)])
+    return True
+
+
 class BoardLink:
     """The boards of one :class:`~drivers.can.layout.BoardLayout`, seen from the controller.
 
@@ -171,6 +182,7 @@ class BoardLink:
             hb = HeartbeatCodec(node)
             self._rx[hb.can_id] = _Rx(_KIND_HEARTBEAT, node, node, 0, hb.dlc, -1, 0, hb._st.unpack)
             self._add(EmcyCodec(node), _KIND_EMCY, node, 0)
+        self.kernel_filtered = install_kernel_filters(bus, self._rx)
 
     def _add(self, codec: PressureFbCodec | EncoderFbCodec | EmcyCodec, kind: int, index: int, step: int) -> None:
         self._rx[codec.can_id] = _Rx(kind, index, codec.node_id, codec.seed, codec.dlc, codec.crc_pos, step,
