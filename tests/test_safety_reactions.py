@@ -161,8 +161,9 @@ def _layer(**safety: object) -> tuple[SafetyLayer, PointToPoint]:
 
 
 def _snap(sep: float | None, approach: float | None = None, link: int | None = None,
-          min_d: float | None = None) -> SimpleNamespace:
-    return SimpleNamespace(separation_m=sep, approach_mps=approach, nearest_link=link, min_distance_m=min_d)
+          min_d: float | None = None, status: tuple[str, ...] = ()) -> SimpleNamespace:
+    return SimpleNamespace(separation_m=sep, approach_mps=approach, nearest_link=link, min_distance_m=min_d,
+                           scene_status=status)
 
 
 def _run_layer(layer: SafetyLayer, traj: PointToPoint, snap: object, seconds: float = 0.5) -> None:
@@ -231,8 +232,13 @@ def test_preemptive_softening_from_separation_and_time_to_contact() -> None:
     _run_layer(layer, traj, _snap(0.02, 0.0), 0.01)  # touching distance: reaction stiffness
     layer.limit(np.zeros(3), pt, np.zeros(3))
     assert np.allclose(pt, layer.pt_react)
-    # the nearest seen point alone (often the table) does not soften the arm
+    # the nearest seen point alone (often the table) does not soften the arm, nor a separation from a
+    # degraded static/dynamic split (no background: every seen point counts as a body)
     pt[:] = CFG.pressure.pt_max_bar
+    _run_layer(layer, traj, _snap(0.02, 0.0, status=("no_background",)), 0.01)
+    layer.limit(np.zeros(3), pt, np.zeros(3))
+    assert np.all(pt == CFG.pressure.pt_max_bar)
+    assert not layer.separation.measured
     _run_layer(layer, traj, _snap(None, min_d=0.02), 0.01)
     layer.limit(np.zeros(3), pt, np.zeros(3))
     assert np.all(pt == CFG.pressure.pt_max_bar)

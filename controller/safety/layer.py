@@ -62,8 +62,11 @@ def separation_of(snap: Any) -> Separation:
     if sep is not None and not math.isnan(sep):  # inf: the tracker ran and saw no body
         app = getattr(snap, "approach_mps", None)
         link = getattr(snap, "nearest_link", None)
+        # a degraded static/dynamic split (e.g. no background learned) makes every seen point a "body": the
+        # distance is then the nearest seen point — used for SSM, not as a body's separation (resume, softening)
+        body = not tuple(getattr(snap, "scene_status", ()) or ())
         return Separation(float(sep), None if app is None or not math.isfinite(app) else float(app),
-                          None if link is None else int(link), True)
+                          None if link is None else int(link), body)
     md = getattr(snap, "min_distance_m", None)
     return Separation(float(md) if md is not None and math.isfinite(md) else None, None, None, False)
 
