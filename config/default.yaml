@@ -184,7 +184,7 @@ perception:
   fallback_hold: true
   fallback_stiffness_pct: 50.0
   cpu_affinity: []
-  nice: 5
+  nice: 0
   isolation: process
   monitor_rate_hz: 2.0
 cforce:

@@ -118,7 +118,10 @@ class PerceptionConfig:
                                          doc="vision lost: P_t while held (never the V-VST maximum)")
     cpu_affinity: tuple[int, ...] = spec([], lo=0, hi=4095,
                                          doc="isolation process: CPUs the perception process runs on; [] = any")
-    nice: int = spec(5, lo=0, hi=19, doc="isolation process: the perception process's nice value (below the loop)")
+    nice: int = spec(0, lo=0, hi=19,
+                     doc="isolation process: the perception process's nice value (the loop is SCHED_FIFO and above "
+                         "it anyway; > 0 only yields to other ordinary processes, and a starved perception "
+                         "process means stale vision)")
     isolation: str = spec("process", choices=["process", "thread"],
                           doc="softarm controller: perception (depth frames, eq. 2) in its own process, handing "
                               "snapshots over shared memory, or a thread of the loop's process")
