@@ -30,6 +30,11 @@ class JointEstimator:
     def initialised(self) -> bool:
         return self._stamp is not None
 
+    @property
+    def stamp(self) -> float:
+        """Sampling time of the newest sample in ``q``/``qd`` (NaN before the first)."""
+        return math.nan if self._stamp is None else self._stamp
+
     def reset(self) -> None:
         self._stamp = None
         self.qd[:] = 0.0

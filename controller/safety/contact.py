@@ -139,7 +139,13 @@ class MomentumObserver:
 
     def update(self, t: float, q: FloatArray, qd: FloatArray, p_ag: FloatArray, p_ant: FloatArray,
                max_gap_s: float = 0.05) -> FloatArray:
-        """One sample at time ``t``; returns r (kept in ``self.r``). Non-finite input or a gap resets."""
+        """One sample at time ``t`` — the *sampling* time of q (the encoder's, not the loop's wake-up: a late
+        cycle must not stretch dt under an unchanged momentum step); returns r (kept in ``self.r``). The same
+        ``t`` again (a cycle without a new encoder sample: late feedback) keeps r as it is — a zero momentum
+        change over a nonzero dt would read the whole dynamic torque as external. Non-finite input or a gap
+        resets."""
+        if self._p is not None and t == self._t:
+            return self.r
         qs, qds, pa, pb = q.tolist(), qd.tolist(), p_ag.tolist(), p_ant.tolist()
         if not all(math.isfinite(x) for x in (*qs, *qds, *pa, *pb)):
             self.reset()

@@ -110,14 +110,16 @@ class SafetyLayer:
 
     # ------------------------------------------------------------------ per cycle
     def step(self, now: float, q: FloatArray, qd: FloatArray, p_ag: FloatArray, p_ant: FloatArray,
-             traj: PointToPoint, snap: Any, perception_attached: bool, defer: bool = False) -> ContactEvent | None:
+             traj: PointToPoint, snap: Any, perception_attached: bool, defer: bool = False,
+             sample_t: float = math.nan) -> ContactEvent | None:
         """Observer, detection, reaction stages and the reference's speed scale; the new contact (or None).
         ``defer``: a driven joint has not moved at all for a while (the motion check's window is open): a
         stuck encoder or a blocked joint, which the motion check faults on — the contact is recorded but no
-        reaction starts, since a reaction's new reference would restart that check and hide the fault."""
+        reaction starts, since a reaction's new reference would restart that check and hide the fault.
+        ``sample_t``: when q and qd were sampled (the estimator's stamp); the observer runs on that clock."""
         ev = None
         if self.observer is not None:
-            r = self.observer.update(now, q, qd, p_ag, p_ant)
+            r = self.observer.update(sample_t if sample_t == sample_t else now, q, qd, p_ag, p_ant)
             self.residual[:] = r
             ev = self.detector.update(now, r, q)
         if ev is not None:

@@ -397,7 +397,7 @@ class ControllerService:
         mc = self.motion_check
         ev = self.safety.step(now, q, qd, self.p_meas_ag, self.p_meas_ant, self.trajectory, snap,
                               self.perception is not None,
-                              defer=mc.enabled and mc.stalled_for(now) >= 0.5 * mc.window_s)
+                              defer=mc.enabled and mc.stalled_for(now) >= 0.5 * mc.window_s, sample_t=est.stamp)
         if ev is not None:
             self._on_contact(ev, now)
         q_ref = self.trajectory.update(now)

@@ -239,7 +239,9 @@ def write_realtime_report(path: Path, s: dict[str, Any], plots: list[str]) -> No
     lines += ["", "## The hand", "", h["scenario"] + f". Camera {h['camera_rate_hz']:g} Hz, "
               f"{h['camera_latency_ms']:g} ms latency; perception grid {h['perception_grid']}^3; physics "
               f"{h['physics_rate_hz']:g} Hz; feedback timeout {h['feedback_timeout_ms']:g} ms, board watchdog "
-              f"{h['watchdog_timeout_ms']:g} ms (relaxed for a PC without a real-time kernel; defaults 20 / 50 ms).",
+              f"{h['watchdog_timeout_ms']:g} ms (relaxed for a PC without a real-time kernel; defaults 20 / 50 ms). "
+              "Contact detection (the momentum observer) is off in this demo: in real time its residual "
+              "exceeds its thresholds with nothing touching the arm (docs/experiments.md).",
               "",
               f"- true minimum clearance arm–hand/forearm: {_cm(h['min_clearance_m'])}; nearest obstacle point the "
               f"camera-fed C-obstacle reported: {_cm(h['min_estimated_distance_m'])} (the table under the arm "
