@@ -41,6 +41,7 @@ from controller.perception.arm_depth import arm_segments
 from controller.perception.background import Background, render_boxes
 from controller.perception.camera_model import PinholeCamera
 from controller.perception.cobstacle import BodyTrack
+from controller.perception.scan import capsules_box, segment_dist2
 
 F32 = NDArray[np.float32]
 FloatArray = NDArray[np.float64]
@@ -63,14 +64,7 @@ def nearest_per_label(labels: NDArray[np.int32], nlab: int, depth: NDArray[np.fl
         csum[i, 1] = 0.0
         csum[i, 2] = 0.0
     n = segs.shape[0]
-    lo = np.empty(3)
-    hi = np.empty(3)
-    rmax = 0.0
-    for k in range(n):
-        rmax = max(rmax, radii[k])
-    for j in range(3):
-        lo[j] = min(segs[:, 0, j].min(), segs[:, 1, j].min()) - rmax
-        hi[j] = max(segs[:, 0, j].max(), segs[:, 1, j].max()) + rmax
+    lo, hi = capsules_box(segs, radii)
     for p in range(labels.shape[0]):
         lab = labels[p]
         if lab <= 0:
@@ -93,13 +87,7 @@ def nearest_per_label(labels: NDArray[np.int32], nlab: int, depth: NDArray[np.fl
         if best > 0.0 and best < np.inf and bx * bx + by * by + bz * bz >= best * best:
             continue
         for k in range(n):
-            ax, ay, az = segs[k, 0, 0], segs[k, 0, 1], segs[k, 0, 2]
-            wx, wy, wz = segs[k, 1, 0] - ax, segs[k, 1, 1] - ay, segs[k, 1, 2] - az
-            ww = max(wx * wx + wy * wy + wz * wz, 1e-18)
-            px, py, pz = x - ax, y - ay, z - az
-            s = min(max((px * wx + py * wy + pz * wz) / ww, 0.0), 1.0)
-            dx, dy, dz = px - s * wx, py - s * wy, pz - s * wz
-            dd = math.sqrt(dx * dx + dy * dy + dz * dz) - radii[k]
+            dd = math.sqrt(segment_dist2(x, y, z, segs, k)) - radii[k]
             if dd < dist[lab]:
                 dist[lab] = dd
                 pix[lab] = p
@@ -130,13 +118,7 @@ def leading_patch(labels: NDArray[np.int32], depth: NDArray[np.float32], rays: N
         z = pos[2] + rays[p, 2] * d
         best = np.inf
         for k in range(n):
-            ax, ay, az = segs[k, 0, 0], segs[k, 0, 1], segs[k, 0, 2]
-            wx, wy, wz = segs[k, 1, 0] - ax, segs[k, 1, 1] - ay, segs[k, 1, 2] - az
-            ww = max(wx * wx + wy * wy + wz * wz, 1e-18)
-            qx, qy, qz = x - ax, y - ay, z - az
-            t = min(max((qx * wx + qy * wy + qz * wz) / ww, 0.0), 1.0)
-            dx, dy, dz = qx - t * wx, qy - t * wy, qz - t * wz
-            best = min(best, math.sqrt(dx * dx + dy * dy + dz * dz) - radii[k])
+            best = min(best, math.sqrt(segment_dist2(x, y, z, segs, k)) - radii[k])
         if best <= dmin[lab] + band:
             psum[lab, 0] += x
             psum[lab, 1] += y
@@ -154,14 +136,7 @@ def split_static(seen: NDArray[np.float32], bg: NDArray[np.float32], band: NDArr
     the nearest static / dynamic point's distance to the capsules. ``bg`` 0 = unknown, ``boxes`` inf = none.
     out = [static distance, dynamic distance, static count, dynamic count, known static pixels, deviating]."""
     n = segs.shape[0]
-    lo = np.empty(3)
-    hi = np.empty(3)
-    rmax = 0.0
-    for k in range(n):
-        rmax = max(rmax, radii[k])
-    for j in range(3):
-        lo[j] = min(segs[:, 0, j].min(), segs[:, 1, j].min()) - rmax
-        hi[j] = max(segs[:, 0, j].max(), segs[:, 1, j].max()) + rmax
+    lo, hi = capsules_box(segs, radii)
     best_s, best_d = np.inf, np.inf
     ns = nd = known = dev = 0
     for p in range(seen.shape[0]):

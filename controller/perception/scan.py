@@ -167,20 +167,41 @@ def min_distance(points: NDArray[np.float64], segs: NDArray[np.float64], radii: 
     return best
 
 
+@njit(cache=True, nogil=True, inline="always")
+def capsules_box(segs: NDArray[np.float64], radii: NDArray[np.float64]) -> tuple[NDArray[np.float64],
+                                                                                 NDArray[np.float64]]:
+    """The axis-aligned box around capsules (segments ``segs[k]`` = (a, b), radii): its distance to a point
+    bounds the point's distance to every capsule surface from below, so a scan can skip points beyond it."""
+    lo = np.empty(3)
+    hi = np.empty(3)
+    rmax = 0.0
+    for k in range(segs.shape[0]):
+        rmax = max(rmax, radii[k])
+    for j in range(3):
+        lo[j] = min(segs[:, 0, j].min(), segs[:, 1, j].min()) - rmax
+        hi[j] = max(segs[:, 0, j].max(), segs[:, 1, j].max()) + rmax
+    return lo, hi
+
+
+@njit(cache=True, nogil=True, inline="always")
+def segment_dist2(x: float, y: float, z: float, segs: NDArray[np.float64], k: int) -> float:
+    """Squared distance from the point (x, y, z) to segment ``segs[k]`` (a capsule's axis)."""
+    ax, ay, az = segs[k, 0, 0], segs[k, 0, 1], segs[k, 0, 2]
+    wx, wy, wz = segs[k, 1, 0] - ax, segs[k, 1, 1] - ay, segs[k, 1, 2] - az
+    ww = max(wx * wx + wy * wy + wz * wz, 1e-18)
+    px, py, pz = x - ax, y - ay, z - az
+    s = min(max((px * wx + py * wy + pz * wz) / ww, 0.0), 1.0)
+    dx, dy, dz = px - s * wx, py - s * wy, pz - s * wz
+    return float(dx * dx + dy * dy + dz * dz)
+
+
 @njit(cache=True, nogil=True)
 def min_distance_pixels(depth: NDArray[np.float32], rays: NDArray[np.float64], pos: NDArray[np.float64],
                         segs: NDArray[np.float64], radii: NDArray[np.float64]) -> float:
     """Smallest distance from the back-projected obstacle pixels (finite, > 0) to the capsules' surfaces."""
     best = np.inf
     n = segs.shape[0]
-    lo = np.empty(3)
-    hi = np.empty(3)
-    rmax = 0.0
-    for k in range(n):
-        rmax = max(rmax, radii[k])
-    for j in range(3):
-        lo[j] = min(segs[:, 0, j].min(), segs[:, 1, j].min()) - rmax
-        hi[j] = max(segs[:, 0, j].max(), segs[:, 1, j].max()) + rmax
+    lo, hi = capsules_box(segs, radii)
     for p in range(depth.shape[0]):
         d = np.float64(depth[p])
         if not (d > 0.0 and d < np.inf):
@@ -195,13 +216,7 @@ def min_distance_pixels(depth: NDArray[np.float32], rays: NDArray[np.float64], p
         if bx * bx + by * by + bz * bz >= best * best and best > 0.0:
             continue
         for k in range(n):
-            ax, ay, az = segs[k, 0, 0], segs[k, 0, 1], segs[k, 0, 2]
-            wx, wy, wz = segs[k, 1, 0] - ax, segs[k, 1, 1] - ay, segs[k, 1, 2] - az
-            ww = max(wx * wx + wy * wy + wz * wz, 1e-18)
-            px, py, pz = x - ax, y - ay, z - az
-            s = min(max((px * wx + py * wy + pz * wz) / ww, 0.0), 1.0)
-            dx, dy, dz = px - s * wx, py - s * wy, pz - s * wz
-            d2 = dx * dx + dy * dy + dz * dz
+            d2 = segment_dist2(x, y, z, segs, k)
             lim = best + radii[k]
             if lim > 0.0 and d2 >= lim * lim:  # no sqrt unless it can improve
                 continue
