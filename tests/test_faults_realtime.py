@@ -522,12 +522,23 @@ def _rand(rng: random.Random, n: int) -> list[str]:
     return [rng.randbytes(rng.randrange(1, 300)).hex() for _ in range(n)]
 
 
+def _latest_loop(rig: Rig, timeout: float = 5.0) -> dict[str, Any]:
+    """The newest telemetry/loop document (published at 1 Hz: a rig started a moment ago may have none yet)."""
+    t_end = time.monotonic() + timeout
+    while True:
+        loop = rig.probe.rpc(op="since", seq=10**9)["loop"]
+        if loop is not None or time.monotonic() > t_end:
+            assert loop is not None, f"no telemetry/loop within {timeout} s"
+            return dict(loop)
+        time.sleep(0.1)
+
+
 def _garbage_on_command_and_depth_keys(rig: Rig) -> None:
     rig.ensure_running(TARGETS[1])
     rng = random.Random(3)
     seq0 = rig.last_seq()
     t0 = rig.status()["transitions"][-1]["t"]
-    loop0 = rig.probe.rpc(op="since", seq=10**9)["loop"]
+    loop0 = _latest_loop(rig)
     per0 = rig.status()["vision"]["perception"]
     n = 0
     for key in ("cmd/move", "cmd/stiffness", "cmd/bogus"):
@@ -541,7 +552,7 @@ def _garbage_on_command_and_depth_keys(rig: Rig) -> None:
     # paced: the worker's input is one slot (newest wins), so a burst would mostly be overwritten unread
     rig.probe.rpc(op="put", key="softarm/arm1/camera/cam0/depth", hex_list=depth, interval_s=0.03)
     time.sleep(1.3)  # telemetry/loop is 1 Hz
-    loop1 = rig.probe.rpc(op="since", seq=10**9)["loop"]
+    loop1 = _latest_loop(rig)
     st = rig.status()
     rejected = loop1["commands_rejected"] - loop0["commands_rejected"]
     assert rejected >= n + len(replies) - 2, (rejected, n)  # every one refused (a put may be lost, not accepted)
