@@ -559,7 +559,11 @@ def _garbage_on_command_and_depth_keys(rig: Rig) -> None:
     per1 = st["vision"]["perception"]
     depth_rej = per1["frames_rejected"] - per0["frames_rejected"]
     assert depth_rej >= len(depth) // 2, (per0, per1)  # one slot: a newer frame may overwrite one unread
-    assert st["state"] == "running" and st["transitions"][-1]["t"] == t0, st["transitions"][-3:]
+    # no state change and no vision loss; a note of the loop's degraded mode (a loaded host's overruns slow the
+    # reference, docs/supervisor.md "Overruns") is logged in transitions too, and is not what this checks
+    later = [t for t in st["transitions"] if t["t"] > t0]
+    assert st["state"] == "running" and all(t["state"] == "running" and "vision" not in t["reason"]
+                                            for t in later), st["transitions"][-3:]
     assert st["vision"]["stale"] is False
     window = rig.samples(seq0 - 1)
     assert_seq(window)
