@@ -7,6 +7,7 @@ of its onset, and contacted-link isolation.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -15,6 +16,7 @@ import pytest
 from controller.config import Config, load_config
 from controller.control.actuator import MuscleModel
 from controller.control.arm_model import ArmModel
+from controller.control.estimator import JointEstimator
 from controller.safety.contact import ContactDetector, MomentumObserver
 from sim.plant.arm import SoftArmPlant
 from sim.plant.contact import ObstacleSpec
@@ -155,3 +157,75 @@ def test_hand_contact_detected_within_10_ms(pert: object) -> None:
         assert events[0]["link"] >= 2  # 1-based: link 2 or 3 (the hand sits beside link 3)
     finally:
         r.close()
+
+
+def test_a_single_displaced_sample_is_not_a_contact_but_two_are() -> None:
+    """A sample taken at a displaced instant (bus or board jitter) gives a one-sample spike and then one of the
+    other sign; ``contact_confirm_samples`` = 2 needs two consecutive samples of the same sign over the
+    threshold. A cycle without a new encoder sample (same sample time) does not count as a second one."""
+    det = ContactDetector((1.0, 1.0, 1.0), 0.5, ARM.limits, 0.03, confirm_samples=2)
+    z = np.zeros(3)
+    assert det.update(0.000, np.array([3.0, 0.0, 0.0]), z, 0.000) is None
+    assert det.update(0.002, np.array([-1.5, 0.0, 0.0]), z, 0.002) is None  # other sign: not confirmed
+    assert det.update(0.004, np.array([0.2, 0.0, 0.0]), z, 0.004) is None
+    assert det.update(0.006, np.array([2.0, 0.0, 0.0]), z, 0.006) is None
+    assert det.update(0.008, np.array([2.0, 0.0, 0.0]), z, 0.006) is None  # no new sample: still one
+    ev = det.update(0.010, np.array([2.2, 0.0, 0.0]), z, 0.010)
+    assert ev is not None and ev.joint == 0 and det.active
+    one = ContactDetector((1.0, 1.0, 1.0), 0.5, ARM.limits, 0.03)  # confirm 1: the old behaviour
+    assert one.update(0.0, np.array([3.0, 0.0, 0.0]), z, 0.0) is not None
+    with pytest.raises(ValueError):
+        ContactDetector((1.0, 1.0, 1.0), 0.5, ARM.limits, 0.03, confirm_samples=0)
+
+
+class _PointMasses(MomentumObserver):
+    """Three independent point masses (p = m qd, beta = the applied torque): the observer's discretisation
+    and its gap bridging, without the arm model."""
+
+    M = 0.3
+
+    def momentum_terms(self, q: list[float], qd: list[float], p_ag: list[float],
+                       p_ant: list[float]) -> tuple[list[float], list[float], list[float]]:
+        return [self.M * x for x in qd], list(p_ag), list(p_ag)
+
+
+def _toy(settle_s: float) -> _PointMasses:
+    return _PointMasses(ARM, MuscleModel.from_config(CFG.muscles, CFG.pressure), CFG.robot.damping_max_nms,
+                        CFG.pressure.pt_max_bar, 100.0, gap_s=0.005, settle_s=settle_s)
+
+
+def _feed(obs: MomentumObserver, stamps: list[float], actual: list[float], u: float,
+          ext: Callable[[float], float]) -> list[float]:
+    """Masses driven by u plus ext(t) from rest; sample k of the position is taken at actual[k] and stamped
+    stamps[k]; the velocity is the loop's estimate from those samples (JointEstimator, as in the service)."""
+    ts = np.linspace(0.0, max(actual), 40001)
+    vel, pos = np.zeros_like(ts), np.zeros_like(ts)
+    for i in range(1, ts.size):  # the true motion on a fine grid
+        h = ts[i] - ts[i - 1]
+        vel[i] = vel[i - 1] + (u + ext(ts[i - 1])) / _PointMasses.M * h
+        pos[i] = pos[i - 1] + 0.5 * (vel[i] + vel[i - 1]) * h
+    est = JointEstimator(3, CFG.control.velocity_filter_hz)
+    out = []
+    for st, at in zip(stamps, actual, strict=True):
+        est.update(np.full(3, float(np.interp(at, ts, pos))), st)
+        r = obs.update(st, est.q, est.qd, np.full(3, u), np.zeros(3))
+        out.append(float(r[0]))
+    return out
+
+
+def test_observer_bridges_a_feedback_gap_and_the_late_samples_after_it() -> None:
+    """After a stall the first samples were taken late (here 1 ms after their stamps, the velocity ramping):
+    differenced over 2 ms that reads as a large external torque; bridged over ``settle_s`` it is small. A
+    constant external torque that starts during the bridge is still estimated afterwards."""
+    dt = 0.002
+    before = [k * dt for k in range(20)]
+    after = [0.050 + k * dt for k in range(30)]  # 12 ms without a sample, then samples again
+    stamps = before + after
+    actual = before + [t + (0.001 if i < 3 else 0.0) for i, t in enumerate(after)]
+    free = lambda t: 0.0  # noqa: E731
+    naive = _feed(_toy(0.0), stamps, actual, 2.0, free)
+    bridged = _feed(_toy(0.012), stamps, actual, 2.0, free)
+    assert max(abs(x) for x in naive) > 1.0  # the late samples look like a torque
+    assert max(abs(x) for x in bridged) < 0.1 * max(abs(x) for x in naive)
+    pushed = _feed(_toy(0.012), stamps, stamps, 2.0, lambda t: 1.5 if t >= 0.052 else 0.0)
+    assert pushed[-1] == pytest.approx(1.5, rel=0.05)

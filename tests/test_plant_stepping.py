@@ -106,3 +106,32 @@ def test_bad_arguments_are_refused() -> None:
         SoftArmPlant(Config(), contact_refine=0)
     with pytest.raises(ValueError, match="joint limits"):
         SoftArmPlant(Config(), q0=[0.0, 1.5, 0.0])
+
+
+def test_sensors_read_the_state_at_plant_time_between_substeps() -> None:
+    """A SYNC in real time arrives between physics substeps; the encoders and pressure sensors read the arm as
+    of ``time`` (as a real board latches on the SYNC), not as of the last substep — the sample instant must not
+    wander by up to a substep (the contact observer reads that as an external torque)."""
+    cfg = replace(Config(), plant=replace(Config().plant, physics_rate_hz=1000.0, pressure_noise_bar=0.0,
+                                          encoder_counts_per_rev=1 << 30))
+    a, c = SoftArmPlant(cfg, qd0=(1.0, -0.8, 0.6)), SoftArmPlant(cfg, qd0=(1.0, -0.8, 0.6))
+    for p in (a, c):
+        p.set_valve_command(0, 4.0, 1.0)
+    a.step(0.0127)  # past the valves' dead time: the pressures are moving
+    c.step(0.012)
+    q4, p4 = c.q, c.pressures[0]
+    c.step(0.001)
+    q5, p5 = c.q, c.pressures[0]
+    assert a.physics_time == pytest.approx(0.012) and a.time == pytest.approx(0.0127)
+    assert abs(p5[0] - p4[0]) > 0.01
+    q_read = np.array(a.read_encoders())
+    # the 0.7 ms past the last substep is in the reading (~0.5 mrad at ~0.7 rad/s) ...
+    assert np.abs(q_read - a.q).max() > 3e-4
+    # ... and it lies where the physics gets to 0.7 of the way into the next substep
+    np.testing.assert_allclose(q_read, q4 + 0.7 * (q5 - q4), atol=1e-5)
+    assert np.all(np.abs(np.array(a.read_pressures(0)) - (p4 + 0.7 * (p5 - p4))) < 0.1 * np.abs(p5 - p4) + 1e-6)
+    # whole substeps (lock-step): exactly the state, nothing extrapolated
+    b = SoftArmPlant(cfg, qd0=(1.0, -0.8, 0.6))
+    b.step(0.012)
+    np.testing.assert_array_equal(np.array(b.read_encoders()), np.array([b._encoders[j].read(b.q[j]) for j in
+                                                                         range(3)]))

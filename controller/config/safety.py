@@ -19,6 +19,14 @@ class SafetyConfig:
                                       doc="K_O: the residual follows the external torque with this bandwidth")
     contact_threshold_nm: tuple[float, ...] = spec([4.5, 1.8, 0.3], lo=0.01, hi=1000.0, unit="Nm", length=3,
                                                    doc="|residual_j| above this is a contact")
+    contact_confirm_samples: int = spec(2, lo=1, hi=20,
+                                        doc="a joint must stay above its threshold, with the same sign, for this "
+                                            "many consecutive encoder samples (a single displaced sample gives "
+                                            "a one-sample spike of alternating sign, a contact does not)")
+    observer_settle_s: float = spec(0.012, lo=0.0, hi=0.04, unit="s",
+                                    doc="after a feedback gap (> 2.5 loop periods) or a restart the observer "
+                                        "bridges this long before it differences momentum again (the samples "
+                                        "that follow a stall are late, the velocity filter resettles)")
     contact_release_ratio: float = spec(0.5, lo=0.05, hi=1.0,
                                         doc="a contact has ended when every |residual_j| < ratio * threshold")
     contact_limit_margin_rad: float = spec(0.03, lo=0.0, hi=0.5, unit="rad",

@@ -13,8 +13,10 @@ from ``ArmModel``. The discrete form integrates one sampling interval exactly fo
 r_k = a r_(k-1) + (1 - a) ((p_k - p_(k-1)) / dt - mean(beta_(k-1), beta_k)), a = exp(-K_O dt),
 beta = tau + C^T qd - G (trapezoid: the pressures ramp inside a period).
 
-Detection: any joint's |r_j| above its threshold ``safety.contact_threshold_nm[j]`` in one sample raises
-it; it clears when every |r_j| has fallen below ``contact_release_ratio`` times its threshold (hysteresis).
+Detection: any joint's |r_j| above its threshold ``safety.contact_threshold_nm[j]``, with the same sign, in
+``safety.contact_confirm_samples`` consecutive encoder samples raises it (a sample taken at a displaced
+instant — bus or board jitter — makes a one-sample spike followed by one of the other sign); it clears
+when every |r_j| has fallen below ``contact_release_ratio`` times its threshold (hysteresis).
 Isolation: a force on link k gives r = J_k^T F, which is zero on the joints outboard of k, so the contacted
 link is the most distal joint whose residual exceeds its threshold. A joint within
 ``contact_limit_margin_rad`` of its hard stop is not used (the stop's reaction is an external torque too).
@@ -55,10 +57,18 @@ class MomentumObserver:
     """The residual r (Nm per joint) from q, qd and the measured muscle pressures, one update per sample."""
 
     def __init__(self, arm: ArmModel, muscles: MuscleModel, damping_max_nms: FloatArray | tuple[float, ...],
-                 pt_max_bar: float, gain_per_s: float) -> None:
+                 pt_max_bar: float, gain_per_s: float, gap_s: float = math.inf, settle_s: float = 0.0) -> None:
         if not gain_per_s > 0.0:
             raise ValueError(f"observer gain must be > 0, got {gain_per_s}")
+        if not (gap_s > 0.0 and settle_s >= 0.0):
+            raise ValueError(f"observer gap must be > 0 and settle time >= 0, got {gap_s}, {settle_s}")
         self.arm, self.muscles, self.gain = arm, muscles, float(gain_per_s)
+        self.gap_s, self.settle_s = float(gap_s), float(settle_s)
+        self._settle_until = -math.inf  # bridging: samples before this only add to the integral of beta
+        self._beta_int = np.zeros(arm.n)  # integral of beta from the anchor sample to the last one
+        self._bridge: list[float] | None = None
+        self._t_last = math.nan  # the last sample seen (the anchor is self._t)
+        self._restart_until = -math.inf
         self._damp_per_bar = np.asarray(damping_max_nms, dtype=float) / pt_max_bar
         self.r = np.zeros(arm.n)
         self.tau_model = np.zeros(arm.n)
@@ -82,6 +92,7 @@ class MomentumObserver:
         self._p = None
         self.r[:] = 0.0
         self._t = math.nan
+        self._bridge = None
 
     @property
     def initialised(self) -> bool:
@@ -143,8 +154,17 @@ class MomentumObserver:
         cycle must not stretch dt under an unchanged momentum step); returns r (kept in ``self.r``). The same
         ``t`` again (a cycle without a new encoder sample: late feedback) keeps r as it is — a zero momentum
         change over a nonzero dt would read the whole dynamic torque as external. Non-finite input or a gap
-        resets."""
-        if self._p is not None and t == self._t:
+        of more than ``max_gap_s`` resets.
+
+        Bridging: after a gap of more than ``gap_s`` between samples (a stalled board or bus: the samples
+        that follow it were taken late, at unknown instants, and the velocity filter is resettling) and after
+        a restart, the momentum is not differenced for ``settle_s``: r is held, beta is integrated over the
+        samples, and the first sample after that closes one long step from the last trusted sample (exact for
+        a constant external torque, so a contact that starts meanwhile is still seen, only later). A sample
+        time error of 1 ms in a 2 ms step is 50 % of the momentum change; in a 14 ms bridge, 7 %. After a
+        restart r stays 0 for ``settle_s``, re-anchored at every sample (the first velocities after a long
+        gap are an average over it, or 0)."""
+        if self._p is not None and t == self._t_last:
             return self.r
         qs, qds, pa, pb = q.tolist(), qd.tolist(), p_ag.tolist(), p_ant.tolist()
         if not all(math.isfinite(x) for x in (*qs, *qds, *pa, *pb)):
@@ -154,27 +174,62 @@ class MomentumObserver:
         out_r, out_tau = self.r, self.tau_model
         for j, x in enumerate(tau):
             out_tau[j] = x
-        dt = t - self._t
-        if self._p is None or not (0.0 < dt <= max_gap_s):
-            self._p, self._beta, self._t = p, beta, t
+        dt = t - self._t_last
+        restart = self._p is None or not (0.0 < dt <= max_gap_s) or (self._bridge is not None and
+                                                                       t - self._t > max_gap_s)
+        if restart or t < self._restart_until:
+            # (re)start: r = 0, anchored at the newest sample until the velocity estimate has settled
+            if restart:
+                self._restart_until = t + self.settle_s
+            self._p, self._beta, self._t, self._t_last = p, beta, t, t
+            self._bridge = None
             out_r[:] = 0.0
             return out_r
+        p0 = self._p
+        assert p0 is not None  # (re)started above otherwise
+        if self._bridge is None and dt > self.gap_s:
+            self._start_bridge(t, self._beta)  # from the last trusted sample (the anchor)
+        if self._bridge is not None:
+            bi, bl = self._beta_int, self._bridge
+            for j in range(len(beta)):
+                bi[j] += 0.5 * (beta[j] + bl[j]) * dt
+            self._bridge, self._t_last = beta, t
+            if t < self._settle_until:
+                return out_r
+            span = t - self._t
+            a = math.exp(-self.gain * span)
+            for j in range(len(p)):
+                est = (p[j] - p0[j]) / span - float(bi[j]) / span
+                out_r[j] = a * float(out_r[j]) + (1.0 - a) * est
+            self._bridge = None
+            self._p, self._beta, self._t = p, beta, t
+            return out_r
         a = math.exp(-self.gain * dt)
-        p0, b0 = self._p, self._beta
+        b0 = self._beta
         for j in range(len(p)):
             est = (p[j] - p0[j]) / dt - 0.5 * (beta[j] + b0[j])
             out_r[j] = a * float(out_r[j]) + (1.0 - a) * est
-        self._p, self._beta, self._t = p, beta, t
+        self._p, self._beta, self._t, self._t_last = p, beta, t, t
         return out_r
+
+    def _start_bridge(self, t: float, beta_anchor: list[float]) -> None:
+        if self.settle_s <= 0.0:
+            return
+        self._settle_until = t + self.settle_s
+        self._beta_int[:] = 0.0
+        self._bridge = list(beta_anchor)
 
 
 class ContactDetector:
     """Per-joint thresholds with hysteresis and contacted-link isolation on top of a residual."""
 
     def __init__(self, threshold_nm: FloatArray | tuple[float, ...], release_ratio: float,
-                 limits: FloatArray | tuple[float, ...], limit_margin_rad: float) -> None:
+                 limits: FloatArray | tuple[float, ...], limit_margin_rad: float, confirm_samples: int = 1) -> None:
         if not (0.0 < release_ratio <= 1.0):
             raise ValueError(f"release ratio must be in (0, 1], got {release_ratio}")
+        if confirm_samples < 1:
+            raise ValueError(f"confirm samples must be >= 1, got {confirm_samples}")
+        self.confirm = int(confirm_samples)
         self.on = [float(x) for x in threshold_nm]
         if not all(x > 0.0 for x in self.on):
             raise ValueError(f"contact thresholds must be > 0, got {self.on}")
@@ -182,26 +237,46 @@ class ContactDetector:
         self._near = [float(x) - limit_margin_rad for x in limits]
         self.active = False
         self.event: ContactEvent | None = None
+        self._count = [0] * len(self.on)  # consecutive samples over the threshold, per joint
+        self._sign = [0.0] * len(self.on)
+        self._sample = math.nan
 
     def reset(self) -> None:
         self.active, self.event = False, None
+        self._count = [0] * len(self.on)
+        self._sample = math.nan
 
     def _magnitudes(self, r: FloatArray, q: FloatArray) -> list[float]:
         """|r_j|, 0 for a joint at its hard stop."""
         return [abs(x) if abs(qj) < lim else 0.0 for x, qj, lim in zip(r.tolist(), q.tolist(), self._near,
                                                                         strict=True)]
 
-    def update(self, t: float, r: FloatArray, q: FloatArray) -> ContactEvent | None:
-        """The new event when a contact starts this sample, else None (``active`` says whether one lasts)."""
+    def update(self, t: float, r: FloatArray, q: FloatArray, sample_t: float = math.nan) -> ContactEvent | None:
+        """The new event when a contact starts this sample, else None (``active`` says whether one lasts).
+        ``sample_t``: the residual's sample time; a call with the same one again (no new encoder sample) does
+        not count towards ``confirm_samples`` (NaN: every call is a new sample)."""
         mag = self._magnitudes(r, q)
         if self.active:
             if all(m < off for m, off in zip(mag, self.off, strict=True)):
                 self.active = False
             return None
         rel = [m / on for m, on in zip(mag, self.on, strict=True)]
-        if max(rel) <= 1.0:
+        new = sample_t != self._sample
+        self._sample = sample_t
+        count, sign, rs = self._count, self._sign, r.tolist()
+        tripped = False
+        for j, x in enumerate(rel):
+            if x <= 1.0:
+                count[j] = 0
+            elif new:
+                s = 1.0 if rs[j] > 0.0 else -1.0
+                count[j] = count[j] + 1 if count[j] and s == sign[j] else 1
+                sign[j] = s
+            tripped = tripped or count[j] >= self.confirm
+        if not tripped:
             return None
         self.active = True
+        self._count = [0] * len(self.on)
         # the most distal joint carrying a clear share of its threshold: outboard joints see no torque
         link = max(j for j, x in enumerate(rel) if x > 0.5)
         joint = max(range(len(rel)), key=rel.__getitem__)

@@ -71,15 +71,63 @@ def separation_of(snap: Any) -> Separation:
     return Separation(float(md) if md is not None and math.isfinite(md) else None, None, None, False)
 
 
+class ResidualStats:
+    """|r_j| over every new observer sample while running: count, maximum and a histogram in steps of 1/50 of
+    the threshold (p99 from it) — a few float operations per cycle, for ``status.safety.residual``."""
+
+    BINS = 50  # per threshold; the last bin collects everything beyond 2x
+
+    def __init__(self, threshold_nm: tuple[float, ...]) -> None:
+        self.thr = [float(x) for x in threshold_nm]
+        self.n = 0
+        self.max = [0.0] * len(self.thr)
+        self.hist = [[0] * (2 * self.BINS + 1) for _ in self.thr]
+        self._t = math.nan
+
+    def add(self, t: float, r: FloatArray) -> None:
+        if t == self._t:
+            return
+        self._t = t
+        self.n += 1
+        top = 2 * self.BINS
+        for j, x in enumerate(r.tolist()):
+            a = abs(x)
+            if a > self.max[j]:
+                self.max[j] = a
+            k = int(a / self.thr[j] * self.BINS)
+            self.hist[j][k if k < top else top] += 1
+
+    def percentile_nm(self, pct: float) -> list[float]:
+        """Upper edge of the bin holding the pct-th percentile (an upper bound, 1/50 threshold resolution)."""
+        out = []
+        for j, h in enumerate(self.hist):
+            need, acc, top = pct / 100.0 * self.n, 0, len(h) - 1
+            for i, c in enumerate(h):
+                acc += c
+                if acc >= need:
+                    top = i
+                    break
+            out.append(min((top + 1) / self.BINS * self.thr[j], self.max[j]))
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        return {"samples": self.n, "max_nm": [round(x, 3) for x in self.max],
+                "p99_nm": [round(x, 3) for x in self.percentile_nm(99.0)] if self.n else None,
+                "threshold_nm": self.thr}
+
+
 class SafetyLayer:
     def __init__(self, cfg: Config, arm: ArmModel, muscles: MuscleModel, period_s: float) -> None:
         s = self.cfg = cfg.safety
         self.arm, self.period = arm, period_s
+        # a feedback gap: more than 2.5 loop periods between encoder samples (two SYNCs unanswered)
         self.observer = MomentumObserver(arm, muscles, cfg.robot.damping_max_nms, cfg.pressure.pt_max_bar,
-                                         s.observer_gain_per_s) if s.contact_detection else None
+                                         s.observer_gain_per_s, gap_s=2.5 * period_s,
+                                         settle_s=s.observer_settle_s) if s.contact_detection else None
         self.detector = ContactDetector(s.contact_threshold_nm, s.contact_release_ratio, arm.limits,
-                                        s.contact_limit_margin_rad)
+                                        s.contact_limit_margin_rad, s.contact_confirm_samples)
         self.residual = np.zeros(arm.n)
+        self.stats = ResidualStats(s.contact_threshold_nm)
         self.pt_max = cfg.pressure.pt_max_bar
         self.pt_react = self.pt_max * s.reaction_stiffness_pct / 100.0
         self.pt_cap = math.inf
@@ -119,9 +167,11 @@ class SafetyLayer:
         ``sample_t``: when q and qd were sampled (the estimator's stamp); the observer runs on that clock."""
         ev = None
         if self.observer is not None:
-            r = self.observer.update(sample_t if sample_t == sample_t else now, q, qd, p_ag, p_ant)
+            ts = sample_t if sample_t == sample_t else now
+            r = self.observer.update(ts, q, qd, p_ag, p_ant)
             self.residual[:] = r
-            ev = self.detector.update(now, r, q)
+            ev = self.detector.update(now, r, q, ts)
+            self.stats.add(ts, r)
         if ev is not None:
             if defer:
                 self.events.append({"t": round(ev.t, 4), "link": ev.link + 1, "joint": ev.joint + 1,
@@ -239,7 +289,8 @@ class SafetyLayer:
         return {"contact_detection": s.contact_detection, "reaction": list(s.reaction),
                 "reacting": self.reaction or None, "contact": self.detector.active, "ssm": self.ssm_state,
                 "speed_scale": round(self.speed_scale, 3),
-                "reaction_time_s": round(self.t_r, 4), "events": list(self.events)[-10:]}
+                "reaction_time_s": round(self.t_r, 4), "events": list(self.events)[-10:],
+                "residual": self.stats.summary()}
 
     # ------------------------------------------------------------------ SSM, PFL, pre-emptive stiffness
     def protective_distance(self, v_r: float, v_h: float) -> float:

@@ -3,7 +3,13 @@
 Two loops: the plant thread steps the physics at absolute deadlines of the physics period (stepping by
 the wall time actually elapsed, so plant time tracks the wall clock; a stall longer than
 ``MAX_STEP_S`` is counted and not caught up); the board loop blocks on the bus and answers every frame as
-it arrives. A lock serialises plant access. ``log_path`` records every frame on the bus through a second
+it arrives. A lock serialises plant access. Before a frame is handled the plant is brought up to the wall
+time of its arrival (:class:`PlantClock`), so a SYNC samples the arm *at the SYNC* — as a real encoder board
+latches its counters when the SYNC arrives — and a valve command starts at its own arrival time; sampling
+the state of the plant thread's last step instead made the sample instant wander by up to a physics period
+plus the thread's wake-up jitter, which the contact observer read as an external torque (docs/safety.md).
+
+``log_path`` records every frame on the bus through a second
 bus handle with python-can's :class:`can.Logger` (format by extension: .asc, .blf, .log, .csv, ...).
 """
 
@@ -47,26 +53,48 @@ def default_plant(cfg: Config) -> PlantIO:
     return SoftArmPlant(cfg, record_history=False)
 
 
-def _plant_loop(plant: PlantIO, lock: threading.Lock, period: float, stop: threading.Event,
+class PlantClock:
+    """Advances the plant by the wall time elapsed since it was last advanced (call with the plant lock held).
+
+    Both loops use it: the plant thread at its deadlines, the board loop at every frame's arrival. A gap
+    longer than ``MAX_STEP_S`` (a stall) is counted and not caught up."""
+
+    def __init__(self, plant: PlantIO, summary: RunSummary) -> None:
+        self.plant, self.summary = plant, summary
+        self.last = time.monotonic()
+
+    def advance(self, now: float) -> None:
+        dt = now - self.last
+        if dt <= 0.0:
+            return
+        self.last = now
+        if dt > MAX_STEP_S:
+            self.summary.plant_stalls += 1
+            dt = MAX_STEP_S
+        self.plant.step(dt)
+
+
+def _plant_loop(clock: PlantClock, lock: threading.Lock, period: float, stop: threading.Event,
                 summary: RunSummary) -> None:
-    last = time.monotonic()
-    deadline = last + period
+    deadline = time.monotonic() + period
     while not stop.is_set():
         delay = deadline - time.monotonic()
         if delay > 0:
             time.sleep(delay)
-        now = time.monotonic()
-        dt = now - last
-        last = now
-        if dt > MAX_STEP_S:
-            summary.plant_stalls += 1
-            dt = MAX_STEP_S
         with lock:
-            plant.step(dt)
+            now = time.monotonic()  # under the lock: the board loop may have advanced the plant meanwhile
+            clock.advance(now)
         summary.plant_steps += 1
         deadline += period
         if deadline <= now:  # overrun: skip ahead, never burst
             deadline = now + period
+
+
+def _recv_now(bus: can.BusABC) -> can.Message | None:
+    try:
+        return bus.recv(0.0)
+    except (can.CanError, OSError):
+        return None
 
 
 def run_realtime(cfg: Config, *, duration: float | None = None, log_path: str | Path | None = None,
@@ -94,7 +122,8 @@ def run_realtime(cfg: Config, *, duration: float | None = None, log_path: str | 
     cleanup = setup(boards, plant, lock, bus) if setup is not None else None
     summary = RunSummary()
     period = 1.0 / cfg.plant.physics_rate_hz
-    plant_thread = threading.Thread(target=_plant_loop, args=(plant, lock, period, stop, summary),
+    clock = PlantClock(plant, summary)
+    plant_thread = threading.Thread(target=_plant_loop, args=(clock, lock, period, stop, summary),
                                     name="softarm-plant", daemon=True)
     t0 = time.monotonic()
     plant_thread.start()
@@ -108,12 +137,14 @@ def run_realtime(cfg: Config, *, duration: float | None = None, log_path: str | 
             with lock:
                 wait = min(0.005, max(0.0, boards.next_deadline() - now))
             msg = bus.recv(wait)
-            now = time.monotonic() - t0
             with lock:
-                if msg is not None:
-                    boards.handle(msg, now)
+                while msg is not None:  # this frame and every one already waiting (a backlog after a stall)
+                    mono = time.monotonic()
+                    clock.advance(mono)  # the frame acts on (a SYNC samples) the plant as of its handling
+                    boards.handle(msg, mono - t0)
                     summary.frames_handled += 1
-                summary.frames_handled += boards.process(now)
+                    msg = _recv_now(bus)
+                boards.tick(time.monotonic() - t0)
     except KeyboardInterrupt:
         log.info("interrupted")
     finally:

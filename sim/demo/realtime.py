@@ -90,11 +90,12 @@ def demo_config(cfg: Config, mode: str, listen: str, hub: str = "") -> Config:
                   static_boxes=room_static_boxes())
     boards = replace(cfg.boards, feedback_timeout_ms=FEEDBACK_TIMEOUT_MS, watchdog_timeout_ms=WATCHDOG_TIMEOUT_MS)
     plant = replace(cfg.plant, physics_rate_hz=PHYSICS_HZ)
-    # The contact observer is off in the real-time demo: across processes its residual reaches 7.3 Nm on joint
-    # 1 with nothing touching the arm (p99 3.6 Nm, threshold 4.5 Nm; measured 2026-12-15 at load ~1), so its
-    # retract reaction fires on noise and the arm never reaches a target. In lock-step it has no false
-    # detection (docs/safety.md); the real-time residual is an open problem (docs/experiments.md).
-    safety = replace(cfg.safety, contact_detection=False)
+    # The contact observer is on (the configured default). It used to be off here: across processes its residual
+    # reached 7.3 Nm on joint 1 in free motion, because the simulated encoder board sampled the plant as of its
+    # last physics step (and a backlog of SYNCs after a stall all at one instant), not at the SYNC; fixed in
+    # sim/boards/realtime.py, plus the observer's bridging of feedback gaps and the detector's two-sample
+    # confirmation against the bus jitter that remains (docs/safety.md, "In real time").
+    safety = cfg.safety
     return replace(cfg, bus=bus, boards=boards, control=ctl, plant=plant, perception=per, safety=safety,
                    stiffness=replace(cfg.stiffness, policy="cf_vst", min_pct=30.0, max_pct=100.0),
                    zenoh=replace(cfg.zenoh, listen=(listen,), connect=()))

@@ -104,6 +104,7 @@ def build_report(out: Path, cfg: Config, *, mode: str, why: str, rcs: dict[str, 
             "max_f_r_nm": [float(x) for x in np.nanmax(np.abs(series(st, "f_r")), axis=0)] if st else None,
             "min_stiffness_pct": float(np.nanmin(series(st, "stiffness_pct"))) if st else None,
         },
+        "contact_detection": contact_summary(status, t, st, offset, t0, truth),
         "telemetry": {"received_state": len(states), "received_loop": len(loops), "received_truth": len(truth),
                       "received_pictures": pictures, "time_offset_s": offset},
         "commands": director.get("commands", []),
@@ -123,6 +124,30 @@ def build_report(out: Path, cfg: Config, *, mode: str, why: str, rcs: dict[str, 
     plots = write_realtime_plots(out, cfg, sc, st, t, truth, forces, summary) if st and truth else []
     write_realtime_report(out / "report.md", summary, plots)
     return summary
+
+
+def contact_summary(status: dict[str, Any], t: np.ndarray, st: list[dict[str, Any]], offset: float | None,
+                    t0: float, truth: list[dict[str, Any]]) -> dict[str, Any]:
+    """The contact observer in this run, from the controller's final status (every loop-rate sample: the
+    residual's maximum and p99 per joint, the detections and resumes) and its telemetry (the reactions seen).
+    Event times are on the controller's clock; here they are scenario time. A detection with no touch in the
+    plant's truth (force > 1 N within 0.1 s) is a false detection."""
+    saf = status.get("safety") or {}
+    events = []
+    touch_t = [float(d["t"]) for d in truth if max(d.get("force_peak_n", {}).values(), default=0.0) > 1.0]
+    for e in saf.get("events") or []:
+        e = dict(e)
+        if e.get("t") is not None and offset is not None:
+            e["t"] = round(float(e["t"]) - offset, 4)
+        if "link" in e:
+            e["touch"] = any(abs(tt - e["t"]) <= 0.1 for tt in touch_t) if e.get("t") is not None else None
+        events.append(e)
+    detections = [e for e in events if "link" in e]
+    reactions = sorted({str(d["reaction"]) for d in st if d.get("reaction")})
+    return {"enabled": bool(saf.get("contact_detection")), "reaction": saf.get("reaction"),
+            "events": events, "detections": len(detections),
+            "false_detections": sum(1 for e in detections if e.get("touch") is False),
+            "residual": saf.get("residual"), "reactions_seen": reactions}
 
 
 def camera_kill_summary(st: list[dict[str, Any]], t: np.ndarray, t_kill: float) -> dict[str, Any]:
@@ -239,9 +264,7 @@ def write_realtime_report(path: Path, s: dict[str, Any], plots: list[str]) -> No
     lines += ["", "## The hand", "", h["scenario"] + f". Camera {h['camera_rate_hz']:g} Hz, "
               f"{h['camera_latency_ms']:g} ms latency; perception grid {h['perception_grid']}^3; physics "
               f"{h['physics_rate_hz']:g} Hz; feedback timeout {h['feedback_timeout_ms']:g} ms, board watchdog "
-              f"{h['watchdog_timeout_ms']:g} ms (relaxed for a PC without a real-time kernel; defaults 20 / 50 ms). "
-              "Contact detection (the momentum observer) is off in this demo: in real time its residual "
-              "exceeds its thresholds with nothing touching the arm (docs/experiments.md).",
+              f"{h['watchdog_timeout_ms']:g} ms (relaxed for a PC without a real-time kernel; defaults 20 / 50 ms). ",
               "",
               f"- true minimum clearance arm–hand/forearm: {_cm(h['min_clearance_m'])}; nearest obstacle point the "
               f"camera-fed C-obstacle reported: {_cm(h['min_estimated_distance_m'])} (the table under the arm "
@@ -253,6 +276,7 @@ def write_realtime_report(path: Path, s: dict[str, Any], plots: list[str]) -> No
               f"- largest |F_R| per joint: {max_fr} Nm; lowest stiffness "
               f"{_n(h['min_stiffness_pct'], '.0f')} % of MAX (CF-VST)",
               f"- camera frames processed by the controller: {_int(h['camera_frames_processed'])}", "",
+              "## Contact detection", "", _contact_lines(s.get("contact_detection") or {}), "",
               "## Loop", ""]
     lat = lp.get("lateness_us") or {}
     lines += [f"{_n(lp.get('rate_hz'), 'g')} Hz, {_int(lp.get('cycles'))} cycles: wake-up lateness p50 "
@@ -290,6 +314,26 @@ def write_realtime_report(path: Path, s: dict[str, Any], plots: list[str]) -> No
                   "reached (docs/supervisor.md)."]
     lines += ["", "## Plots", ""] + [f"![{p}]({p})" for p in plots] + [""]
     path.write_text("\n".join(lines))
+
+
+def _contact_lines(c: dict[str, Any]) -> str:
+    if not c.get("enabled"):
+        return "Contact detection (the momentum observer) was off in this run."
+    res = c.get("residual") or {}
+    thr, mx, p99 = res.get("threshold_nm"), res.get("max_nm"), res.get("p99_nm")
+    fmt = lambda v: " / ".join(f"{x:.2f}" for x in v) if v else "-"  # noqa: E731
+    text = (f"The momentum observer ran on every encoder sample ({_int(res.get('samples'))} while running): "
+            f"|residual| max {fmt(mx)} Nm, p99 {fmt(p99)} Nm against the thresholds {fmt(thr)} Nm (joints 1 / 2 / "
+            f"3). Detections: {c.get('detections', 0)}, of them without a touch in the plant's truth: "
+            f"{c.get('false_detections', 0)}; reaction {'+'.join(c.get('reaction') or [])}.")
+    for e in c.get("events") or []:
+        if "link" in e:
+            text += (f"\n- t = {e['t']} s: contact on link {e['link']} (joint {e['joint']} over its threshold, "
+                     f"residual {e['residual_nm']} Nm) → {e['reaction']}"
+                     + ("" if e.get("touch") else " — **no touch in the truth: a false detection**"))
+        elif "resumed" in e:
+            text += f"\n- t = {e['t']} s: resumed ({e['resumed']})"
+    return text
 
 
 def _n(x: float | None, fmt: str) -> str:

@@ -196,12 +196,24 @@ class SoftArmPlant:
     def set_valve_command(self, joint: int, p_ag_bar: float, p_ant_bar: float) -> None:
         self._valves.command(self._t, joint, p_ag_bar, p_ant_bar)
 
+    def _since_substep(self) -> float:
+        """How far ``time`` is past the last whole substep (0 in lock-step, where steps are whole periods)."""
+        span = self._t - self._n * self.substep_s
+        return span if span > 1e-9 else 0.0
+
     def read_encoders(self) -> tuple[float, float, float]:
+        """The angles at ``time``: in real time a SYNC arrives between substeps, and a real encoder latches
+        its counters then, not at the last substep (extrapolated along q̇: error ½ q̈ h², < 1e-6 rad)."""
         q = self.q
+        span = self._since_substep()
+        if span:
+            q = q + self.qd * span
         return (self._encoders[0].read(q[0]), self._encoders[1].read(q[1]), self._encoders[2].read(q[2]))
 
     def read_pressures(self, joint: int) -> tuple[float, float]:
-        p = self._valves.pressure[joint]
+        """The pressures at ``time`` (the valve lag carried on past the last substep, as for the encoders)."""
+        span = self._since_substep()
+        p = self._valves.pressure_ahead(joint, span) if span else self._valves.pressure[joint]
         return self._psensors[joint][0].read(float(p[0])), self._psensors[joint][1].read(float(p[1]))
 
     def step(self, dt: float) -> None:

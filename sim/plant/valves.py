@@ -53,6 +53,17 @@ class ValveBank:
         f = math.exp(-span / self._lag)
         self.pressure[:] = self._target + (self.pressure - self._target) * f
 
+    def pressure_ahead(self, joint: int, span: float) -> tuple[float, float]:
+        """The pressures of ``joint`` ``span`` seconds after the last ``advance``, toward the current target
+        (read-only: a sample taken between two physics substeps)."""
+        p, tgt = self.pressure[joint], self._target[joint]
+        if span <= 0.0:
+            return float(p[0]), float(p[1])
+        if self._lag <= 0.0:
+            return float(tgt[0]), float(tgt[1])
+        f = math.exp(-span / self._lag)
+        return float(tgt[0] + (p[0] - tgt[0]) * f), float(tgt[1] + (p[1] - tgt[1]) * f)
+
     def advance(self, t0: float, t1: float) -> None:
         """Integrate the channels from ``t0`` to ``t1``, switching targets at their exact effective times."""
         t = t0
