@@ -9,6 +9,7 @@ import math
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -343,6 +344,9 @@ def test_worker_counts_admission_refusals_with_the_decoder(tmp_path: Path) -> No
     from controller.perception.worker import PerceptionWorker
 
     cfg = small_config(grid=8, width=80, cache_dir=str(tmp_path))
+    # the replayed frame must still be young when it comes back: on a loaded host the first frame (kernels
+    # compiling) can take longer than the default 1 s age window, and the replay was then refused as old
+    cfg = replace(cfg, camera=replace(cfg.camera, max_frame_age_ms=60000.0))
     geom, cam = geometry_from_config(cfg)
     w = PerceptionWorker(cfg, q_source=lambda: np.zeros(3), index=build_index(geom, cam))
     W, H = cfg.camera.width, cfg.camera.height

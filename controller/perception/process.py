@@ -126,9 +126,12 @@ class PerceptionProcess:
     the work done in a child process. ``prepare`` runs on this process's receiver thread, before the swap."""
 
     def __init__(self, cfg: Config, prepare: Prepare, q_history: QHistory, *, publish_picture: bool = False,
-                 zenoh_config_file: str | None = None, clock: Callable[[], float] = time.monotonic) -> None:
+                 zenoh_config_file: str | None = None, clock: Callable[[], float] = time.monotonic,
+                 thread_setup: Callable[[], None] | None = None) -> None:
         """``zenoh_config_file``: the child's own Zenoh config (its login to the controller's session:
-        ``controller.service.internal_peer``); None = no credentials."""
+        ``controller.service.internal_peer``); None = no credentials. ``thread_setup`` runs first on the
+        receiver thread (the service makes it SCHED_FIFO below the loop: it takes the GIL 30 times a second,
+        and a GIL holder preempted by an ordinary process would stall the loop for a timeslice)."""
         if q_history.shm is None:
             raise ValueError("PerceptionProcess needs a shared-memory QHistory (QHistory.create)")
         self.cfg = cfg
@@ -138,6 +141,7 @@ class PerceptionProcess:
         self._publish_picture = publish_picture
         self._zenoh_config_file = zenoh_config_file
         self.clock = clock
+        self._thread_setup = thread_setup
         geom, _ = geometry_from_config(cfg)
         self._axes = geom.axes
         self._layout = ChannelLayout(tuple(len(a) for a in geom.axes))
@@ -226,6 +230,11 @@ class PerceptionProcess:
     # ------------------------------------------------------------------ receiver thread
 
     def _run(self) -> None:
+        if self._thread_setup is not None:
+            try:
+                self._thread_setup()
+            except Exception:  # noqa: BLE001 - a scheduling refusal must not stop perception
+                log.exception("perception receiver thread set-up failed")
         dead = False
         while not self._stop.is_set():
             conn = self._conn

@@ -20,7 +20,15 @@ from controller.service.clock import WallClock
 from controller.service.flight_recorder import FlightRecorder, ServiceTap
 from controller.service.internal_peer import InternalPeer, NoInternalLogin, internal_peer
 from controller.service.loop import FixedRateLoop
-from controller.service.rt import RtReport, prepare_thread, restore_thread
+from controller.service.rt import (
+    RtReport,
+    current_policy,
+    helper_priority,
+    prepare_thread,
+    quiet_fifo,
+    restore_policy,
+    restore_thread,
+)
 from controller.service.service import ControllerService
 from controller.service.systemd_hooks import SystemdHooks
 from drivers.can import open_bus
@@ -56,8 +64,10 @@ def _start_perception(cfg: Config, svc: ControllerService, session: Any, telemet
         from controller.perception.shm import q_history_for
 
         svc.q_history = q_history_for(svc.rate_hz, svc.arm.n, shared=True)
+        prio = helper_priority(cfg)
         worker = PerceptionProcess(cfg, lambda snap: svc.cforce.prepare(snap), svc.q_history,  # cforce may be swapped
-                                   publish_picture=telemetry, zenoh_config_file=login.child_config_file)
+                                   publish_picture=telemetry, zenoh_config_file=login.child_config_file,
+                                   thread_setup=(lambda: quiet_fifo(prio, "perception receiver")) if prio else None)
         where = "its own process"
     else:
         from controller.perception.vision import service_worker
@@ -119,7 +129,7 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
     worker: Any = None
     if vision:
         worker = _start_perception(cfg, svc, session, telemetry, login)
-    pub_prio = max(1, cfg.loop.rt_priority - 10) if cfg.loop.rt_priority > 0 else 0
+    pub_prio = helper_priority(cfg)
     remote = RemoteInterface(svc, session, publisher_rt_priority=pub_prio) if session is not None else None
     loop = FixedRateLoop(svc.cycle, WallClock(cfg.loop.spin_us * 1e-6), svc.rate_hz, svc.stats)
     stop = stop or threading.Event()
@@ -146,9 +156,12 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
             old_handlers.append((sig, signal.signal(sig, on_signal)))
     th = threading.Thread(target=body, name="softarm-loop", daemon=True)
     t0 = time.monotonic()
+    main_policy = current_policy()
     th.start()
     if on_started is not None:
         on_started(svc)
+    if pub_prio > 0:  # after on_started: threads started from here on would inherit the policy
+        quiet_fifo(pub_prio, "service main")  # it takes the GIL every 0.1 s below (systemd ticks, stop flag)
     try:
         while th.is_alive():
             hooks.tick_service(svc)
@@ -163,6 +176,7 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
         # leave the valves at their safe pressures and the boards stopped (done by the loop thread unless it
         # never ran or is stuck)
         svc.stop_bus()
+        restore_policy(main_policy)
         sys.setswitchinterval(old_switch)
         for sig, h in old_handlers:
             signal.signal(sig, h)

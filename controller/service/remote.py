@@ -4,7 +4,17 @@ Keys under ``softarm/<robot>/`` (payloads in docs/telemetry.md): ``telemetry/sta
 (published by :class:`~controller.service.telemetry.TelemetryPublisher` from its own thread), ``status``
 (queryable: the service's status as JSON), ``alive`` (liveliness token), ``cmd/<op>`` (a ``put`` is
 answered on ``cmd/reply``; a ``get`` with the command as payload is answered in the query reply, after
-the loop has applied it). Every callback here runs on a Zenoh thread, never on the loop's.
+the loop has applied it).
+
+No Python runs on a Zenoh thread. The subscriber and the queryables hand their samples and queries to
+bounded Zenoh FIFO channels (Rust, no GIL); one *gateway* thread of ours drains them every
+:data:`POLL_S`, validates, submits to the loop and answers. The reason is the GIL: a Zenoh runtime thread
+is an ordinary (SCHED_OTHER) thread, and one that is preempted by another process while it holds the GIL
+for a callback stalls the SCHED_FIFO loop thread for a whole scheduler timeslice (milliseconds). The
+gateway thread runs SCHED_FIFO just below the loop (``gateway_rt_priority``), like the telemetry
+publisher, so its short GIL bursts cannot be preempted that way, and a query waiting for the loop's
+verdict never blocks it (pending queries are answered when their slot is filled, or after
+:data:`QUERY_WAIT_S`). docs/control.md "GIL" has the measurements.
 """
 
 from __future__ import annotations
@@ -12,6 +22,8 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import math
+import threading
 import time
 from typing import Any
 
@@ -22,6 +34,9 @@ from controller.service.telemetry import TelemetryPublisher, keys
 
 log = logging.getLogger(__name__)
 QUERY_WAIT_S = 1.0  # how long a command query waits for the loop to apply the command
+POLL_S = 0.002  # the gateway thread's period: what a command waits at most before it is validated
+CHANNEL_CAPACITY = 256  # samples/queries Zenoh holds for the gateway (a flood back-pressures Zenoh, not the loop)
+DRAIN_PER_POLL = 64  # at most this many of each kind per period, so one flood cannot starve the others
 
 
 def stiffness_policy_names() -> set[str]:
@@ -34,7 +49,8 @@ def stiffness_policy_names() -> set[str]:
 class RemoteInterface:
     def __init__(self, service: ControllerService, session: Any, *, robot: str | None = None,
                  loop_period_s: float = 1.0, validator: CommandValidator | None = None,
-                 publisher_rt_priority: int = 0) -> None:
+                 publisher_rt_priority: int = 0, gateway_rt_priority: int | None = None) -> None:
+        """``gateway_rt_priority``: SCHED_FIFO priority of the gateway thread (None: the publisher's)."""
         import zenoh
 
         self.service = service
@@ -45,12 +61,19 @@ class RemoteInterface:
         self.publisher = TelemetryPublisher(session, robot, service.telemetry, self._loop_info, loop_period_s,
                                             replies=service.replies, rt_priority=publisher_rt_priority)
         cmd_keys = f"{self.keys['cmd']}/*"
-        self._sub = session.declare_subscriber(cmd_keys, self._on_put)
-        self._cmd_q = session.declare_queryable(cmd_keys, self._on_query)
-        self._status_q = session.declare_queryable(self.keys["status"], self._on_status)
+        fifo = zenoh.handlers.FifoChannel
+        self._sub = session.declare_subscriber(cmd_keys, fifo(CHANNEL_CAPACITY))
+        self._cmd_q = session.declare_queryable(cmd_keys, fifo(CHANNEL_CAPACITY))
+        self._status_q = session.declare_queryable(self.keys["status"], fifo(CHANNEL_CAPACITY))
         self._token = session.liveliness().declare_token(self.keys["alive"])
         self._json = zenoh.Encoding.APPLICATION_JSON
+        self._pending: list[tuple[Any, str, Command, ReplySlot, float]] = []
+        self._gateway_prio = publisher_rt_priority if gateway_rt_priority is None else gateway_rt_priority
+        self._stop = threading.Event()
+        self.gateway_errors = 0
+        self._gateway = threading.Thread(target=self._serve, name="softarm-gateway", daemon=True)
         self.publisher.start()
+        self._gateway.start()
 
     def _loop_info(self) -> dict[str, Any]:
         s = self.service
@@ -93,8 +116,9 @@ class RemoteInterface:
         except Exception as exc:  # noqa: BLE001
             log.warning("command %s failed: %s", op, exc)
 
-    def _on_query(self, query: Any) -> None:
-        """Every get is answered: with the loop's verdict, a refusal, or an internal-error refusal."""
+    def _on_query(self, query: Any, now: float | None = None) -> None:
+        """Every get is answered: a refusal at once; an accepted command with the loop's verdict once its slot
+        is filled (:meth:`_answer_pending`), or with a time-out refusal; an internal error as a refusal."""
         op = short_op(self._op(query.key_expr))
         if op == "reply":
             return
@@ -106,15 +130,67 @@ class RemoteInterface:
             else:
                 slot = ReplySlot()
                 self.service.submit(out, slot)
-                if slot.event.wait(QUERY_WAIT_S):
-                    body = reply_payload(op, slot.ok, slot.reason, out.id, slot.state)
-                else:
-                    body = reply_payload(op, False, "the loop did not apply the command in time (is it running?)",
-                                         out.id, state)
+                t = time.monotonic() if now is None else now
+                self._pending.append((query, op, out, slot, t + QUERY_WAIT_S))
+                return
         except Exception as exc:  # noqa: BLE001
             self.validator.count_rejection("internal")
             body = reply_payload(op, False, f"command failed ({type(exc).__name__})", None, state)
-        query.reply(query.key_expr, body, encoding=self._json)
+        self._reply(query, query.key_expr, body)
+
+    def _answer_pending(self, now: float) -> None:
+        """Answer the queries whose command the loop has applied, or that waited :data:`QUERY_WAIT_S`."""
+        keep = []
+        for item in self._pending:
+            query, op, cmd, slot, deadline = item
+            if slot.event.is_set():
+                body = reply_payload(op, slot.ok, slot.reason, cmd.id, slot.state)
+            elif now >= deadline:
+                body = reply_payload(op, False, "the loop did not apply the command in time (is it running?)",
+                                     cmd.id, self.service.supervisor.state.value)
+            else:
+                keep.append(item)
+                continue
+            self._reply(query, query.key_expr, body)
+        self._pending = keep
+
+    def _reply(self, query: Any, key: Any, body: bytes) -> None:
+        try:
+            query.reply(key, body, encoding=self._json)
+        except Exception as exc:  # noqa: BLE001 - the querier may be gone; the gateway goes on
+            self.gateway_errors += 1
+            log.debug("query reply failed: %s", exc)
+
+    def _serve(self) -> None:
+        """The gateway thread: drain the channels, validate, submit, answer; sleep :data:`POLL_S`."""
+        from controller.service.rt import set_fifo
+
+        if self._gateway_prio > 0:
+            ok, why = set_fifo(self._gateway_prio)
+            if not ok:
+                log.info("command gateway thread: %s", why)
+        handlers = ((self._sub, self._on_put), (self._cmd_q, self._on_query), (self._status_q, self._on_status))
+        while not self._stop.is_set():
+            for source, handle in handlers:
+                for _ in range(DRAIN_PER_POLL):
+                    try:
+                        item = source.try_recv()
+                    except Exception as exc:  # noqa: BLE001 - a closed session ends the channel
+                        if not self._stop.is_set():
+                            log.debug("gateway channel: %s", exc)
+                        item = None
+                    if item is None:
+                        break
+                    try:
+                        handle(item)
+                    except Exception as exc:  # noqa: BLE001 - the gateway must outlive any input
+                        self.gateway_errors += 1
+                        log.warning("command gateway: %s", exc)
+            if self._pending:
+                self._answer_pending(time.monotonic())
+            self._stop.wait(POLL_S)
+        if self._pending:  # answered, never dropped
+            self._answer_pending(math.inf)
 
     def _on_status(self, query: Any) -> None:
         try:
@@ -122,9 +198,12 @@ class RemoteInterface:
         except Exception as exc:  # noqa: BLE001 - a status query is always answered
             log.warning("status failed: %s", exc)
             body = json.dumps({"v": 1, "error": f"status unavailable ({type(exc).__name__})"}).encode()
-        query.reply(self.keys["status"], body, encoding=self._json)
+        self._reply(query, self.keys["status"], body)
 
     def close(self) -> None:
+        self._stop.set()
+        if self._gateway.is_alive() and self._gateway is not threading.current_thread():
+            self._gateway.join(timeout=2.0)
         self.publisher.stop()
         for ent in (self._sub, self._cmd_q, self._status_q, self._token):
             with contextlib.suppress(Exception):  # closing twice or after the session is fine

@@ -13,6 +13,10 @@ import gc
 import logging
 import os
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from controller.config import Config
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +64,40 @@ def set_fifo(priority: int) -> tuple[bool, str]:
         return False, f"SCHED_FIFO priority {priority} refused ({exc}); running on the default scheduler " \
                       "— expect more jitter (grant CAP_SYS_NICE or set loop.rt_priority: 0 to silence)"
     return True, ""
+
+
+def helper_priority(cfg: Config) -> int:
+    """SCHED_FIFO priority of the loop process's other GIL-taking threads (telemetry publisher, command
+    gateway, perception receiver, the main thread while the loop runs): 10 below the loop, 0 when the loop
+    itself is not real-time. They must not be ordinary threads: one that holds the GIL when another process
+    preempts it stalls the loop thread for a whole scheduler timeslice (docs/control.md "GIL")."""
+    p = cfg.loop.rt_priority
+    return max(1, p - 10) if p > 0 else 0
+
+
+def quiet_fifo(priority: int, who: str) -> bool:
+    """:func:`set_fifo` for a helper thread: a refusal is logged once at INFO (the loop's own refusal is the
+    warning that matters)."""
+    ok, why = set_fifo(priority)
+    if not ok and priority > 0:
+        log.info("%s thread: %s", who, why)
+    return ok
+
+
+def current_policy() -> tuple[int, int] | None:
+    """(policy, priority) of the calling thread, to restore it after :func:`quiet_fifo`; None if unknown."""
+    if not hasattr(os, "sched_getscheduler"):
+        return None
+    try:
+        return os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+    except OSError:
+        return None
+
+
+def restore_policy(saved: tuple[int, int] | None) -> None:
+    if saved is not None and hasattr(os, "sched_setscheduler"):
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, saved[0], os.sched_param(saved[1]))
 
 
 def lock_memory() -> tuple[bool, str]:
