@@ -183,6 +183,7 @@ class BoardLink:
             self._rx[hb.can_id] = _Rx(_KIND_HEARTBEAT, node, node, 0, hb.dlc, -1, 0, hb._st.unpack)
             self._add(EmcyCodec(node), _KIND_EMCY, node, 0)
         self.kernel_filtered = install_kernel_filters(bus, self._rx)
+        self._send_many = getattr(bus, "send_many", None)  # several frames per system call (udp_hub)
 
     def _add(self, codec: PressureFbCodec | EncoderFbCodec | EmcyCodec, kind: int, index: int, step: int) -> None:
         self._rx[codec.can_id] = _Rx(kind, index, codec.node_id, codec.seed, codec.dlc, codec.crc_pos, step,
@@ -216,7 +217,10 @@ class BoardLink:
 
     def send_setpoints(self, p_ag_bar: Sequence[float], p_ant_bar: Sequence[float]) -> None:
         """One VALVE_CMD per valve board, indexed by joint. Values saturate to 0..6.5535 bar; a NaN
-        setpoint is replaced by that board's safe pressure."""
+        setpoint is replaced by that board's safe pressure. On a bus that can hand several frames to the
+        kernel at once (``send_many``: the udp_hub) they go in one system call; elsewhere one each."""
+        fd = self._fd
+        msgs = []
         for j, tx in enumerate(self._tx):
             a, b = p_ag_bar[j], p_ant_bar[j]
             if a != a:
@@ -224,7 +228,20 @@ class BoardLink:
             if b != b:
                 b = tx.safe[1]
             tx.counter = (tx.counter + 1) & 0xFF
-            self._send(tx.codec.can_id, tx.codec.encode(tx.counter, a, b), self._fd)
+            msgs.append(can.Message(arbitration_id=tx.codec.can_id, data=tx.codec.encode(tx.counter, a, b),
+                                    is_extended_id=False, is_fd=fd, bitrate_switch=fd))
+        many = self._send_many
+        if many is not None:
+            try:
+                many(msgs)
+            except (can.CanError, OSError):
+                self.counters["tx_error"] += len(msgs)
+            return
+        for m in msgs:
+            try:
+                self.bus.send(m)
+            except (can.CanError, OSError):
+                self.counters["tx_error"] += 1
 
     def send_safe_stop(self) -> None:
         """The clean stop: every board's safe pressures, then NMT STOP to all (boards stop their watchdog)."""

@@ -15,9 +15,13 @@ datagrams from anyone else and reports a hub that is not there as ``ConnectionRe
 that has been silent for :data:`NODE_TIMEOUT_S` or that said BYE. Timestamps are the receiver's clock
 at ``recv`` (as SocketCAN's kernel receive stamp would be), so nothing depends on clocks agreeing.
 
-Datagram (little-endian, :data:`HEADER`): version u8, kind u8 (frame / hello / bye), flags u8
+Datagram (little-endian, :data:`HEADER`): version u8, kind u8 (frame / hello / bye / frames), flags u8
 (extended, remote, error, fd, brs, esi), length u8, arbitration id u32, then ``length`` data bytes.
-Anything else is dropped and counted, never raised.
+A *frames* datagram (kind 3, flags 0, id 0) carries ``length`` (1..:data:`MAX_BATCH`) complete frame
+datagrams back to back: what a node sends in one go (the three valve setpoints of a cycle) costs one
+system call and one wake-up of the hub instead of one per frame; the hub puts each frame on the medium
+on its own, and forwards frames that leave together as one frames datagram. A malformed frames datagram
+is dropped whole. Anything else is dropped and counted, never raised.
 """
 
 from __future__ import annotations
@@ -30,6 +34,8 @@ import socket
 import struct
 import threading
 import time
+from collections import deque
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -44,9 +50,11 @@ _OVFL = struct.Struct("I")
 
 VERSION = 1
 HEADER = struct.Struct("<BBBBI")
-KIND_FRAME, KIND_HELLO, KIND_BYE = 0, 1, 2
+KIND_FRAME, KIND_HELLO, KIND_BYE, KIND_FRAMES = 0, 1, 2, 3
 F_EXTENDED, F_REMOTE, F_ERROR, F_FD, F_BRS, F_ESI = 1, 2, 4, 8, 16, 32
 MAX_DATA = 64
+MAX_BATCH = 16  # frames in one frames datagram
+MAX_DATAGRAM = HEADER.size + MAX_BATCH * (HEADER.size + MAX_DATA)
 HELLO_PERIOD_S = 0.5
 NODE_TIMEOUT_S = 5.0
 DEFAULT_HUB = "127.0.0.1:47400"
@@ -92,16 +100,52 @@ def datagram_kind(buf: bytes) -> int | None:
     if len(buf) < HEADER.size:
         return None
     version, kind, flags, length, can_id = HEADER.unpack_from(buf)
-    if version != VERSION or kind not in (KIND_FRAME, KIND_HELLO, KIND_BYE):
+    if version != VERSION or kind not in (KIND_FRAME, KIND_HELLO, KIND_BYE, KIND_FRAMES):
         return None
+    if kind == KIND_FRAMES:
+        return kind if split_frames(buf) is not None else None
     if kind != KIND_FRAME:
         return kind if len(buf) == HEADER.size else None
-    n_data = 0 if flags & F_REMOTE else length
-    if flags & ~0x3F or length > MAX_DATA or len(buf) != HEADER.size + n_data:
-        return None
+    return kind if _frame_len(buf, 0) == len(buf) else None
+
+
+def _frame_len(buf: bytes, off: int) -> int:
+    """Length of the well-formed frame record at ``off`` (header + data), or -1."""
+    if len(buf) - off < HEADER.size:
+        return -1
+    version, kind, flags, length, can_id = HEADER.unpack_from(buf, off)
+    if version != VERSION or kind != KIND_FRAME or flags & ~0x3F or length > MAX_DATA:
+        return -1
     if can_id > (0x1FFFFFFF if flags & F_EXTENDED else 0x7FF):
+        return -1
+    n = HEADER.size + (0 if flags & F_REMOTE else length)
+    return n if off + n <= len(buf) else -1
+
+
+def split_frames(buf: bytes) -> list[bytes] | None:
+    """The frame datagrams inside a frames datagram, or None when any part of it is malformed."""
+    if len(buf) < HEADER.size or len(buf) > MAX_DATAGRAM:
         return None
-    return kind
+    version, kind, flags, count, can_id = HEADER.unpack_from(buf)
+    if version != VERSION or kind != KIND_FRAMES or flags or can_id or not 1 <= count <= MAX_BATCH:
+        return None
+    out, off = [], HEADER.size
+    for _ in range(count):
+        n = _frame_len(buf, off)
+        if n < 0:
+            return None
+        out.append(buf[off:off + n])
+        off += n
+    return out if off == len(buf) else None
+
+
+def join_frames(frames: Sequence[bytes]) -> bytes:
+    """One frames datagram of up to :data:`MAX_BATCH` frame datagrams (a single frame is sent as itself)."""
+    if not 1 <= len(frames) <= MAX_BATCH:
+        raise ValueError(f"a frames datagram carries 1..{MAX_BATCH} frames, not {len(frames)}")
+    if len(frames) == 1:
+        return frames[0]
+    return HEADER.pack(VERSION, KIND_FRAMES, 0, len(frames), 0) + b"".join(frames)
 
 
 def decode_frame(buf: bytes, timestamp: float, channel: str) -> can.Message | None:
@@ -134,6 +178,7 @@ class UdpHubBus(can.BusABC):
         self._sock.setblocking(False)
         _enable_overflow_count(self._sock)
         self._last_tx = 0.0
+        self._rx_pending: deque[bytes] = deque()  # the rest of a frames datagram
         self.bad_datagrams = 0
         self.rx_dropped = 0  # datagrams the kernel dropped because this node did not read fast enough
         self.channel_info = f"udp_hub {channel} (node {self._sock.getsockname()[1]})"
@@ -161,16 +206,37 @@ class UdpHubBus(can.BusABC):
             raise can.CanOperationError(str(e)) from e
         self._tx(buf)
 
+    def send_many(self, msgs: Iterable[can.Message]) -> None:
+        """Several frames in one datagram (one system call), in order; on the wire they are separate frames
+        that compete by id as any others. More than :data:`MAX_BATCH` go out in several datagrams."""
+        try:
+            bufs = [encode_frame(m) for m in msgs]
+        except ValueError as e:
+            raise can.CanOperationError(str(e)) from e
+        for i in range(0, len(bufs), MAX_BATCH):
+            self._tx(join_frames(bufs[i:i + MAX_BATCH]))
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         deadline = None if timeout is None else time.monotonic() + timeout
+        pending = self._rx_pending
         while True:
-            try:
-                buf, anc, _flags, _addr = self._sock.recvmsg(HEADER.size + MAX_DATA + 1, _ANC_SIZE)
-                self.rx_dropped = _overflow(anc, self.rx_dropped)
-            except BlockingIOError:
-                buf = b""
-            except ConnectionRefusedError:  # the hub went away; keep calling HELLO until it is back
-                buf = b""
+            if pending:
+                buf = pending.popleft()
+            else:
+                try:
+                    buf, anc, _flags, _addr = self._sock.recvmsg(MAX_DATAGRAM + 1, _ANC_SIZE)
+                    self.rx_dropped = _overflow(anc, self.rx_dropped)
+                except BlockingIOError:
+                    buf = b""
+                except ConnectionRefusedError:  # the hub went away; keep calling HELLO until it is back
+                    buf = b""
+                if len(buf) > HEADER.size and buf[1] == KIND_FRAMES:
+                    parts = split_frames(buf)
+                    if parts is None:
+                        self.bad_datagrams += 1
+                        continue
+                    buf = parts[0]
+                    pending.extend(parts[1:])
             if buf:
                 msg = decode_frame(buf, time.time(), self.channel_name)
                 if msg is not None:
@@ -315,7 +381,7 @@ class CanHub:
     def serve(self) -> None:
         sock, nodes, c, medium = self._sock, self._nodes, self.counters, self.medium
         last_sweep = time.monotonic()
-        bufsize = HEADER.size + MAX_DATA + 1
+        bufsize = MAX_DATAGRAM + 1
         while not self._stop.is_set():
             timeout = 0.2
             if medium is not None:
@@ -352,38 +418,73 @@ class CanHub:
                     c.nodes_joined += 1
                     log.info("canhub %s: node %s joined", self.channel, addr)
                 nodes[addr] = now
-                if kind != KIND_FRAME:
-                    continue
-                _v, _k, flags, length, can_id = HEADER.unpack_from(buf)
-                n_data = 0 if flags & F_REMOTE else length
-                if not flags & F_FD and n_data > 8:
-                    c.refused_too_long += 1
-                    self._dropped("refused_too_long")
-                    continue
-                if medium is None or flags & F_ERROR:  # ideal mode; a node's own error report is no frame
-                    self._forward(buf, addr, now)
-                    continue
-                why = medium.submit(can_id, n_data, (buf, addr), now, fd=bool(flags & F_FD),
-                                    extended=bool(flags & F_EXTENDED))
-                if why is not None:
-                    self._dropped(why)
+                if kind == KIND_FRAME:
+                    self._take(buf, addr, now)
+                elif kind == KIND_FRAMES:
+                    parts = split_frames(buf) or []
+                    if medium is None and all(self._classic_ok(f) for f in parts):
+                        self._forward(buf, addr, now, parts)  # ideal mode: the batch goes on as it came
+                    else:
+                        for f in parts:
+                            self._take(f, addr, now)
             if medium is not None:
                 # a frame whose end is under EARLY_S away leaves now: an idle bus costs no extra wake-up (under
-                # load that wake-up can take milliseconds); the model's clock keeps rate and order exact
-                for t_wire, (buf, addr) in medium.due(time.monotonic(), EARLY_S):
-                    self._forward(buf, addr, t_wire)
+                # load that wake-up can take milliseconds); the model's clock keeps rate and order exact.
+                # Frames leaving together from one sender go on as one frames datagram.
+                due = medium.due(time.monotonic(), EARLY_S)
+                i = 0
+                while i < len(due):
+                    t_wire, (buf, addr) = due[i]
+                    group = [buf]
+                    while (i + len(group) < len(due) and due[i + len(group)][1][1] == addr
+                           and len(group) < MAX_BATCH):
+                        group.append(due[i + len(group)][1][0])
+                    if len(group) == 1:
+                        self._forward(buf, addr, t_wire)
+                    else:
+                        self._forward(join_frames(group), addr, t_wire, group,
+                                      [due[i + k][0] for k in range(len(group))])
+                    i += len(group)
 
-    def _forward(self, buf: bytes, src: tuple[str, int], t_wire: float) -> None:
+    @staticmethod
+    def _classic_ok(buf: bytes) -> bool:
+        _v, _k, flags, length, _id = HEADER.unpack_from(buf)
+        return bool(flags & (F_FD | F_REMOTE)) or length <= 8
+
+    def _take(self, buf: bytes, addr: tuple[str, int], now: float) -> None:
+        """One frame from ``addr``: refused (too long for classic CAN), forwarded at once (ideal mode, error
+        reports) or put on the medium."""
+        c, medium = self.counters, self.medium
+        _v, _k, flags, length, can_id = HEADER.unpack_from(buf)
+        n_data = 0 if flags & F_REMOTE else length
+        if not flags & F_FD and n_data > 8:
+            c.refused_too_long += 1
+            self._dropped("refused_too_long")
+            return
+        if medium is None or flags & F_ERROR:  # ideal mode; a node's own error report is no frame
+            self._forward(buf, addr, now)
+            return
+        why = medium.submit(can_id, n_data, (buf, addr), now, fd=bool(flags & F_FD),
+                            extended=bool(flags & F_EXTENDED))
+        if why is not None:
+            self._dropped(why)
+
+    def _forward(self, buf: bytes, src: tuple[str, int], t_wire: float, frames: Sequence[bytes] = (),
+                 t_frames: Sequence[float] = ()) -> None:
+        """Send ``buf`` (a frame, or a frames datagram of ``frames`` leaving at ``t_frames``, default all at
+        ``t_wire``) to every other node; the capture and the counters count frames, not datagrams."""
+        parts = frames or (buf,)
         if self.capture_limit:
-            if len(self.captured) < self.capture_limit:
-                self.captured.append((t_wire, buf))
-            else:
-                self.capture_dropped += 1
+            for k, f in enumerate(parts):
+                if len(self.captured) < self.capture_limit:
+                    self.captured.append((t_frames[k] if t_frames else t_wire, f))
+                else:
+                    self.capture_dropped += 1
         c = self.counters
         for other in self._nodes:
             if other != src:
                 try:
                     self._sock.sendto(buf, other)
-                    c.frames_forwarded += 1
+                    c.frames_forwarded += len(parts)
                 except OSError:
                     c.send_errors += 1

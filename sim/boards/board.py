@@ -104,6 +104,7 @@ class SimBoards:
         self._nmt = NmtCodec()
         self.counters: dict[str, int] = dict.fromkeys(BOARD_COUNTERS, 0)
         self._booted = False
+        self._batch: list[can.Message] | None = None  # answers to one SYNC, sent together
         n = len(self._boards)
         for i, bd in enumerate(self._boards.values()):
             bd.heartbeat_phase = (i + 1) / n  # staggered: heartbeats of different boards fall in different cycles
@@ -221,6 +222,24 @@ class SimBoards:
                 self._boot(b, now)
 
     def _on_sync(self, now: float, counter: int | None) -> None:
+        """Every sampling board answers; on a bus with ``send_many`` (udp_hub) the answers leave in one
+        system call — on the wire they are still one frame per board, competing by id."""
+        many = getattr(self.bus, "send_many", None)
+        if many is None:
+            self._sample_all(counter)
+            return
+        self._batch = []
+        try:
+            self._sample_all(counter)
+        finally:
+            batch, self._batch = self._batch, None
+        if batch:
+            try:
+                many(batch)
+            except (can.CanError, OSError):
+                self.counters["tx_error"] += len(batch)
+
+    def _sample_all(self, counter: int | None) -> None:
         self.counters["sync"] += 1
         for bd in self._boards.values():
             bd.own_sync = p.sync_next(bd.own_sync)
@@ -300,8 +319,11 @@ class SimBoards:
         if b.faults.bad_crc and can_id != b.hb.can_id:  # heartbeats carry no CRC (CiA 301)
             data[b.emcy.crc_pos if can_id == b.emcy.can_id else 0] ^= 0x5A
         fd = self.layout.can_fd and can_id == b.fb_id  # the feedback PDO goes FD on an FD bus
+        msg = can.Message(arbitration_id=can_id, data=data, is_extended_id=False, is_fd=fd, bitrate_switch=fd)
+        if self._batch is not None:
+            self._batch.append(msg)
+            return
         try:
-            self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False, is_fd=fd,
-                                      bitrate_switch=fd))
+            self.bus.send(msg)
         except (can.CanError, OSError):
             self.counters["tx_error"] += 1
