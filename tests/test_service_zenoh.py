@@ -132,3 +132,58 @@ def test_status_and_liveliness(rig: Rig) -> None:
                                                                           "encoder"}
     tokens = [str(r.ok.key_expr) for r in rig.cli_s.liveliness().get(rig.k["alive"], timeout=2.0) if r.ok]
     assert tokens == [rig.k["alive"]]
+
+
+def test_commands_are_handled_on_the_gateway_thread_never_on_a_zenoh_thread(rig: Rig) -> None:
+    """No Python runs on Zenoh's own threads (an ordinary thread preempted while holding the GIL would stall
+    the loop): the validator and the submit run on the service's gateway thread."""
+    svc = rig.runner.service
+    seen: list[str] = []
+    orig = svc.submit
+
+    def spy(cmd: Any, slot: Any = None) -> None:
+        seen.append(threading.current_thread().name)
+        orig(cmd, slot)
+
+    svc.submit = spy  # type: ignore[method-assign]
+    try:
+        rig.cli_s.put(f"{rig.k['cmd']}/stop", b"{}")
+        rep = rig.ask("stiffness", '{"policy": "max"}')
+    finally:
+        del svc.submit
+    assert rep.get("ok") is True, rep
+    assert seen and set(seen) == {"softarm-gateway"}, seen
+
+
+def test_a_query_the_loop_never_applies_is_answered_with_a_time_out(rig: Rig) -> None:
+    """A get whose command the loop does not take within QUERY_WAIT_S gets a refusal, and the gateway stays
+    free meanwhile: a status query asked while it waits is answered at once."""
+    from controller.service import remote as remote_mod
+
+    box: dict[str, Any] = {}
+
+    svc = rig.runner.service
+    assert rig.ask("stiffness", '{"policy": "max"}').get("ok") is True
+    before = svc.stiffness.name
+
+    def q() -> None:  # nobody steps the loop: the command stays queued
+        for reply in rig.cli_s.get(f"{rig.k['cmd']}/stiffness", payload=b'{"policy": "v_vst"}', timeout=5.0):
+            if reply.ok is not None:
+                box.update(json.loads(reply.ok.payload.to_bytes()))
+
+    t0 = time.monotonic()
+    th = threading.Thread(target=q)
+    th.start()
+    time.sleep(0.1)
+    t_status = time.monotonic()
+    status = [json.loads(r.ok.payload.to_bytes()) for r in rig.cli_s.get(rig.k["status"], timeout=3.0)
+              if r.ok is not None]
+    status_s = time.monotonic() - t_status
+    th.join(timeout=10.0)
+    waited = time.monotonic() - t0
+    assert status and "state" in status[0]
+    assert status_s < remote_mod.QUERY_WAIT_S  # not queued behind the pending command
+    assert box.get("ok") is False and "in time" in box.get("reason", ""), box
+    assert waited >= remote_mod.QUERY_WAIT_S * 0.9
+    rig.runner.run(0.05)  # the loop runs again: a command answered "not applied" stays not applied
+    assert svc.stiffness.name == before != "v_vst"

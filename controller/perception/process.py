@@ -127,7 +127,7 @@ class PerceptionProcess:
 
     def __init__(self, cfg: Config, prepare: Prepare, q_history: QHistory, *, publish_picture: bool = False,
                  zenoh_config_file: str | None = None, clock: Callable[[], float] = time.monotonic,
-                 thread_setup: Callable[[], None] | None = None) -> None:
+                 thread_setup: Callable[[], object] | None = None) -> None:
         """``zenoh_config_file``: the child's own Zenoh config (its login to the controller's session:
         ``controller.service.internal_peer``); None = no credentials. ``thread_setup`` runs first on the
         receiver thread (the service makes it SCHED_FIFO below the loop: it takes the GIL 30 times a second,

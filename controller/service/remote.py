@@ -71,6 +71,10 @@ class RemoteInterface:
         self._gateway_prio = publisher_rt_priority if gateway_rt_priority is None else gateway_rt_priority
         self._stop = threading.Event()
         self.gateway_errors = 0
+        self.gateway_handled = 0  # inputs (puts, gets, status queries) handled
+        # the longest one took (wall time; it held the GIL for at most this, and the loop thread takes the GIL
+        # back after one switch interval whatever the holder does): the bound on the stall an input can cause
+        self.gateway_max_s = 0.0
         self._gateway = threading.Thread(target=self._serve, name="softarm-gateway", daemon=True)
         self.publisher.start()
         self._gateway.start()
@@ -81,7 +85,9 @@ class RemoteInterface:
         info.update({"state": s.supervisor.state.value, "telemetry_dropped": s.telemetry.dropped,
                      "telemetry_published": self.publisher.published,
                      "bus_drops": s.link.drops, "commands_rejected": self.validator.rejected,
-                     "commands_rejected_by": dict(self.validator.rejected_by)})
+                     "commands_rejected_by": dict(self.validator.rejected_by),
+                     "gateway": {"handled": self.gateway_handled, "max_us": round(self.gateway_max_s * 1e6, 1),
+                                 "errors": self.gateway_errors, "pending": len(self._pending)}})
         return info
 
     def _op(self, key: Any) -> str:
@@ -145,9 +151,13 @@ class RemoteInterface:
             query, op, cmd, slot, deadline = item
             if slot.event.is_set():
                 body = reply_payload(op, slot.ok, slot.reason, cmd.id, slot.state)
-            elif now >= deadline:
-                body = reply_payload(op, False, "the loop did not apply the command in time (is it running?)",
-                                     cmd.id, self.service.supervisor.state.value)
+            elif now >= deadline and slot.claim.acquire(blocking=False):  # the loop will now skip it
+                why = ("the service is stopping" if now == math.inf else
+                       "the loop did not apply the command in time (is it running?); it will not be applied")
+                body = reply_payload(op, False, why, cmd.id, self.service.supervisor.state.value)
+            elif now == math.inf:  # stopping while the loop is applying it right now
+                body = reply_payload(op, False, "the service stopped while applying the command", cmd.id,
+                                     self.service.supervisor.state.value)
             else:
                 keep.append(item)
                 continue
@@ -181,11 +191,16 @@ class RemoteInterface:
                         item = None
                     if item is None:
                         break
+                    t0 = time.perf_counter()
                     try:
                         handle(item)
                     except Exception as exc:  # noqa: BLE001 - the gateway must outlive any input
                         self.gateway_errors += 1
                         log.warning("command gateway: %s", exc)
+                    dt = time.perf_counter() - t0
+                    self.gateway_handled += 1
+                    if dt > self.gateway_max_s:
+                        self.gateway_max_s = dt
             if self._pending:
                 self._answer_pending(time.monotonic())
             self._stop.wait(POLL_S)

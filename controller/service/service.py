@@ -78,6 +78,9 @@ class ReplySlot:
     ok: bool = False
     reason: str = ""
     state: str = ""
+    #: taken (never waited for) by whichever comes first: the loop applying the command, or the query's
+    #: time-out answering "not applied" — so a command reported as not applied is never applied later
+    claim: threading.Lock = field(default_factory=threading.Lock)
 
 
 class CycleRecorder:
@@ -339,6 +342,8 @@ class ControllerService:
         self.health.q[:] = self.estimator.q
         while self.commands:
             cmd, slot = self.commands.popleft()
+            if slot is not None and not slot.claim.acquire(blocking=False):
+                continue  # its query timed out and was answered "not applied": it stays not applied
             ok, why = self._apply(cmd, now)
             state = self.supervisor.state.value
             if slot is not None:
