@@ -11,8 +11,16 @@ import can
 import pytest
 
 from drivers.can import open_bus
-from drivers.can.udp_hub import (HEADER, KIND_FRAMES, MAX_BATCH, CanHub, datagram_kind, encode_frame,
-                                 join_frames, split_frames)
+from drivers.can.udp_hub import (
+    HEADER,
+    KIND_FRAMES,
+    MAX_BATCH,
+    CanHub,
+    datagram_kind,
+    encode_frame,
+    join_frames,
+    split_frames,
+)
 
 
 def _msg(cid: int, data: bytes, **kw: object) -> can.Message:
