@@ -180,3 +180,35 @@ def test_neither_view_marks_the_arm_itself() -> None:
             snap = m.update(sim.render_metres(q).astype(np.float32), q)
             idx = tuple(int(np.argmin(np.abs(a - v))) for a, v in zip(geom.axes, q, strict=True))
             assert not snap.occupied[idx], (cam.name, q)
+
+
+def test_fused_worker_publishes_the_fused_bodies_once(two) -> None:
+    """In fused mode the per-camera workers publish no bodies; the fused worker publishes one message per
+    fusion with the fused body fields and the cameras it fused."""
+    from controller.perception.bodies_msg import bodies_key, decode_bodies
+    from drivers.zenoh_session import free_tcp_port, open_session
+
+    cfg, indexes = two
+    assert cfg.perception.bodies
+    session = open_session(listen=[f"tcp/127.0.0.1:{free_tcp_port()}"], connect=[])
+    got: list[bytes] = []
+    sub = session.declare_subscriber(bodies_key(cfg.zenoh.robot), lambda s: got.append(s.payload.to_bytes()))
+    w = FusedWorker(cfg, session=session, q_source=lambda: Q, publish_picture=True, indexes=indexes)
+    w.start()
+    try:
+        assert all(x._bodies_pub is None for x in w.workers)
+        w.workers[0].process(_frame(cfg, cfg.cameras[0], "beside", 1))
+        w.workers[1].process(_frame(cfg, cfg.cameras[1], "beside", 1))
+        end = time.monotonic() + 5.0
+        while len(got) < 2 and time.monotonic() < end:
+            time.sleep(0.02)
+        docs = [decode_bodies(g) for g in got]
+        assert [d["camera"] for d in docs] == ["cam0", "cam0+cam1"]
+        fused = w.latest()
+        assert fused is not None
+        assert docs[-1]["bodies"] == fused.bodies and docs[-1]["seq"] == fused.seq
+        assert len(docs[-1]["tracks"]) == len(fused.tracks)
+    finally:
+        w.stop()
+        sub.undeclare()
+        session.close()

@@ -9,5 +9,5 @@ camera:
     position_m: [0.0, 0.35, 1.6]
     look_at_m: [0.0, 0.35, 0.0]
   - name: cam1
-    position_m: [0.7, 0.35, 1.45]
+    position_m: [0.7, 0.2, 1.45]
     look_at_m: [0.0, 0.35, 0.0]

@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.config import Config
+from controller.perception.bodies_msg import bodies_key, encode_bodies
 from controller.perception.cobstacle import CObstacleSnapshot
 from controller.perception.picture import encode_picture, picture_key
 from controller.perception.precompute import ArmDepthIndex
@@ -138,6 +139,7 @@ class FusedWorker:
         self._snapshot: CObstacleSnapshot | None = None
         self._publish_picture = publish_picture
         self._pic_pub: Any = None
+        self._bodies_pub: Any = None
         self._last_picture = -math.inf
         self.fusions = 0
         self.prepare_errors = 0
@@ -157,16 +159,21 @@ class FusedWorker:
 
             self._pic_pub = self.session.declare_publisher(
                 picture_key(self.cfg.zenoh.robot), congestion_control=zenoh.CongestionControl.DROP, express=True)
+            if any(w.mapper.bodies is not None for w in self.workers):
+                # the per-camera workers publish nothing in fused mode: the fused bodies go out once, here
+                self._bodies_pub = self.session.declare_publisher(
+                    bodies_key(self.cfg.zenoh.robot), congestion_control=zenoh.CongestionControl.DROP, express=True)
         for w in self.workers:
             w.start()
 
     def stop(self) -> None:
         for w in self.workers:
             w.stop()
-        if self._pic_pub is not None:
-            with contextlib.suppress(Exception):
-                self._pic_pub.undeclare()
-            self._pic_pub = None
+        for pub in (self._pic_pub, self._bodies_pub):
+            if pub is not None:
+                with contextlib.suppress(Exception):
+                    pub.undeclare()
+        self._pic_pub = self._bodies_pub = None
 
     def submit(self, frame: Any, camera: str | None = None) -> None:
         """Hand a frame to the worker of ``camera`` (default: the frame's own camera id, else the first)."""
@@ -204,9 +211,12 @@ class FusedWorker:
                     log.exception("C-Force prepare failed")
             self._snapshot = fused  # the swap the loop sees
             self.fusions += 1
+            wall = time.time() - (now - fused.stamp)
             if self._pic_pub is not None and now - self._last_picture >= 1.0 / self.cfg.perception.monitor_rate_hz:
                 self._last_picture = now
-                self._pic_pub.put(encode_picture(fused, time.time() - (now - fused.stamp)))
+                self._pic_pub.put(encode_picture(fused, wall))
+            if self._bodies_pub is not None:  # every fusion, like a single camera's every frame
+                self._bodies_pub.put(encode_bodies(fused, wall, "+".join(names)))
 
     # ------------------------------------------------------------------ output
 

@@ -73,8 +73,14 @@ class CObstacleMapper:
         # less reach times the optical axis' in-plane part, less the link radius
         in_plane = float(np.linalg.norm(cam.rotation[:2, 2]))
         self.near_depth = max(base_depth - float(geom.arm.reach) * in_plane - float(geom.model_radius.max()), 1e-3)
-        radii = [(e * cam.fx / max(self.near_depth - e, 1e-3) + 1.5, e * cam.fy / max(self.near_depth - e, 1e-3) + 1.5)
-                 for e in self.eps_links]
+        # per link the same bound with the reach up to that link: link 1 stays within its own length of the
+        # base, so its disc need not be sized for the tip's nearest depth (in an oblique view that oversized
+        # disc reached the table below the base and marked every link-1 pose, i.e. all of C-space)
+        reach_l = np.cumsum(np.asarray(geom.arm.lengths, dtype=float))
+        self.near_links = tuple(max(base_depth - float(r) * in_plane - float(w), 1e-3)
+                                for r, w in zip(reach_l, geom.model_radius, strict=True))
+        radii = [(e * cam.fx / max(nd - e, 1e-3) + 1.5, e * cam.fy / max(nd - e, 1e-3) + 1.5)
+                 for e, nd in zip(self.eps_links, self.near_links, strict=True)]
         self.margin_radii = tuple(radii)
         # incremental discs: link l's disc is link l-1's grown by the difference, one small erode more per link
         # instead of one large erode per link. On the pixel lattice disc(a) + disc(b + sqrt 2) covers

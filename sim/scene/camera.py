@@ -57,7 +57,7 @@ class SimDepthCamera:
 
 #: The second simulated view: 26 degrees to the right of the default frontal camera at its height, 1.6 m
 #: from the workspace centre, so it sees past what hides the arm from the first (config/examples/two_cameras.yaml).
-SECOND_VIEW = {"position_m": (0.7, 0.35, 1.45), "look_at_m": (0.0, 0.35, 0.0)}
+SECOND_VIEW = {"position_m": (0.7, 0.2, 1.45), "look_at_m": (0.0, 0.35, 0.0)}
 
 
 def second_view(cam: CameraConfig, name: str = "cam1") -> CameraConfig:
