@@ -23,8 +23,8 @@ from sim.procs.netns import netns_problem
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _run(out: Path, processes: str | None) -> tuple[int, dict[str, Any]]:
-    extra = [] if processes is None else ["--processes", processes]
+def _run(out: Path, processes: str | None, *scene: str) -> tuple[int, dict[str, Any]]:
+    extra = ([] if processes is None else ["--processes", processes]) + list(scene)
     r = subprocess.run([sys.executable, "-m", "softarm", "demo", *extra, "--out", str(out)], cwd=ROOT,
                        capture_output=True, text=True, timeout=120)
     assert (out / "summary.json").exists(), r.stdout[-3000:] + r.stderr[-3000:]
@@ -63,9 +63,12 @@ def _check(rc: int, s: dict[str, Any], out: Path, names: set[str]) -> None:
     lp = s["loop"]
     assert lp["rate_hz"] == 500.0 and lp["cycles"] > 2000
     assert set(lp["lateness_us"]) >= {"p50", "p99", "p999", "max"}
-    for png in ("hand_timeline.png", "hand_workspace.png"):
+    for png in ("hand_timeline.png", "hand_workspace.png", "contact_timeline.png"):
         assert (out / png).stat().st_size > 10_000
     assert "## The hand" in report and "hand_timeline.png" in report and s["mode"] in report
+    c = s["contact_detection"]  # the observer is on in the demo; a detection without a touch is a false one
+    assert c["enabled"] is True and c["residual"]["samples"] > 2000 and "## Contact detection" in report
+    assert c["false_detections"] == 0, c
 
 
 @pytest.mark.realtime
@@ -74,6 +77,29 @@ def test_default_demo_runs_every_part_in_its_own_process(tmp_path: Path) -> None
     rc, s = _run(out, None)
     assert s["mode"] == "realtime/hub"
     _check(rc, s, out, {"canhub", "controller", "plant", "camera", "monitor", "director"})
+
+
+@pytest.mark.realtime
+def test_pin_scene_detects_lets_go_and_resumes(tmp_path: Path) -> None:
+    """``softarm demo --scene pin``: with the C-Force off the arm drives into the hand standing in its path; the
+    contact is detected after the first touch, the reaction lets the hand go, the task resumes by itself."""
+    out = tmp_path / "pin"
+    rc, s = _run(out, None, "--scene", "pin")
+    assert s["scene"] == "pin" and set(s["processes"]) == {"canhub", "controller", "plant", "camera", "monitor",
+                                                             "director"}
+    assert s["director"]["ok"] is True, s["director"]
+    if s["supervisor"]["final_state"] == "fault":  # a load fault: reported honestly, nothing else to check
+        assert rc == 1
+        return
+    c, h = s["contact_detection"], s["hand"]
+    assert h["contact"] and c["first_touch_s"] is not None, (h, c)
+    assert c["detections"] >= 1 and c["false_detections"] == 0, c
+    assert 0.0 <= c["first_detection_s"] - c["first_touch_s"] <= 0.1, c  # seconds after the touch, not a timing
+    assert "retract" in c["reactions_seen"] and c["released_s"] is not None
+    assert h["within_iso"], h["iso"]  # no quasi-static pinning force above the hand's limit
+    assert c["resumed_s"] is not None and c["resumed_s"] > c["released_s"]
+    report = (out / "report.md").read_text()
+    assert "Pinning scene" in report and "contact_timeline.png" in report
 
 
 @pytest.mark.realtime

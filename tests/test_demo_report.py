@@ -104,3 +104,45 @@ def test_plots_from_telemetry_with_and_without_new_fields(tmp_path: Path) -> Non
     assert names == ["hand_timeline.png", "hand_workspace.png"]
     for n in names:
         assert (tmp_path / n).stat().st_size > 20_000
+
+
+def test_contact_summary_counts_false_detections_and_the_pin_sequence(tmp_path: Path) -> None:
+    """Detections are checked against the plant's truth (a touch within 0.1 s); the delay from the first touch,
+    the release and the resume are on the scenario clock; report.md and contact_timeline.png show them."""
+    from sim.demo.node import scenario
+    from sim.demo.plots import write_realtime_plots
+    from sim.demo.report import contact_summary
+
+    offset = 100.0
+    status = {"safety": {"contact_detection": True, "reaction": ["retract", "hold"],
+                         "residual": {"samples": 5000, "max_nm": [5.0, 1.0, 0.1], "p99_nm": [1.0, 0.4, 0.05],
+                                      "threshold_nm": [4.5, 1.8, 0.3]},
+                         "events": [{"t": offset + 2.006, "link": 3, "joint": 2, "residual_nm": [5.0, 2.0, 0.2],
+                                     "reaction": "retract"},
+                                    {"t": offset + 4.0, "link": 1, "joint": 1, "residual_nm": [5.0, 0.0, 0.0],
+                                     "reaction": "retract"},
+                                    {"t": offset + 6.0, "resumed": "clear"}]}}
+    tt = np.arange(0.0, 10.0, 0.01)
+    truth = [{"t": float(x), "force_peak_n": {"hand": 30.0 if 2.0 <= x < 2.05 else 0.0}} for x in tt]
+    t = np.arange(0.0, 10.0, 0.02)
+    st = [{"t": float(x), "reaction": "retract" if 2.0 <= x < 2.3 else ("hold" if 2.3 <= x < 6.0 else None),
+           "residual_nm": [0.1, 0.05, 0.01]} for x in t]
+    c = contact_summary(status, t, st, offset, offset, truth)
+    assert c["detections"] == 2 and c["false_detections"] == 1
+    assert c["first_touch_s"] == 2.0 and c["detection_delay_ms"] == 6.0
+    assert c["released_s"] == 2.05 and c["resumed_s"] == 6.0 and c["reactions_seen"] == ["hold", "retract"]
+    s = _summary({}, {"hand": {"transient_peak_n": 30.0, "transient_limit_n": 280.0, "quasi_static_peak_n": 0.0,
+                               "quasi_static_limit_n": 140.0, "within_limits": True}})
+    s.update(scene="pin", contact_detection=c)
+    s["targets"][0]["t_cmd_s"] = 1.3
+    write_realtime_report(tmp_path / "r.md", s, [])
+    text = (tmp_path / "r.md").read_text()
+    assert "## Contact detection" in text and "Pinning scene" in text and "6.0 ms later" in text
+    assert "a false detection" in text and "resumed (clear)" in text
+    cfg = load_config()
+    states = [{**d, "q": [0.1, 0.2, 0.1], "q_ref": [0.1, 0.2, 0.1], "f_r": [0.0, 0.0, 0.0],
+               "stiffness_pct": [30.0, 30.0, 30.0], "lateness_us": 5.0} for d in st]
+    truth_full = [{**d, "q": [0.1, 0.2, 0.1], "clearance_m": 0.1, "bodies": []} for d in truth]
+    names = write_realtime_plots(tmp_path, cfg, scenario("pin"), states, t, truth_full,
+                                 {"hand": (tt, np.array([d["force_peak_n"]["hand"] for d in truth]))}, s)
+    assert "contact_timeline.png" in names and (tmp_path / "contact_timeline.png").stat().st_size > 20_000

@@ -26,12 +26,32 @@ PLANT_RT_PRIORITY = 70
 #: substeps split in 2 near/in contact (default 5): at 5 the plant costs more than real time in a contact
 CONTACT_REFINE = 2
 END_AT_S = 12.0
+#: the scenes of ``softarm demo --scene``: "avoid" (default) the camera-fed C-Force keeps the arm off the hand;
+#: "pin": the same hand stands in the arm's path for 3 s with the avoidance off (a hand the camera does not
+#: see in time), the arm drives into it and pins it: the contact observer detects it, the reaction lets go
+#: (retract, hold, float while still pressed), the task resumes once the hand has gone
+SCENES = ("avoid", "pin")
+#: per scene: (return move at, end at) in scenario seconds; the pin scene's reaction and resume (1 s after the
+#: hand has gone) need the extra time
+TIMELINE = {"avoid": (RETURN_AT_S, END_AT_S), "pin": (11.0, 15.0)}
 
 
-def scenario() -> Any:
+def scenario(scene: str = "avoid") -> Any:
+    from dataclasses import replace
+
     from sim.experiments.hand import CASES
 
-    return CASES["slow"]
+    if scene not in SCENES:
+        raise ValueError(f"scene {scene!r}: must be one of {', '.join(SCENES)}")
+    sc = CASES["slow"]
+    # the hand stands on the first third of the arm's sweep (at link 3 when q_1 ~ 0.1 rad): the arm gets there ~1.5 s
+    # after the move starts, while the hand still dwells
+    return replace(sc, hand_from=(0.75, 0.6), hand_to=(-0.05, 0.6), dwell_s=3.0) if scene == "pin" else sc
+
+
+def timeline(scene: str = "avoid") -> tuple[float, float]:
+    """(the return move's time, the end) in scenario seconds."""
+    return TIMELINE[scene]
 
 
 def _stop_on_signals(stop: threading.Event) -> None:
@@ -42,11 +62,11 @@ def _stop_on_signals(stop: threading.Event) -> None:
         signal.signal(sig, on_signal)
 
 
-def _plant_kwargs(cfg: Any, truth_listen: list[str]) -> dict[str, Any]:
+def _plant_kwargs(cfg: Any, truth_listen: list[str], scene: str = "avoid") -> dict[str, Any]:
     from sim.demo.truth import truth_setup
     from sim.plant.arm import SoftArmPlant
 
-    sc = scenario()
+    sc = scenario(scene)
     return {"plant_factory": lambda c: SoftArmPlant(c, record_history=False, q0=sc.q_a,
                                                                contact_refine=CONTACT_REFINE),
             "setup": truth_setup(cfg.zenoh.robot, sc, truth_listen, publish_hz=4.0 * cfg.camera.rate_hz,
@@ -59,7 +79,7 @@ def run_plant(cfg: Any, args: argparse.Namespace) -> int:
     stop = threading.Event()
     _stop_on_signals(stop)
     sys.setswitchinterval(2e-4)  # the board thread gets the GIL back from the physics within a fraction of a ms
-    s = run_realtime(cfg, duration=args.duration, stop=stop, **_plant_kwargs(cfg, args.truth_listen))
+    s = run_realtime(cfg, duration=args.duration, stop=stop, **_plant_kwargs(cfg, args.truth_listen, args.scene))
     doc = {"wall_s": round(s.wall_s, 3), "plant_time_s": round(s.plant_time_s, 3), "plant_steps": s.plant_steps,
            "plant_stalls": s.plant_stalls, "frames_handled": s.frames_handled, "board_counters": s.board_counters}
     print(f"sim plant: {json.dumps(doc)}", flush=True)
@@ -81,7 +101,8 @@ def run_director(cfg: Any, args: argparse.Namespace) -> int:
     from drivers.zenoh_session import open_session
     from sim.demo.truth import start_key
 
-    sc = scenario()
+    sc = scenario(args.scene)
+    return_at, end_at = timeline(args.scene)
     k = keys(cfg.zenoh.robot)
     session = open_session(connect=list(args.connect), config_file=cfg.zenoh.config_file or None)
     last: dict[str, Any] = {}
@@ -129,13 +150,13 @@ def run_director(cfg: Any, args: argparse.Namespace) -> int:
         log["t0_mono"] = t0
         print("director: scenario started (the hand walks in at 0.5 m/s)", flush=True)
         plan = [(sc.t_move_s, "move", {"q": list(sc.q_b), "id": "demo-1"}),
-                (RETURN_AT_S, "move", {"q": list(sc.q_a), "id": "demo-2"})]
+                (return_at, "move", {"q": list(sc.q_a), "id": "demo-2"})]
         for at, op, payload in plan:
             time.sleep(max(0.0, t0 + at - time.monotonic()))
             rep = send(op, payload)
             print(f"director: t = {time.monotonic() - t0:.2f} s {op} {payload['q']}: ok={rep.get('ok')}",
                   flush=True)
-        time.sleep(max(0.0, t0 + END_AT_S - time.monotonic()))
+        time.sleep(max(0.0, t0 + end_at - time.monotonic()))
         log["t_end_mono"] = time.monotonic()
         ok = True
         return 0
@@ -155,6 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=60.0, help="safety stop (s)")
     p.add_argument("--status-json", default=None)
     p.add_argument("--out", default="director.json")
+    p.add_argument("--scene", choices=SCENES, default="avoid")
     args = p.parse_args(argv)
     from controller.config import load_config
 

@@ -248,6 +248,9 @@ def write_realtime_plots(out: Path, cfg: Config, sc: Any, states: list[dict[str,
     fig.suptitle(f"Real-time demo ({summary['mode']}): a hand at {sc.speed_mps} m/s, seen only by the camera")
     fig.tight_layout(rect=(0, 0, 1, 0.985))
     names = [_save(fig, out, "hand_timeline.png")]
+    if (summary.get("contact_detection") or {}).get("enabled"):
+        names.append(_contact_plot(out, cfg, t, col("residual_nm"), [str(d.get("reaction") or "") for d in states],
+                                   forces, summary))
 
     arm = ArmModel.from_config(cfg.robot)
     fig, ax = plt.subplots(figsize=(8, 6))
@@ -302,3 +305,72 @@ def write_realtime_plots(out: Path, cfg: Config, sc: Any, states: list[dict[str,
     names.append(_save(fig, out, "hand_workspace.png"))
     plt.close("all")
     return names
+
+
+REACTION_COLORS = {"retract": "tab:purple", "hold": "tab:orange", "float": "tab:cyan"}
+
+
+def _contact_plot(out: Path, cfg: Config, t: NDArray[np.float64], residual: NDArray[np.float64], reaction: list[str],
+                  forces: dict[str, tuple[Any, Any]], summary: dict[str, Any]) -> str:
+    """``contact_timeline.png``: the observer's residual per joint against its threshold, the reaction stage
+    running (shaded), the detections and resumes, and the true contact force with the ISO/TS 15066 limits."""
+    import matplotlib.pyplot as plt
+
+    from sim.experiments.hand_scenario import ISO
+
+    c = summary.get("contact_detection") or {}
+    thr = np.asarray(cfg.safety.contact_threshold_nm, dtype=float)
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8.5), sharex=True, gridspec_kw={"height_ratios": [1.4, 0.5, 1.1]})
+    for j in range(3):
+        axes[0].plot(t, np.abs(residual[:, j]) / thr[j], color=COLORS[j], lw=1.1,
+                     label=f"joint {j + 1} (threshold {thr[j]:g} Nm)")
+    axes[0].axhline(1.0, color="red", lw=0.9, ls="--", label="threshold")
+    axes[0].axhline(cfg.safety.contact_release_ratio, color="0.4", lw=0.8, ls=":", label="release level")
+    rel = np.abs(residual) / thr
+    top = float(np.nanmax(rel)) if np.isfinite(rel).any() else 1.0
+    axes[0].set_ylim(0, min(max(1.3, top * 1.05), 4.0))
+    axes[0].set_ylabel("|residual| / threshold\n(every 10th cycle)")
+    res = c.get("residual") or {}
+    if res.get("max_nm"):
+        axes[0].set_title("loop-rate max |r| " + " / ".join(f"{x:.2f}" for x in res["max_nm"]) + " Nm, p99 "
+                          + " / ".join(f"{x:.2f}" for x in res.get("p99_nm") or []) + " Nm", fontsize=8)
+    names = ["retract", "hold", "float"]
+    for k, name in enumerate(names):
+        on = np.array([r == name for r in reaction])
+        axes[1].fill_between(t, k, k + 0.8, where=on, color=REACTION_COLORS[name], step="mid", alpha=0.8)
+    axes[1].set_yticks([k + 0.4 for k in range(len(names))], names)
+    axes[1].set_ylim(-0.1, len(names))
+    axes[1].set_ylabel("reaction")
+    drew, peak = False, 0.0
+    for region, (ft, f) in forces.items():
+        if np.size(f) and np.max(f) > 1.0:
+            peak = max(peak, float(np.max(f)))
+            axes[2].plot(ft, f, lw=1.2, label=f"{region} (peak {np.max(f):.0f} N)")
+            drew = True
+    region = (summary.get("hand") or {}).get("region", "hand")
+    lim = ISO.get(region, ISO["hand"])
+    axes[2].axhline(lim["transient_n"], color="red", lw=0.8, ls="--", label=f"ISO/TS 15066 {region}, transient")
+    axes[2].axhline(lim["quasi_static_n"], color="orange", lw=0.8, ls="--", label="quasi-static")
+    if not drew:
+        axes[2].text(0.5, 0.45, "no contact", transform=axes[2].transAxes, ha="center", fontsize=9)
+    axes[2].set_ylim(0, max(1.1 * lim["transient_n"], peak * 1.1))
+    axes[2].set_ylabel("true contact force (N)")
+    for e in c.get("events") or []:
+        if e.get("t") is None:
+            continue
+        det = "link" in e
+        for ax in axes:
+            ax.axvline(e["t"], color="red" if det else "green", lw=0.9, ls="-" if det else "--")
+    axes[2].plot([], [], color="red", lw=0.9, label="contact detected")
+    axes[2].plot([], [], color="green", lw=0.9, ls="--", label="task resumed")
+    axes[0].legend(fontsize=7, ncol=3, loc="upper right")
+    axes[2].legend(fontsize=7, ncol=2, loc="upper right")
+    axes[2].set_xlabel("scenario time (s): 0 = the hand starts moving")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"Contact detection and reaction ({summary.get('scene', 'avoid')} scene): "
+                 f"{c.get('detections', 0)} detection(s), {c.get('false_detections', 0)} without a touch")
+    fig.tight_layout(rect=(0, 0, 1, 0.97))
+    name = _save(fig, out, "contact_timeline.png")
+    plt.close(fig)
+    return name

@@ -73,8 +73,9 @@ def choose_processes(requested: str) -> tuple[str, str]:
     return "netns", "every part its own process, CAN over udp_multicast in a namespace made for this run"
 
 
-def demo_config(cfg: Config, mode: str, listen: str, hub: str = "") -> Config:
-    """The demo's config: perception on, the hand experiment's C-Force, CF-VST 30-100 %, 1 kHz physics."""
+def demo_config(cfg: Config, mode: str, listen: str, hub: str = "", scene: str = "avoid") -> Config:
+    """The demo's config: perception on, the hand experiment's C-Force, CF-VST 30-100 %, 1 kHz physics.
+    Scene "pin": the C-Force off (perception stays on: the separation the automatic resume waits for)."""
     from sim.experiments.hand_scenario import hand_config
 
     cfg = hand_config(cfg, "md")
@@ -96,6 +97,8 @@ def demo_config(cfg: Config, mode: str, listen: str, hub: str = "") -> Config:
     # sim/boards/realtime.py, plus the observer's bridging of feedback gaps and the detector's two-sample
     # confirmation against the bus jitter that remains (docs/safety.md, "In real time").
     safety = cfg.safety
+    if scene == "pin":
+        cfg = replace(cfg, cforce=replace(cfg.cforce, method="none"))
     return replace(cfg, bus=bus, boards=boards, control=ctl, plant=plant, perception=per, safety=safety,
                    stiffness=replace(cfg.stiffness, policy="cf_vst", min_pct=30.0, max_pct=100.0),
                    zenoh=replace(cfg.zenoh, listen=(listen,), connect=()))
@@ -144,16 +147,17 @@ def _namespace(mode: str) -> Iterator[Callable[[list[str]], list[str]]]:
 
 
 def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
-                      progress: Callable[[str], None] = print, camera_kill_s: float | None = None) -> dict[str, Any]:
+                      progress: Callable[[str], None] = print, camera_kill_s: float | None = None,
+                      scene: str = "avoid") -> dict[str, Any]:
     """``camera_kill_s``: the camera process is stopped (SIGTERM) this long after the director starts the
     scenario, and the controller's vision-lost fallback takes over (docs/supervisor.md); the report says
-    what it did."""
+    what it did. ``scene``: ``sim.demo.node.SCENES`` ("pin": the hand pinned, detection and release)."""
     import tempfile
 
     from controller.service.auth import make_credentials
     from drivers.zenoh_announce import withdraw
     from drivers.zenoh_session import free_tcp_port
-    from sim.demo.node import END_AT_S, PLANT_RT_PRIORITY
+    from sim.demo.node import PLANT_RT_PRIORITY, SCENES, timeline
     from sim.procs.hub import HUB_RT_PRIORITY, await_hub_address, hub_args
     from sim.procs.netns import fifo_prefix
     from sim.runners.vision_lockstep import build_index
@@ -180,7 +184,9 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
     director_file, telemetry_file, hub_file = logs / "director.json", out / "telemetry.jsonl", logs / "canhub.out"
     for f in (status_file, plant_file, director_file, telemetry_file, hub_file):
         f.unlink(missing_ok=True)
-    safety = END_AT_S + 40.0
+    if scene not in SCENES:
+        raise RuntimeError(f"--scene {scene}: must be one of {', '.join(SCENES)}")
+    safety = timeline(scene)[1] + 40.0
     rcs: dict[str, int | None] = {}
     pids: dict[str, int] = {}
     director_rc: int | None = None
@@ -196,7 +202,7 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
             if mode == "hub":
                 procs.start("canhub", hub_args(), prefix=fifo_prefix(HUB_RT_PRIORITY))
                 hub = await_hub_address(procs.procs["canhub"], hub_file)
-            cfg = demo_config(base, mode, ep, hub)
+            cfg = demo_config(base, mode, ep, hub, scene)
             cfg = replace(cfg, zenoh=replace(cfg.zenoh, config_file=str(creds.controller_file)))
             # a fault's flight-recorder dump belongs to this run, not to the directory the demo was started in
             cfg = replace(cfg, flight_recorder=replace(cfg.flight_recorder, dir=str(out / "flight")))
@@ -215,7 +221,8 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
             procs.start("controller", ["-m", "softarm", "controller", "--config", str(ctl_conf),
                                        "--duration", str(safety), "--status-json", str(status_file)])
             procs.start("plant", ["-m", "sim.demo.node", "plant", "--config", str(plant_conf), "--truth-listen",
-                                  tep, "--duration", str(safety), "--status-json", str(plant_file)],
+                                  tep, "--duration", str(safety), "--status-json", str(plant_file),
+                                  "--scene", scene],
                         prefix=fifo_prefix(PLANT_RT_PRIORITY))
             procs.start("monitor", ["-m", "softarm", "monitor", "--config", str(role_conf["viewer"]), "--json",
                                     *eps,
@@ -232,7 +239,7 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
                                  viewer=(role_conf["viewer"], creds.peer_files["viewer"]))
             d = procs.start("director", ["-m", "sim.demo.node", "director", "--config", str(role_conf["operator"]),
                                          *eps,
-                                         "--duration", "20", "--out", str(director_file)])
+                                         "--duration", "20", "--out", str(director_file), "--scene", scene])
             t_next = time.monotonic() + 2.0
             t_kill: float | None = None  # the kill timer starts when the director has started the scenario
             while d.poll() is None:
@@ -271,7 +278,7 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
     from sim.demo.report import build_report
 
     return build_report(out, cfg, mode=mode, why=why, rcs=rcs, pids=pids, director_rc=director_rc,
-                        wall_s=time.monotonic() - t_wall, camera_killed_mono=killed_mono)
+                        wall_s=time.monotonic() - t_wall, camera_killed_mono=killed_mono, scene=scene)
 
 
 def _scenario_started(path: Path) -> bool:

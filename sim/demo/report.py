@@ -26,12 +26,14 @@ def _align(director: dict[str, Any]) -> float | None:
 
 
 def build_report(out: Path, cfg: Config, *, mode: str, why: str, rcs: dict[str, int | None], pids: dict[str, int],
-                 director_rc: int | None, wall_s: float, camera_killed_mono: float | None = None) -> dict[str, Any]:
-    from sim.demo.node import END_AT_S, scenario
+                 director_rc: int | None, wall_s: float, camera_killed_mono: float | None = None,
+                 scene: str = "avoid") -> dict[str, Any]:
+    from sim.demo.node import scenario, timeline
     from sim.experiments.hand_scenario import iso_check
     from sim.runners.lockstep import evaluate_segment
 
-    sc = scenario()
+    sc = scenario(scene)
+    end_at = timeline(scene)[1]
     logs = out / "logs"
     docs = load_jsonl(out / "telemetry.jsonl")
     k = cfg.zenoh.robot
@@ -50,7 +52,7 @@ def build_report(out: Path, cfg: Config, *, mode: str, why: str, rcs: dict[str, 
     targets = []
     for i, c in enumerate(moves):
         t_cmd = float(c["t_mono"]) - t0
-        t_stop = float(moves[i + 1]["t_mono"]) - t0 if i + 1 < len(moves) else END_AT_S
+        t_stop = float(moves[i + 1]["t_mono"]) - t0 if i + 1 < len(moves) else end_at
         sel = (t >= t_cmd) & (t <= t_stop)
         if np.count_nonzero(sel) < 2 or not c["reply"].get("ok"):
             targets.append({"q_target": c["payload"]["q"], "reached": False, "final_error_rad": None,
@@ -80,6 +82,7 @@ def build_report(out: Path, cfg: Config, *, mode: str, why: str, rcs: dict[str, 
     lp = status.get("loop", {}) if status else {}
     summary: dict[str, Any] = {
         "mode": f"realtime/{mode}",
+        "scene": scene,
         "mode_reason": why,
         "processes": {n: {"pid": pids.get(n), "exit_code": rc} for n, rc in rcs.items()},
         "targets": targets,
@@ -88,7 +91,9 @@ def build_report(out: Path, cfg: Config, *, mode: str, why: str, rcs: dict[str, 
                  "missed_periods": lp.get("missed_periods"), "compute_us": lp.get("compute_us"),
                  "cycles": lp.get("cycles"), "rt": status.get("rt") if status else None},
         "hand": {
-            "scenario": "Fig. 12 slow hand: 0.5 m/s into the arm's path, dwell 2 s, leaves",
+            "scenario": "Fig. 12 slow hand: 0.5 m/s into the arm's path, dwell 2 s, leaves" if scene == "avoid" else
+                        "pinning: the slow hand stands in the arm's path for 3 s with the C-Force off; the arm "
+                        "drives into it",
             "speed_mps": sc.speed_mps, "region": sc.region,
             "camera_rate_hz": cfg.camera.rate_hz, "camera_latency_ms": cfg.camera.latency_ms,
             "perception_grid": cfg.perception.grid, "physics_rate_hz": cfg.plant.physics_rate_hz,
@@ -144,10 +149,23 @@ def contact_summary(status: dict[str, Any], t: np.ndarray, st: list[dict[str, An
         events.append(e)
     detections = [e for e in events if "link" in e]
     reactions = sorted({str(d["reaction"]) for d in st if d.get("reaction")})
+    first_touch = touch_t[0] if touch_t else None
+    first_det = next((float(e["t"]) for e in detections if e.get("t") is not None), None)
+    released = resumed = None
+    if first_det is not None:
+        # released: the first truth sample after the detection with no force on any body
+        released = next((float(d["t"]) for d in truth if float(d["t"]) > first_det and
+                         max(d.get("force_peak_n", {}).values(), default=0.0) <= 1.0), None)
+        resumed = next((float(e["t"]) for e in events if "resumed" in e and e.get("t") is not None and
+                        float(e["t"]) > first_det), None)
     return {"enabled": bool(saf.get("contact_detection")), "reaction": saf.get("reaction"),
             "events": events, "detections": len(detections),
             "false_detections": sum(1 for e in detections if e.get("touch") is False),
-            "residual": saf.get("residual"), "reactions_seen": reactions}
+            "residual": saf.get("residual"), "reactions_seen": reactions,
+            "first_touch_s": first_touch, "first_detection_s": first_det,
+            "detection_delay_ms": None if first_touch is None or first_det is None else
+            round((first_det - first_touch) * 1e3, 1),
+            "released_s": released, "resumed_s": resumed}
 
 
 def camera_kill_summary(st: list[dict[str, Any]], t: np.ndarray, t_kill: float) -> dict[str, Any]:
@@ -225,6 +243,19 @@ def _shows(s: dict[str, Any]) -> str:
                         + ("within" if h["within_iso"] else "ABOVE") + " the ISO/TS 15066 limits."))
     else:
         parts.append("No plant truth was recorded, so the clearance is unknown.")
+    c = s.get("contact_detection") or {}
+    if s.get("scene") == "pin":
+        parts.append("Pinning scene: the C-Force was off, so the arm drove into the hand standing in its path.")
+        if c.get("first_detection_s") is not None:
+            parts.append(f"First touch at t = {_n(c.get('first_touch_s'), '.2f')} s; the momentum observer detected "
+                         f"the contact {_n(c.get('detection_delay_ms'), '.1f')} ms later; the reaction "
+                         f"({' → '.join(c.get('reactions_seen') or []) or 'none'}) let the hand go"
+                         + (f" (no force from t = {c['released_s']:.2f} s)" if c.get("released_s") is not None
+                            else "") + "; the task resumed "
+                         + (f"at t = {c['resumed_s']:.2f} s" if c.get("resumed_s") is not None else
+                            "**not** (no resume event)") + ".")
+        else:
+            parts.append("**No contact was detected.**")
     sup = s.get("supervisor") or {}
     if sup.get("final_state") == "fault":
         dumps = s.get("flight_dumps") or []

@@ -25,6 +25,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--camera-kill", type=float, default=None, metavar="S",
                         help="realtime: stop the camera process S s into the scenario (the controller's "
                              "vision-lost fallback takes over; the report says what it did)")
+    parser.add_argument("--scene", choices=["avoid", "pin"], default="avoid",
+                        help="realtime: avoid (default: the camera-fed C-Force keeps the arm off the hand) or pin "
+                             "(the C-Force off: the arm drives into the hand standing in its path, the contact "
+                             "observer detects it, the reaction lets go, the task resumes once the hand is gone)")
     parser.add_argument("--fast", action="store_true",
                         help="lockstep: do not pace to the wall clock (faster; loop lateness then means nothing)")
 
@@ -43,6 +47,9 @@ def run(args: argparse.Namespace) -> int:
     if args.camera_kill is not None and (args.mode != "realtime" or args.camera_kill < 0):
         print(f"softarm demo: --camera-kill {args.camera_kill}: needs --mode realtime and S >= 0 seconds")
         return 2
+    if args.scene != "avoid" and args.mode != "realtime":
+        print(f"softarm demo: --scene {args.scene}: needs --mode realtime")
+        return 2
     if args.mode == "realtime" and (args.fast or args.duration is not None):
         print("softarm demo: --fast and --duration apply to --mode lockstep; the real-time demo runs its "
               "scenario's fixed timeline")
@@ -51,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
         from sim.demo.realtime import run_realtime_demo
 
         try:
-            r = run_realtime_demo(cfg, out, processes=args.processes, camera_kill_s=args.camera_kill)
+            r = run_realtime_demo(cfg, out, processes=args.processes, camera_kill_s=args.camera_kill,
+                                  scene=args.scene)
         except RuntimeError as e:
             print(f"softarm demo: {e}")
             return 2
@@ -60,12 +68,20 @@ def run(args: argparse.Namespace) -> int:
               f"{h['min_clearance_m']} m, contact {h['contact']}, peak {h['peak_force_n']:.1f} N, ISO ok "
               f"{h['within_iso']}; telemetry {r['telemetry']['received_state']} state samples; wrote "
               f"{out}/summary.json, {out}/report.md and plots in {r['wall_time_s']} s")
+        cd = r.get("contact_detection") or {}
+        if cd.get("enabled"):
+            print(f"demo: contact detection: {cd['detections']} detection(s), {cd['false_detections']} without a "
+                  f"touch; residual max {(cd.get('residual') or {}).get('max_nm')} Nm"
+                  + (f"; first touch {cd['first_touch_s']} s, detected after {cd['detection_delay_ms']} ms, "
+                     f"resumed at {cd['resumed_s']} s" if cd.get("first_detection_s") is not None else ""))
         ck = r.get("camera_kill")
         if ck:
             print(f"demo: camera killed at {ck['killed_at_s']} s, vision lost at {ck['vision_lost_at_s']} s, fallback "
                   f"{ck['fallback_modes']}, hold {ck['hold_reasons']}")
         # with the camera killed the arm holds (targets after the kill are not reached): success is no contact
         ok = (not r["hand"]["contact"]) if ck else r["all_reached"]
+        if args.scene == "pin":  # the pinning is the point: success is detect, stay within ISO, resume, reach
+            ok = ok and cd.get("first_detection_s") is not None and r["hand"]["within_iso"]
         return 0 if ok and r["director"]["ok"] else 1
     s = run_demo(cfg, out, duration=args.duration, paced=not args.fast)
     lp = s["loop"]
