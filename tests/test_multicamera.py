@@ -212,3 +212,35 @@ def test_fused_worker_publishes_the_fused_bodies_once(two) -> None:
         w.stop()
         sub.undeclare()
         session.close()
+
+
+@pytest.mark.parametrize("scene", ["beside", "occluder", "between"])
+def test_joint_mapping_equals_the_fusion_of_separate_mappings(two, scene: str) -> None:
+    """map_jointly (the second camera's scan continues the first's occupancy) gives cell for cell what
+    fusing two separate updates gives, occupied and grey, with either grey policy."""
+    from controller.perception.fusion import map_jointly
+    from controller.perception.mapper import CObstacleMapper
+
+    cfg, indexes = two
+    arm = ArmModel.from_config(cfg.robot)
+    rng = np.random.default_rng(11)
+    for policy in ("occupied", "ignore"):
+        per = replace(cfg.perception, grey_policy=policy)
+        sep, jnt = ([CObstacleMapper(indexes[c.name], *geometry_from_config(cfg, c), per, c) for c in cfg.cameras]
+                    for _ in range(2))
+        sims = [SimDepthCamera(c, arm, preset(scene), seed=k) for k, c in enumerate(cfg.cameras)]
+        for k in range(4):
+            q = rng.uniform(-0.8, 0.8, 3)
+            depths = [s.render_metres(q).astype(np.float32) for s in sims]
+            snaps = [m.update(d, q, stamp=1.0 + k, seq=k) for m, d in zip(sep, depths, strict=True)]
+            want = fuse(snaps, ["cam0", "cam1"], grey_counts=policy == "occupied")
+            got = map_jointly(jnt, [(d, q, 1.0 + k, k) for d in depths], ["cam0", "cam1"],
+                              grey_counts=policy == "occupied")
+            assert np.array_equal(got.occupied, want.occupied), (scene, policy, k)
+            want_grey = want.occluded if want.occluded is not None else np.zeros_like(want.occupied)
+            assert got.occluded is not None and np.array_equal(got.occluded, want_grey), (scene, policy, k)
+            assert got.min_distance_m == want.min_distance_m
+            assert (got.separation_m, got.bodies, got.nearest_link) == (want.separation_m, want.bodies,
+                                                                       want.nearest_link)
+            assert got.stats["occupied_cells"] == want.stats["occupied_cells"]
+            assert got.stats["occluded_cells"] == want.stats["occluded_cells"]

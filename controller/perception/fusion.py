@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 from controller.config import Config
 from controller.perception.bodies_msg import bodies_key, encode_bodies
 from controller.perception.cobstacle import CObstacleSnapshot
+from controller.perception.mapper import CObstacleMapper
 from controller.perception.picture import encode_picture, picture_key
 from controller.perception.precompute import ArmDepthIndex
 from controller.perception.worker import PerceptionWorker, QAtSource, QSource
@@ -94,6 +95,62 @@ def fuse(snaps: Sequence[CObstacleSnapshot], names: Sequence[str] = (),
     return dataclasses.replace(
         first, occupied=occ, occluded=grey, stamp=min(s.stamp for s in snaps),  # the oldest data in it
         seq=max(s.seq for s in snaps), min_distance_m=min(dists) if dists else None, stats=stats, **bodies)
+
+
+JointFrame = tuple[NDArray[np.floating], NDArray[np.float64] | None, float, int]
+"""(depth in metres, q for the self-filter or None, capture stamp, sequence number) of one camera."""
+
+
+def map_jointly(mappers: Sequence[CObstacleMapper], frames: Sequence[JointFrame], names: Sequence[str] = (),
+                grey_counts: bool = True) -> CObstacleSnapshot:
+    """Map one frame per camera into **one** fused snapshot, the same cells as :func:`fuse` of their separate
+    updates, for less than two separate mappings cost.
+
+    What is shared: the per-link occupancy arrays. Each camera's scan continues the previous cameras' arrays
+    in place, so a pose one camera already marked occupied is skipped by the next (as the mapper already
+    skips, link to link, poses whose coarser link is occupied), and no per-camera C-space grids are built,
+    counted and fused afterwards: one grid, counted once. Grey stays per camera and is intersected (grey
+    only if every camera hides it, and not occupied by any), then ``grey_counts`` is applied. Every camera
+    still does its own pixel work (self-filter, obstacle map, thresholds, bodies): nothing of that is the
+    same for two poses of the camera. ``mappers`` on the same grid; ``frames`` in the same order."""
+    if not mappers or len(mappers) != len(frames):
+        raise ValueError("map_jointly needs one frame per mapper (and at least one)")
+    t0 = time.perf_counter()
+    start: tuple[NDArray[np.uint8], ...] | None = None
+    mapped = []
+    for m, (depth, q, stamp, _seq) in zip(mappers, frames, strict=True):
+        fm = m.map_frame(depth, q, stamp=stamp, start=start)
+        start = fm.marks.occ
+        mapped.append(fm)
+    m0 = mappers[0]
+    assert start is not None
+    seen = start[-1].reshape(m0.shape).view(np.bool_)
+    greys = [fm.marks.grey for fm in mapped]
+    has_grey = all(any(g.any() for g in gs) for gs in greys)
+    if has_grey:
+        grey = m0.combine(greys[0])
+        for m, gs in zip(mappers[1:], greys[1:], strict=True):
+            grey &= m.combine(gs)
+        grey &= ~seen
+        occ = seen | grey if grey_counts else seen
+    else:  # some camera sees every cell as occupied or free: nothing is grey
+        grey = np.zeros_like(seen)
+        occ = seen
+    stamp = min(f[2] for f in frames)  # the oldest data in it
+    seq = max(f[3] for f in frames)
+    stats: dict[str, float] = {"occupied_cells": float(np.count_nonzero(occ)),
+                               "occluded_cells": float(np.count_nonzero(grey)) if has_grey else 0.0,
+                               "seen_cells": float(np.count_nonzero(seen)), "cameras_fused": float(len(mappers))}
+    for name, fm in zip(names, mapped, strict=False):
+        stats[f"{name}.obstacle_pixels"] = float(fm.om.obstacle_pixels)
+        stats[f"{name}.unknown_pixels"] = float(fm.om.unknown_pixels)
+        stats[f"{name}.groups_decided"] = float(fm.marks.visited)
+    # per camera a snapshot that shares the fused cells (no copies): the body fields are fused as in fuse()
+    snaps = [m.snapshot(fm, occ, grey, f[2], f[3], {}) for m, fm, f in zip(mappers, mapped, frames, strict=True)]
+    dists = [s.min_distance_m for s in snaps if s.min_distance_m is not None]
+    stats["update_ms"] = (time.perf_counter() - t0) * 1e3
+    return dataclasses.replace(snaps[0], occupied=occ, occluded=grey, stamp=stamp, seq=seq,
+                               min_distance_m=min(dists) if dists else None, stats=stats, **_bodies(snaps))
 
 
 def _bodies(snaps: Sequence[CObstacleSnapshot]) -> dict[str, Any]:

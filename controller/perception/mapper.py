@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from controller.config.perception import CameraConfig, PerceptionConfig
 from controller.perception.arm_depth import ArmGeometry, arm_segments, cell_extent_m, render_arm
 from controller.perception.background import load_background_for
-from controller.perception.bodies import BodyPerception
+from controller.perception.bodies import BodyPerception, BodyResult
 from controller.perception.camera_model import PinholeCamera
 from controller.perception.cobstacle import CObstacleSnapshot
 from controller.perception.obstacle_map import ObstacleMap, build_obstacle_map, disc_kernel, valid_mask
@@ -43,6 +43,17 @@ class LinkMarks:
     occ: tuple[U8, ...]
     grey: tuple[U8, ...]
     visited: int
+
+
+@dataclass(frozen=True)
+class FrameMarks:
+    """One mapped frame before its snapshot: obstacle map, per-link marks, bodies, distances, start time."""
+    om: ObstacleMap
+    marks: LinkMarks
+    body: BodyResult | None
+    d_euc: float | None
+    gap: float | None
+    t0: float
 
 
 class CObstacleMapper:
@@ -137,18 +148,27 @@ class CObstacleMapper:
             uqs.append(uq)
         return tqs, uqs
 
-    def mark(self, tqs: list[NDArray[np.int64]], uqs: list[NDArray[np.int64]]) -> LinkMarks:
+    def mark(self, tqs: list[NDArray[np.int64]], uqs: list[NDArray[np.int64]],
+             start: tuple[U8, ...] | None = None) -> LinkMarks:
+        """Per link, the poses eq. 2 marks occupied / grey. ``start``: per-link occupancy arrays another camera
+        already marked (same grid); they are continued **in place**, so its occupied poses are skipped and the
+        result is the union (``fusion.map_jointly``). The grey arrays are this camera's own."""
         ix = self.index
         occ: list[U8] = []
         grey: list[U8] = []
         decided = 0
         g = self.geom.grid
-        for li, tq, uq in zip(ix.links, tqs, uqs, strict=True):
+        for link, (li, tq, uq) in enumerate(zip(ix.links, tqs, uqs, strict=True)):
             tb = [np.empty(ix.tiles, dtype=np.int64) for _ in range(4)]
             tile_bounds(tq, uq, ix.width, ix.height, ix.tile, *tb)
             # a pose whose coarser link is occupied is occupied: pre-set it so the scan skips it (the previous
             # link's array already holds all coarser ones, so the last array is the final occupancy)
-            o = np.repeat(occ[-1], g) if occ else np.zeros(li.poses, dtype=np.uint8)
+            if start is not None:
+                o = start[link]
+                if occ:
+                    o |= np.repeat(occ[-1], g)
+            else:
+                o = np.repeat(occ[-1], g) if occ else np.zeros(li.poses, dtype=np.uint8)
             gr = np.zeros(li.poses, dtype=np.uint8)
             decided += _scan(li.eptr, li.epix, li.efar, li.ethick, li.gptr, li.gcfg, li.gcnt, li.gfmin, li.gfmax,
                              li.gnmin, li.gnmax, li.tmaxfar, li.tminfar, li.tminnear, li.tmaxnear, ix.tscale,
@@ -192,40 +212,50 @@ class CObstacleMapper:
 
     # ------------------------------------------------------------------ the frame
 
-    def update(self, depth_m: NDArray[np.floating], q: NDArray[np.float64] | None = None, *, stamp: float = 0.0,
-               seq: int = 0) -> CObstacleSnapshot:
+    def map_frame(self, depth_m: NDArray[np.floating], q: NDArray[np.float64] | None = None, *, stamp: float = 0.0,
+                  start: tuple[U8, ...] | None = None) -> FrameMarks:
+        """The per-frame work before a snapshot is assembled (``start``: see :meth:`mark`)."""
         t0 = time.perf_counter()
         if np.shape(depth_m) != (self.cam.height, self.cam.width):
             raise ValueError(f"depth frame is {np.shape(depth_m)}, the camera is {self.cam.height}x{self.cam.width}"
                              " (rows x columns)")
         om = self.obstacle_map(depth_m, q)
         tqs, uqs = self.thresholds(om)
-        marks = self.mark(tqs, uqs)
+        marks = self.mark(tqs, uqs, start)
+        body = self.bodies.process(om.seen, q, stamp) if self.bodies is not None else None
+        d_euc, gap = self.distance(om, q, euclidean=body is None)
+        if body is not None:  # the nearest of static and dynamic is the nearest seen point
+            parts = [x for x in (body.static_distance_m, body.dynamic_distance_m) if x is not None]
+            d_euc = min(parts) if parts else None
+        return FrameMarks(om, marks, body, d_euc, gap, t0)
+
+    def snapshot(self, fm: FrameMarks, occ: NDArray[np.bool_], occluded: NDArray[np.bool_] | None, stamp: float,
+                 seq: int, stats: dict[str, float]) -> CObstacleSnapshot:
+        """Assemble a snapshot from a mapped frame's body and distance fields and the given cells."""
+        om, body = fm.om, fm.body
+        stats = {**stats, "obstacle_pixels": float(om.obstacle_pixels), "self_pixels": float(om.self_pixels),
+                 "unknown_pixels": float(om.unknown_pixels), "groups_decided": float(fm.marks.visited)}
+        if fm.gap is not None:
+            stats["depth_gap_m"] = fm.gap
+        if body is None:
+            return CObstacleSnapshot(occ, self.geom.axes, stamp, seq, occluded, fm.d_euc, stats)
+        stats.update(body.stats)
+        return CObstacleSnapshot(occ, self.geom.axes, stamp, seq, occluded, fm.d_euc, stats,
+                                 separation_m=body.separation_m, approach_mps=body.approach_mps,
+                                 nearest_link=body.nearest_link, bodies=len(body.tracks),
+                                 static_distance_m=body.static_distance_m, dynamic_distance_m=body.dynamic_distance_m,
+                                 tracks=body.tracks, scene_status=body.status)
+
+    def update(self, depth_m: NDArray[np.floating], q: NDArray[np.float64] | None = None, *, stamp: float = 0.0,
+               seq: int = 0) -> CObstacleSnapshot:
+        fm = self.map_frame(depth_m, q, stamp=stamp)
+        marks = fm.marks
         seen_occ = marks.occ[-1].reshape(self.shape).view(np.bool_)  # holds the coarser links (see mark)
         has_grey = any(g.any() for g in marks.grey)
         occluded = self.combine(marks.grey) & ~seen_occ if has_grey else np.zeros_like(seen_occ)
         # grey policy: what the C-Force acts on. "occupied" (default): grey cells count, so a hidden or
         # unknown region near q repels like a seen one; "ignore": the paper's behaviour, grey is reported only
         occ = seen_occ | occluded if (self.grey_counts and has_grey) else seen_occ
-        body = self.bodies.process(om.seen, q, stamp) if self.bodies is not None else None
-        d_euc, gap = self.distance(om, q, euclidean=body is None)
-        if body is not None:  # the nearest of static and dynamic is the nearest seen point
-            parts = [x for x in (body.static_distance_m, body.dynamic_distance_m) if x is not None]
-            d_euc = min(parts) if parts else None
-        dt = (time.perf_counter() - t0) * 1e3
-        stats = {
-            "update_ms": dt, "occupied_cells": float(occ.sum()), "occluded_cells": float(occluded.sum()),
-            "seen_cells": float(seen_occ.sum()),
-            "obstacle_pixels": float(om.obstacle_pixels), "self_pixels": float(om.self_pixels),
-            "unknown_pixels": float(om.unknown_pixels), "groups_decided": float(marks.visited),
-        }
-        if gap is not None:
-            stats["depth_gap_m"] = gap
-        if body is None:
-            return CObstacleSnapshot(occ, self.geom.axes, stamp, seq, occluded, d_euc, stats)
-        stats.update(body.stats)
-        return CObstacleSnapshot(occ, self.geom.axes, stamp, seq, occluded, d_euc, stats,
-                                 separation_m=body.separation_m, approach_mps=body.approach_mps,
-                                 nearest_link=body.nearest_link, bodies=len(body.tracks),
-                                 static_distance_m=body.static_distance_m, dynamic_distance_m=body.dynamic_distance_m,
-                                 tracks=body.tracks, scene_status=body.status)
+        stats = {"update_ms": (time.perf_counter() - fm.t0) * 1e3, "occupied_cells": float(np.count_nonzero(occ)),
+                 "occluded_cells": float(np.count_nonzero(occluded)), "seen_cells": float(np.count_nonzero(seen_occ))}
+        return self.snapshot(fm, occ, occluded, stamp, seq, stats)

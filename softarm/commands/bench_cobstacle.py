@@ -349,7 +349,7 @@ def _two_cameras(cfg: Any, grid: int, width: int, height: int, repeat: int) -> d
     import numpy as np
 
     from controller.control.arm_model import ArmModel
-    from controller.perception.fusion import fuse
+    from controller.perception.fusion import fuse, map_jointly
     from controller.perception.mapper import CObstacleMapper
     from controller.perception.precompute import build_index, geometry_from_config
     from sim.scene.camera import SimDepthCamera, second_view
@@ -381,18 +381,31 @@ def _two_cameras(cfg: Any, grid: int, width: int, height: int, repeat: int) -> d
             fuse([f.result() for f in futs], ["cam0", "cam1"], grey_counts=grey_policy)
             par.append((time.perf_counter() - t0) * 1e3)
         pool.shutdown()
+        # the same frames through map_jointly (the second scan continues the first's occupancy, one grid),
+        # on fresh mappers so the body trackers see the same frame sequence as the separate ones
+        joint_mappers = [CObstacleMapper(m.index, m.geom, m.cam, c.perception, cam)
+                         for m, cam in zip(mappers, cams, strict=True)]
+        joint, cpu_one, cpu_two, cpu_joint = [], [], [], []
+        cpu = time.thread_time  # CPU time of this thread: what the other engineers' load does not inflate
         for i in range(repeat):
-            t0 = time.perf_counter()
+            c0, t0 = cpu(), time.perf_counter()
             s0 = mappers[0].update(frames[0][i % 8], q)
-            t1 = time.perf_counter()
+            c1, t1 = cpu(), time.perf_counter()
             s1 = mappers[1].update(frames[1][i % 8], q)
             t2 = time.perf_counter()
             f = fuse([s0, s1], ["cam0", "cam1"], grey_counts=grey_policy)
-            t3 = time.perf_counter()
+            c3, t3 = cpu(), time.perf_counter()
+            map_jointly(joint_mappers, [(frames[j][i % 8], q, 0.0, i) for j in range(2)], ["cam0", "cam1"],
+                        grey_counts=grey_policy)
+            c4, t4 = cpu(), time.perf_counter()
             one.append((t1 - t0) * 1e3)
             second.append((t2 - t1) * 1e3)
             two.append((t3 - t0) * 1e3)
             fuse_ms.append((t3 - t2) * 1e3)
+            joint.append((t4 - t3) * 1e3)
+            cpu_one.append((c1 - c0) * 1e3)
+            cpu_two.append((c3 - c0) * 1e3)
+            cpu_joint.append((c4 - c3) * 1e3)
         n = float(s0.occupied.size)
         res["scenes"][scene] = {
             "one_camera_ms": _percentiles(one), "second_camera_alone_ms": _percentiles(second),
@@ -400,6 +413,12 @@ def _two_cameras(cfg: Any, grid: int, width: int, height: int, repeat: int) -> d
             "two_cameras_parallel_wall_ms": _percentiles(par),
             "ratio_p50": round(float(np.percentile(two, 50) / np.percentile(one, 50)), 3),
             "ratio_parallel_wall_p50": round(float(np.percentile(par, 50) / np.percentile(one, 50)), 3),
+            "two_cameras_joint_ms": _percentiles(joint),
+            "ratio_joint_p50": round(float(np.percentile(joint, 50) / np.percentile(one, 50)), 3),
+            "cpu_one_camera_ms": _percentiles(cpu_one), "cpu_two_cameras_ms": _percentiles(cpu_two),
+            "cpu_two_cameras_joint_ms": _percentiles(cpu_joint),
+            "ratio_cpu_p50": round(float(np.percentile(cpu_two, 50) / np.percentile(cpu_one, 50)), 3),
+            "ratio_cpu_joint_p50": round(float(np.percentile(cpu_joint, 50) / np.percentile(cpu_one, 50)), 3),
             "grey_share_one": round(float(s0.stats["occluded_cells"]) / n, 4),
             "grey_share_two": round(float(f.stats["occluded_cells"]) / n, 4),
             "occupied_share_one": round(float(s0.stats["occupied_cells"]) / n, 4),
