@@ -240,7 +240,9 @@ def test_soak_hostile_inputs_at_running_processes(tmp_path: Path) -> None:
                    "bus_counters": {k: st1["bus_counters"][k] - st0["bus_counters"].get(k, 0)
                                     for k in st1["bus_counters"]},
                    "depth_refused": {k: v for k, v in per.items() if k.startswith("rejected_")},
-                   "depth_processed": per.get("frames_processed"), "plausibility": st1.get("plausibility")}
+                   "depth_processed": per.get("frames_processed"), "plausibility": st1.get("plausibility"),
+                   # the longest single input the command gateway handled: what an input can hold the GIL for
+                   "gateway": st1.get("gateway")}
         assert not bad, bad[:5]
         assert len(setpoints) > cfg.loop.rate_hz * SOAK_S * 0.5 * len(valve_ids)
         # >= 90 % of the rate the same processes kept without the inputs just before (on an idle host: ~100 %;

@@ -86,9 +86,13 @@ class RemoteInterface:
                      "telemetry_published": self.publisher.published,
                      "bus_drops": s.link.drops, "commands_rejected": self.validator.rejected,
                      "commands_rejected_by": dict(self.validator.rejected_by),
-                     "gateway": {"handled": self.gateway_handled, "max_us": round(self.gateway_max_s * 1e6, 1),
-                                 "errors": self.gateway_errors, "pending": len(self._pending)}})
+                     "gateway": self.gateway_stats()})
         return info
+
+    def gateway_stats(self) -> dict[str, Any]:
+        """Inputs the gateway handled, the longest one (µs), errors, gets waiting for the loop."""
+        return {"handled": self.gateway_handled, "max_us": round(self.gateway_max_s * 1e6, 1),
+                "errors": self.gateway_errors, "pending": len(self._pending)}
 
     def _op(self, key: Any) -> str:
         return str(key).rsplit("/", 1)[-1]
@@ -209,7 +213,9 @@ class RemoteInterface:
 
     def _on_status(self, query: Any) -> None:
         try:
-            body = json.dumps(self.service.status()).encode()
+            st = self.service.status()
+            st["gateway"] = self.gateway_stats()
+            body = json.dumps(st).encode()
         except Exception as exc:  # noqa: BLE001 - a status query is always answered
             log.warning("status failed: %s", exc)
             body = json.dumps({"v": 1, "error": f"status unavailable ({type(exc).__name__})"}).encode()
