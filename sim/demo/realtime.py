@@ -73,9 +73,11 @@ def choose_processes(requested: str) -> tuple[str, str]:
     return "netns", "every part its own process, CAN over udp_multicast in a namespace made for this run"
 
 
-def demo_config(cfg: Config, mode: str, listen: str, hub: str = "", scene: str = "avoid") -> Config:
+def demo_config(cfg: Config, mode: str, listen: str, hub: str = "", scene: str = "avoid",
+                watchdog_ms: float | None = None) -> Config:
     """The demo's config: perception on, the hand experiment's C-Force, CF-VST 30-100 %, 1 kHz physics.
-    Scene "pin": the C-Force off (perception stays on: the separation the automatic resume waits for)."""
+    Scene "pin": the C-Force off (perception stays on: the separation the automatic resume waits for).
+    ``watchdog_ms``: feedback timeout and board watchdog (default :data:`WATCHDOG_TIMEOUT_MS` for both)."""
     from sim.experiments.hand_scenario import hand_config
 
     cfg = hand_config(cfg, "md")
@@ -89,7 +91,8 @@ def demo_config(cfg: Config, mode: str, listen: str, hub: str = "", scene: str =
     # separation the monitor and plots show is to the hand and forearm, not to the table
     per = replace(cfg.perception, enabled=True, grid=GRID, self_filter_pad_m=SELF_FILTER_PAD_M,
                   static_boxes=room_static_boxes())
-    boards = replace(cfg.boards, feedback_timeout_ms=FEEDBACK_TIMEOUT_MS, watchdog_timeout_ms=WATCHDOG_TIMEOUT_MS)
+    boards = replace(cfg.boards, feedback_timeout_ms=watchdog_ms or FEEDBACK_TIMEOUT_MS,
+                     watchdog_timeout_ms=watchdog_ms or WATCHDOG_TIMEOUT_MS)
     plant = replace(cfg.plant, physics_rate_hz=PHYSICS_HZ)
     # The contact observer is on (the configured default). It used to be off here: across processes its residual
     # reached 7.3 Nm on joint 1 in free motion, because the simulated encoder board sampled the plant as of its
@@ -148,7 +151,7 @@ def _namespace(mode: str) -> Iterator[Callable[[list[str]], list[str]]]:
 
 def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
                       progress: Callable[[str], None] = print, camera_kill_s: float | None = None,
-                      scene: str = "avoid") -> dict[str, Any]:
+                      scene: str = "avoid", watchdog_ms: float | None = None) -> dict[str, Any]:
     """``camera_kill_s``: the camera process is stopped (SIGTERM) this long after the director starts the
     scenario, and the controller's vision-lost fallback takes over (docs/supervisor.md); the report says
     what it did. ``scene``: ``sim.demo.node.SCENES`` ("pin": the hand pinned, detection and release)."""
@@ -202,7 +205,7 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
             if mode == "hub":
                 procs.start("canhub", hub_args(), prefix=fifo_prefix(HUB_RT_PRIORITY))
                 hub = await_hub_address(procs.procs["canhub"], hub_file)
-            cfg = demo_config(base, mode, ep, hub, scene)
+            cfg = demo_config(base, mode, ep, hub, scene, watchdog_ms)
             cfg = replace(cfg, zenoh=replace(cfg.zenoh, config_file=str(creds.controller_file)))
             # a fault's flight-recorder dump belongs to this run, not to the directory the demo was started in
             cfg = replace(cfg, flight_recorder=replace(cfg.flight_recorder, dir=str(out / "flight")))

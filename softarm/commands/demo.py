@@ -29,6 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="realtime: avoid (default: the camera-fed C-Force keeps the arm off the hand) or pin "
                              "(the C-Force off: the arm drives into the hand standing in its path, the contact "
                              "observer detects it, the reaction lets go, the task resumes once the hand is gone)")
+    parser.add_argument("--watchdog-ms", type=float, default=None, metavar="MS",
+                        help="realtime: the controller's feedback timeout and the boards' command watchdog, both "
+                             "in ms (default 100; the service's own defaults are 20 and 50; docs/supervisor.md)")
     parser.add_argument("--fast", action="store_true",
                         help="lockstep: do not pace to the wall clock (faster; loop lateness then means nothing)")
 
@@ -50,6 +53,9 @@ def run(args: argparse.Namespace) -> int:
     if args.scene != "avoid" and args.mode != "realtime":
         print(f"softarm demo: --scene {args.scene}: needs --mode realtime")
         return 2
+    if args.watchdog_ms is not None and (args.mode != "realtime" or not 5.0 <= args.watchdog_ms <= 1000.0):
+        print(f"softarm demo: --watchdog-ms {args.watchdog_ms}: needs --mode realtime and 5..1000 ms")
+        return 2
     if args.mode == "realtime" and (args.fast or args.duration is not None):
         print("softarm demo: --fast and --duration apply to --mode lockstep; the real-time demo runs its "
               "scenario's fixed timeline")
@@ -59,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
 
         try:
             r = run_realtime_demo(cfg, out, processes=args.processes, camera_kill_s=args.camera_kill,
-                                  scene=args.scene)
+                                  scene=args.scene, watchdog_ms=args.watchdog_ms)
         except RuntimeError as e:
             print(f"softarm demo: {e}")
             return 2

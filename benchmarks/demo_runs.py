@@ -1,0 +1,80 @@
+"""The real-time demo, N times in a row: does the whole system hold the boards' watchdog and the feedback
+timeout? (issue: ``softarm demo`` at 50 ms, no fault in 20 of 20 runs.)
+
+    python benchmarks/demo_runs.py --runs 20 --watchdog-ms 50 --json benchmarks/demo_runs.json
+
+Each run is ``softarm demo --out <tmp> --watchdog-ms MS`` in a fresh process; from its summary.json it keeps the
+supervisor's final state and reason, whether both targets were reached, contact, the loop's lateness and
+overruns, and the host's load. Run it alone on a quiet machine: the figure is about the host as much as about
+the code, and the JSON records the load before and after every run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+
+def one(i: int, watchdog_ms: float, keep: Path | None) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory(prefix="softarm-demo-run-") as tmp:
+        out = Path(tmp) / "demo"
+        load0 = os.getloadavg()[0]
+        t0 = time.monotonic()
+        p = subprocess.run([sys.executable, "-m", "softarm", "demo", "--out", str(out), "--watchdog-ms",
+                            str(watchdog_ms)], capture_output=True, text=True, timeout=600)
+        wall = time.monotonic() - t0
+        row: dict[str, Any] = {"run": i, "exit_code": p.returncode, "wall_s": round(wall, 1),
+                               "load_before": round(load0, 2), "load_after": round(os.getloadavg()[0], 2)}
+        try:
+            s = json.loads((out / "summary.json").read_text())
+        except (OSError, ValueError) as e:
+            row.update(fault=True, reason=f"no summary.json ({e}); stderr: {p.stderr[-400:]}")
+            return row
+        sup, lp = s.get("supervisor", {}), s.get("loop", {})
+        row.update(final_state=sup.get("final_state"), reason=sup.get("reason"),
+                   fault=sup.get("final_state") == "fault", all_reached=s.get("all_reached"),
+                   contact=s.get("hand", {}).get("contact"), lateness_us=lp.get("lateness_us"),
+                   overruns=lp.get("overruns"), cycles=lp.get("cycles"),
+                   false_detections=(s.get("contact_detection") or {}).get("false_detections"))
+        if keep is not None and row["fault"]:
+            dest = keep / f"run{i:02d}"
+            subprocess.run(["cp", "-r", str(out), str(dest)], check=False)
+        return row
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", type=int, default=20)
+    ap.add_argument("--watchdog-ms", type=float, default=50.0)
+    ap.add_argument("--json", type=Path, default=None, help="write the figures here")
+    ap.add_argument("--keep-faulted", type=Path, default=None, help="copy the output of faulted runs here")
+    a = ap.parse_args()
+    if a.keep_faulted is not None:
+        a.keep_faulted.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for i in range(a.runs):
+        r = one(i, a.watchdog_ms, a.keep_faulted)
+        rows.append(r)
+        print(f"run {i + 1}/{a.runs}: exit {r['exit_code']} state {r.get('final_state')} reached "
+              f"{r.get('all_reached')} contact {r.get('contact')} load {r['load_before']}->{r['load_after']} "
+              f"{r.get('reason') or ''}", flush=True)
+    doc = {"watchdog_ms": a.watchdog_ms, "runs": len(rows), "faulted": sum(bool(r.get("fault")) for r in rows),
+           "all_reached": sum(bool(r.get("all_reached")) for r in rows), "cpus": os.cpu_count(),
+           "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+           "command": f"python benchmarks/demo_runs.py --runs {a.runs} --watchdog-ms {a.watchdog_ms:g}",
+           "rows": rows}
+    print(json.dumps({k: v for k, v in doc.items() if k != "rows"}))
+    if a.json is not None:
+        a.json.write_text(json.dumps(doc, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
