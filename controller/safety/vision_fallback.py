@@ -102,11 +102,31 @@ def clear_growth(offsets: FloatArray, want: tuple[int, ...], levers: FloatArray,
     # candidate deltas: the breakpoints where some axis gains a cell, below delta_m, largest first
     cands = sorted({n * float(r) * float(c) for r, c, w in zip(levers, cell, want, strict=True)
                     for n in range(0, w + 1) if n * float(r) * float(c) < delta_m}, reverse=True)
-    for d in cands:
+    # Trying every candidate against every occupied cell cost ~100 ms on a 40 %-occupied 32^3 map (it runs on
+    # the loop thread when vision is lost: past the boards' 50 ms watchdog). Instead, once over the cells:
+    # cell i blocks a growth d when on every axis r_j(d) >= floor(offset_ij), i.e. when d > T_i =
+    # max_j (floor(offset_ij) - 1 + 1e-9) u_j (u = lever x cell; an axis with floor(offset) = 0 always
+    # blocks). So every d <= min_i T_i is clear; the exact test confirms, from two candidates above it down.
+    start = _first_clear_candidate(offsets, levers, cell, cands)
+    for d in cands[start:]:
         r = growth_cells(d, levers, cell)
         if clear(r):
             return r, d
     return tuple(0 for _ in want), 0.0
+
+
+def _first_clear_candidate(offsets: FloatArray, levers: FloatArray, cell: FloatArray, cands: list[float]) -> int:
+    """Index into ``cands`` (descending) from which the exact test need run: two above the largest candidate
+    the per-cell thresholds say is clear (float rounding at a breakpoint cannot skip a clear one)."""
+    if offsets.size == 0 or not cands:
+        return 0
+    u = np.asarray(levers, dtype=float) * np.asarray(cell, dtype=float)
+    k = np.floor(offsets)
+    with np.errstate(invalid="ignore"):
+        t = np.where(k >= 1.0, np.where(u > 0.0, (k - 1.0 + 1e-9) * u, np.inf), -np.inf)
+    d_star = float(t.max(axis=1).min())
+    first = next((i for i, d in enumerate(cands) if d <= d_star), len(cands))
+    return max(0, first - 2)
 
 
 @dataclass
