@@ -69,3 +69,32 @@ def test_a_dense_map_needs_one_pass_not_one_per_candidate() -> None:
         vf.np.asarray = orig
     assert got == _reference(offsets, want, levers, cell, 0.5)
     assert calls <= 8  # the exact test builds one array per candidate it tries
+
+
+def _dilate_reference(occ: np.ndarray, cells: tuple[int, ...]) -> np.ndarray:
+    out = occ.copy()
+    for axis, r in enumerate(cells):
+        n = out.shape[axis]
+        r = min(int(r), n - 1)
+        src = out.copy()
+        for k in range(1, r + 1):
+            lo = [slice(None)] * out.ndim
+            hi = [slice(None)] * out.ndim
+            lo[axis], hi[axis] = slice(0, n - k), slice(k, n)
+            out[tuple(lo)] |= src[tuple(hi)]
+            out[tuple(hi)] |= src[tuple(lo)]
+    return out
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_dilate_is_the_box_max_filter(seed: int) -> None:
+    from controller.safety.vision_fallback import dilate
+
+    rng = np.random.default_rng(100 + seed)
+    shape = tuple(int(x) for x in rng.integers(1, 18, size=3))
+    occ = rng.random(shape) < rng.choice([0.0, 0.01, 0.1, 0.5])
+    cells = tuple(int(x) for x in rng.integers(0, 25, size=3))
+    got = dilate(occ, cells)
+    assert got.dtype == bool and got.shape == occ.shape
+    assert np.array_equal(got, _dilate_reference(occ, cells))
+    assert got is not occ  # never the caller's array (the remembered map must stay as it was)

@@ -60,21 +60,27 @@ def growth_cells(delta_m: float, levers: FloatArray, cell: FloatArray) -> tuple[
 
 
 def dilate(occ: BoolArray, cells: tuple[int, ...]) -> BoolArray:
-    """Box dilation, separable: along each axis j a max filter of half-width cells[j] (numpy slices only)."""
-    out = occ.copy()
+    """Box dilation, separable: along each axis j a max filter of half-width cells[j]. Each axis is one
+    running count (a cell is set when the window [i - r, i + r] holds any set cell): the cost does not grow
+    with r, which matters because this runs on the loop thread (at 64^3 with r ~ 30 the shift-and-or form
+    took tens of ms)."""
+    out = np.asarray(occ, dtype=bool)
     for axis, r in enumerate(cells):
         n = out.shape[axis]
         r = min(int(r), n - 1)
         if r <= 0:
             continue
-        src = out.copy()
-        for k in range(1, r + 1):
-            lo = [slice(None)] * out.ndim
-            hi = [slice(None)] * out.ndim
-            lo[axis], hi[axis] = slice(0, n - k), slice(k, n)
-            out[tuple(lo)] |= src[tuple(hi)]
-            out[tuple(hi)] |= src[tuple(lo)]
-    return out
+        c = np.cumsum(out, axis=axis, dtype=np.int32)
+        pad = [(0, 0)] * out.ndim
+        pad[axis] = (1, 0)
+        c = np.pad(c, pad)  # c[k] = set cells before index k (k = 0..n)
+        pad[axis] = (r, r)
+        c = np.pad(c, pad, mode="edge")  # c[k] = count before clip(k - r, 0, n)
+        hi = [slice(None)] * out.ndim
+        lo = [slice(None)] * out.ndim
+        hi[axis], lo[axis] = slice(2 * r + 1, 2 * r + 1 + n), slice(0, n)
+        out = c[tuple(hi)] > c[tuple(lo)]  # any set cell in [i - r, i + r]
+    return out if out is not occ else occ.copy()
 
 
 def guard_cells(snap: CObstacleSnapshot, q: FloatArray) -> FloatArray:
