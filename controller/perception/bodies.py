@@ -16,7 +16,11 @@ Per frame, after the self-filter (the obstacle map's ``seen`` pixels):
    acceleration noise ``track_accel_mps2``), gated by Mahalanobis distance (chi^2 3 dof, 99.9 %) and by
    ``track_gate_m``, greedy nearest-first assignment; a track unseen for more than ``track_max_missed``
    frames is dropped (until then it coasts: predicted, its uncertainty growing). Approach speed is the
-   filtered velocity along the unit vector from the body's nearest point to the arm, positive when closing.
+   filtered velocity along the unit vector to the axis of the nearest link, positive when closing, taken from
+   the centre of a sphere fitted to the body's leading part (its points within FIT_BAND_M of its nearest
+   distance) where that fit is round and consistent with the measured distance, else from the nearest
+   measured point. The camera sees only the side of a hand facing it: its nearest visible point is often on
+   its rim, and the direction from there to the link was off by 15-35 degrees within ~10 cm of the arm.
    Everything is stamped with the frame's capture time.
 
 The change monitor counts, per pixel, consecutive frames in which a known static pixel is seen missing
@@ -47,6 +51,8 @@ F32 = NDArray[np.float32]
 FloatArray = NDArray[np.float64]
 CHI2_3_999 = 16.27
 LEAD_BAND_M = 0.03
+FIT_BAND_M = 0.06
+HIDDEN_M = 0.04
 
 
 @njit(cache=True, nogil=True)
@@ -97,14 +103,20 @@ def nearest_per_label(labels: NDArray[np.int32], nlab: int, depth: NDArray[np.fl
 @njit(cache=True, nogil=True)
 def leading_patch(labels: NDArray[np.int32], depth: NDArray[np.float32], rays: NDArray[np.float64],
                   pos: NDArray[np.float64], segs: NDArray[np.float64], radii: NDArray[np.float64],
-                  dmin: NDArray[np.float64], band: float, psum: NDArray[np.float64], pcnt: NDArray[np.int64]) -> None:
+                  dmin: NDArray[np.float64], band: float, psum: NDArray[np.float64], pcnt: NDArray[np.int64],
+                  fit_band: float, fit: NDArray[np.float64]) -> None:
     """Per label: sum and count of its points within ``band`` of its smallest distance to the arm (the
-    leading patch: its mean moves with the body without the pixel-to-pixel hops of the single nearest point)."""
+    leading patch: its mean moves with the body without the pixel-to-pixel hops of the single nearest point),
+    and, over its points within ``fit_band``, the sums of an algebraic sphere fit (:func:`fit_sphere`),
+    relative to the camera centre ``pos``: fit[l] = [sum u u^T (6: xx xy xz yy yz zz), sum |u|^2 u (3),
+    sum |u|^2, count, sum u (3)]."""
     for i in range(psum.shape[0]):
         psum[i, 0] = 0.0
         psum[i, 1] = 0.0
         psum[i, 2] = 0.0
         pcnt[i] = 0
+        for j in range(fit.shape[1]):
+            fit[i, j] = 0.0
     n = segs.shape[0]
     for p in range(labels.shape[0]):
         lab = labels[p]
@@ -113,9 +125,12 @@ def leading_patch(labels: NDArray[np.int32], depth: NDArray[np.float32], rays: N
         d = np.float64(depth[p])
         if not (d > 0.0 and d < np.inf):
             continue
-        x = pos[0] + rays[p, 0] * d
-        y = pos[1] + rays[p, 1] * d
-        z = pos[2] + rays[p, 2] * d
+        ux = rays[p, 0] * d
+        uy = rays[p, 1] * d
+        uz = rays[p, 2] * d
+        x = pos[0] + ux
+        y = pos[1] + uy
+        z = pos[2] + uz
         best = np.inf
         for k in range(n):
             best = min(best, math.sqrt(segment_dist2(x, y, z, segs, k)) - radii[k])
@@ -124,6 +139,22 @@ def leading_patch(labels: NDArray[np.int32], depth: NDArray[np.float32], rays: N
             psum[lab, 1] += y
             psum[lab, 2] += z
             pcnt[lab] += 1
+        if best <= dmin[lab] + fit_band:
+            r2 = ux * ux + uy * uy + uz * uz
+            fit[lab, 0] += ux * ux
+            fit[lab, 1] += ux * uy
+            fit[lab, 2] += ux * uz
+            fit[lab, 3] += uy * uy
+            fit[lab, 4] += uy * uz
+            fit[lab, 5] += uz * uz
+            fit[lab, 6] += r2 * ux
+            fit[lab, 7] += r2 * uy
+            fit[lab, 8] += r2 * uz
+            fit[lab, 9] += r2
+            fit[lab, 10] += 1.0
+            fit[lab, 11] += ux
+            fit[lab, 12] += uy
+            fit[lab, 13] += uz
 
 
 @njit(cache=True, nogil=True)
@@ -205,6 +236,43 @@ def split_static(seen: NDArray[np.float32], bg: NDArray[np.float32], band: NDArr
     out[5] = dev
 
 
+def fit_sphere(fit: FloatArray, noise_m: float, rmin: float = 0.015,
+               rmax: float = 0.15) -> tuple[FloatArray, float] | None:
+    """Algebraic least-squares sphere through a patch's points, from the sums of :func:`leading_patch`
+    (relative to the camera centre, ``mean`` too); None when the patch does not look like part of a round
+    surface (too few points, flat, or a radius outside [rmin, rmax]).
+
+    Why: the camera sees the side of a hand that faces it, so its nearest *visible* point to a link is often
+    on its rim, not where it is really nearest, and the direction from there to the link's axis is off by
+    15-35 degrees at a few cm (measured, ``softarm bench bodies``). The centre of the leading part, found
+    from its visible cap, gives the direction the separation closes along. In centred coordinates
+    q = p - mean the fit is c = (2 S)^-1 sum |q|^2 q, r^2 = mean |q|^2 + |c|^2, S = sum q q^T."""
+    n = float(fit[10])
+    if n < 12:
+        return None
+    m = fit[11:14] / n
+    pp = np.array([[fit[0], fit[1], fit[2]], [fit[1], fit[3], fit[4]], [fit[2], fit[4], fit[5]]])
+    t = fit[6:9]
+    r_ = float(fit[9])
+    sq = pp - n * np.outer(m, m)
+    mm = float(m @ m)
+    rhs = t - m * r_ - 2.0 * (pp @ m) + 2.0 * n * mm * m
+    w = np.linalg.eigvalsh(sq / n)
+    if w[0] < 4.0 * noise_m ** 2:  # flat within the noise (or a line): no curvature to fit
+        return None
+    try:
+        c = np.linalg.solve(2.0 * sq, rhs)
+    except np.linalg.LinAlgError:
+        return None
+    rad2 = r_ / n - mm + float(c @ c)
+    if not rad2 > 0:
+        return None
+    rad = math.sqrt(rad2)
+    if not rmin <= rad <= rmax:
+        return None
+    return m + c, rad
+
+
 def capsule_nearest(point: FloatArray, segs: FloatArray, radii: FloatArray) -> tuple[float, int, FloatArray]:
     """(surface distance, link, nearest point on that link's axis) of one point to the arm's capsules."""
     best, bl, bp = math.inf, -1, point
@@ -217,6 +285,15 @@ def capsule_nearest(point: FloatArray, segs: FloatArray, radii: FloatArray) -> t
         if d < best:
             best, bl, bp = d, k, c
     return best, bl, bp
+
+
+def closing_speed(point: FloatArray, vel: FloatArray, segs: FloatArray, radii: FloatArray) -> float | None:
+    """Speed at which ``point`` moving at ``vel`` closes on the arm: along the unit vector to the nearest
+    capsule's axis (positive when closing); None when the point is on an axis."""
+    _d, _k, axis_pt = capsule_nearest(point, segs, radii)
+    u = axis_pt - point
+    nu = float(np.linalg.norm(u))
+    return float(vel @ u) / nu if nu > 1e-9 else None
 
 
 @dataclass
@@ -233,6 +310,8 @@ class _Track:
     nearest: FloatArray = field(default_factory=lambda: np.zeros(3))
     """Offset of the measured centroid from the nearest point (moves with the body while coasting)."""
     pixels: int = 0
+    centre_off: FloatArray | None = None
+    """Offset of the leading part's fitted centre from the tracked point (None: none fitted last time)."""
 
 
 @dataclass(frozen=True)
@@ -244,6 +323,8 @@ class BodyMeasurement:
     pixels: int
     lead: FloatArray
     """Mean of the points within LEAD_BAND_M of the nearest distance: what the filter tracks."""
+    centre: FloatArray | None = None
+    """Centre of the sphere fitted to that patch (None: not round, or not consistent with the distance)."""
 
 
 @dataclass(frozen=True)
@@ -318,6 +399,7 @@ class Tracker:
             t.age += 1
             t.hits += 1
             t.nearest = m.centroid - m.lead
+            t.centre_off = None if m.centre is None else m.centre - m.lead
             t.pixels = m.pixels
             out.append((t, m))
         keep: list[_Track] = []
@@ -337,7 +419,8 @@ class Tracker:
             if mi in used_m:
                 continue
             t = _Track(self.next_id, m.lead.copy(), np.zeros(3), np.array([self.r2, 0.0, self.v0 ** 2]), stamp,
-                       nearest=m.centroid - m.lead, pixels=m.pixels)
+                       nearest=m.centroid - m.lead, pixels=m.pixels,
+                       centre_off=None if m.centre is None else m.centre - m.lead)
             self.next_id += 1
             keep.append(t)
             out.append((t, m))
@@ -376,6 +459,24 @@ class BodyPerception:
         shape = (self.cam.height, self.cam.width)
         self._bg_depth = (bg.depth if bg is not None else np.zeros(shape, np.float32)).reshape(-1)
         self._bg_band = (bg.band if bg is not None else np.zeros(shape, np.float32)).reshape(-1)
+
+    def _centre(self, lead: FloatArray, fit: FloatArray, dist: float, segs: FloatArray,
+                radii: FloatArray) -> FloatArray | None:
+        """The leading patch's fitted sphere centre (world), if it explains the measured distance: the sphere's
+        own distance to the arm at most 1.5 cm more than the nearest measured point's and at most HIDDEN_M less
+        (its nearest part may be on the side the camera does not see), and the centre behind the patch as the
+        camera sees it (a sphere fitted to a concave or noisy patch fails one or the other)."""
+        got = fit_sphere(fit, self.sigma)
+        if got is None:
+            return None
+        c_rel, rad = got
+        c = self.cam.position + c_rel
+        if float(c_rel @ c_rel) <= float((lead - self.cam.position) @ (lead - self.cam.position)):
+            return None
+        dc = capsule_nearest(c, segs, radii)[0] - rad
+        if not -HIDDEN_M <= dc - dist <= 0.015:
+            return None
+        return c
 
     # ------------------------------------------------------------------ per frame
 
@@ -433,14 +534,17 @@ class BodyPerception:
             nearest_per_label(lab, m, flat, self.rays, self.cam.position, segs, radii, bd_, bp, bl, bc, bn)
             ps = np.empty((m, 3))
             pc = np.empty(m, dtype=np.int64)
-            leading_patch(lab, flat, self.rays, self.cam.position, segs, radii, bd_, LEAD_BAND_M, ps, pc)
+            fs = np.empty((m, 14))
+            leading_patch(lab, flat, self.rays, self.cam.position, segs, radii, bd_, LEAD_BAND_M, ps, pc, FIT_BAND_M,
+                          fs)
             for i in range(1, m):
                 if bn[i] == 0:
                     continue
                 pt = self.cam.position + self.rays[bp[i]] * float(flat[bp[i]])
                 lead = ps[i] / pc[i] if pc[i] else pt
-                meas.append(BodyMeasurement(bc[i] / bn[i], pt, max(float(bd_[i]), 0.0), int(bl[i]), int(bn[i]),
-                                            lead))
+                dist = max(float(bd_[i]), 0.0)
+                meas.append(BodyMeasurement(bc[i] / bn[i], pt, dist, int(bl[i]), int(bn[i]), lead,
+                                            self._centre(lead, fs[i], float(bd_[i]), segs, radii)))
         pairs = self.tracker.update(meas, stamp)
         tracks: list[BodyTrack] = []
         for t, mm in pairs:
@@ -451,11 +555,13 @@ class BodyPerception:
             else:
                 dd, lk, _ = capsule_nearest(pos, segs, radii)
                 d = max(dd, 0.0)
-            _dd, _lk, axis_pt = capsule_nearest(pos, segs, radii)
-            u = axis_pt - pos
-            nu = float(np.linalg.norm(u))
+            # the separation's direction: from the leading part's centre where it was found, else from the point
+            ctr = (mm.centre if mm is not None else (t.pos + t.centre_off if t.centre_off is not None else None))
+            ref = pos if ctr is None else ctr
             v = t.vel
-            approach = float(v @ u / nu) if nu > 1e-9 and t.hits >= 2 else None
+            # toward the axis of the link the measured nearest point is nearest to (the reported link): near a
+            # joint the centre can be nearer the other link's axis, the two being about equally far there
+            approach = closing_speed(ref, v, segs[lk:lk + 1], radii[lk:lk + 1]) if t.hits >= 2 else None
             tracks.append(BodyTrack(
                 id=t.id, position=(float(pos[0]), float(pos[1]), float(pos[2])),
                 velocity=(float(v[0]), float(v[1]), float(v[2])),
