@@ -24,7 +24,7 @@ from controller.perception.background import (
     load_background_for,
     save_background,
 )
-from controller.perception.bodies import capsule_nearest
+from controller.perception.bodies import FIT_BAND_M, capsule_nearest, fit_sphere
 from controller.perception.bodies_msg import decode_bodies, encode_bodies
 from controller.perception.camera_model import PinholeCamera
 from controller.perception.mapper import CObstacleMapper
@@ -206,6 +206,59 @@ def test_separation_and_approach_speed_against_truth(index_geom: tuple[object, o
         assert tr.id == snap.tracks[0].id and tr.sigma_pos_m > 0 and snap.nearest_link == tr.nearest_link
     assert max(sep_err) <= 0.02, sep_err
     assert appr_err and max(appr_err) <= 0.15, appr_err
+
+
+def test_sphere_fit_sums_give_the_centre_and_refuse_a_flat_patch() -> None:
+    rng = np.random.default_rng(3)
+    centre, r = np.array([0.1, -0.05, 1.2]), 0.045  # relative to the camera centre, camera looking along +z
+    dirs = rng.normal(size=(400, 3))
+    dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+    dirs = dirs[dirs[:, 2] < -0.3][:60]  # the cap that faces the camera, as it sees it
+    pts = centre + r * dirs + rng.normal(scale=0.003, size=(len(dirs), 3))
+
+    def sums(p: np.ndarray) -> np.ndarray:
+        f = np.zeros(14)
+        f[[0, 1, 2, 3, 4, 5]] = [(p[:, i] * p[:, j]).sum() for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))]
+        r2 = (p ** 2).sum(axis=1)
+        f[6:9] = (r2[:, None] * p).sum(axis=0)
+        f[9], f[10], f[11:14] = r2.sum(), len(p), p.sum(axis=0)
+        return f
+
+    got = fit_sphere(sums(pts), 0.003)
+    assert got is not None
+    c, rad = got
+    assert np.linalg.norm(c - centre) < 0.012 and abs(rad - r) < 0.012, (c, rad)
+    flat = np.column_stack([rng.uniform(-0.03, 0.03, 60), rng.uniform(-0.03, 0.03, 60),
+                            1.2 + rng.normal(scale=0.003, size=60)])
+    assert fit_sphere(sums(flat), 0.003) is None  # a plane within the noise: no curvature, no centre
+    assert fit_sphere(sums(pts[:8]), 0.003) is None  # too few points
+
+
+def test_direction_comes_from_the_hands_centre_not_its_rim(index_geom: tuple[object, object, PinholeCamera]
+                                                           ) -> None:
+    """A hand a few cm from a link, the side nearest the link hidden from the camera: the fitted centre of
+    its leading part is near the true centre, so the approach direction is too (the rim point's was not)."""
+    m = _mapper(index_geom, _cfg())
+    assert m.bodies is not None
+    m.bodies.set_background(_learn(m, Scene(room()), frames=8))
+    q = np.array([0.3, -0.4, 0.5])
+    segs = arm_segments(m.geom.arm, q)
+    mid = 0.5 * (segs[1, 0] + segs[1, 1])
+    axis = (segs[1, 1] - segs[1, 0]) / np.linalg.norm(segs[1, 1] - segs[1, 0])
+    side = np.cross(axis, [0.0, 0.0, 1.0])
+    sim = SimDepthCamera(_cfg().camera, m.geom.arm, Scene(room()), seed=4)
+    errs = []
+    for k, gap in enumerate((0.12, 0.10, 0.08, 0.06, 0.05)):
+        c = mid + side * (gap + 0.045 + m.geom.arm.widths[1] / 2)
+        sim.scene = Scene([*room(), Sphere(tuple(c), 0.045)])
+        m.update(sim.render_metres(q).astype(np.float32), q, stamp=k / 30)
+        tr = m.bodies.tracker.tracks
+        assert len(tr) == 1
+        if tr[0].centre_off is not None:
+            errs.append(float(np.linalg.norm(tr[0].pos + tr[0].centre_off - c)))
+    assert len(errs) >= 3, errs  # the fit is found on most frames
+    assert max(errs) < 0.02, errs
+    assert FIT_BAND_M > 0.03
 
 
 def test_track_keeps_its_id_and_coasts_briefly(index_geom: tuple[object, object, PinholeCamera]) -> None:

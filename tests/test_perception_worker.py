@@ -74,6 +74,9 @@ def test_round_trip_publisher_to_worker_snapshot(listener: tuple[Any, str]) -> N
         assert not worker.vision_stale()
         assert 0.0 <= st["frame_age_ms"] < 5000.0
         assert st["e2e_ms_p50"] >= 0.0
+        # thread CPU per frame and per stage: the stages are parts of the frame
+        stages = sum(st[f"cpu_{k}_ms_p50"] for k in ("map", "eq2", "bodies", "distance", "pose"))
+        assert st["cpu_map_ms_p50"] > 0.0 and st["cpu_frame_ms_p50"] > 0.0 and stages <= 1.5 * st["cpu_frame_ms_p50"]
         pic = decode_picture(worker.picture() or b"")
         assert snap.occluded is not None and np.array_equal(pic.occupied, snap.occupied & ~snap.occluded)
         assert _wait(lambda: len(bodies) >= 1)

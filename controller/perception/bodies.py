@@ -118,6 +118,8 @@ def leading_patch(labels: NDArray[np.int32], depth: NDArray[np.float32], rays: N
         for j in range(fit.shape[1]):
             fit[i, j] = 0.0
     n = segs.shape[0]
+    lo, hi = capsules_box(segs, radii)
+    wide = max(band, fit_band)
     for p in range(labels.shape[0]):
         lab = labels[p]
         if lab <= 0:
@@ -131,6 +133,14 @@ def leading_patch(labels: NDArray[np.int32], depth: NDArray[np.float32], rays: N
         x = pos[0] + ux
         y = pos[1] + uy
         z = pos[2] + uz
+        # the distance to the arm's bounding box bounds the distance to its surface from below: most of a
+        # large body (the table, with no background) is far outside both bands
+        bx = max(lo[0] - x, 0.0, x - hi[0])
+        by = max(lo[1] - y, 0.0, y - hi[1])
+        bz = max(lo[2] - z, 0.0, z - hi[2])
+        lim = dmin[lab] + wide
+        if lim >= 0.0 and bx * bx + by * by + bz * bz > lim * lim:
+            continue
         best = np.inf
         for k in range(n):
             best = min(best, math.sqrt(segment_dist2(x, y, z, segs, k)) - radii[k])

@@ -71,10 +71,24 @@ class ArmAgreement:
 
 
 def arm_agreement(cam: PinholeCamera, arm: ArmModel, q: FloatArray, depth_m: NDArray[np.floating], *,
-                  pad: float, tol: float) -> ArmAgreement:
-    near0, _ = render_arm(cam, arm, q)
-    near, far = render_arm(cam, arm, q, pad)
-    d = np.asarray(depth_m, dtype=float)
+                  pad: float, tol: float,
+                  renders: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None = None
+                  ) -> ArmAgreement:
+    """``renders``: (near, padded near, padded far) of the arm at this q, when the caller has them already
+    (the mapper renders the same for its self-filter): the monitor then costs a few array passes over the
+    footprint's bounding box, not two more renders of the whole image."""
+    if renders is None:
+        near0, _ = render_arm(cam, arm, q)
+        near, far = render_arm(cam, arm, q, pad)
+    else:
+        near0, near, far = renders
+    fin = np.isfinite(near0)
+    rows, cols = np.flatnonzero(fin.any(axis=1)), np.flatnonzero(fin.any(axis=0))
+    if rows.size == 0:
+        return ArmAgreement(0, 0, 0, 0)
+    box = (slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1))
+    near0, near, far = near0[box], near[box], far[box]
+    d = np.asarray(depth_m, dtype=float)[box]
     foot = np.isfinite(near0) & (d > 0) & np.isfinite(d)
     behind = foot & (d > far + tol)
     front = foot & (d < near - tol)

@@ -15,7 +15,7 @@ G^3 grid is the OR of the three arrays broadcast.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -54,6 +54,8 @@ class FrameMarks:
     d_euc: float | None
     gap: float | None
     t0: float
+    cpu: dict[str, float] = field(default_factory=dict)
+    """Thread CPU (s) per stage (map: self-filter + obstacle map, eq2, bodies, distance) and its ``start``."""
 
 
 class CObstacleMapper:
@@ -105,6 +107,7 @@ class CObstacleMapper:
         self.rays = cam.ray_dirs().reshape(-1, 3)
         self.shape = tuple(len(a) for a in geom.axes)
         self._near0: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        self._renders: tuple[NDArray[np.float64], ...] | None = None
         # the stateful part (static scene, bodies, tracks): frames must come in capture order
         self.bodies: BodyPerception | None = None
         if perception.bodies:
@@ -121,6 +124,7 @@ class CObstacleMapper:
         near0, far0 = render_arm(self.cam, self.geom.arm, q)
         nearp, farp = render_arm(self.cam, self.geom.arm, q, self.self_pad) if self.self_pad > 0 else (near0, far0)
         self._near0 = (np.array(q, dtype=float), near0)  # reused by distance() for the same q
+        self._renders = (self._near0[0], near0, nearp, farp)
         own = arm_pixels(d, valid_mask(d, self.max_range), near0, far0, nearp, farp, sigma=self.sigma,
                          unit=self.unit, pad_m=self.self_pad, ring_px=self.ring_px)
         return own, far0 + self.self_tol
@@ -205,6 +209,15 @@ class CObstacleMapper:
         gap = float(np.min(seen[both] - nf[both])) if both.any() else None
         return d_euc, gap
 
+    def renders_at(self, q: NDArray[np.float64] | None
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None:
+        """(near, padded near, padded far) of the arm from the last self-filter, if it was at ``q``: the pose
+        monitor compares the same frame against the same renders (calibration.arm_agreement)."""
+        r = self._renders
+        if q is None or r is None or not np.array_equal(r[0], q):
+            return None
+        return r[1], r[2], r[3]
+
     def reset_tracks(self) -> None:
         """Forget the body tracks (after a synthetic warm-up frame, or a jump in the frame stream)."""
         if self.bodies is not None:
@@ -216,18 +229,23 @@ class CObstacleMapper:
                   start: tuple[U8, ...] | None = None) -> FrameMarks:
         """The per-frame work before a snapshot is assembled (``start``: see :meth:`mark`)."""
         t0 = time.perf_counter()
+        c0 = time.thread_time()  # CPU per stage: meaningful on a loaded machine, where wall time is not
         if np.shape(depth_m) != (self.cam.height, self.cam.width):
             raise ValueError(f"depth frame is {np.shape(depth_m)}, the camera is {self.cam.height}x{self.cam.width}"
                              " (rows x columns)")
         om = self.obstacle_map(depth_m, q)
+        c1 = time.thread_time()
         tqs, uqs = self.thresholds(om)
         marks = self.mark(tqs, uqs, start)
+        c2 = time.thread_time()
         body = self.bodies.process(om.seen, q, stamp) if self.bodies is not None else None
+        c3 = time.thread_time()
         d_euc, gap = self.distance(om, q, euclidean=body is None)
         if body is not None:  # the nearest of static and dynamic is the nearest seen point
             parts = [x for x in (body.static_distance_m, body.dynamic_distance_m) if x is not None]
             d_euc = min(parts) if parts else None
-        return FrameMarks(om, marks, body, d_euc, gap, t0)
+        cpu = {"start": c0, "map": c1 - c0, "eq2": c2 - c1, "bodies": c3 - c2, "distance": time.thread_time() - c3}
+        return FrameMarks(om, marks, body, d_euc, gap, t0, cpu)
 
     def snapshot(self, fm: FrameMarks, occ: NDArray[np.bool_], occluded: NDArray[np.bool_] | None, stamp: float,
                  seq: int, stats: dict[str, float]) -> CObstacleSnapshot:
@@ -256,6 +274,9 @@ class CObstacleMapper:
         # grey policy: what the C-Force acts on. "occupied" (default): grey cells count, so a hidden or
         # unknown region near q repels like a seen one; "ignore": the paper's behaviour, grey is reported only
         occ = seen_occ | occluded if (self.grey_counts and has_grey) else seen_occ
-        stats = {"update_ms": (time.perf_counter() - fm.t0) * 1e3, "occupied_cells": float(np.count_nonzero(occ)),
+        cpu = fm.cpu
+        stats = {"update_ms": (time.perf_counter() - fm.t0) * 1e3, "cpu_ms": 1e3 * (time.thread_time() - cpu["start"]),
+                 **{f"cpu_{k}_ms": 1e3 * v for k, v in cpu.items() if k != "start"},
+                 "occupied_cells": float(np.count_nonzero(occ)),
                  "occluded_cells": float(np.count_nonzero(occluded)), "seen_cells": float(np.count_nonzero(seen_occ))}
         return self.snapshot(fm, occ, occluded, stamp, seq, stats)

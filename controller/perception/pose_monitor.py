@@ -55,11 +55,13 @@ class PoseMonitor:
         self.changes = 0
         self._run = 0
 
-    def update(self, depth_m: NDArray[np.floating], q: NDArray[np.float64] | None) -> bool:
-        """Account for one frame taken at q; returns whether the pose is untrusted now."""
+    def update(self, depth_m: NDArray[np.floating], q: NDArray[np.float64] | None,
+               renders: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None = None) -> bool:
+        """Account for one frame taken at q; returns whether the pose is untrusted now. ``renders``: the arm's
+        (near, padded near, padded far) at q with this monitor's pad, if already rendered."""
         if q is None:
             return self.untrusted
-        a = arm_agreement(self.cam, self.arm, q, depth_m, pad=self.pad, tol=self.tol)
+        a = arm_agreement(self.cam, self.arm, q, depth_m, pad=self.pad, tol=self.tol, renders=renders)
         self.last = a
         need = self.s.min_pixels or max(8, self.cam.pixels // 500)
         if a.matched + a.missing < need:

@@ -77,6 +77,7 @@ def _child_main(cfg_text: str, hist_name: str, hist_size: int, channel_name: str
     session = open_session(mode="client", listen=[], connect=child_endpoints(cfg), config_file=zenoh_config_file)
     worker = ChannelWorker(cfg, session=session, q_at=lambda t: hist.at(t), publish_picture=publish_picture)
     warm = worker.warm_up()
+    cpu0 = time.process_time()
     worker.start()
     channel.write_status({"warm_up_s": warm, "pid": mp.current_process().pid})
     conn.send_bytes(b"r")
@@ -87,7 +88,9 @@ def _child_main(cfg_text: str, hist_name: str, hist_size: int, channel_name: str
                     break  # "q", or anything: the parent wants us gone
             except (EOFError, OSError):
                 break  # the parent is gone
-            channel.write_status({**worker.stats(), "warm_up_s": warm, "alive_at": time.monotonic()})
+            # process CPU (every thread: Zenoh's too) since start, against frames_processed: the whole cost
+            channel.write_status({**worker.stats(), "warm_up_s": warm, "alive_at": time.monotonic(),
+                                  "process_cpu_s": time.process_time() - cpu0})
     finally:
         worker.stop()
         with contextlib.suppress(Exception):

@@ -39,6 +39,10 @@ from drivers.camera.wire import DepthFrame, FrameDecoder, depth_key
 log = logging.getLogger(__name__)
 QSource = Callable[[], NDArray[np.float64] | None]
 QAtSource = Callable[[float], NDArray[np.float64] | None]
+CPU_STAGES = ("frame", "map", "eq2", "bodies", "distance", "pose", "other")
+"""Thread-CPU figures per frame in :meth:`PerceptionWorker.stats` (``cpu_<stage>_ms_p50``): the whole of
+:meth:`PerceptionWorker.process`; the self-filter and obstacle map; eq. 2 (thresholds, scan, combine); static
+scene, bodies and tracks; the distance estimate; the pose monitor; the rest (decode, admission, publishing)."""
 
 
 class PerceptionWorker:
@@ -87,6 +91,7 @@ class PerceptionWorker:
         self.processed = 0
         self.errors = 0
         self._update_ms: deque[float] = deque(maxlen=256)
+        self._cpu_ms: dict[str, deque[float]] = {k: deque(maxlen=256) for k in CPU_STAGES}
         self._e2e_ms: deque[float] = deque(maxlen=256)
         self._last_frame_clock: float | None = None
 
@@ -172,6 +177,7 @@ class PerceptionWorker:
 
     def process(self, item: bytes | DepthFrame) -> CObstacleSnapshot | None:
         """Decode, map and publish one frame synchronously; returns the new snapshot (None if refused)."""
+        c0 = time.thread_time()
         frame = self.decoder.decode(item) if isinstance(item, (bytes, bytearray, memoryview)) else item
         if frame is None or not self.admission.admit(frame, time.time()):
             return None
@@ -184,7 +190,10 @@ class PerceptionWorker:
             q = self.q_source()
         depth = frame.metres()
         snap = self.mapper.update(depth, q, stamp=stamp, seq=frame.seq)
-        self.pose_monitor.update(depth, q)
+        c1 = time.thread_time()
+        same_pad = self.mapper.self_pad == self.pose_monitor.pad
+        self.pose_monitor.update(depth, q, self.mapper.renders_at(q) if same_pad else None)
+        c2 = time.thread_time()
         e2e = (time.time() - frame.stamp) * 1e3
         snap = dataclasses.replace(snap, stats={**snap.stats, "e2e_ms": e2e,
                                                 "pose_residual": self.pose_monitor.residual})
@@ -200,6 +209,14 @@ class PerceptionWorker:
             self._bodies_pub.put(encode_bodies(snap, frame.stamp, self.camera.name))
         if self.on_snapshot is not None:
             self.on_snapshot(self, snap)
+        c3 = time.thread_time()
+        st = snap.stats
+        cpu = self._cpu_ms
+        cpu["frame"].append(1e3 * (c3 - c0))
+        cpu["pose"].append(1e3 * (c2 - c1))
+        cpu["other"].append(1e3 * ((c3 - c0) - (c2 - c1)) - st.get("cpu_ms", 0.0))
+        for k in ("map", "eq2", "bodies", "distance"):
+            cpu[k].append(st.get(f"cpu_{k}_ms", 0.0))
         return snap
 
     # ------------------------------------------------------------------ output
@@ -235,6 +252,9 @@ class PerceptionWorker:
             out["update_ms_last"], out["update_ms_p50"], out["update_ms_p99"] = (
                 float(u[-1]), float(np.percentile(u, 50)), float(np.percentile(u, 99)))
             out["e2e_ms_p50"] = float(np.percentile(np.asarray(self._e2e_ms), 50))
+        for k, d in self._cpu_ms.items():  # thread CPU per frame and per stage (docs/perception.md "Cost")
+            if d:
+                out[f"cpu_{k}_ms_p50"] = float(np.percentile(np.asarray(d), 50))
         if s is not None:
             age = self.frame_age()
             out["frame_age_ms"] = 1e3 * age if age is not None else float("nan")
