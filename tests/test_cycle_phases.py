@@ -46,3 +46,23 @@ def test_service_cycles_report_their_phases() -> None:
         assert svc.status()["loop"]["phases_us"]["poll"]["p50"] > 0
     finally:
         r.close()
+
+
+def test_the_slowest_cycle_is_kept_whole_with_its_phases() -> None:
+    """Percentiles say that a cycle was slow; the worst cycle's own row says where (a fault's post-mortem)."""
+    ph = CyclePhases(capacity=4)
+    slow_at = 6
+    for i in range(12):  # wraps the ring twice: the worst is kept even after its row is overwritten
+        ph.begin()
+        for k in range(len(PHASES)):
+            if i == slow_at and k == PHASES.index("control"):
+                t_end = time.perf_counter() + 0.004
+                while time.perf_counter() < t_end:  # on the CPU: not off-CPU time
+                    pass
+            ph.mark(k)
+        ph.end()
+    w = ph.summary()["worst_cycle"]
+    assert w["cycle"] == slow_at  # type: ignore[index]
+    assert w["phases_us"]["control"] >= 3900  # type: ignore[index]
+    assert w["wall_us"] >= w["phases_us"]["control"]  # type: ignore[index]
+    assert max(w["phases_us"], key=w["phases_us"].get) == "control"  # type: ignore[index, arg-type]

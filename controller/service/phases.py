@@ -29,6 +29,12 @@ class CyclePhases:
         self.durations = np.zeros((capacity, len(PHASES)))
         self.off_cpu = np.zeros(capacity)
         self.cycles = 0
+        # the slowest cycle so far, whole: when (loop clock, seconds since start of the ring), its wall time,
+        # each phase and the off-CPU part — what a fault's post-mortem needs, which percentiles cannot give
+        self.worst_wall = 0.0
+        self.worst_at = 0
+        self.worst_row = np.zeros(len(PHASES))
+        self.worst_off_cpu = 0.0
         self._row = 0
         self._last = 0.0
         self._t0 = 0.0
@@ -49,7 +55,10 @@ class CyclePhases:
     def end(self) -> None:
         wall = time.perf_counter() - self._t0
         cpu = time.thread_time() - self._cpu0
-        self.off_cpu[self._row] = wall - cpu if wall > cpu else 0.0
+        off = self.off_cpu[self._row] = wall - cpu if wall > cpu else 0.0
+        if wall > self.worst_wall:
+            self.worst_wall, self.worst_at, self.worst_off_cpu = wall, self.cycles, off
+            self.worst_row[:] = self.durations[self._row]
         self.cycles += 1
 
     def summary(self) -> dict[str, object]:
@@ -60,4 +69,8 @@ class CyclePhases:
             "phases_us": {name: percentiles(d[:, k]).as_dict(1e6) for k, name in enumerate(PHASES)},
             "off_cpu_us": percentiles(self.off_cpu[:n].copy()).as_dict(1e6),
             "phase_window": n,
+            "worst_cycle": {"cycle": self.worst_at, "wall_us": round(self.worst_wall * 1e6, 1),
+                            "off_cpu_us": round(self.worst_off_cpu * 1e6, 1),
+                            "phases_us": {name: round(float(self.worst_row[k]) * 1e6, 1)
+                                          for k, name in enumerate(PHASES)}},
         }

@@ -73,6 +73,8 @@ LOOP = _obj("softarm.telemetry.Loop", {
     "overruns": {"type": "integer"}, "missed_periods": {"type": "integer"}, "overruns_per_min": _NUM,
     "phases_us": {"type": "object", "additionalProperties": _PCT}, "off_cpu_us": _PCT,
     "phase_window": {"type": "integer"},
+    "worst_cycle": {"type": "object", "properties": {"cycle": {"type": "integer"}, "wall_us": _NUM,
+                                                     "off_cpu_us": _NUM, "phases_us": {"type": "object"}}},
     "state": {"type": "string"}, "telemetry_dropped": {"type": "integer"}, "telemetry_published": {"type": "integer"},
     "bus_drops": {"type": "object"}, "commands_rejected": {"type": ["object", "integer"]},
     "commands_rejected_by": {"type": "object"},

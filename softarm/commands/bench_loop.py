@@ -103,6 +103,7 @@ def _figures(status: dict[str, Any], seconds: float) -> dict[str, Any]:
             "transitions": status.get("transitions", []), "rt": status.get("rt", {}),
             "telemetry": status.get("telemetry", {}),
             "phases_us": lp.get("phases_us", {}), "off_cpu_us": lp.get("off_cpu_us", {}),
+            "worst_cycle": lp.get("worst_cycle"),
             "perception": (status.get("vision") or {}).get("perception")}
 
 
@@ -269,6 +270,10 @@ def run(args: argparse.Namespace) -> int:
                 print("           phases p50/p99 µs: " + "  ".join(f"{k} {v['p50']}/{v['p99']}" for k, v in ph.items())
                       + f"  off-CPU p50/p99/max {fig['off_cpu_us'].get('p50')}/{fig['off_cpu_us'].get('p99')}/"
                         f"{fig['off_cpu_us'].get('max')}", flush=True)
+            w = fig.get("worst_cycle")
+            if w:
+                print(f"           worst cycle #{w['cycle']}: {w['wall_us']} µs (off-CPU {w['off_cpu_us']}): "
+                      + "  ".join(f"{k} {v}" for k, v in w["phases_us"].items()), flush=True)
             if args.perception and fig["perception"]:
                 pc = fig["perception"]
                 print(f"           perception: {pc.get('frames_processed', 0):.0f} frames mapped, update p50 "
