@@ -72,9 +72,11 @@ class RemoteInterface:
         self._stop = threading.Event()
         self.gateway_errors = 0
         self.gateway_handled = 0  # inputs (puts, gets, status queries) handled
-        # the longest one took (wall time; it held the GIL for at most this, and the loop thread takes the GIL
-        # back after one switch interval whatever the holder does): the bound on the stall an input can cause
+        # the longest one took: wall time (includes the loop preempting the gateway) and the gateway thread's
+        # CPU time — it can hold the GIL only while it runs, so that is the bound on the stall an input can
+        # cause the loop (and the loop takes the GIL back after one switch interval in any case)
         self.gateway_max_s = 0.0
+        self.gateway_max_cpu_s = 0.0
         self._gateway = threading.Thread(target=self._serve, name="softarm-gateway", daemon=True)
         self.publisher.start()
         self._gateway.start()
@@ -90,9 +92,10 @@ class RemoteInterface:
         return info
 
     def gateway_stats(self) -> dict[str, Any]:
-        """Inputs the gateway handled, the longest one (µs), errors, gets waiting for the loop."""
+        """Inputs the gateway handled, the longest one (µs wall and CPU), errors, gets waiting for the loop."""
         return {"handled": self.gateway_handled, "max_us": round(self.gateway_max_s * 1e6, 1),
-                "errors": self.gateway_errors, "pending": len(self._pending)}
+                "max_cpu_us": round(self.gateway_max_cpu_s * 1e6, 1), "errors": self.gateway_errors,
+                "pending": len(self._pending)}
 
     def _op(self, key: Any) -> str:
         return str(key).rsplit("/", 1)[-1]
@@ -195,16 +198,16 @@ class RemoteInterface:
                         item = None
                     if item is None:
                         break
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.thread_time()
                     try:
                         handle(item)
                     except Exception as exc:  # noqa: BLE001 - the gateway must outlive any input
                         self.gateway_errors += 1
                         log.warning("command gateway: %s", exc)
-                    dt = time.perf_counter() - t0
+                    dt, dc = time.perf_counter() - t0, time.thread_time() - c0
                     self.gateway_handled += 1
-                    if dt > self.gateway_max_s:
-                        self.gateway_max_s = dt
+                    self.gateway_max_s = max(self.gateway_max_s, dt)
+                    self.gateway_max_cpu_s = max(self.gateway_max_cpu_s, dc)
             if self._pending:
                 self._answer_pending(time.monotonic())
             self._stop.wait(POLL_S)

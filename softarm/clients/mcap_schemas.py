@@ -78,7 +78,7 @@ LOOP = _obj("softarm.telemetry.Loop", {
     "state": {"type": "string"}, "telemetry_dropped": {"type": "integer"}, "telemetry_published": {"type": "integer"},
     "bus_drops": {"type": "object"}, "commands_rejected": {"type": ["object", "integer"]},
     "commands_rejected_by": {"type": "object"},
-    "gateway": {"type": "object", "properties": {"handled": {"type": "integer"}, "max_us": _NUM,
+    "gateway": {"type": "object", "properties": {"handled": {"type": "integer"}, "max_us": _NUM, "max_cpu_us": _NUM,
                                                  "errors": {"type": "integer"}, "pending": {"type": "integer"}}},
 })
 
