@@ -29,7 +29,7 @@ from sim.plant.arm import SoftArmPlant
 from sim.plant.contact import Obstacle, ObstacleSpec
 from sim.runners.lockstep import LockstepRunner
 from sim.runners.vision_lockstep import SimVision, plant_scene
-from sim.scene.shapes import Shape, room
+from sim.scene.shapes import Shape, room, room_static_boxes
 
 FloatArray = NDArray[np.float64]
 
@@ -104,6 +104,33 @@ class BodyPart:
     obstacle: Obstacle
     offset: FloatArray  # from the lead point to this body's centre
     angle: float
+
+
+def body_segments(sc: HandScenario, lead: FloatArray | None = None) -> list[tuple[str, FloatArray, FloatArray, float]]:
+    """The scenario's body parts as 2-D capsules (region, end a, end b, radius) with the lead point at
+    ``lead`` (default: where the body starts, ``hand_from``): the same shapes :func:`_bodies` gives the plant."""
+    d = sc.direction()
+    p0 = np.asarray(sc.hand_from if lead is None else lead, dtype=float)
+    if sc.region == "hand":
+        c = p0 - d * (HAND_RADIUS_M + FOREARM_HALF_M + 0.01)
+        return [("hand", p0, p0, HAND_RADIUS_M),
+                ("forearm", c - d * FOREARM_HALF_M, c + d * FOREARM_HALF_M, FOREARM_RADIUS_M)]
+    if sc.region == "forearm":
+        n = np.array([-d[1], d[0]]) * (FOREARM_HALF_M + 0.03)
+        return [("forearm", p0 - n, p0 + n, FOREARM_RADIUS_M)]
+    raise ValueError(f"region must be 'hand' or 'forearm', got {sc.region!r}")
+
+
+def start_clearance(arm: Any, sc: HandScenario) -> float:
+    """Surface distance (m) between the body where it starts (``hand_from``) and the arm at ``q_a``, where the
+    run starts it (negative: they overlap). ``arm``: anything with ``joint_positions(q)`` and ``widths``."""
+    pts = np.asarray(arm.joint_positions(np.asarray(sc.q_a, dtype=float)), dtype=float)
+    radii = np.asarray(arm.widths, dtype=float) / 2.0
+    best = math.inf
+    for _region, a, b, r in body_segments(sc):
+        for i in range(len(radii)):
+            best = min(best, _seg_dist(pts[i], pts[i + 1], a, b) - radii[i] - r)
+    return best
 
 
 def _bodies(plant: SoftArmPlant, sc: HandScenario) -> list[BodyPart]:
@@ -256,6 +283,15 @@ def safety_config(cfg: Config, variant: str) -> Config:
                                        pfl=v["pfl"], preemptive_stiffness=v["preemptive_stiffness"]))
 
 
+def with_room_static_scene(cfg: Config) -> Config:
+    """``cfg`` with the room's table and wall as the configured static scene (``perception.static_boxes``),
+    as a deployment writes it, unless ``cfg`` configures its own: the separation the safety layer reads is
+    then to the hand and forearm, not to the table (without it every seen point is a "body")."""
+    if cfg.perception.static_boxes:
+        return cfg
+    return replace(cfg, perception=replace(cfg.perception, static_boxes=room_static_boxes()))
+
+
 def run_hand(cfg: Config, sc: HandScenario, method: str, policy: str, index: Any, *, keep_trace: bool = True,
              tol_rad: float = 0.05, params: Mapping[str, Any] | None = None,
              camera_only: list[Shape] | None = None, safety: str = "paper") -> HandRun:
@@ -264,6 +300,7 @@ def run_hand(cfg: Config, sc: HandScenario, method: str, policy: str, index: Any
     ``camera_only``: extra shapes the camera sees but the physics does not (benchmarks/grey_policy.py).
     ``safety`` picks the safety layers first (:data:`SAFETY_VARIANTS`; "paper": the paper's avoidance alone)."""
     cfg = with_keys(safety_config(hand_config(cfg, method), safety), params or {})
+    cfg = with_room_static_scene(cfg)
     pol, lo, hi = POLICIES[policy]
     period = 1.0 / cfg.loop.rate_hz
     plant = SoftArmPlant(cfg, seed=sc.seed, q0=sc.q_a)

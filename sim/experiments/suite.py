@@ -32,7 +32,7 @@ from controller.config.schema import to_plain
 from controller.control.arm_model import ArmModel
 from sim.experiments.arm_common import write_json
 from sim.experiments.executors import Executor, LocalExecutor, RunJob, RunKey
-from sim.experiments.hand_scenario import POLICIES, HandScenario
+from sim.experiments.hand_scenario import POLICIES, HandScenario, start_clearance
 from sim.experiments.progress import Progress
 from sim.experiments.run_store import RunStore
 from sim.runners.vision_lockstep import build_index, experiment_config
@@ -44,10 +44,28 @@ SLOW_HAND_MPS = 0.5
 WORSE_MARGIN_N = 1.0
 
 
+#: a drawn body must start at least this far (surface to surface) from the arm at the task's start pose: a
+#: person walks up to the arm, they do not materialise inside it (docs/experiments.md)
+MIN_START_CLEARANCE_M = 0.05
+#: draws per seed before giving up (8 of seeds 0-99 and 22 of 0-199 draw again, none more than a few times)
+MAX_DRAWS = 50
+
+
 def draw_scenario(seed: int, arm: ArmModel, base: HandScenario | None = None) -> HandScenario:
-    """One approach from ``seed``: where on the arm's path, from which direction, how fast, when, which body."""
+    """One approach from ``seed``: where on the arm's path, from which direction, how fast, when, which body.
+    A draw whose body would start within :data:`MIN_START_CLEARANCE_M` of the arm (overlapping it, before the
+    controller has run a cycle) is rejected and drawn again from the same generator, so every other seed keeps
+    the approach it always had."""
     base = base or HandScenario(t_move_s=0.4, duration_s=5.0)
     rng = np.random.default_rng(seed)
+    for _ in range(MAX_DRAWS):
+        sc = _draw(rng, seed, arm, base)
+        if start_clearance(arm, sc) >= MIN_START_CLEARANCE_M:
+            return sc
+    raise RuntimeError(f"seed {seed}: no approach starting clear of the arm in {MAX_DRAWS} draws")
+
+
+def _draw(rng: np.random.Generator, seed: int, arm: ArmModel, base: HandScenario) -> HandScenario:
     qa, qb = np.asarray(base.q_a), np.asarray(base.q_b)
     s = rng.uniform(0.25, 0.75)
     q = qa + s * (qb - qa)
