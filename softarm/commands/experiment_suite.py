@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -30,6 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--params", type=Path, default=None,
                         help="YAML config snippet set over the hand experiments' C-Force/stiffness settings (e.g. "
                              "softarm tune's chosen.yaml); --config cannot: the suite sets those keys itself")
+    parser.add_argument("--safety", default=None, metavar="VARIANTS",
+                        help="comma-separated safety variants (paper, detect, ssm, all): the suite once per variant "
+                             "into OUT/<variant>, compared by hand-speed bin in OUT/safety.md and safety_bins.png")
     parser.add_argument("--fresh", action="store_true",
                         help="discard the runs already in --out instead of resuming from them")
 
@@ -68,6 +72,8 @@ def run(args: argparse.Namespace) -> int:
     except (RuntimeError, ValueError) as exc:
         print(f"softarm experiment suite: {exc}", file=sys.stderr)
         return 2
+    if args.safety:
+        return _run_safety(args, cfg, executor, params)
     try:
         res = run_suite(args.out, args.seeds, cfg, first_seed=args.first_seed, methods=args.methods.split(","),
                         policies=args.policies.split(","), grid=args.grid, executor=executor,
@@ -85,4 +91,25 @@ def run(args: argparse.Namespace) -> int:
         print(f"{len(res['failed'])} run(s) failed: see {args.out / 'failures.jsonl'}; run the same command again "
               "to retry them", file=sys.stderr)
         return 1
+    return 0
+
+
+def _run_safety(args: argparse.Namespace, cfg: Any, executor: Any, params: Any) -> int:
+    """--safety: one suite per variant and their comparison (sim.experiments.safety_suite)."""
+    from sim.experiments.run_store import StoreMismatch
+    from sim.experiments.safety_suite import run_safety_suite
+
+    variants = [v.strip() for v in args.safety.split(",") if v.strip()]
+    try:
+        doc = run_safety_suite(args.out, args.seeds, variants, params=params, cfg=cfg,
+                               first_seed=args.first_seed, methods=args.methods.split(","),
+                               policies=args.policies.split(","), grid=args.grid, executor=executor,
+                               duration_s=args.duration, fresh=args.fresh, progress_out=sys.stderr)
+    except (StoreMismatch, ValueError) as exc:
+        print(f"softarm experiment suite: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        executor.close()
+    print((args.out / "safety.md").read_text(encoding="utf-8"))
+    print(f"wrote {args.out / 'safety.json'} and {args.out / 'safety_bins.png'} ({', '.join(doc['variants'])})")
     return 0
