@@ -241,7 +241,7 @@ safety:
   sensor_uncertainty_m: 0.03
   robot_uncertainty_m: 0.01
   unknown_speed_scale: 0.5
-  resume_speed_rate_per_s: 2.0
+  resume_speed_rate_per_s: 5.0
   pfl: false
   body_region: hand
   preemptive_stiffness: false
