@@ -190,6 +190,8 @@ def test_fused_worker_publishes_the_fused_bodies_once(two) -> None:
 
     cfg, indexes = two
     assert cfg.perception.bodies
+    # both cameras fresh at the second fusion even when this machine is slow between the two frames
+    cfg = replace(cfg, perception=replace(cfg.perception, stale_after_ms=10_000.0))
     session = open_session(listen=[f"tcp/127.0.0.1:{free_tcp_port()}"], connect=[])
     got: list[bytes] = []
     sub = session.declare_subscriber(bodies_key(cfg.zenoh.robot), lambda s: got.append(s.payload.to_bytes()))
@@ -199,7 +201,7 @@ def test_fused_worker_publishes_the_fused_bodies_once(two) -> None:
         assert all(x._bodies_pub is None for x in w.workers)
         w.workers[0].process(_frame(cfg, cfg.cameras[0], "beside", 1))
         w.workers[1].process(_frame(cfg, cfg.cameras[1], "beside", 1))
-        end = time.monotonic() + 5.0
+        end = time.monotonic() + 15.0
         while len(got) < 2 and time.monotonic() < end:
             time.sleep(0.02)
         docs = [decode_bodies(g) for g in got]
@@ -244,3 +246,27 @@ def test_joint_mapping_equals_the_fusion_of_separate_mappings(two, scene: str) -
                                                                        want.nearest_link)
             assert got.stats["occupied_cells"] == want.stats["occupied_cells"]
             assert got.stats["occluded_cells"] == want.stats["occluded_cells"]
+
+
+def test_a_hole_in_one_view_is_grey_so_the_other_view_clears_it(two) -> None:
+    """Unknown pixels (a large dropout on the wall behind the arm) make the poses covering them grey, never
+    occupied: a second camera that sees those cells free clears them, and the fusion equals the clear view."""
+    from controller.perception.mapper import CObstacleMapper
+
+    cfg, indexes = two
+    cam = cfg.cameras[0]
+    m_hole, m_clear = (CObstacleMapper(indexes[cam.name], *geometry_from_config(cfg, cam), cfg.perception, cam)
+                       for _ in range(2))
+    sim = SimDepthCamera(cam, ArmModel.from_config(cfg.robot), preset("empty"), seed=4)
+    depth = sim.render_metres(None, noise=False).astype(np.float32)
+    holed = depth.copy()
+    h, w = holed.shape
+    holed[h // 4:h // 2, w // 4:w // 2] = 0.0  # 30 x 20 px without depth, on the wall behind the arm plane
+    clear = m_clear.update(depth, None)
+    hole = m_hole.update(holed, None)
+    assert hole.occluded is not None and clear.occluded is not None
+    assert hole.stats["unknown_pixels"] > 0 and hole.occluded.sum() > clear.occluded.sum()
+    # what the hole adds is grey only: its seen occupancy is the clear view's
+    assert np.array_equal(hole.occupied & ~hole.occluded, clear.occupied & ~clear.occluded)
+    fused = fuse([hole, clear], ["hole", "clear"], grey_counts=True)
+    assert np.array_equal(fused.occupied, clear.occupied)

@@ -137,26 +137,41 @@ class CObstacleMapper:
         return build_obstacle_map(d, own, self.fill_px, self.kernels, self.max_range, back)
 
     def thresholds(self, om: ObstacleMap) -> tuple[list[NDArray[np.int64]], list[NDArray[np.int64]]]:
-        """Per link, integer eq. 2 thresholds per pixel in far counts: far >= Tq (eq. 2), far - thick <= Uq
-        (occupied). An unknown pixel within the link's margin sets Tq = -1 (every covering pose at least grey)
-        and keeps Uq from a seen obstacle there: unknown adds to a seen obstacle, never replaces it."""
+        """Per link, integer eq. 2 thresholds per pixel in far counts from the *seen* obstacle map: far >= Tq
+        (eq. 2), far - thick <= Uq (occupied). Unknown pixels are not in them: see :meth:`unknown_thresholds`."""
         tqs, uqs = [], []
-        for link, (o, unk) in enumerate(zip(om.links, om.link_unknown, strict=True)):
+        for link, o in enumerate(om.links):
             flat = np.ascontiguousarray(o, dtype=np.float32).reshape(-1)
             tq = np.empty(flat.shape[0], dtype=np.int64)
             uq = np.empty(flat.shape[0], dtype=np.int64)
             _thresholds(flat, self.eps_links[link], self.tau + float(self.cell_extent[link]), self.index.unit, tq, uq)
-            if unk.any():
-                tq[unk.reshape(-1)] = -1
             tqs.append(tq)
             uqs.append(uq)
         return tqs, uqs
 
+    def unknown_thresholds(self, om: ObstacleMap) -> list[tuple[NDArray[np.int64], NDArray[np.int64]] | None]:
+        """Per link (None: no unknown pixel within its margin) the thresholds of a second scan that makes every
+        pose covering an unknown pixel grey: there Tq = -1 (eq. 2 holds for any pose), elsewhere never; Uq
+        never (the first scan already did the seen pixels). Unknown adds grey to a seen obstacle, never
+        replaces it, and never makes a pose occupied: occupied is only what a camera *saw* (before, the seen
+        Uq was kept at an unknown pixel, so every pose in front of a far seen surface next to a hole came out
+        occupied, which a second camera's free view of those cells could not clear)."""
+        out: list[tuple[NDArray[np.int64], NDArray[np.int64]] | None] = []
+        for unk in om.link_unknown:
+            if not unk.any():
+                out.append(None)
+                continue
+            tq2 = np.where(unk.reshape(-1), np.int64(-1), np.int64(1 << 40))
+            out.append((tq2, np.full(tq2.shape[0], NEG, dtype=np.int64)))
+        return out
+
     def mark(self, tqs: list[NDArray[np.int64]], uqs: list[NDArray[np.int64]],
-             start: tuple[U8, ...] | None = None) -> LinkMarks:
+             start: tuple[U8, ...] | None = None,
+             unknown: list[tuple[NDArray[np.int64], NDArray[np.int64]] | None] | None = None) -> LinkMarks:
         """Per link, the poses eq. 2 marks occupied / grey. ``start``: per-link occupancy arrays another camera
         already marked (same grid); they are continued **in place**, so its occupied poses are skipped and the
-        result is the union (``fusion.map_jointly``). The grey arrays are this camera's own."""
+        result is the union (``fusion.map_jointly``). The grey arrays are this camera's own. ``unknown``
+        (:meth:`unknown_thresholds`): per link a second scan over the poses left, for grey only."""
         ix = self.index
         occ: list[U8] = []
         grey: list[U8] = []
@@ -177,6 +192,13 @@ class CObstacleMapper:
             decided += _scan(li.eptr, li.epix, li.efar, li.ethick, li.gptr, li.gcfg, li.gcnt, li.gfmin, li.gfmax,
                              li.gnmin, li.gnmax, li.tmaxfar, li.tminfar, li.tminnear, li.tmaxnear, ix.tscale,
                              ix.tile, ix.width, tq, uq, *tb, o, gr)
+            extra = unknown[link] if unknown is not None else None
+            if extra is not None:  # the same arrays: occupied poses are skipped, the unknown pixels add grey only
+                tq2, uq2 = extra
+                tile_bounds(tq2, uq2, ix.width, ix.height, ix.tile, *tb)
+                decided += _scan(li.eptr, li.epix, li.efar, li.ethick, li.gptr, li.gcfg, li.gcnt, li.gfmin,
+                                 li.gfmax, li.gnmin, li.gnmax, li.tmaxfar, li.tminfar, li.tminnear, li.tmaxnear,
+                                 ix.tscale, ix.tile, ix.width, tq2, uq2, *tb, o, gr)
             occ.append(o)
             grey.append(gr)
         return LinkMarks(tuple(occ), tuple(grey), decided)
@@ -236,7 +258,7 @@ class CObstacleMapper:
         om = self.obstacle_map(depth_m, q)
         c1 = time.thread_time()
         tqs, uqs = self.thresholds(om)
-        marks = self.mark(tqs, uqs, start)
+        marks = self.mark(tqs, uqs, start, self.unknown_thresholds(om))
         c2 = time.thread_time()
         body = self.bodies.process(om.seen, q, stamp) if self.bodies is not None else None
         c3 = time.thread_time()

@@ -42,6 +42,7 @@ def bruteforce(mapper: CObstacleMapper, om: ObstacleMap) -> tuple[Bool, Bool]:
     occ_links, grey_links = [], []
     for link in range(mapper.geom.arm.n):
         tq, uq = tqs[link], uqs[link]
+        unk = om.link_unknown[link].reshape(-1)
         segs = mapper.geom.link_segments(link)
         r = float(mapper.geom.model_radius[link])
         occ = np.zeros(segs.shape[0], dtype=np.uint8)
@@ -51,7 +52,7 @@ def bruteforce(mapper: CObstacleMapper, om: ObstacleMap) -> tuple[Bool, Bool]:
             eq2 = (fq >= 0) & (fq >= tq)
             inside = eq2 & (nq <= uq)
             occ[k] = inside.any()
-            grey[k] = (eq2 & ~inside).any()
+            grey[k] = (eq2 & ~inside).any() or (unk & (fq >= 0)).any()  # unknown: grey, never occupied
         occ_links.append(occ)
         grey_links.append(grey)
     o = mapper.combine(tuple(occ_links))
