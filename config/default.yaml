@@ -183,6 +183,10 @@ perception:
   fallback_growth_max_m: 0.5
   fallback_hold: true
   fallback_stiffness_pct: 50.0
+  fallback_motion: stop
+  fallback_contact: true
+  fallback_contact_scale: 0.75
+  fallback_retreat: true
   cpu_affinity: []
   nice: 0
   isolation: process

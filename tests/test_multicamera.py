@@ -270,3 +270,73 @@ def test_a_hole_in_one_view_is_grey_so_the_other_view_clears_it(two) -> None:
     assert np.array_equal(hole.occupied & ~hole.occluded, clear.occupied & ~clear.occluded)
     fused = fuse([hole, clear], ["hole", "clear"], grey_counts=True)
     assert np.array_equal(fused.occupied, clear.occupied)
+
+
+class _FakeWorker:
+    """A camera's worker reduced to what the fusion reads: name, latest snapshot, staleness, pose monitor."""
+
+    def __init__(self, name: str, clock) -> None:
+        self.camera = type("Cam", (), {"name": name})()
+        self.pose_monitor = type("Pose", (), {"untrusted": False, "residual": float("nan")})()
+        self.snap: CObstacleSnapshot | None = None
+        self.last = -1e9
+        self.clock = clock
+
+    def deliver(self, snap: CObstacleSnapshot) -> None:
+        self.snap, self.last = snap, self.clock()
+
+    def latest(self) -> CObstacleSnapshot | None:
+        return self.snap
+
+    def vision_stale(self, now: float | None = None) -> bool:
+        return self.snap is None or (self.clock() if now is None else now) - self.last > 0.25
+
+
+def test_a_stopped_camera_s_last_occupancy_stays_grown_until_it_is_back(two) -> None:
+    """Issue 20: a body only the camera that died saw is not forgotten: its last seen occupancy stays in the
+    fused map, grown at the assumed human speed (never into the arm's cell box), until its frames return."""
+    cfg, indexes = two
+    cfg = replace(cfg, perception=replace(cfg.perception, fallback_human_speed_mps=0.3))  # growth seen step by step
+    t = [0.0]
+    fw = FusedWorker(cfg, q_source=lambda: Q, indexes=indexes, clock=lambda: t[0])
+    w0, w1 = _FakeWorker("cam0", lambda: t[0]), _FakeWorker("cam1", lambda: t[0])
+    fw.workers = [w0, w1]  # type: ignore[list-item]
+    axes = grid_axes(ArmModel.from_config(cfg.robot).limits, 16)
+    body = np.zeros((16, 16, 16), dtype=bool)
+    body[0:2, 13:15, :] = True  # a body only cam1 sees, far from Q's cell (10, 4, 11)
+    grey = np.zeros_like(body)
+    grey[15, :, :] = True  # cam1's grey: not kept (its views are old)
+    empty = np.zeros_like(body)
+
+    def snap(occ, gr, seq):
+        return CObstacleSnapshot(occ | gr, axes, t[0], seq, gr)
+
+    w0.deliver(snap(empty, empty, 1))
+    w1.deliver(snap(body, grey, 1))
+    fw._on_snapshot(w1, w1.snap)  # type: ignore[arg-type]
+    assert fw.used == ("cam0", "cam1") and fw.remembered == ()
+    counts = []
+    for k in range(2, 30):  # cam1 goes silent; cam0 keeps delivering its empty view
+        t[0] = k * 0.05
+        w0.deliver(snap(empty, empty, k))
+        fw._on_snapshot(w0, w0.snap)  # type: ignore[arg-type]
+        f = fw.latest()
+        assert f is not None
+        if w1.vision_stale(t[0]):
+            assert fw.used == ("cam0",) and fw.remembered == ("cam1",)
+            assert not (body & ~f.occupied).any(), "what the dead camera saw stays occupied"
+            assert not f.occupied[15, 8, 8], "its grey is not kept"
+            assert f.stats["cameras_remembered"] == 1.0
+            counts.append(int(f.occupied.sum()))
+    assert len(counts) >= 5 and counts[-1] > counts[0]
+    assert all(b >= a for a, b in zip(counts[:-1], counts[1:], strict=True))
+    f = fw.latest()
+    assert f is not None and 0.0 < f.stats["remembered_growth_m"] <= cfg.perception.fallback_growth_max_m
+    i = tuple(int(np.argmin(np.abs(a - q))) for a, q in zip(axes, Q, strict=True))
+    assert not f.occupied[i], "never grown over the arm's own cell"
+    t[0] += 0.05  # cam1 back with an empty view: the memory goes
+    w1.deliver(snap(empty, empty, 20))
+    fw._on_snapshot(w1, w1.snap)  # type: ignore[arg-type]
+    f = fw.latest()
+    assert fw.remembered == () and fw.used == ("cam0", "cam1")
+    assert f is not None and not f.occupied.any() and "cameras_remembered" not in f.stats

@@ -116,6 +116,17 @@ class PerceptionConfig:
                                          "an operator sends release (false: keep moving at stale_speed_scale)")
     fallback_stiffness_pct: float = spec(50.0, lo=1.0, hi=100.0, unit="%",
                                          doc="vision lost: P_t while held (never the V-VST maximum)")
+    fallback_motion: str = spec("stop", choices=["away", "stop"],
+                                doc="vision lost: 'away' = the task moves on only away from the remembered bodies; "
+                                    "'stop' = a protective stop for as long as vision is lost (but for the "
+                                    "retreat from a body still approaching)")
+    fallback_contact: bool = spec(True, doc="vision lost: contact detection at fallback_contact_scale times the "
+                                            "configured thresholds; a contact floats the arm (tau = G) at the "
+                                            "softest P_t that holds it (controller/safety/blind_guard.py)")
+    fallback_contact_scale: float = spec(0.75, lo=0.05, hi=1.0,
+                                         doc="vision lost: safety.contact_threshold_nm times this")
+    fallback_retreat: bool = spec(True, doc="vision lost: the arm retreats, bounded by fallback_growth_max_m, "
+                                            "from a body tracked as still approaching at the loss")
     cpu_affinity: tuple[int, ...] = spec([], lo=0, hi=4095,
                                          doc="isolation process: CPUs the perception process runs on; [] = any")
     nice: int = spec(0, lo=0, hi=19,

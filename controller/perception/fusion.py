@@ -9,10 +9,16 @@ Each camera is mapped with its own precomputed index (its pose and intrinsics) b
   observation of empty space, so a second camera shrinks the grey region behind every obstacle;
 - **free** otherwise.
 
-Only *fresh* cameras take part: a camera whose frames stopped (older than ``perception.stale_after_ms``)
-or whose self-filter residual says it was knocked (``pose_monitor``) is left out, so losing one camera
-degrades the map to the others' views instead of blinding it; the fused map is stale only when every
-camera is. The minimum distance is the smallest of the cameras'. Body fields (issue 12's tracker) are
+Only *fresh* cameras' views take part: a camera whose frames stopped (older than
+``perception.stale_after_ms``) or whose self-filter residual says it was knocked (``pose_monitor``) is left
+out, so losing one camera degrades the map to the others' views instead of blinding it; the fused map is
+stale only when every camera is. What a camera whose frames *stopped* last saw occupied is not forgotten,
+though (issue 20: a body only it saw is still there): its last seen occupancy is added to the fused map,
+grown like the single-camera fallback (``controller.perception.growth``: at
+``perception.fallback_human_speed_mps`` since its capture, at most ``fallback_growth_max_m``, never into
+the arm's cell box at the configuration when it went stale), until its frames return. Its free views and
+grey cells count no more (a cell it saw free may hold a body now). A knocked camera's map is wrong, not
+old: it is dropped. The minimum distance is the smallest of the cameras'. Body fields (issue 12's tracker) are
 taken from the camera reporting the nearest body, and are unknown (None) if any fresh camera does not
 know them: unknown must never hide a body one camera cannot track.
 """
@@ -33,8 +39,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.config import Config
+from controller.control.arm_model import ArmModel
 from controller.perception.bodies_msg import bodies_key, encode_bodies
 from controller.perception.cobstacle import CObstacleSnapshot
+from controller.perception.growth import arm_cap_m, cspace_levers, dilate, growth_cells
 from controller.perception.mapper import CObstacleMapper
 from controller.perception.picture import encode_picture, picture_key
 from controller.perception.precompute import ArmDepthIndex
@@ -173,6 +181,24 @@ def _min_known(xs: Any) -> float | None:
     return None if not vals or any(v is None for v in vals) else float(min(vals))
 
 
+class Remembered:
+    """A stale camera's last seen occupancy and its growth (recomputed only when the cells change)."""
+
+    def __init__(self, base: CObstacleSnapshot, seen: NDArray[np.bool_], cap_m: float) -> None:
+        self.base, self.seen, self.cap_m = base, seen, cap_m
+        self.growth_m = 0.0
+        self._cells: tuple[int, ...] | None = None
+        self._grown = seen
+
+    def grown(self, delta_m: float, levers: NDArray[np.float64]) -> NDArray[np.bool_]:
+        cells = growth_cells(delta_m, levers, self.base.cell_size)
+        if cells != self._cells:
+            self._cells = cells
+            self._grown = dilate(self.seen, cells) if any(cells) else self.seen
+        self.growth_m = delta_m
+        return self._grown
+
+
 class FusedWorker:
     """One :class:`PerceptionWorker` per configured camera, their snapshots fused on the workers' threads.
 
@@ -203,6 +229,12 @@ class FusedWorker:
         self.used: tuple[str, ...] = ()
         """Cameras in the newest fused snapshot."""
         self.degraded_events: deque[tuple[float, tuple[str, ...]]] = deque(maxlen=32)
+        # cameras whose frames stopped: their last snapshot, the growth cap at the arm, the grown seen occupancy
+        self._q_source = q_source
+        self._levers = cspace_levers(ArmModel.from_config(cfg.robot))
+        self._memory: dict[str, Remembered] = {}
+        self.remembered: tuple[str, ...] = ()
+        """Cameras whose last occupancy (grown) is in the newest fused snapshot."""
         self._fuse_ms: deque[float] = deque(maxlen=256)
 
     # ------------------------------------------------------------------ lifecycle
@@ -249,6 +281,7 @@ class FusedWorker:
             names = tuple(w.camera.name for w in fresh)
             fused = fuse([w.latest() for w in fresh], names,  # type: ignore[misc]
                          grey_counts=self.cfg.perception.grey_policy == "occupied")
+            fused = self._with_remembered(fused, fresh, now)
             # a knocked camera is left out of the map but not out of the report
             resid = [w.pose_monitor.residual for w in self.workers if not math.isnan(w.pose_monitor.residual)]
             fused = dataclasses.replace(fused, stats={**fused.stats, "pose_residual": max(resid, default=math.nan),
@@ -274,6 +307,38 @@ class FusedWorker:
                 self._pic_pub.put(encode_picture(fused, wall))
             if self._bodies_pub is not None:  # every fusion, like a single camera's every frame
                 self._bodies_pub.put(encode_bodies(fused, wall, "+".join(names)))
+
+    def _with_remembered(self, fused: CObstacleSnapshot, fresh: list[PerceptionWorker],
+                         now: float) -> CObstacleSnapshot:
+        """``fused`` plus the grown last occupancy of every camera whose frames stopped (module docstring)."""
+        pc = self.cfg.perception
+        extra: NDArray[np.bool_] | None = None
+        names, growth = [], 0.0
+        for w in self.workers:
+            name = w.camera.name
+            last = w.latest()
+            if w in fresh or last is None or w.pose_monitor.untrusted:
+                self._memory.pop(name, None)
+                continue
+            m = self._memory.get(name)
+            if m is None or m.base is not last:
+                seen = last.occupied & ~last.occluded if last.occluded is not None else last.occupied
+                q = self._q_source() if self._q_source is not None else None
+                # no arm state: no growth at all (a map grown into the arm would give the C-Force no direction)
+                cap = arm_cap_m(dataclasses.replace(last, occupied=seen), q, self._levers, pc.fallback_growth_max_m) \
+                    if q is not None else 0.0
+                m = self._memory[name] = Remembered(last, seen, cap)
+            g = m.grown(min(pc.fallback_human_speed_mps * max(0.0, now - last.stamp), m.cap_m), self._levers)
+            extra = g if extra is None else extra | g
+            names.append(name)
+            growth = max(growth, m.growth_m)
+        self.remembered = tuple(names)
+        if extra is None:
+            return fused
+        occ = fused.occupied | extra
+        return dataclasses.replace(fused, occupied=occ, stats={
+            **fused.stats, "occupied_cells": float(np.count_nonzero(occ)), "cameras_remembered": float(len(names)),
+            "remembered_growth_m": growth})
 
     # ------------------------------------------------------------------ output
 

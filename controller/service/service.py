@@ -42,6 +42,7 @@ from controller.control.estimator import JointEstimator
 from controller.control.trajectory import PointToPoint
 from controller.perception.cobstacle import CObstacleSnapshot
 from controller.perception.shm import QHistory, q_history_for
+from controller.safety.blind_guard import APPROACH_HISTORY_S, BlindContact, Retreat, holding_pt, occupied_at
 from controller.safety.bus_plausibility import BusPlausibility
 from controller.safety.contact import ContactEvent
 from controller.safety.layer import SafetyLayer
@@ -166,6 +167,14 @@ class ControllerService:
                                                                 name="fallback_low")
         self.hold = ReferenceHold(n, c.hold_yield_rad)
         self.away = AwayGate(c.hold_resume_s)
+        sc = cfg.safety  # vision lost: sensitive contact detection that floats the arm; retreat from approachers
+        self.blind_contact = BlindContact(self.arm, self.muscles, cfg.robot.damping_max_nms, cfg.pressure.pt_max_bar,
+                                          sc.observer_gain_per_s, sc.contact_threshold_nm, sc.contact_release_ratio,
+                                          pc.fallback_contact_scale, sc.contact_limit_margin_rad) \
+            if pc.fallback_contact else None
+        self.retreat = Retreat(self.arm, c.max_velocity_radps, pc.fallback_growth_max_m, self.fallback.levers) \
+            if pc.fallback_retreat else None
+        self._snap_history: deque[CObstacleSnapshot] = deque(maxlen=16)  # the last ~0.3 s of camera maps
         self.sat_watch = SaturationWatch(force_limits(cfg.cforce.max_force_nm, n).tolist(), c.hold_no_progress_s,
                                          c.hold_resume_s, c.stall_progress_rad)
         # progress watch (stall detection)
@@ -422,6 +431,11 @@ class ControllerService:
                 q_ref = self._q_att
         self.tau_c[:] = self.controller.torque(q, qd, q_ref)
         self._snap = snap
+        hist = self._snap_history
+        if snap is not None and not self.vision_stale and (not hist or hist[-1] is not snap):
+            while hist and snap.stamp - hist[0].stamp > APPROACH_HISTORY_S:
+                hist.popleft()
+            hist.append(snap)
         self.cobstacle_age = snap.age(now) if snap is not None else math.nan
         if self.vision_stale:  # the last map, grown at the assumed human speed (controller.safety.vision_fallback)
             snap = self._snap = self.fallback.snapshot(now, q)
@@ -431,6 +445,8 @@ class ControllerService:
             self._damp_along_repulsion(qd)
         self.pt[:] = self.active_policy.total_pressure(qd, self.f_r)
         self.safety.limit(self.tau, self.pt, self.controller.gravity)
+        if self.vision_stale:
+            self._blind_guard(now, q, qd)
         self._watch_progress(now, q)  # sets self._acting (F_R != 0) for this cycle
         if self.vision_stale:
             self._watch_blind(now, q)
@@ -462,9 +478,17 @@ class ControllerService:
             last = self._snap if self._snap is not None else self.perception.latest()  # type: ignore[union-attr]
             self.fallback.enter(now, last)
             self.away.reset()
+            if self.blind_contact is not None:
+                self.blind_contact.reset()
+            if self.retreat is not None and self.fallback.params.hold:
+                self.retreat.enter(now, list(self._snap_history), self.estimator.q)
+                if self.retreat.active:
+                    self.fallback.held = True
             if self.fallback.held:
                 self.hold.engage("vision_lost", now)
-                self.supervisor.note(now, "vision lost: protective stop, holding on the grown last map")
+                self.supervisor.note(now, "vision lost: protective stop, holding on the grown last map" + (
+                    "; retreating from a body still approaching" if self.retreat is not None and self.retreat.active
+                    else ""))
             else:
                 self.supervisor.note(now, "vision lost: moving on at reduced speed on the grown last map")
         else:
@@ -472,6 +496,10 @@ class ControllerService:
             if self.fallback.served:  # a grown map is no perception update the moving terms may differentiate
                 self.cforce.reset()   # (costs one prepare in the loop, once; none when no map was remembered)
             self.fallback.leave()
+            if self.blind_contact is not None:
+                self.blind_contact.reset()
+            if self.retreat is not None:
+                self.retreat.leave()
             if was_held:
                 self._resume(now, "vision back: resumed")
             else:
@@ -522,6 +550,9 @@ class ControllerService:
         start = h.q if held and h.placed else q
         d = [a - b for a, b in zip(self.trajectory.target.tolist(), start.tolist(), strict=True)]
         if held:
+            if self.cfg.perception.fallback_motion == "stop" or (self.retreat is not None and self.retreat.active) \
+                    or (self.blind_contact is not None and self.blind_contact.recent):
+                return  # a protective stop for as long as vision is lost / retreating / after a blind contact
             if max(abs(x) for x in d) > self.cfg.control.target_tolerance_rad and \
                     self.away.may_move(now, self.f_r, d):
                 fb.held = False
@@ -531,6 +562,30 @@ class ControllerService:
             self.away.reset()
             h.engage("vision_lost", now)
             self.supervisor.note(now, "vision lost: protective stop, the task leads towards remembered bodies")
+
+    def _blind_guard(self, now: float, q: FloatArray, qd: FloatArray) -> None:
+        """Vision lost (controller.safety.blind_guard): a detected contact floats the arm at the softest P_t that
+        holds it, the hold point following the arm; a body still approaching at the loss moves the hold point
+        away along its predicted path (bounded)."""
+        bc, h = self.blind_contact, self.hold
+        if bc is not None and not self.fallback.released:
+            obs = self.safety.observer
+            if bc.update(now, q, qd, self.p_meas_ag, self.p_meas_ant, None if obs is None else self.safety.residual):
+                if h.reason != "vision_lost":
+                    h.engage("vision_lost", now)
+                    self.fallback.held = True
+                h.unplace()  # the hold point is wherever the body pushes the arm
+                g = self.controller.gravity
+                self.tau[:] = g
+                np.minimum(self.pt, holding_pt(self.muscles, q, g, self.cfg.pressure.pt_max_bar), out=self.pt)
+                return
+        rt = self.retreat
+        if rt is not None and rt.active and h.reason == "vision_lost" and h.placed:
+            h.q += rt.step(now, h.q, self._blocked)
+
+    def _blocked(self, q: FloatArray) -> bool:
+        """Is q in an occupied cell of the map served now (the grown remembered one while vision is lost)?"""
+        return self._snap is not None and occupied_at(self._snap, q)
 
     def _watch_hold(self, now: float, q: FloatArray) -> None:
         """No creeping into a held-off body: a saturated F_R (or no progress while it acts) holds the reference;
@@ -661,6 +716,9 @@ class ControllerService:
                                "speed_scale": self.speed_scale, "fallback": fb.mode or None,
                                "fallback_growth_m": None if math.isnan(fb.growth_m) else round(fb.growth_m, 4),
                                "fallback_since": None if math.isnan(fb.since) else round(fb.since, 4),
+                               "fallback_floating": self.blind_contact is not None and self.blind_contact.floating,
+                               "fallback_contacts": 0 if self.blind_contact is None else self.blind_contact.contacts,
+                               "fallback_retreating": bool(self.retreat is not None and self.retreat.active),
                                "events": [{"t": round(t, 4), "stale": s} for t, s in list(self.vision_events)]}
         stats = getattr(src, "stats", None)
         if callable(stats):

@@ -45,6 +45,10 @@ def plot_pairs(title: str, pairs: dict[str, tuple[HandRun, HandRun]], out: Path)
 
     fig, axes = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
     axd, axf, axs, axc = axes
+    kill_labels: list[tuple[float, str, str]] = []
+    # the distance axis spans what the runs reached (capped at 1 m, as plotted), not a fixed 40 cm
+    top = max((float(np.max(np.minimum(r.clearance_m, 1.0))) for w_k in pairs.values() for r in w_k
+               if r.clearance_m.size), default=0.4) * 100 * 1.08
     for pol, (w, k) in pairs.items():
         c = COLORS.get(pol, "0.4")
         for r, ls, lab in ((w, "-", "camera working"), (k, "--", "camera killed")):
@@ -61,7 +65,7 @@ def plot_pairs(title: str, pairs: dict[str, tuple[HandRun, HandRun]], out: Path)
         if t_kill is not None:
             for ax in axes:
                 ax.axvline(t_kill, color=c, lw=0.8, ls=":")
-            axd.text(t_kill, 38, f" camera killed ({pol})", fontsize=7, color=c, va="top")
+            kill_labels.append((t_kill, pol, c))
         # the killed run's fallback modes as bands on the clearance axis
         marks = k.fallback + [(float(k.t[-1]), "", "")]
         for (t0, m, _h), (t1, _m, _h2) in zip(marks[:-1], marks[1:], strict=True):
@@ -69,14 +73,20 @@ def plot_pairs(title: str, pairs: dict[str, tuple[HandRun, HandRun]], out: Path)
                 axd.axvspan(t0, t1, color=MODE_COLORS.get(m, "0.8"), alpha=0.12, lw=0)
     for m, col in MODE_COLORS.items():
         axd.plot([], [], color=col, alpha=0.4, lw=6, label=f"fallback: {m}")
-    axd.axhline(0, color="red", lw=0.8)
-    axd.set_ylim(-1, 40)
+    for t_kill, pol, c in kill_labels:
+        axd.text(t_kill, 0.97 * top, f" camera killed ({pol})", fontsize=7, color=c, va="top")
+    axd.axhline(0, color="red", lw=0.8, label="contact (0 cm)")
+    axd.set_ylim(-2, top)
     axd.set_ylabel("min distance (cm)")
     axd.legend(fontsize=7, ncol=2)
     axf.set_ylabel("|F_R| (Nm)")
     axs.set_ylabel("stiffness j1 (%)")
     axs.set_ylim(0, 105)
-    axc.axhline(ISO["hand"]["transient_n"], color="red", lw=0.8, ls="--")
+    lim = ISO["hand"]["transient_n"]
+    axc.axhline(lim, color="red", lw=0.8, ls="--")
+    axc.text(0.005, lim, f"ISO/TS 15066 hand, transient limit {lim:.0f} N", color="red", fontsize=7, va="bottom",
+             transform=axc.get_yaxis_transform())
+    axc.set_ylim(bottom=0)
     axc.set_ylabel("contact force (N)")
     axc.set_xlabel("t (s)")
     if axc.get_legend_handles_labels()[0]:

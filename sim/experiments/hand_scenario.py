@@ -356,6 +356,9 @@ def run_hand(cfg: Config, sc: HandScenario, method: str, policy: str, index: Any
         run.metrics.update(cameras=len(cfg.cameras), grey_share_mean=float(grey.mean()),
                            grey_share_max=float(grey.max()))
         run.metrics.update(safety_metrics(runner.service, forces))
+        bc = runner.service.blind_contact  # vision lost: contacts the blind guard floated off (issue 20)
+        run.metrics.update(blind_contacts=0 if bc is None else bc.contacts,
+                           blind_first_contact_s=None if bc is None or bc.first_t != bc.first_t else bc.first_t)
         if not keep_trace:
             run.force_n = {}
         return run

@@ -278,8 +278,9 @@ def plot_suite(doc: dict[str, Any], out: Path) -> None:
         ax.bar(x + (k - 1) * w, [100 * summ[n][key] for n in names], w, label=label, color=c)
     ax.set_xticks(x, names, rotation=20, fontsize=8)
     ax.set_ylabel("% of runs")
-    ax.set_ylim(0, 105)
-    ax.legend(fontsize=8, loc="lower right")
+    ax.set_ylim(0, 122)  # headroom: the legend sits above the bars, never over them
+    ax.set_yticks(range(0, 101, 20))
+    ax.legend(fontsize=8, loc="upper center", ncol=3, frameon=False)
     ax.grid(True, axis="y", lw=0.3)
     ax.set_title(f"{len(speeds)} seeded hand approaches")
     cmap = plt.get_cmap("tab10")
@@ -289,7 +290,9 @@ def plot_suite(doc: dict[str, Any], out: Path) -> None:
                     label=f"{n} ({len(rs)} contacts)", alpha=0.7)
     ax2.axhline(280, color="red", lw=0.8, ls="--")
     ax2.text(0.01, 285, "hand transient limit 280 N", color="red", fontsize=7, transform=ax2.get_yaxis_transform())
-    ax2.set_xlim(*SPEED_RANGE)
+    pad = 0.04 * (SPEED_RANGE[1] - SPEED_RANGE[0])  # the end bins' markers inside the axes
+    ax2.set_xlim(SPEED_RANGE[0] - pad, SPEED_RANGE[1] + pad)
+    ax2.set_ylim(bottom=0)
     ax2.set_xlabel("hand speed (m/s)")
     ax2.set_ylabel("peak contact force (N), runs with contact")
     ax2.grid(True, lw=0.3)

@@ -1,0 +1,221 @@
+"""Vision lost: make a contact that still comes as harmless as the physics allows, and get out of the way
+of a body that was still approaching when the camera died.
+
+Two parts the service runs while vision is lost (``controller.safety.vision_fallback`` keeps the map):
+
+- :class:`BlindContact` — proprioceptive contact detection at its most sensitive while blind, with a
+  reaction that yields: on a contact the arm *floats* (tau = G(q) only) at the softest total pressure that
+  still holds it against gravity (:func:`holding_pt`), and the protective stop's hold point follows the
+  arm wherever the body pushes it; once the residual has stayed below the release level for
+  ``CLEAR_S`` the arm holds again where it was pushed to. The residual comes from the safety layer's
+  momentum observer when contact detection is configured, else from an observer of its own started at
+  the loss. Thresholds: ``safety.contact_threshold_nm`` times ``perception.fallback_contact_scale`` — the
+  configured ones are set against the model error of fast free motion, and a held arm barely moves.
+- :class:`Retreat` — a body still approaching when the camera died is assumed to keep coming. The approach
+  is measured in C-space, where no tracker is needed: the distance from the arm's configuration at the
+  loss to the nearest occupied cell, in the last map and in one 0.1-0.3 s older (both read at the *same*
+  q, so the arm's own motion does not count). If it shrank, the hold point moves away from that nearest
+  cell at the rate it closed in (joint speed limits kept, direction kept), until the arm's Cartesian
+  travel bound (sum rho_j |dq_j|, ``controller.perception.growth``) reaches
+  ``perception.fallback_growth_max_m``, a joint comes within RETREAT_LIMIT_MARGIN_RAD of its limit, or the
+  next hold point lies in the grown remembered map: a bounded retreat along the worst-case approach, where
+  the grown map alone (capped at the arm) stops pushing. Tracks (``BodyTrack``) are not used: with no
+  learned background the static/dynamic split is degraded and they follow the table.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.control.actuator import MuscleModel
+from controller.control.arm_model import ArmModel
+from controller.perception.cobstacle import CObstacleSnapshot
+from controller.safety.contact import ContactDetector, ContactEvent, MomentumObserver
+
+FloatArray = NDArray[np.float64]
+#: the residual below the release level this long ends a blind float (the arm holds where it was pushed)
+CLEAR_S = 0.3
+#: holding_pt: margin on the pressure gravity needs, and the floor (fraction of P_t,max)
+HOLD_MARGIN = 1.3
+HOLD_FLOOR = 0.1
+#: joints stay this far inside their limits when retreating (rad)
+RETREAT_LIMIT_MARGIN_RAD = 0.05
+
+
+def holding_pt(muscles: MuscleModel, q: FloatArray, tau: FloatArray, pt_max: float) -> FloatArray:
+    """Per joint, the smallest P_t (bar) whose torque range contains ``tau`` at q, times HOLD_MARGIN, at least
+    HOLD_FLOOR * pt_max and at most pt_max: the softest the arm can be and still hold tau (for P_t <= p_max
+    the range is [-P_t c_ant, P_t c_ag] * R, c = force per bar)."""
+    e_ag, e_ant = muscles.contractions(q)
+    c_ag, c_ant = muscles.force_per_bar(e_ag), muscles.force_per_bar(e_ant)
+    t = np.asarray(tau, dtype=float) / muscles.radius
+    c = np.where(t >= 0.0, c_ag, c_ant)
+    need = np.where(c > 1e-9, np.abs(t) / np.maximum(c, 1e-9), pt_max)
+    return np.asarray(np.clip(need * HOLD_MARGIN, HOLD_FLOOR * pt_max, pt_max), dtype=float)
+
+
+class BlindContact:
+    """Sensitive contact detection while blind; ``floating`` says the arm must float (see module docstring)."""
+
+    def __init__(self, arm: ArmModel, muscles: MuscleModel, damping_max_nms: Sequence[float], pt_max_bar: float,
+                 gain_per_s: float, threshold_nm: Sequence[float], release_ratio: float, scale: float,
+                 limit_margin_rad: float) -> None:
+        self.arm, self.muscles, self.pt_max = arm, muscles, pt_max_bar
+        self._damping, self._gain = tuple(damping_max_nms), gain_per_s
+        self.threshold = tuple(float(x) * scale for x in threshold_nm)
+        self.detector = ContactDetector(self.threshold, release_ratio, arm.limits, limit_margin_rad)
+        self._own: MomentumObserver | None = None
+        self.floating = False
+        self.contacts = 0
+        self.recent = 0  # contacts since the last reset (this loss of vision)
+        self.last_t = math.nan
+        self.first_t = math.nan
+        self.last_event: ContactEvent | None = None
+        self._clear_since = math.nan
+
+    def reset(self) -> None:
+        """Vision back (or a new loss): no float, a fresh detector and observer."""
+        self.floating = False
+        self.recent = 0
+        self._clear_since = math.nan
+        self.detector.reset()
+        self._own = None
+
+    def update(self, t: float, q: FloatArray, qd: FloatArray, p_ag: FloatArray, p_ant: FloatArray,
+               residual: FloatArray | None) -> bool:
+        """One cycle; ``residual``: the safety layer's (None: not configured, this observer's own)."""
+        if residual is None:
+            if self._own is None:
+                self._own = MomentumObserver(self.arm, self.muscles, self._damping, self.pt_max, self._gain)
+            residual = self._own.update(t, q, qd, p_ag, p_ant)
+        if bool(np.any(np.isnan(residual))):
+            return self.floating
+        ev = self.detector.update(t, residual, q)
+        if ev is not None:
+            self.floating, self.contacts, self.last_t, self.last_event = True, self.contacts + 1, t, ev
+            self.recent += 1
+            if self.first_t != self.first_t:
+                self.first_t = t
+            self._clear_since = math.nan
+        elif self.floating:
+            if self.detector.active:
+                self._clear_since = math.nan
+            elif self._clear_since != self._clear_since:
+                self._clear_since = t
+            elif t - self._clear_since >= CLEAR_S:
+                self.floating = False
+        return self.floating
+
+
+#: the earlier snapshot the approach is measured against: at least this much older than the last one
+APPROACH_BASELINE_S = 0.1
+#: ... and at most this much (older ones are forgotten)
+APPROACH_HISTORY_S = 0.3
+#: a decrease of the C-space distance below this many cells is noise (one cell entering), not an approach
+APPROACH_MIN_CELLS = 0.75
+
+
+def cspace_distance(snap: CObstacleSnapshot, q: FloatArray) -> tuple[float, FloatArray]:
+    """Distance (in cells, Euclidean over the per-axis cell sizes) from q to the nearest occupied cell's box
+    in ``snap``, and the unit direction (in cell units) from that box to q; (inf, 0) when empty, (0, 0)
+    inside an occupied cell."""
+    idx = np.nonzero(snap.occupied)
+    if idx[0].size == 0:
+        return math.inf, np.zeros(snap.ndim)
+    cell = snap.cell_size
+    off = np.stack([(float(q[j]) - snap.axes[j][i]) / (cell[j] if cell[j] > 0 else 1.0)
+                    for j, i in enumerate(idx)], axis=1)
+    off = np.sign(off) * np.maximum(np.abs(off) - 0.5, 0.0)  # to the cell's box, not its centre
+    d2 = np.einsum("ij,ij->i", off, off)
+    k = int(np.argmin(d2))
+    d = math.sqrt(float(d2[k]))
+    return d, (off[k] / d if d > 1e-9 else np.zeros(snap.ndim))
+
+
+def occupied_at(snap: CObstacleSnapshot, q: FloatArray) -> bool:
+    """Whether the cell nearest q is occupied."""
+    i = tuple(int(np.argmin(np.abs(a - float(x)))) for a, x in zip(snap.axes, q.tolist(), strict=True))
+    return bool(snap.occupied[i])
+
+
+@dataclass(frozen=True)
+class Approach:
+    """What the last frames said about the nearest remembered body, seen from the arm's configuration at the
+    loss: its C-space closing rate (cells/s, the arm's own motion excluded: both maps are read at the same q)
+    and the direction away from it (cell units)."""
+
+    rate_cells_s: float
+    away: tuple[float, ...]
+    distance_cells: float
+
+
+def measure_approach(history: Sequence[CObstacleSnapshot], q: FloatArray) -> Approach | None:
+    """The approach from the newest snapshot and the oldest one at least APPROACH_BASELINE_S before it
+    (within APPROACH_HISTORY_S); None when there is none, or the body did not come nearer."""
+    if len(history) < 2:
+        return None
+    last = history[-1]
+    prev = next((h for h in history if APPROACH_BASELINE_S <= last.stamp - h.stamp <= APPROACH_HISTORY_S), None)
+    if prev is None or prev.occupied.shape != last.occupied.shape:
+        return None
+    d1, u = cspace_distance(last, q)
+    d0, _ = cspace_distance(prev, q)
+    # (a body that only appeared, d0 = inf, gives no rate: no retreat from a guess)
+    if not (math.isfinite(d0) and math.isfinite(d1)) or d0 - d1 < APPROACH_MIN_CELLS:
+        return None
+    return Approach((d0 - d1) / (last.stamp - prev.stamp), tuple(float(x) for x in u), d1)
+
+
+class Retreat:
+    """The hold point's bounded retreat from a body still approaching at the loss (module docstring)."""
+
+    def __init__(self, arm: ArmModel, max_speed_radps: Sequence[float], max_travel_m: float,
+                 levers: FloatArray) -> None:
+        self.vmax = np.asarray(max_speed_radps, dtype=float)[:arm.n]
+        self.max_travel_m = max_travel_m
+        self.levers = np.asarray(levers, dtype=float)
+        self.lim = np.asarray(arm.limits, dtype=float) - RETREAT_LIMIT_MARGIN_RAD
+        self.approach: Approach | None = None
+        self.rate = np.zeros(arm.n)  # rad/s along the retreat direction
+        self.travel_m = 0.0          # Cartesian bound of the arm's motion so far (sum rho_j |dq_j|)
+        self._t = math.nan
+
+    def enter(self, now: float, history: Sequence[CObstacleSnapshot], q: FloatArray) -> None:
+        self.approach = a = measure_approach(history, q)
+        self._t, self.travel_m = now, 0.0
+        if a is not None:
+            cell = history[-1].cell_size
+            self.rate = np.asarray(a.away, dtype=float) * cell * a.rate_cells_s
+            m = float(np.max(np.abs(self.rate) / self.vmax))
+            if m > 1.0:
+                self.rate /= m  # within the joint speed limits, direction kept
+
+    def leave(self) -> None:
+        self.approach = None
+        self._t = math.nan
+
+    @property
+    def active(self) -> bool:
+        return self.approach is not None
+
+    def step(self, now: float, q_hold: FloatArray, blocked: Callable[[FloatArray], bool] | None = None) -> FloatArray:
+        """The hold point's step this cycle; ends (for good) at the travel bound, a joint limit or where
+        ``blocked`` (a remembered obstacle) says the next point is occupied."""
+        dq = np.zeros(q_hold.size)
+        t0, self._t = self._t, now
+        if self.approach is None or t0 != t0 or now <= t0:
+            return dq
+        dq = self.rate * (now - t0)
+        nxt = q_hold + dq
+        travel = float(np.sum(self.levers * np.abs(dq)))
+        if np.any(np.abs(nxt) > self.lim) or self.travel_m + travel > self.max_travel_m or \
+                (blocked is not None and blocked(nxt)):
+            self.approach = None
+            return np.zeros(q_hold.size)
+        self.travel_m += travel
+        return dq

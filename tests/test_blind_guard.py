@@ -1,0 +1,153 @@
+"""Vision lost (issue 20): the softest holding pressure, the sensitive contact float, the bounded retreat."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from controller.config import load_config
+from controller.control.actuator import MuscleModel
+from controller.control.arm_model import ArmModel
+from controller.perception.cobstacle import CObstacleSnapshot, grid_axes
+from controller.perception.growth import cspace_levers
+from controller.safety.blind_guard import (
+    CLEAR_S,
+    HOLD_MARGIN,
+    BlindContact,
+    Retreat,
+    cspace_distance,
+    holding_pt,
+    measure_approach,
+    occupied_at,
+)
+
+CFG = load_config()
+ARM = ArmModel.from_config(CFG.robot)
+MUS = MuscleModel.from_config(CFG.muscles, CFG.pressure)
+PT_MAX = CFG.pressure.pt_max_bar
+
+
+def test_holding_pt_is_the_softest_pressure_that_still_gives_the_torque() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        q = rng.uniform(-0.8, 0.8, 3) * ARM.limits
+        tau = ARM.gravity_torque(q)
+        pt = holding_pt(MUS, q, tau, PT_MAX)
+        assert np.all(pt <= PT_MAX) and np.all(pt >= 0.1 * PT_MAX - 1e-12)
+        cmd = MUS.command(q, tau, pt)
+        assert not cmd.saturated.any() and np.allclose(cmd.torque_nm, tau, atol=1e-9)
+        # below the margin's share it can no longer hold (where the floor / cap did not set it)
+        free = (pt > 0.1 * PT_MAX + 1e-9) & (pt < PT_MAX - 1e-9)
+        if free.any():
+            low = MUS.command(q, tau, pt / HOLD_MARGIN * 0.9)
+            assert low.saturated[free].all()
+
+
+def _contact(scale: float = 0.75) -> BlindContact:
+    s = CFG.safety
+    return BlindContact(ARM, MUS, CFG.robot.damping_max_nms, PT_MAX, s.observer_gain_per_s, s.contact_threshold_nm,
+                        s.contact_release_ratio, scale, s.contact_limit_margin_rad)
+
+
+def test_blind_contact_floats_on_a_residual_over_the_scaled_threshold_and_clears_after_a_while() -> None:
+    bc = _contact(0.5)
+    th = np.asarray(CFG.safety.contact_threshold_nm)
+    q, z = np.zeros(3), np.zeros(3)
+    t = 0.0
+    below = np.array([0.0, 0.0, 0.4 * th[2]])   # under half the configured threshold: nothing
+    assert not bc.update(t, q, z, z, z, below)
+    over = np.array([0.0, 0.0, 0.6 * th[2]])    # over half of it (not over the configured one): floats
+    t += 0.002
+    assert bc.update(t, q, z, z, z, over) and bc.contacts == 1 and bc.last_event is not None
+    # still pressed: floats; released (under the release level): floats for CLEAR_S more, then holds
+    for _ in range(200):
+        t += 0.002
+        assert bc.update(t, q, z, z, z, over)
+    t_rel = t + 0.002
+    while t < t_rel + CLEAR_S - 0.01:
+        t += 0.002
+        assert bc.update(t, q, z, z, z, z)
+    for _ in range(20):
+        t += 0.002
+        bc.update(t, q, z, z, z, z)
+    assert not bc.floating and bc.contacts == 1
+
+
+def test_blind_contact_runs_its_own_observer_when_the_safety_layer_has_none() -> None:
+    bc = _contact()
+    q, z = np.zeros(3), np.zeros(3)
+    pt = np.full(3, 0.5 * PT_MAX)
+    assert not bc.update(0.0, q, z, pt / 2, pt / 2, None)
+    assert bc._own is not None
+    bc.reset()
+    assert bc._own is None and not bc.floating
+
+
+def _slab(lo: float, hi: float, stamp: float, n: int = 16) -> CObstacleSnapshot:
+    """Occupied where q3 is in (lo, hi), any q1, q2."""
+    axes = grid_axes(ARM.limits, n)
+    occ = np.zeros((n, n, n), dtype=bool)
+    occ[:, :, (axes[2] > lo) & (axes[2] < hi)] = True
+    return CObstacleSnapshot(occ, axes, stamp, int(stamp * 1000))
+
+
+def test_cspace_approach_is_measured_at_the_same_q_and_only_when_it_closed_in() -> None:
+    q = np.array([0.1, -0.2, 0.0])
+    cell = 2.0 / 16
+    hist = [_slab(0.6, 0.9, 1.0), _slab(0.5, 0.8, 1.1), _slab(0.35, 0.65, 1.2)]  # coming down q3 at 1.25 rad/s
+    a = measure_approach(hist, q)
+    assert a is not None
+    assert a.away[2] < -0.99  # away from it: towards smaller q3
+    d0, _ = cspace_distance(hist[0], q)
+    d1, _ = cspace_distance(hist[-1], q)
+    assert math.isclose(a.rate_cells_s, (d0 - d1) / 0.2) and 0.25 / cell / 0.2 * 0.5 < a.rate_cells_s
+    assert measure_approach([_slab(0.5, 0.8, 1.0), _slab(0.5, 0.8, 1.2)], q) is None  # standing still
+    assert measure_approach([_slab(0.35, 0.65, 1.0), _slab(0.6, 0.9, 1.2)], q) is None  # going away
+    empty = CObstacleSnapshot.empty(grid_axes(ARM.limits, 16), 1.0)
+    assert measure_approach([empty, _slab(0.35, 0.65, 1.2)], q) is None  # only appeared: no rate to follow
+    assert measure_approach([_slab(0.5, 0.8, 1.15), _slab(0.35, 0.65, 1.2)], q) is None  # baseline too short
+    assert measure_approach(hist[-1:], q) is None
+
+
+def test_retreat_is_bounded_by_joint_speed_travel_limits_and_remembered_obstacles() -> None:
+    q = np.array([0.1, -0.2, 0.0])
+    hist = [_slab(0.6, 0.9, 1.0), _slab(0.35, 0.65, 1.2)]
+    levers = cspace_levers(ARM)
+    vmax = np.asarray(CFG.control.max_velocity_radps)
+    rt = Retreat(ARM, vmax, 0.05, levers)
+    rt.enter(1.3, hist, q)
+    assert rt.active and rt.rate[2] < 0.0 and np.all(np.abs(rt.rate) <= vmax + 1e-12)
+    h, t, moved = q.copy(), 1.3, []
+    while rt.active and t < 3.0:
+        t += 0.002
+        step = rt.step(t, h)
+        moved.append(step)
+        h += step
+    travel = float(np.sum(levers * np.abs(h - q)))
+    assert travel <= 0.05 + 1e-9 and travel > 0.04  # it went, and stopped at its bound
+    assert h[2] < q[2] and np.max(np.abs(h[:2] - q[:2])) < 0.5 * abs(h[2] - q[2])  # mostly down q3
+    # a remembered obstacle in the way ends it at once
+    rt.enter(1.3, hist, q)
+    assert np.allclose(rt.step(1.302, q, blocked=lambda x: x[2] < q[2]), 0.0) and not rt.active
+    # a joint limit ends it
+    near = np.array([0.1, -0.2, -(ARM.limits[2] - 0.051)])
+    rt.enter(1.3, [_slab(-0.5, -0.2, 1.0), _slab(-0.75, -0.45, 1.2)], near)
+    assert rt.active and rt.rate[2] < 0.0  # away from the slab above: down, towards the limit ...
+    h, t = near.copy(), 1.3
+    while rt.active and t < 3.0:
+        t += 0.002
+        h += rt.step(t, h)
+    assert not rt.active and h[2] >= -(ARM.limits[2] - 0.05) - 1e-12  # ... and it stops short of it
+    far = Retreat(ARM, vmax, 10.0, levers)
+    far.enter(1.3, hist, q)
+    h, t = q.copy(), 1.3
+    while far.active and t < 20.0:
+        t += 0.002
+        h += far.step(t, h)
+    assert h[2] >= -(ARM.limits[2] - 0.05) - 1e-9 and not far.active
+
+
+def test_occupied_at_reads_the_nearest_cell() -> None:
+    s = _slab(0.35, 0.65, 1.0)
+    assert occupied_at(s, np.array([0.0, 0.0, 0.5])) and not occupied_at(s, np.array([0.0, 0.0, 0.0]))

@@ -1,0 +1,121 @@
+"""Vision lost (issue 20), in the loop: a body still approaching makes the held arm retreat (bounded), and
+a contact while blind floats the arm at the softest pressure that holds it."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from controller.config import Config, load_config
+from controller.perception.cobstacle import CObstacleSnapshot, grid_axes
+from controller.perception.vision import StaleAfter
+from sim.runners.lockstep import LockstepRunner
+
+N = 16
+
+
+class ApproachingSlab:
+    """Occupied where q3 > top(t): the slab comes down q3 at ``speed`` rad/s from ``top0`` while ``on``."""
+
+    def __init__(self, top0: float, speed: float, period: float = 1 / 30) -> None:
+        self.axes = grid_axes([1.0, 1.0, 1.0], N)
+        self.top0, self.speed, self.period = top0, speed, period
+        self.on, self.seq, self.next = True, 0, 0.0
+        self.t_start = 0.0
+        self.snap: CObstacleSnapshot | None = None
+
+    def hook(self, now: float) -> None:
+        if self.on and now >= self.next:
+            self.seq += 1
+            top = self.top0 - self.speed * max(0.0, now - self.t_start)
+            occ = np.zeros((N, N, N), dtype=bool)
+            occ[:, :, self.axes[2] > top] = True
+            self.snap = CObstacleSnapshot(occ, self.axes, stamp=now, seq=self.seq,
+                                          stats={"occupied_cells": float(occ.sum()), "occluded_cells": 0.0})
+            self.next = now + self.period
+
+    def latest(self) -> CObstacleSnapshot | None:
+        return self.snap
+
+
+def _cfg(**perception: object) -> Config:
+    cfg = load_config()
+    cfg = replace(cfg, cforce=replace(cfg.cforce, method="rs", ks=0.05, radius_rad=0.35),
+                  perception=replace(cfg.perception, **perception))  # type: ignore[arg-type]
+    return cfg
+
+
+def _approach(retreat: bool) -> tuple[np.ndarray, np.ndarray, float, dict[str, object]]:
+    """The slab comes down q3 while the arm holds q = 0; the camera dies while it still comes."""
+    cfg = _cfg(fallback_retreat=retreat)
+    cam = ApproachingSlab(top0=0.95, speed=0.6)
+    r = LockstepRunner(cfg, record_s=6.0, perception=StaleAfter(cam, cfg.perception.stale_after_ms * 1e-3))
+    svc = r.service
+    qs: list[np.ndarray] = []
+    r.hooks.append(cam.hook)
+    r.hooks.append(lambda _t: qs.append(svc.estimator.q.copy()))
+    try:
+        r.start()
+        svc.move_to(np.zeros(3))
+        r.run(0.5)
+        cam.t_start = r.t
+        r.run(0.5)  # the slab's edge: 0.95 -> 0.65
+        q_kill = svc.estimator.q.copy()
+        cam.on = False
+        r.run(2.0)
+        status = svc.status()["vision"]
+    finally:
+        r.close()
+    return q_kill, np.array(qs), float(cam.top0 - cam.speed * 0.5), status
+
+
+def test_a_body_still_approaching_when_the_camera_dies_is_retreated_from() -> None:
+    q_kill, qs_on, edge, st = _approach(True)
+    _q, qs_off, _e, _st = _approach(False)
+    end_on, end_off = qs_on[-1], qs_off[-1]
+    # both hold q1, q2; with the retreat q3 goes on away from the slab (down), without it it stays put
+    assert np.max(np.abs(end_on[:2] - q_kill[:2])) < 0.1
+    assert end_on[2] < end_off[2] - 0.1, (end_on, end_off)
+    assert end_on[2] > -1.0 + 0.04  # short of the joint limit
+    # bounded: the Cartesian travel bound (sum rho_j |dq_j| <= fallback_growth_max_m), so not to the limit here
+    assert st["fallback"] == "hold"
+    assert end_off[2] < edge  # (sanity: the arm was clear of the slab when it died)
+
+
+def test_a_contact_while_blind_floats_the_arm_soft_and_it_holds_where_pushed() -> None:
+    cfg = _cfg()
+    cam = ApproachingSlab(top0=2.0, speed=0.0)  # nothing near: empty map
+    r = LockstepRunner(cfg, record_s=6.0, perception=StaleAfter(cam, cfg.perception.stale_after_ms * 1e-3))
+    svc = r.service
+    log: list[tuple[float, bool, float, np.ndarray]] = []
+    r.hooks.append(cam.hook)
+    r.hooks.append(lambda t: log.append((t, bool(svc.blind_contact and svc.blind_contact.floating),
+                                         float(np.max(svc.pt)), svc.estimator.q.copy())))
+    fb_pt = cfg.perception.fallback_stiffness_pct * cfg.pressure.pt_max_bar / 100.0
+    try:
+        r.start()
+        svc.move_to(np.zeros(3))
+        r.run(1.0)
+        cam.on = False
+        r.run(0.6)
+        assert svc.vision_stale and svc.hold.reason == "vision_lost"
+        assert svc.blind_contact is not None and svc.blind_contact.contacts == 0  # no false detection when held
+        t_push = r.t
+        r.plant.set_external_torque([0.0, 0.0, 0.3])  # a body pushes link 3
+        r.run(0.4)
+        pushed = [x for x in log if x[0] > t_push]
+        assert any(f for _t, f, _p, _q in pushed)
+        soft = [p for _t, f, p, _q in pushed if f]
+        assert max(soft) < 0.5 * fb_pt  # softer than the held arm's P_t
+        q_pushed = svc.estimator.q.copy()
+        assert q_pushed[2] > 0.3  # it yielded to the push
+        r.plant.set_external_torque([0.0, 0.0, 0.0])
+        t_free = r.t
+        r.run(1.0)
+        assert not svc.blind_contact.floating and svc.hold.reason == "vision_lost"  # held again, not moving on
+        after = np.array([q for t, _f, _p, q in log if t > t_free + 0.5])
+        # where it was pushed, not pulled back to where it was (q3 = 0); (the held arm wobbles at low P_t)
+        assert np.min(after[:, 2]) > 0.5 * q_pushed[2]
+    finally:
+        r.close()
