@@ -66,3 +66,30 @@ def test_the_slowest_cycle_is_kept_whole_with_its_phases() -> None:
     assert w["phases_us"]["control"] >= 3900  # type: ignore[index]
     assert w["wall_us"] >= w["phases_us"]["control"]  # type: ignore[index]
     assert max(w["phases_us"], key=w["phases_us"].get) == "control"  # type: ignore[index, arg-type]
+
+
+def test_histograms_count_every_cycle_of_the_window_in_its_bin(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from controller.service.phases import HIST_EDGES_US
+    from softarm.commands.bench_loop import plot_phase_histograms
+
+    ph = CyclePhases(capacity=16)
+    for i in range(20):
+        ph.begin()
+        for k in range(len(PHASES)):
+            if k == PHASES.index("send") and i % 5 == 0:
+                time.sleep(0.003)
+            ph.mark(k)
+        ph.end()
+    h = ph.histograms()
+    assert len(h["edges_us"]) == len(HIST_EDGES_US)  # type: ignore[arg-type]
+    for name in (*PHASES, "off_cpu"):
+        assert sum(h[name]) == 16, name  # type: ignore[arg-type]
+    # the slow 'send' phases (3 ms) fall in bins at or above 3000 µs
+    edges = HIST_EDGES_US
+    slow = sum(c for c, lo in zip(h["send"], edges[:-1], strict=True) if lo >= 2000.0)  # type: ignore[arg-type]
+    assert slow == sum(1 for i in range(4, 20) if i % 5 == 0)
+    run = {"rate_hz": 1000.0, "cycles": 16, "final_state": "running", "subscriber": False, "perception_on": True,
+           "phase_histograms": h}
+    png = tmp_path / "loop.png"
+    assert plot_phase_histograms([run], png) and png.stat().st_size > 5000
+    assert not plot_phase_histograms([{"rate_hz": 1.0}], tmp_path / "none.png")

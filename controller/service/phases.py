@@ -19,6 +19,8 @@ from controller.service.loop import percentiles
 
 #: the phases of ``ControllerService.cycle``, in order
 PHASES = ("sync", "poll", "supervise", "control", "send", "record")
+#: histogram bin edges (µs): everything under 1 µs, log-spaced bins to 100 ms, everything beyond
+HIST_EDGES_US = np.concatenate([[0.0], np.logspace(0.0, 5.0, 41), [np.inf]])
 
 
 class CyclePhases:
@@ -60,6 +62,18 @@ class CyclePhases:
             self.worst_wall, self.worst_at, self.worst_off_cpu = wall, self.cycles, off
             self.worst_row[:] = self.durations[self._row]
         self.cycles += 1
+
+    def histograms(self) -> dict[str, object]:
+        """Counts per log-spaced bin (:data:`HIST_EDGES_US`) of each phase and of the off-CPU time over the
+        ring window: the shape of the tail, which three percentiles hide (status and ``softarm bench loop``,
+        not the 1 Hz telemetry)."""
+        n = min(self.cycles, self.capacity)
+        d = self.durations[:n] * 1e6
+        out: dict[str, object] = {"edges_us": [round(float(e), 2) for e in HIST_EDGES_US[:-1]] + ["inf"]}
+        for k, name in enumerate(PHASES):
+            out[name] = np.histogram(d[:, k], HIST_EDGES_US)[0].tolist()
+        out["off_cpu"] = np.histogram(self.off_cpu[:n] * 1e6, HIST_EDGES_US)[0].tolist()
+        return out
 
     def summary(self) -> dict[str, object]:
         """µs percentiles per phase and of the off-CPU time, over the ring window."""

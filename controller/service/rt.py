@@ -68,11 +68,13 @@ def set_fifo(priority: int) -> tuple[bool, str]:
 
 def helper_priority(cfg: Config) -> int:
     """SCHED_FIFO priority of the loop process's other GIL-taking threads (telemetry publisher, command
-    gateway, perception receiver, the main thread while the loop runs): 10 below the loop, 0 when the loop
+    gateway, perception receiver, the main thread while the loop runs): one below the loop, 0 when the loop
     itself is not real-time. They must not be ordinary threads: one that holds the GIL when another process
-    preempts it stalls the loop thread for a whole scheduler timeslice (docs/control.md "GIL")."""
+    preempts it stalls the loop thread for a whole scheduler timeslice (docs/control.md "GIL"); and they sit
+    above every other real-time task on the machine (a simulated CAN hub at 75, simulated boards at 70), for
+    the same reason."""
     p = cfg.loop.rt_priority
-    return max(1, p - 10) if p > 0 else 0
+    return max(1, p - 1) if p > 0 else 0
 
 
 def quiet_fifo(priority: int, who: str) -> bool:

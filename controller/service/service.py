@@ -756,5 +756,5 @@ class ControllerService:
             "rate_hz": self.rate_hz,
             "telemetry": {"queued": self.telemetry.put_count, "dropped": self.telemetry.dropped},
             "loop": {**self.stats.summary(), "degraded": self.degrade.degraded,
-                     "degrade_episodes": self.degrade.episodes},
+                     "degrade_episodes": self.degrade.episodes, "phase_histograms": self.phases.histograms()},
         }

@@ -103,7 +103,7 @@ def _figures(status: dict[str, Any], seconds: float) -> dict[str, Any]:
             "transitions": status.get("transitions", []), "rt": status.get("rt", {}),
             "telemetry": status.get("telemetry", {}),
             "phases_us": lp.get("phases_us", {}), "off_cpu_us": lp.get("off_cpu_us", {}),
-            "worst_cycle": lp.get("worst_cycle"),
+            "worst_cycle": lp.get("worst_cycle"), "phase_histograms": lp.get("phase_histograms"),
             "perception": (status.get("vision") or {}).get("perception")}
 
 
@@ -185,6 +185,44 @@ def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber:
     fig = _figures(status, seconds)
     fig["subscriber_received"] = received if subscriber else None
     return fig
+
+
+def plot_phase_histograms(runs: list[dict[str, Any]], png: Path) -> bool:
+    """One panel per run: the per-phase cycle-time histograms (log-log), the period marked."""
+    runs = [r for r in runs if r.get("phase_histograms")]
+    if not runs:
+        return False
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(runs), 1, figsize=(9, 3.2 * len(runs)), squeeze=False)
+    for ax, r in zip(axes[:, 0], runs, strict=True):
+        h = r["phase_histograms"]
+        edges = [float(e) for e in h["edges_us"][:-1]]  # 0, 1 .. 1e5 µs (then inf)
+        mids = [0.7] + [(a * b) ** 0.5 for a, b in zip(edges[1:-1], edges[2:], strict=True)] + [edges[-1] * 1.3]
+        for name, counts in h.items():
+            if name == "edges_us":
+                continue
+            ax.plot(mids, [c if c else float("nan") for c in counts], marker=".", label=name,
+                    linestyle="--" if name == "off_cpu" else "-")
+        period = 1e6 / r["rate_hz"]
+        ax.axvline(period, color="k", linewidth=0.8)
+        ax.annotate("period", (period, 1.0), xytext=(3, 3), textcoords="offset points", fontsize=8)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("time per cycle (µs); < 1 µs drawn at 0.7, > 100 ms at 130 ms")
+        ax.set_ylabel("cycles")
+        ax.set_title(f"{r['rate_hz']:g} Hz, subscriber {'yes' if r.get('subscriber') else 'no'}, perception "
+                     f"{'on' if r.get('perception_on') else 'off'}: {r['cycles']} cycles, state {r['final_state']}",
+                     fontsize=9)
+        ax.legend(fontsize=7, ncol=4)
+        ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+    return True
 
 
 def null_bus_cycle_us(cycles: int = 5000) -> dict[str, Any]:
@@ -293,4 +331,7 @@ def run(args: argparse.Namespace) -> int:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
         print(f"bench loop: wrote {args.json}")
+        png = Path(args.json).with_suffix(".png")
+        if plot_phase_histograms(runs, png):
+            print(f"bench loop: wrote {png} (per-phase histograms)")
     return 0
