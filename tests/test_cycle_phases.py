@@ -93,3 +93,27 @@ def test_histograms_count_every_cycle_of_the_window_in_its_bin(tmp_path) -> None
     png = tmp_path / "loop.png"
     assert plot_phase_histograms([run], png) and png.stat().st_size > 5000
     assert not plot_phase_histograms([{"rate_hz": 1.0}], tmp_path / "none.png")
+
+
+def test_off_cpu_time_is_split_into_preempted_and_blocked_where_linux_says() -> None:
+    """A sleep inside a cycle is off-CPU but not runqueue time: it counts as blocked (what a GIL wait looks
+    like), not as preempted."""
+    import os
+
+    if not os.path.exists("/proc/thread-self/schedstat"):
+        import pytest
+
+        pytest.skip("no /proc/thread-self/schedstat on this system")
+    ph = CyclePhases(capacity=8)
+    for _ in range(8):
+        ph.begin()
+        for k in range(len(PHASES)):
+            if k == 1:
+                time.sleep(0.003)
+            ph.mark(k)
+        ph.end()
+    s = ph.summary()
+    ph.close()
+    assert s["blocked_us"]["p50"] >= 2500  # type: ignore[index]
+    assert s["preempted_us"]["p50"] < s["blocked_us"]["p50"]  # type: ignore[index]
+    assert "preempted" in ph.histograms() and s["worst_cycle"]["preempted_us"] is not None  # type: ignore[index]

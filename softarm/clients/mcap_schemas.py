@@ -72,7 +72,7 @@ LOOP = _obj("softarm.telemetry.Loop", {
     "window": {"type": "integer"}, "lateness_us": _PCT, "compute_us": _PCT, "period_us": _PCT,
     "overruns": {"type": "integer"}, "missed_periods": {"type": "integer"}, "overruns_per_min": _NUM,
     "phases_us": {"type": "object", "additionalProperties": _PCT}, "off_cpu_us": _PCT,
-    "phase_window": {"type": "integer"},
+    "phase_window": {"type": "integer"}, "preempted_us": _PCT, "blocked_us": _PCT, "wake_runqueue_us": _PCT,
     "worst_cycle": {"type": "object", "properties": {"cycle": {"type": "integer"}, "wall_us": _NUM,
                                                      "off_cpu_us": _NUM, "phases_us": {"type": "object"}}},
     "state": {"type": "string"}, "telemetry_dropped": {"type": "integer"}, "telemetry_published": {"type": "integer"},

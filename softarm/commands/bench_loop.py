@@ -104,6 +104,8 @@ def _figures(status: dict[str, Any], seconds: float) -> dict[str, Any]:
             "telemetry": status.get("telemetry", {}),
             "phases_us": lp.get("phases_us", {}), "off_cpu_us": lp.get("off_cpu_us", {}),
             "worst_cycle": lp.get("worst_cycle"), "phase_histograms": lp.get("phase_histograms"),
+            "preempted_us": lp.get("preempted_us"), "blocked_us": lp.get("blocked_us"),
+            "wake_runqueue_us": lp.get("wake_runqueue_us"),
             "perception": (status.get("vision") or {}).get("perception")}
 
 
@@ -308,9 +310,15 @@ def run(args: argparse.Namespace) -> int:
                 print("           phases p50/p99 µs: " + "  ".join(f"{k} {v['p50']}/{v['p99']}" for k, v in ph.items())
                       + f"  off-CPU p50/p99/max {fig['off_cpu_us'].get('p50')}/{fig['off_cpu_us'].get('p99')}/"
                         f"{fig['off_cpu_us'].get('max')}", flush=True)
+            if fig.get("preempted_us"):
+                pr, bl, wk = fig["preempted_us"], fig["blocked_us"], fig["wake_runqueue_us"]
+                print(f"           off-CPU split p99/max µs: preempted {pr['p99']}/{pr['max']}  blocked (GIL, "
+                      f"system calls, hypervisor) {bl['p99']}/{bl['max']}  runqueue wait at wake-up "
+                      f"{wk['p99']}/{wk['max']}", flush=True)
             w = fig.get("worst_cycle")
             if w:
-                print(f"           worst cycle #{w['cycle']}: {w['wall_us']} µs (off-CPU {w['off_cpu_us']}): "
+                print(f"           worst cycle #{w['cycle']}: {w['wall_us']} µs (off-CPU {w['off_cpu_us']}, preempted "
+                      f"{w.get('preempted_us')}): "
                       + "  ".join(f"{k} {v}" for k, v in w["phases_us"].items()), flush=True)
             if args.perception and fig["perception"]:
                 pc = fig["perception"]
