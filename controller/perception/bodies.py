@@ -249,8 +249,9 @@ def split_static(seen: NDArray[np.float32], bg: NDArray[np.float32], band: NDArr
 def fit_sphere(fit: FloatArray, noise_m: float, rmin: float = 0.015,
                rmax: float = 0.15) -> tuple[FloatArray, float] | None:
     """Algebraic least-squares sphere through a patch's points, from the sums of :func:`leading_patch`
-    (relative to the camera centre, ``mean`` too); None when the patch does not look like part of a round
-    surface (too few points, flat, or a radius outside [rmin, rmax]).
+    (coordinates relative to the camera centre; so is the returned centre); None when the patch does not
+    look like part of a round surface (fewer than 12 points, flat within 2 sigma of the depth noise, or a
+    radius outside [rmin, rmax]).
 
     Why: the camera sees the side of a hand that faces it, so its nearest *visible* point to a link is often
     on its rim, not where it is really nearest, and the direction from there to the link's axis is off by
