@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import platform
 import subprocess
@@ -50,9 +51,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _mover(svc: Any, stop: threading.Event) -> None:
-    """Keep the arm busy: the demo targets, one after another, until the run ends."""
+    """Keep the arm busy: the demo targets, one after another, until the run ends. It takes the GIL 20 times a
+    second in the loop's process, so it runs as the service's own command gateway does (SCHED_FIFO one below
+    the loop): as an ordinary thread it would be the one priority inversion the service itself avoids
+    (docs/control.md "GIL"; py-spy showed it holding the GIL in 6 % of the samples)."""
     from controller.service.commands import Command
+    from controller.service.rt import helper_priority, quiet_fifo
     from sim.demo.lockstep import DEMO_TARGETS
+
+    quiet_fifo(helper_priority(svc.cfg), "bench mover")
 
     i = 0
     while not stop.wait(0.05):
@@ -176,7 +183,9 @@ def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber:
                                          f"tcp/127.0.0.1:{port}", "--timeout", str(seconds + 2)]),
                                    stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
             procs.append(mon)
+        steal0 = host_steal_s()
         _, err = ctl.communicate(timeout=seconds + 60)
+        steal = host_steal_s() - steal0
         if ctl.returncode != 0:
             raise RuntimeError(f"controller run failed: {err.decode()[-2000:]}")
         received = 0
@@ -186,7 +195,20 @@ def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber:
         status = json.loads(status_file.read_text())
     fig = _figures(status, seconds)
     fig["subscriber_received"] = received if subscriber else None
+    # time the hypervisor ran something else on this VM's CPUs (all CPUs, over the controller's whole run):
+    # a stall no scheduling inside the guest can prevent
+    fig["host_steal_ms"] = round(steal * 1e3, 1) if steal == steal else None
     return fig
+
+
+def host_steal_s() -> float:
+    """Cumulative steal time of all CPUs (s) from /proc/stat; NaN where there is none."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK") if fields[0] == "cpu" and len(fields) > 8 else math.nan
+    except (OSError, ValueError):
+        return math.nan
 
 
 def plot_phase_histograms(runs: list[dict[str, Any]], png: Path) -> bool:
@@ -303,7 +325,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"  {rate:6g} Hz  subscriber={'yes' if sub else 'no ':3s}  lateness p50/p99/p99.9/max "
                   f"{lat['p50']}/{lat['p99']}/{lat['p999']}/{lat['max']} µs  compute p50/p99 "
                   f"{comp['p50']}/{comp['p99']} µs  overruns {fig['overruns']} ({fig['overruns_per_min']}/min)  "
-                  f"state {fig['final_state']} ({fig['final_reason']})"
+                  f"state {fig['final_state']} ({fig['final_reason']})  host steal {fig['host_steal_ms']} ms"
                   + (f"  received {fig['subscriber_received']}" if sub else ""), flush=True)
             ph = fig["phases_us"]
             if ph:
