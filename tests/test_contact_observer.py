@@ -229,3 +229,28 @@ def test_observer_bridges_a_feedback_gap_and_the_late_samples_after_it() -> None
     assert max(abs(x) for x in bridged) < 0.1 * max(abs(x) for x in naive)
     pushed = _feed(_toy(0.012), stamps, stamps, 2.0, lambda t: 1.5 if t >= 0.052 else 0.0)
     assert pushed[-1] == pytest.approx(1.5, rel=0.05)
+    # a residual held through a bridge keeps the time it was computed at: the detector's confirmation does
+    # not count the held value as a second sample (a spike just before a gap would otherwise confirm itself)
+    obs = _toy(0.012)
+    z, u = np.zeros(3), np.full(3, 2.0)
+    for k in range(5):
+        obs.update(k * dt, z, np.full(3, 0.01 * k), u, z)
+    held, t_held = obs.r.copy(), obs.r_time
+    assert t_held == pytest.approx(4 * dt)
+    obs.update(0.030, z, np.full(3, 0.2), u, z)  # after a gap: bridging, r held
+    assert obs.r_time == t_held and np.array_equal(obs.r, held)
+    obs.update(0.050, z, np.full(3, 0.3), u, z)  # the bridge closes: a new residual
+    assert obs.r_time == pytest.approx(0.050)
+
+
+def test_sync_is_stamped_when_it_is_sent() -> None:
+    """In real time the service stamps the SYNC (and so the encoder sample answering it) with its clock read
+    just before sending, not with the cycle's wake-up time: a stall in between must not make the sample look
+    older than it is."""
+    r = _runner(CFG)
+    try:
+        r.service.sync_clock = lambda: r.t + 0.0007  # as if the SYNC left 0.7 ms after the wake-up
+        r.run(0.1)
+        assert r.service.estimator.stamp == pytest.approx(r.t - r.period + 0.0007, abs=1e-9)
+    finally:
+        r.close()

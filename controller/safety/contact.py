@@ -71,6 +71,7 @@ class MomentumObserver:
         self._restart_until = -math.inf
         self._damp_per_bar = np.asarray(damping_max_nms, dtype=float) / pt_max_bar
         self.r = np.zeros(arm.n)
+        self.r_time = math.nan  # the sample time r was computed at (held through a bridge: not a new value)
         self.tau_model = np.zeros(arm.n)
         self._p: list[float] | None = None
         self._beta = [0.0] * arm.n
@@ -91,7 +92,7 @@ class MomentumObserver:
         """Forget the history (after a gap or a NaN): the next sample restarts at r = 0."""
         self._p = None
         self.r[:] = 0.0
-        self._t = math.nan
+        self._t = self.r_time = math.nan
         self._bridge = None
 
     @property
@@ -184,6 +185,7 @@ class MomentumObserver:
             self._p, self._beta, self._t, self._t_last = p, beta, t, t
             self._bridge = None
             out_r[:] = 0.0
+            self.r_time = t
             return out_r
         p0 = self._p
         assert p0 is not None  # (re)started above otherwise
@@ -203,6 +205,7 @@ class MomentumObserver:
                 out_r[j] = a * float(out_r[j]) + (1.0 - a) * est
             self._bridge = None
             self._p, self._beta, self._t = p, beta, t
+            self.r_time = t
             return out_r
         a = math.exp(-self.gain * dt)
         b0 = self._beta
@@ -210,6 +213,7 @@ class MomentumObserver:
             est = (p[j] - p0[j]) / dt - 0.5 * (beta[j] + b0[j])
             out_r[j] = a * float(out_r[j]) + (1.0 - a) * est
         self._p, self._beta, self._t, self._t_last = p, beta, t, t
+        self.r_time = t
         return out_r
 
     def _start_bridge(self, t: float, beta_anchor: list[float]) -> None:

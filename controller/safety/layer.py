@@ -170,7 +170,8 @@ class SafetyLayer:
             ts = sample_t if sample_t == sample_t else now
             r = self.observer.update(ts, q, qd, p_ag, p_ant)
             self.residual[:] = r
-            ev = self.detector.update(now, r, q, ts)
+            # the residual's own time: a value held through a bridge is not a new sample for the confirmation
+            ev = self.detector.update(now, r, q, self.observer.r_time)
             self.stats.add(ts, r)
         if ev is not None:
             if defer:

@@ -110,6 +110,7 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
 
         cforce = make_cforce(cfg.cforce, cells_per_axis=cfg.perception.grid)
     svc = ControllerService(cfg, bus, rate_hz=rate_hz, cforce=cforce)
+    svc.sync_clock = time.monotonic  # the loop's clock (WallClock): SYNC stamped when it is sent
     if cfg.flight_recorder.enabled:
         svc.flight = ServiceTap(FlightRecorder.from_config(cfg.flight_recorder, svc.rate_hz, svc.arm.n), svc)
     hooks = SystemdHooks()  # READY / STATUS / WATCHDOG / STOPPING; a no-op outside systemd

@@ -27,6 +27,7 @@ import logging
 import math
 import threading
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
@@ -191,6 +192,10 @@ class ControllerService:
         self.stats.phases = self.phases
         self.recorder = recorder
         self.flight: ServiceTap | None = None  # the flight recorder tap, set by run_service (never lock-step)
+        # real time: the clock read just before the SYNC goes out, so a stall between the cycle's wake-up and
+        # the SYNC does not stamp the encoder sample too early (the contact observer differences momentum on
+        # these stamps); None (lock-step): the cycle's time
+        self.sync_clock: Callable[[], float] | None = None
         # ~1 s of (t, q) so perception can self-filter at a frame's capture time (joint_state_at); run_service
         # swaps in a shared-memory ring when perception runs in its own process
         self.q_history: QHistory = q_history_for(self.rate_hz, n, shared=False)
@@ -335,7 +340,7 @@ class ControllerService:
         ph = self.phases
         ph.begin()
         if self._syncing:
-            link.send_sync(now)
+            link.send_sync(now if self.sync_clock is None else self.sync_clock())
         ph.mark(0)  # sync
         link.poll(now)
         enc = link.encoder
