@@ -11,7 +11,8 @@ and q (``MuscleModel.torque``, the model the actuator inverse uses) minus the pa
 measured P_t (``robot.damping_max_nms`` scaled by P_t / P_t,max, as the plant has it); M, C^T qd and G come
 from ``ArmModel``. The discrete form integrates one sampling interval exactly for a constant tau_ext:
 r_k = a r_(k-1) + (1 - a) ((p_k - p_(k-1)) / dt - mean(beta_(k-1), beta_k)), a = exp(-K_O dt),
-beta = tau + C^T qd - G (trapezoid: the pressures ramp inside a period).
+beta = tau + C^T qd - G (trapezoid: the pressures ramp inside a period), beta passed through the velocity
+estimate's first-order filter (``control.velocity_filter_hz``) since p is made of the filtered velocity.
 
 Detection: any joint's |r_j| above its threshold ``safety.contact_threshold_nm[j]``, with the same sign, in
 ``safety.contact_confirm_samples`` consecutive encoder samples raises it (a sample taken at a displaced
@@ -57,13 +58,20 @@ class MomentumObserver:
     """The residual r (Nm per joint) from q, qd and the measured muscle pressures, one update per sample."""
 
     def __init__(self, arm: ArmModel, muscles: MuscleModel, damping_max_nms: FloatArray | tuple[float, ...],
-                 pt_max_bar: float, gain_per_s: float, gap_s: float = math.inf, settle_s: float = 0.0) -> None:
+                 pt_max_bar: float, gain_per_s: float, gap_s: float = math.inf, settle_s: float = 0.0,
+                 velocity_filter_hz: float | None = None) -> None:
         if not gain_per_s > 0.0:
             raise ValueError(f"observer gain must be > 0, got {gain_per_s}")
         if not (gap_s > 0.0 and settle_s >= 0.0):
             raise ValueError(f"observer gap must be > 0 and settle time >= 0, got {gap_s}, {settle_s}")
         self.arm, self.muscles, self.gain = arm, muscles, float(gain_per_s)
         self.gap_s, self.settle_s = float(gap_s), float(settle_s)
+        if velocity_filter_hz is not None and not velocity_filter_hz > 0.0:
+            raise ValueError(f"velocity filter must be > 0 Hz, got {velocity_filter_hz}")
+        # beta through the same first-order filter as the velocity estimate that the momentum is made of
+        self._w = None if velocity_filter_hz is None else 2.0 * math.pi * float(velocity_filter_hz)
+        self._bf: list[float] | None = None  # filtered beta
+        self._braw: list[float] = []
         self._settle_until = -math.inf  # bridging: samples before this only add to the integral of beta
         self._beta_int = np.zeros(arm.n)  # integral of beta from the anchor sample to the last one
         self._bridge: list[float] | None = None
@@ -94,6 +102,7 @@ class MomentumObserver:
         self.r[:] = 0.0
         self._t = self.r_time = math.nan
         self._bridge = None
+        self._bf = None
 
     @property
     def initialised(self) -> bool:
@@ -176,6 +185,8 @@ class MomentumObserver:
         for j, x in enumerate(tau):
             out_tau[j] = x
         dt = t - self._t_last
+        if self._w is not None:
+            beta = self._filter_beta(beta, dt if self._p is not None else math.nan, max_gap_s)
         restart = self._p is None or not (0.0 < dt <= max_gap_s) or (self._bridge is not None and
                                                                        t - self._t > max_gap_s)
         if restart or t < self._restart_until:
@@ -215,6 +226,24 @@ class MomentumObserver:
         self._p, self._beta, self._t, self._t_last = p, beta, t, t
         self.r_time = t
         return out_r
+
+    def _filter_beta(self, beta: list[float], dt: float, max_gap_s: float) -> list[float]:
+        """beta low-passed like the velocity: the momentum is M(q) times the *filtered* velocity, so its change
+        lags the true dynamics by the filter; an unfiltered beta then reads that lag (large where the joint
+        acceleration changes fast, e.g. a light link braked hard) as an external torque. The raw velocity is
+        the mean over the sample interval, so the filter takes the interval's mean beta. A contact torque
+        passes the momentum's filter either way: this adds no detection lag."""
+        bf = self._bf
+        if bf is None or not (0.0 < dt <= max_gap_s):
+            self._bf, self._braw = list(beta), list(beta)
+            return list(beta)
+        assert self._w is not None
+        al = 1.0 - math.exp(-self._w * dt)
+        braw = self._braw
+        for j, b in enumerate(beta):
+            bf[j] += al * (0.5 * (b + braw[j]) - bf[j])
+        self._braw = list(beta)
+        return list(bf)
 
     def _start_bridge(self, t: float, beta_anchor: list[float]) -> None:
         if self.settle_s <= 0.0:

@@ -123,7 +123,9 @@ class SafetyLayer:
         # a feedback gap: more than 2.5 loop periods between encoder samples (two SYNCs unanswered)
         self.observer = MomentumObserver(arm, muscles, cfg.robot.damping_max_nms, cfg.pressure.pt_max_bar,
                                          s.observer_gain_per_s, gap_s=2.5 * period_s,
-                                         settle_s=s.observer_settle_s) if s.contact_detection else None
+                                         settle_s=s.observer_settle_s,
+                                         velocity_filter_hz=cfg.control.velocity_filter_hz) \
+            if s.contact_detection else None
         self.detector = ContactDetector(s.contact_threshold_nm, s.contact_release_ratio, arm.limits,
                                         s.contact_limit_margin_rad, s.contact_confirm_samples)
         self.residual = np.zeros(arm.n)
