@@ -224,7 +224,7 @@ safety:
   - 4.5
   - 1.8
   - 0.3
-  contact_confirm_samples: 2
+  contact_confirm_samples: 3
   observer_settle_s: 0.012
   contact_release_ratio: 0.5
   contact_limit_margin_rad: 0.03

@@ -19,7 +19,7 @@ class SafetyConfig:
                                       doc="K_O: the residual follows the external torque with this bandwidth")
     contact_threshold_nm: tuple[float, ...] = spec([4.5, 1.8, 0.3], lo=0.01, hi=1000.0, unit="Nm", length=3,
                                                    doc="|residual_j| above this is a contact")
-    contact_confirm_samples: int = spec(2, lo=1, hi=20,
+    contact_confirm_samples: int = spec(3, lo=1, hi=20,
                                         doc="a joint must stay above its threshold, with the same sign, for this "
                                             "many consecutive encoder samples (a single displaced sample gives "
                                             "a one-sample spike of alternating sign, a contact does not)")

@@ -279,6 +279,10 @@ class ContactDetector:
         self._count = [0] * len(self.on)
         self._sample = math.nan
 
+    def usable(self, q: FloatArray) -> list[bool]:
+        """Per joint: not within the limit margin of its hard stop."""
+        return [abs(qj) < lim for qj, lim in zip(q.tolist(), self._near, strict=True)]
+
     def _magnitudes(self, r: FloatArray, q: FloatArray) -> list[float]:
         """|r_j|, 0 for a joint at its hard stop."""
         return [abs(x) if abs(qj) < lim else 0.0 for x, qj, lim in zip(r.tolist(), q.tolist(), self._near,

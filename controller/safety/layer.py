@@ -72,8 +72,9 @@ def separation_of(snap: Any) -> Separation:
 
 
 class ResidualStats:
-    """|r_j| over every new observer sample while running: count, maximum and a histogram in steps of 1/50 of
-    the threshold (p99 from it) — a few float operations per cycle, for ``status.safety.residual``."""
+    """|r_j| over every new observer sample while running (a joint at its hard stop counts as 0, as for the
+    detector): count, maximum and a histogram in steps of 1/50 of the threshold (p99 from it) — a few float
+    operations per cycle, for ``status.safety.residual``."""
 
     BINS = 50  # per threshold; the last bin collects everything beyond 2x
 
@@ -84,14 +85,16 @@ class ResidualStats:
         self.hist = [[0] * (2 * self.BINS + 1) for _ in self.thr]
         self._t = math.nan
 
-    def add(self, t: float, r: FloatArray) -> None:
+    def add(self, t: float, r: FloatArray, usable: list[bool] | None = None) -> None:
+        """One sample; ``usable[j]`` False: joint j is at its hard stop, where the detector ignores it (the
+        stop's reaction is an external torque), so it is not counted here either."""
         if t == self._t:
             return
         self._t = t
         self.n += 1
         top = 2 * self.BINS
         for j, x in enumerate(r.tolist()):
-            a = abs(x)
+            a = abs(x) if usable is None or usable[j] else 0.0
             if a > self.max[j]:
                 self.max[j] = a
             k = int(a / self.thr[j] * self.BINS)
@@ -174,7 +177,7 @@ class SafetyLayer:
             self.residual[:] = r
             # the residual's own time: a value held through a bridge is not a new sample for the confirmation
             ev = self.detector.update(now, r, q, self.observer.r_time)
-            self.stats.add(ts, r)
+            self.stats.add(ts, r, self.detector.usable(q))
         if ev is not None:
             if defer:
                 self.events.append({"t": round(ev.t, 4), "link": ev.link + 1, "joint": ev.joint + 1,
