@@ -97,7 +97,7 @@ def demo_config(cfg: Config, mode: str, listen: str, hub: str = "", scene: str =
     # The contact observer is on (the configured default). It used to be off here: across processes its residual
     # reached 7.3 Nm on joint 1 in free motion, because the simulated encoder board sampled the plant as of its
     # last physics step (and a backlog of SYNCs after a stall all at one instant), not at the SYNC; fixed in
-    # sim/boards/realtime.py, plus the observer's bridging of feedback gaps and the detector's two-sample
+    # sim/boards/realtime.py, plus the observer's bridging of feedback gaps and the detector's multi-sample
     # confirmation against the bus jitter that remains (docs/safety.md, "In real time").
     safety = cfg.safety
     if scene == "pin":
