@@ -1,4 +1,4 @@
-# Two depth cameras: the default frontal one and a second 26 degrees to its right at the same height
+# Two depth cameras: the default frontal one and a second 26 degrees to its right, 15 cm lower
 # (sim/scene/camera.py SECOND_VIEW). Each has its own precomputed index (softarm precompute builds both);
 # the controller fuses them per cell (controller/perception/fusion.py): occupied if either sees it occupied,
 # grey only if both hide it. Drive each with its own driver:

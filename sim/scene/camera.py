@@ -55,8 +55,11 @@ class SimDepthCamera:
         return c.astype(np.uint16)
 
 
-#: The second simulated view: 26 degrees to the right of the default frontal camera at its height, 1.6 m
+#: The second simulated view: 26 degrees to the right of the default frontal camera and 15 cm below it, 1.6 m
 #: from the workspace centre, so it sees past what hides the arm from the first (config/examples/two_cameras.yaml).
+#: At the frontal camera's height, (0.7, 0.35, 1.45), the table top under the arm's base fell inside link 1's
+#: lateral margin in some frames (every link-1 pose covers the base, so all of C-space was marked), which held
+#: the Fig. 12 strike off its target; 15 cm lower that happened in none of 120 frames (docs/perception.md).
 SECOND_VIEW = {"position_m": (0.7, 0.2, 1.45), "look_at_m": (0.0, 0.35, 0.0)}
 
 
