@@ -32,7 +32,8 @@ class PoseMonitorSettings:
     on: float = 0.15
     """Averaged missing share above which a frame counts against the pose. Measured in simulation
     (160x120, noise 3 mm, the hand scene, random q): 0.0 at the true pose; averaged over 5 frames after a
-    random 3 cm / 2 degree knock 0.17-0.9 (frontal camera: min 0.22, second view: min 0.17)."""
+    random 3 cm / 2 degree knock 0.17-0.9 (frontal camera: min 0.22, second view: min 0.17; the second view
+    moved to (0.7, 0.2, 1.45): min 0.18 of 40 knocks, 0.0 at the true pose)."""
     off: float = 0.05
     frames_on: int = 8
     frames_off: int = 30
