@@ -43,7 +43,7 @@ def plot_pairs(title: str, pairs: dict[str, tuple[HandRun, HandRun]], out: Path)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
+    fig, axes = plt.subplots(4, 1, figsize=(10, 10.5), sharex=True)
     axd, axf, axs, axc = axes
     kill_labels: list[tuple[float, str, str]] = []
     # the distance axis spans what the runs reached (capped at 1 m, as plotted), not a fixed 40 cm
@@ -78,15 +78,23 @@ def plot_pairs(title: str, pairs: dict[str, tuple[HandRun, HandRun]], out: Path)
     axd.axhline(0, color="red", lw=0.8, label="contact (0 cm)")
     axd.set_ylim(-2, top)
     axd.set_ylabel("min distance (cm)")
-    axd.legend(fontsize=7, ncol=2)
+    axd.legend(fontsize=7, ncol=4, loc="lower left", bbox_to_anchor=(0.0, 1.01), frameon=False)  # above, not on
     axf.set_ylabel("|F_R| (Nm)")
+    axf.set_ylim(bottom=0)
     axs.set_ylabel("stiffness j1 (%)")
     axs.set_ylim(0, 105)
-    lim = ISO["hand"]["transient_n"]
-    axc.axhline(lim, color="red", lw=0.8, ls="--")
-    axc.text(0.005, lim, f"ISO/TS 15066 hand, transient limit {lim:.0f} N", color="red", fontsize=7, va="bottom",
-             transform=axc.get_yaxis_transform())
-    axc.set_ylim(bottom=0)
+    # the transient limit of every body region a run touched (the hand's when none did)
+    touched = sorted({reg for w_k in pairs.values() for r in w_k for reg, (_t, f) in r.force_n.items()
+                      if f.size and f.max() > 1.0}) or ["hand"]
+    for reg in touched:
+        lim = ISO[reg]["transient_n"]
+        axc.axhline(lim, color="red", lw=0.8, ls="--")
+        axc.text(0.005, lim, f"ISO/TS 15066 {reg}, transient limit {lim:.0f} N", color="red", fontsize=7,
+                 va="bottom", transform=axc.get_yaxis_transform())
+    lim = max(ISO[reg]["transient_n"] for reg in touched)
+    peak = max((float(f.max()) for w_k in pairs.values() for r in w_k for _t, f in r.force_n.values() if f.size),
+               default=0.0)
+    axc.set_ylim(0, max(1.15 * lim, 1.1 * peak))
     axc.set_ylabel("contact force (N)")
     axc.set_xlabel("t (s)")
     if axc.get_legend_handles_labels()[0]:
@@ -95,7 +103,7 @@ def plot_pairs(title: str, pairs: dict[str, tuple[HandRun, HandRun]], out: Path)
         axc.text(0.5, 0.5, "no contact", transform=axc.transAxes, ha="center")
     for ax in axes:
         ax.grid(True, lw=0.3)
-    axd.set_title(title)
+    fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     plt.close(fig)
