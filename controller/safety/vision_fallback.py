@@ -16,10 +16,12 @@ right next to the arm, so F_R pushes the arm away from it once; the map does not
 blind arm shoved on and on by a growing field is not a protective stop).
 
 :class:`VisionFallback` also says what the service should do meanwhile and reports it (``mode``,
-``growth_m``): motion only *away* from the remembered bodies — the reference holds (a protective stop) while
-its direction has a component against F_R of the grown map (:class:`AwayGate`), and moves on, at the
-reduced stale speed, while F_R is zero (no remembered body within the C-Force radius) or the task leads away
-from it; until frames return or an operator releases it. The stiffness meanwhile is
+``growth_m``): a protective stop of the reference for as long as vision is lost
+(``perception.fallback_motion: stop``, the default), or, with ``away``, motion only *away* from the
+remembered bodies — the reference holds while its direction has a component against F_R of the grown map
+(:class:`AwayGate`) and moves on, at the reduced stale speed, while F_R is zero or the task leads away from
+it; until frames return or an operator releases it. The retreat from a body still approaching and the
+blind contact float are ``controller.safety.blind_guard``. The stiffness meanwhile is
 ``fallback_stiffness_pct``, never the V-VST maximum. After a
 release the last map is served as it was seen, ungrown, and keeps its repulsion: the operator has vouched
 that nothing moved into the arm's way, not that the bodies seen have gone.
