@@ -4,8 +4,9 @@ of a body that was still approaching when the camera died.
 Two parts the service runs while vision is lost (``controller.safety.vision_fallback`` keeps the map):
 
 - :class:`BlindContact` — proprioceptive contact detection at its most sensitive while blind, with a
-  reaction that yields: on a contact the arm *floats* (tau = G(q) only) at the softest total pressure that
-  still holds it against gravity (:func:`holding_pt`), and the protective stop's hold point follows the
+  reaction that yields: on a contact the arm *floats* (tau = G(q) - Kd qd: gravity compensation and the
+  PD's damping, no stiffness term) at the softest total pressure that still holds it against gravity
+  (:func:`holding_pt`), and the protective stop's hold point follows the
   arm wherever the body pushes it; once the residual has stayed below the release level for
   ``CLEAR_S`` the arm holds again where it was pushed to. The residual comes from the safety layer's
   momentum observer when contact detection is configured, else from an observer of its own started at

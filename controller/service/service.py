@@ -176,6 +176,7 @@ class ControllerService:
         self.retreat = Retreat(self.arm, c.max_velocity_radps, pc.fallback_growth_max_m, self.fallback.levers) \
             if pc.fallback_retreat else None
         self._snap_history: deque[CObstacleSnapshot] = deque(maxlen=16)  # the last ~0.3 s of camera maps
+        self._kd = np.asarray(c.kd_nms_per_rad[:n], dtype=float)  # the blind float's damping
         self.sat_watch = SaturationWatch(force_limits(cfg.cforce.max_force_nm, n).tolist(), c.hold_no_progress_s,
                                          c.hold_resume_s, c.stall_progress_rad)
         # progress watch (stall detection)
@@ -569,9 +570,9 @@ class ControllerService:
             self.supervisor.note(now, "vision lost: protective stop, the task leads towards remembered bodies")
 
     def _blind_guard(self, now: float, q: FloatArray, qd: FloatArray) -> None:
-        """Vision lost (controller.safety.blind_guard): a detected contact floats the arm at the softest P_t that
-        holds it, the hold point following the arm; a body still approaching at the loss moves the hold point
-        away along its predicted path (bounded)."""
+        """Vision lost (controller.safety.blind_guard): a detected contact floats the arm (tau = G - Kd qd) at the
+        softest P_t that holds it, the hold point following the arm; a body still approaching at the loss moves
+        the hold point away from it (bounded)."""
         bc, h = self.blind_contact, self.hold
         if bc is not None and not self.fallback.released:
             obs = self.safety.observer
@@ -581,7 +582,9 @@ class ControllerService:
                     self.fallback.held = True
                 h.unplace()  # the hold point is wherever the body pushes the arm
                 g = self.controller.gravity
-                self.tau[:] = g
+                # a damped float: it yields to the body, and the damping keeps a light arm from bouncing off
+                # its joint stop (or swinging) back into it (a plain tau = G did: suite seed 10005, 237 N)
+                np.subtract(g, self._kd * qd, out=self.tau)
                 np.minimum(self.pt, holding_pt(self.muscles, q, g, self.cfg.pressure.pt_max_bar), out=self.pt)
                 return
         rt = self.retreat
