@@ -145,3 +145,29 @@ def test_check_config_prints_the_worst_cycle_and_refuses_one_that_does_not_fit(
     assert main(["check-config", _write(tmp_path, "loop:\n  rate_hz: 1000\nbus:\n  fd: true\n")]) == 0
     out = capsys.readouterr().out
     assert "CAN FD frames with bit-rate switch to 5 Mbit/s" in out and "44.70% of 1000.0 kbit/s" in out
+
+
+def test_the_controller_refuses_a_rate_its_bus_cannot_carry(tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """The service applies check-config's bus rule itself (``--rate`` included), before it opens anything: at
+    1 kHz with pressure feedback on every SYNC the lowest-priority board's frames starve and its watchdog
+    trips, which is what an unchecked 1 kHz run did."""
+    f = _write(tmp_path, "bus:\n  interface: virtual\n  channel: refuse-test\n")
+    assert main(["controller", "--config", f, "--rate", "1000", "--duration", "1"]) == 2
+    out = capsys.readouterr().out
+    assert "refusing to start" in out and "feedback_divider to 2" in out
+
+
+def test_bench_loop_gives_1khz_a_bus_that_carries_it(tmp_path: Path) -> None:
+    from controller.config import load_config
+    from softarm.commands.bench_loop import fit_bus
+    from softarm.commands.check_config import bus_problems
+
+    assert fit_bus("", 500.0) == ("", 1)
+    boards, d = fit_bus("", 1000.0)
+    assert d == 2 and boards.lstrip().startswith("boards:")
+    cfg_file = tmp_path / "c.yaml"
+    cfg_file.write_text(boards)
+    cfg = load_config(cfg_file)
+    assert not bus_problems(cfg, 1000.0) and bus_problems(load_config(), 1000.0)
+    assert {v.feedback_divider for v in cfg.boards.valve} == {2}

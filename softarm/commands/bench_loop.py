@@ -148,6 +148,8 @@ def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber:
         port = free_tcp_port()
         conf = Path(td) / "bench.yaml"
         base = Path(cfg_path).read_text() if cfg_path else ""
+        boards, divider = fit_bus(cfg_path, rate)
+        base += boards  # the service's own configuration rule: a bus that carries the rate (divider in figures)
         # the secured path a deployment runs: this run's own identities (controller.service.auth)
         from controller.service.auth import make_credentials
 
@@ -195,10 +197,37 @@ def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber:
         status = json.loads(status_file.read_text())
     fig = _figures(status, seconds)
     fig["subscriber_received"] = received if subscriber else None
+    fig["pressure_feedback_divider"] = divider
     # time the hypervisor ran something else on this VM's CPUs (all CPUs, over the controller's whole run):
     # a stall no scheduling inside the guest can prevent
     fig["host_steal_ms"] = round(steal * 1e3, 1) if steal == steal else None
     return fig
+
+
+def fit_bus(cfg_path: str, rate: float) -> tuple[str, int]:
+    """A ``boards:`` YAML section that lets the bus carry ``rate`` (the valve boards' pressure feedback every
+    d-th SYNC, the smallest d that passes ``check-config``'s bus rule; docs/can-protocol.md "Bus load": 1 kHz
+    on classic CAN at 1 Mbit/s needs 2) and d; ``""`` when the configuration already fits. At 1 kHz with
+    d = 1 the bus is 92 % loaded, the lowest-priority frames starve and valve_j3's watchdog trips: what every
+    earlier 1 kHz run of this benchmark measured as "board valve_j3 reports FAULT"."""
+    from dataclasses import replace
+
+    import yaml
+
+    from controller.config import load_config
+    from controller.config.load import plain_config
+    from softarm.commands.check_config import bus_problems
+
+    cfg = load_config(cfg_path or None)
+    if not bus_problems(cfg, rate):
+        return "", max(v.feedback_divider for v in cfg.boards.valve)
+    for d in range(2, 9):
+        fixed = replace(cfg, boards=replace(cfg.boards, valve=tuple(
+            replace(v, feedback_divider=max(d, v.feedback_divider)) for v in cfg.boards.valve)))
+        if not bus_problems(fixed, rate):
+            return "\n" + yaml.safe_dump({"boards": plain_config(fixed)["boards"]}, sort_keys=False), d
+    raise SystemExit(f"bench loop: no pressure-feedback divider up to 8 lets the bus carry {rate:g} Hz: "
+                     + "; ".join(bus_problems(cfg, rate)))
 
 
 def host_steal_s() -> float:
@@ -325,7 +354,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"  {rate:6g} Hz  subscriber={'yes' if sub else 'no ':3s}  lateness p50/p99/p99.9/max "
                   f"{lat['p50']}/{lat['p99']}/{lat['p999']}/{lat['max']} µs  compute p50/p99 "
                   f"{comp['p50']}/{comp['p99']} µs  overruns {fig['overruns']} ({fig['overruns_per_min']}/min)  "
-                  f"state {fig['final_state']} ({fig['final_reason']})  host steal {fig['host_steal_ms']} ms"
+                  f"state {fig['final_state']} ({fig['final_reason']})  host steal {fig['host_steal_ms']} ms  "
+                  f"pressure feedback every {fig['pressure_feedback_divider']} SYNC"
                   + (f"  received {fig['subscriber_received']}" if sub else ""), flush=True)
             ph = fig["phases_us"]
             if ph:

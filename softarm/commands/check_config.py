@@ -23,9 +23,47 @@ def _fmt_rate(bits: float) -> str:
     return f"{bits / 1000:.1f} kbit/s"
 
 
+def bus_problems(cfg: Config, rate_hz: float | None = None) -> list[str]:
+    """Why the bus cannot carry the cyclic traffic at ``rate_hz`` (default ``loop.rate_hz``), each with its
+    fixes; empty when it can: the worst cycle must fit one period and the average load ``bus.load_budget``
+    (docs/can-protocol.md "Bus load")."""
+    from dataclasses import replace
+
+    from controller.service.boards_layout import layout_from_config
+    from drivers.can.busload import bus_load, cycle_schedule, max_rate_hz
+
+    layout = layout_from_config(cfg)
+    rate, bus = rate_hz or cfg.loop.rate_hz, cfg.bus
+    fdr = bus.fd_data_bitrate if bus.fd else None
+    load = bus_load(layout, rate, bus.bitrate, fdr)
+    sched = cycle_schedule(layout, rate, bus.bitrate, fdr)
+    problems: list[str] = []
+    if not sched.fits:
+        problems.append(f"the worst control cycle carries {sched.worst_bits:.0f} bit, one {1000 / rate:.3g} ms period "
+                        f"holds {sched.capacity_bits:.0f} at {bus.bitrate} bit/s: frames of one cycle would spill "
+                        f"into the next; lower loop.rate_hz, raise feedback_divider or bus.bitrate")
+    if load.load > bus.load_budget:
+        top = max_rate_hz(layout, bus.bitrate, bus.load_budget, fdr)
+        fixes = [f"lower loop.rate_hz to <= {math.floor(top)} Hz"]
+        for d in range(2, 101):
+            dl = replace(layout, valve=tuple(replace(v, feedback_divider=max(d, v.feedback_divider))
+                                             for v in layout.valve))
+            trial = bus_load(dl, rate, bus.bitrate, fdr)
+            if trial.load <= bus.load_budget:
+                fixes.append(f"raise boards.valve[*].feedback_divider to {d} ({trial.load:.1%})")
+                break
+        for br in BITRATES:
+            if br > bus.bitrate and bus_load(layout, rate, br, fdr).load <= bus.load_budget:
+                fixes.append(f"raise bus.bitrate to {br} ({bus_load(layout, rate, br, fdr).load:.1%})")
+                break
+        problems.append(f"worst-case CAN bus load {load.load:.1%} ({load.bits_per_s:.0f} bit/s of "
+                        f"{bus.bitrate} bit/s) at {rate:g} Hz exceeds bus.load_budget {bus.load_budget:.0%}; "
+                        + "; or ".join(fixes))
+    return problems
+
+
 def report(cfg: Config) -> tuple[list[str], list[str]]:
     """Summary lines and problems (a non-empty problem list means the configuration is refused)."""
-    from dataclasses import replace
 
     from controller.service.boards_layout import layout_from_config
     from drivers.can.busload import bus_load, cycle_schedule, max_rate_hz
@@ -83,27 +121,7 @@ def report(cfg: Config) -> tuple[list[str], list[str]]:
                      f"boards.watchdog_timeout_ms / feedback_timeout_ms: a run of lost frames that long is "
                      f"miscounted (still caught by the timeouts)")
 
-    problems: list[str] = []
-    if not sched.fits:
-        problems.append(f"the worst control cycle carries {sched.worst_bits:.0f} bit, one {1000 / rate:.3g} ms period "
-                        f"holds {sched.capacity_bits:.0f} at {bus.bitrate} bit/s: frames of one cycle would spill "
-                        f"into the next; lower loop.rate_hz, raise feedback_divider or bus.bitrate")
-    if load.load > bus.load_budget:
-        fixes = [f"lower loop.rate_hz to <= {math.floor(top)} Hz"]
-        for d in range(2, 101):
-            dl = replace(layout, valve=tuple(replace(v, feedback_divider=max(d, v.feedback_divider))
-                                             for v in layout.valve))
-            trial = bus_load(dl, rate, bus.bitrate, fdr)
-            if trial.load <= bus.load_budget:
-                fixes.append(f"raise boards.valve[*].feedback_divider to {d} ({trial.load:.1%})")
-                break
-        for br in BITRATES:
-            if br > bus.bitrate and bus_load(layout, rate, br, fdr).load <= bus.load_budget:
-                fixes.append(f"raise bus.bitrate to {br} ({bus_load(layout, rate, br, fdr).load:.1%})")
-                break
-        problems.append(f"worst-case CAN bus load {load.load:.1%} ({load.bits_per_s:.0f} bit/s of "
-                        f"{bus.bitrate} bit/s) at {rate:g} Hz exceeds bus.load_budget {bus.load_budget:.0%}; "
-                        + "; or ".join(fixes))
+    problems: list[str] = bus_problems(cfg)
     for v in layout.valve_by_joint:
         period_ms = 1000.0 * v.feedback_divider / rate
         if period_ms >= b.feedback_timeout_ms:

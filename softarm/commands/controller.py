@@ -44,6 +44,13 @@ def run(args: argparse.Namespace) -> int:
                     connect=tuple(args.connect or ()) if args.connect is not None else z.connect)
         cfg = with_overrides(cfg, zenoh=z)
     rate = args.rate or cfg.loop.rate_hz
+    from softarm.commands.check_config import bus_problems
+
+    bus_bad = bus_problems(cfg, rate)
+    if bus_bad:  # the boards' watchdog would trip on the lowest-priority board's starved frames
+        for why in bus_bad:
+            print(f"softarm controller: refusing to start: {why}")
+        return 2
     print(f"controller: {rate:g} Hz on {cfg.bus.interface} '{cfg.bus.channel}', robot '{z.robot}', "
           f"zenoh listen {list(z.listen)} connect {list(z.connect)}", flush=True)
     if cfg.perception.enabled:
