@@ -61,8 +61,7 @@ class SafetyConfig:
                                       doc="reference speed scale while the separation is unknown")
     resume_speed_rate_per_s: float = spec(5.0, lo=0.1, hi=1000.0, unit="1/s",
                                           doc="how fast the speed scale may rise again (it falls at once); "
-                                              "5/s: 0.2 s from a stop to full speed (2/s cost the suite's "
-                                              "slow hands ~0.5 s each, docs/experiments.md)")
+                                              "5/s: 0.2 s from a stop to full speed (docs/safety.md)")
     pfl: bool = spec(False, doc="power and force limiting: cap the arm's speed near a person (Annex A)")
     body_region: str = spec("hand", choices=list(BODY_REGIONS), doc="the region PFL protects (its limits)")
     preemptive_stiffness: bool = spec(False, doc="soften from separation and time to contact (composes with "
