@@ -258,10 +258,12 @@ def test_trajectory_rate_scales_the_profile() -> None:
     assert np.allclose(b.update(1.3), a.update(0.5))
 
 
-def test_check_config_warns_about_disabled_safety_functions() -> None:
+def test_check_config_warns_about_disabled_safety_functions(tmp_path: Path) -> None:
+    from controller.config.perception import StaticBoxConfig
     from controller.safety.config_check import safety_warnings
 
-    on = replace(CFG, perception=replace(CFG.perception, enabled=True),
+    box = StaticBoxConfig("table", (-1.0, -1.0, -0.5), (1.0, -0.1, 0.5))
+    on = replace(CFG, perception=replace(CFG.perception, enabled=True, static_boxes=(box,)),
                  stiffness=replace(CFG.stiffness, policy="cf_vst"),
                  safety=replace(CFG.safety, ssm=True, pfl=True, preemptive_stiffness=True))
     assert safety_warnings(on) == []
@@ -269,6 +271,12 @@ def test_check_config_warns_about_disabled_safety_functions() -> None:
     w = safety_warnings(off)
     assert any("contact_detection" in x for x in w) and any("safety.ssm" in x for x in w)
     assert any("perception.enabled" in x for x in safety_warnings(CFG))
+    # SSM without a static scene (no boxes, no learned background file): the table is a body
+    bare = replace(on, perception=replace(on.perception, static_boxes=(), cache_dir=str(tmp_path)))
+    assert any("no static scene for camera(s) cam0" in x for x in safety_warnings(bare))
+    learned = tmp_path / "bg.npz"
+    learned.write_bytes(b"x")  # the check is that one is in place; the service validates its content
+    assert safety_warnings(replace(bare, perception=replace(bare.perception, background_file=str(learned)))) == []
 
 
 def test_strike_bound_two_mass_model() -> None:

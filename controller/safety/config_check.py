@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from controller.config import Config
+from controller.perception.background import background_path
 
 
 def safety_warnings(cfg: Config) -> list[str]:
@@ -25,6 +26,13 @@ def safety_warnings(cfg: Config) -> list[str]:
                               ("preemptive_stiffness", s.preemptive_stiffness, "pre-emptive softening")):
             if not on:
                 out.append(f"safety.{key} is off: no {what}")
+        if (s.ssm or s.pfl or s.preemptive_stiffness) and not cfg.perception.static_boxes:
+            missing = [c.name for c in cfg.cameras if not background_path(cfg.perception, c).is_file()]
+            if missing:
+                out.append(f"no static scene for camera(s) {', '.join(missing)} (perception.static_boxes empty, no "
+                           "learned background file): every seen point counts as a body, the table too, and SSM "
+                           "keeps the arm in a protective stop; configure static_boxes or run softarm "
+                           "camera-background")
     if cfg.stiffness.policy in ("max", "constant"):
         out.append(f"stiffness.policy is {cfg.stiffness.policy}: the arm does not soften near a person "
                    "(cf_vst or combined do)")
