@@ -32,7 +32,7 @@ def safety_warnings(cfg: Config) -> list[str]:
                 out.append(f"no static scene for camera(s) {', '.join(missing)} (perception.static_boxes empty, no "
                            "learned background file): every seen point counts as a body, the table too, and SSM "
                            "keeps the arm in a protective stop; configure static_boxes or run softarm "
-                           "camera-background")
+                           "background learn")
     if cfg.stiffness.policy in ("max", "constant"):
         out.append(f"stiffness.policy is {cfg.stiffness.policy}: the arm does not soften near a person "
                    "(cf_vst or combined do)")
