@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from controller.config import load_config
 from drivers.zenoh_session import free_tcp_port
 from sim.procs.netns import fifo_prefix, in_netns, multicast_netns, netns_problem
 
@@ -509,7 +510,11 @@ def _camera_frames_stop(rig: Rig) -> None:
     rig.wait(vision_stale=False, timeout=3.0, after_seq=seq1)
     st = rig.status()
     back = [e for e in st["vision"]["events"] if not e["stale"] and e["t"] >= t_cont - 1e-3]
-    assert back and st["vision"]["speed_scale"] == 1.0 and st["state"] == "running", st["vision"]
+    # vision no longer limits the reference; a loop degraded by overruns on a loaded host still may
+    # (loop.degrade_*, docs/supervisor.md "Overruns") — that is the other safety function, not vision's
+    expected = load_config(rig.conf).loop.degrade_speed_scale if st["loop"]["degraded"] else 1.0
+    assert back and st["vision"]["speed_scale"] == expected and st["state"] == "running", (st["vision"],
+                                                                                          st["loop"]["degraded"])
     window = rig.samples(seq0 - 1)
     assert_seq(window)
     assert_safe_samples(window)
