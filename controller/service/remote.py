@@ -77,6 +77,7 @@ class RemoteInterface:
         # cause the loop (and the loop takes the GIL back after one switch interval in any case)
         self.gateway_max_s = 0.0
         self.gateway_max_cpu_s = 0.0
+        self.gateway_max_cpu_by: dict[str, float] = {}  # the same per kind: put, get, status
         self._gateway = threading.Thread(target=self._serve, name="softarm-gateway", daemon=True)
         self.publisher.start()
         self._gateway.start()
@@ -94,7 +95,9 @@ class RemoteInterface:
     def gateway_stats(self) -> dict[str, Any]:
         """Inputs the gateway handled, the longest one (µs wall and CPU), errors, gets waiting for the loop."""
         return {"handled": self.gateway_handled, "max_us": round(self.gateway_max_s * 1e6, 1),
-                "max_cpu_us": round(self.gateway_max_cpu_s * 1e6, 1), "errors": self.gateway_errors,
+                "max_cpu_us": round(self.gateway_max_cpu_s * 1e6, 1),
+                "max_cpu_us_by": {k: round(v * 1e6, 1) for k, v in self.gateway_max_cpu_by.items()},
+                "errors": self.gateway_errors,
                 "pending": len(self._pending)}
 
     def _op(self, key: Any) -> str:
@@ -186,9 +189,10 @@ class RemoteInterface:
             ok, why = set_fifo(self._gateway_prio)
             if not ok:
                 log.info("command gateway thread: %s", why)
-        handlers = ((self._sub, self._on_put), (self._cmd_q, self._on_query), (self._status_q, self._on_status))
+        handlers = ((self._sub, self._on_put, "put"), (self._cmd_q, self._on_query, "get"),
+                    (self._status_q, self._on_status, "status"))
         while not self._stop.is_set():
-            for source, handle in handlers:
+            for source, handle, kind in handlers:
                 for _ in range(DRAIN_PER_POLL):
                     try:
                         item = source.try_recv()
@@ -208,6 +212,8 @@ class RemoteInterface:
                     self.gateway_handled += 1
                     self.gateway_max_s = max(self.gateway_max_s, dt)
                     self.gateway_max_cpu_s = max(self.gateway_max_cpu_s, dc)
+                    if dc > self.gateway_max_cpu_by.get(kind, 0.0):
+                        self.gateway_max_cpu_by[kind] = dc
             if self._pending:
                 self._answer_pending(time.monotonic())
             self._stop.wait(POLL_S)
