@@ -134,6 +134,17 @@ def _save(fig: Any, out: Path, name: str) -> str:
     return name
 
 
+def plot_contact_forces(ax: Any, forces: dict[str, tuple[np.ndarray, np.ndarray]]) -> tuple[bool, float]:
+    """Each touched body region's true contact force against time (regions that never exceed 1 N are left
+    out); returns whether any was drawn and the peak."""
+    drew, peak = False, 0.0
+    for region, (ft, f) in forces.items():
+        if np.size(f) and np.max(f) > 1.0:
+            peak = max(peak, float(np.max(f)))
+            ax.plot(ft, f, lw=1.2, label=f"{region} (peak {np.max(f):.0f} N)")
+            drew = True
+    return drew, peak
+
 def write_realtime_plots(out: Path, cfg: Config, sc: Any, states: list[dict[str, Any]], t: NDArray[np.float64],
                          truth: list[dict[str, Any]], forces: dict[str, tuple[Any, Any]],
                          summary: dict[str, Any]) -> list[str]:
@@ -214,12 +225,7 @@ def write_realtime_plots(out: Path, cfg: Config, sc: Any, states: list[dict[str,
     axes[4].set_ylabel("stiffness\n(% of MAX)")
     axes[4].legend(fontsize=7, ncol=3, loc="lower right")
 
-    drew, peak = False, 0.0
-    for region, (ft, f) in forces.items():
-        if np.size(f) and np.max(f) > 1.0:
-            peak = max(peak, float(np.max(f)))
-            axes[5].plot(ft, f, lw=1.2, label=f"{region} (peak {np.max(f):.0f} N)")
-            drew = True
+    drew, peak = plot_contact_forces(axes[5], forces)
     axes[5].axhline(ISO["hand"]["transient_n"], color="red", lw=0.8, ls="--", label="ISO/TS 15066 hand, transient")
     axes[5].axhline(ISO["hand"]["quasi_static_n"], color="orange", lw=0.8, ls="--", label="hand, quasi-static")
     if not drew:
@@ -341,12 +347,7 @@ def _contact_plot(out: Path, cfg: Config, t: NDArray[np.float64], residual: NDAr
     axes[1].set_yticks([k + 0.4 for k in range(len(names))], names)
     axes[1].set_ylim(-0.1, len(names))
     axes[1].set_ylabel("reaction")
-    drew, peak = False, 0.0
-    for region, (ft, f) in forces.items():
-        if np.size(f) and np.max(f) > 1.0:
-            peak = max(peak, float(np.max(f)))
-            axes[2].plot(ft, f, lw=1.2, label=f"{region} (peak {np.max(f):.0f} N)")
-            drew = True
+    drew, peak = plot_contact_forces(axes[2], forces)
     region = (summary.get("hand") or {}).get("region", "hand")
     lim = ISO.get(region, ISO["hand"])
     axes[2].axhline(lim["transient_n"], color="red", lw=0.8, ls="--", label=f"ISO/TS 15066 {region}, transient")
