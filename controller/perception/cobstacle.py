@@ -6,7 +6,8 @@ Works for any C-space dimension N (3 for the arm, 2 for the paper's Fig. 7-8 sim
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import logging
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -100,3 +101,18 @@ def grid_axes(limits: NDArray[np.float64] | list[float], cells: int) -> tuple[ND
         edges = np.linspace(-lim, lim, cells + 1)
         out.append(0.5 * (edges[:-1] + edges[1:]))
     return tuple(out)
+
+
+#: the C-Force's per-snapshot work, run by perception before a snapshot is swapped in for the loop
+Prepare = Callable[[CObstacleSnapshot], None]
+
+
+def run_prepare(prepare: Prepare, snap: CObstacleSnapshot) -> bool:
+    """``prepare(snap)``; False (logged) when it raised: the loop's own call would redo and report it, and a
+    failing prepare must never stop perception."""
+    try:
+        prepare(snap)
+    except Exception:  # noqa: BLE001
+        logging.getLogger(__name__).exception("C-Force prepare failed")
+        return False
+    return True

@@ -41,7 +41,7 @@ from numpy.typing import NDArray
 from controller.config import Config
 from controller.control.arm_model import ArmModel
 from controller.perception.bodies_msg import bodies_key, encode_bodies
-from controller.perception.cobstacle import CObstacleSnapshot
+from controller.perception.cobstacle import CObstacleSnapshot, Prepare, run_prepare
 from controller.perception.growth import arm_cap_m, cspace_levers, dilate, growth_cells
 from controller.perception.mapper import CObstacleMapper
 from controller.perception.picture import encode_picture, picture_key
@@ -49,7 +49,6 @@ from controller.perception.precompute import ArmDepthIndex
 from controller.perception.worker import PerceptionWorker, QAtSource, QSource
 
 log = logging.getLogger(__name__)
-Prepare = Callable[[CObstacleSnapshot], None]
 
 
 def fuse(snaps: Sequence[CObstacleSnapshot], names: Sequence[str] = (),
@@ -293,12 +292,8 @@ class FusedWorker:
                                 ", ".join(w.camera.name for w in self.workers if w not in fresh))
             self.used = names
             self._fuse_ms.append(float(fused.stats["fuse_ms"]))
-            if self._prepare is not None:
-                try:
-                    self._prepare(fused)
-                except Exception:  # the loop's own call would redo (and report) it; never kill perception
-                    self.prepare_errors += 1
-                    log.exception("C-Force prepare failed")
+            if self._prepare is not None and not run_prepare(self._prepare, fused):
+                self.prepare_errors += 1
             self._snapshot = fused  # the swap the loop sees
             self.fusions += 1
             wall = time.time() - (now - fused.stamp)

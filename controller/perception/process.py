@@ -30,13 +30,12 @@ from collections.abc import Callable
 from typing import Any
 
 from controller.config import Config, config_from_dict, dump_config
-from controller.perception.cobstacle import CObstacleSnapshot
+from controller.perception.cobstacle import CObstacleSnapshot, Prepare, run_prepare
 from controller.perception.precompute import geometry_from_config
 from controller.perception.shm import ChannelLayout, QHistory, SnapshotChannel
 from drivers.camera.wire import depth_key
 
 log = logging.getLogger(__name__)
-Prepare = Callable[[CObstacleSnapshot], None]
 STATUS_PERIOD_S = 0.5
 RESTART_AFTER_S = 2.0
 READY_TIMEOUT_S = 600.0  # a fresh install builds the arm depth index first (minutes at 64^3)
@@ -262,11 +261,8 @@ class PerceptionProcess:
             return
         self._seen = count
         self.received += 1
-        try:
-            self._prepare(snap)
-        except Exception:  # the loop's own call would redo (and report) it; never kill perception
+        if not run_prepare(self._prepare, snap):
             self.prepare_errors += 1
-            log.exception("C-Force prepare failed")
         self._ready = snap  # the swap the loop sees, after the heavy work
         self._last_frame_clock = self.clock()
 

@@ -11,16 +11,14 @@ frame clock of their own) the worker's ``vision_stale(now)`` by snapshot age.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
 from typing import Any
 
 from controller.config import Config
-from controller.perception.cobstacle import CObstacleSnapshot
+from controller.perception.cobstacle import CObstacleSnapshot, Prepare, run_prepare
 from controller.perception.fusion import FusedWorker
 from controller.perception.worker import PerceptionWorker, QSource
 
 log = logging.getLogger(__name__)
-Prepare = Callable[[CObstacleSnapshot], None]
 
 
 class PreparingWorker(PerceptionWorker):
@@ -36,11 +34,8 @@ class PreparingWorker(PerceptionWorker):
     def process(self, item: Any) -> CObstacleSnapshot | None:
         snap = super().process(item)
         if snap is not None:
-            try:
-                self._prepare(snap)
-            except Exception:  # the loop's own call would redo (and report) it; never kill perception
+            if not run_prepare(self._prepare, snap):
                 self.prepare_errors += 1
-                log.exception("C-Force prepare failed")
             self._ready = snap  # the swap the loop sees, after the heavy work
         return snap
 
