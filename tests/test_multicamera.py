@@ -158,6 +158,14 @@ def test_sim_vision_two_cameras_and_a_dropped_one(two) -> None:
     assert used[0] == 2 or used[1] == 2
     assert used[-1] == 1, "after cam1 stopped the map comes from cam0 alone"
     assert v.log[-1]["occluded"] > max(e["occluded"] for e in v.log[:5])  # cam0 alone: the grey is back
+    # issue 20: what the dropped camera last saw occupied stays in the fused map (the FusedWorker's memory)
+    last1, fused = v.cams[1].snapshot, v.latest()
+    assert last1 is not None and fused is not None
+    seen1 = last1.occupied & ~last1.occluded if last1.occluded is not None else last1.occupied
+    assert seen1.any() and not (seen1 & ~fused.occupied).any()
+    assert fused.stats["cameras_remembered"] == 1.0 and v.memory.remembered == ("cam1",)
+    own = v.cams[0].snapshot
+    assert own is not None and int(fused.occupied.sum()) > int(own.occupied.sum())
 
 
 def test_neither_view_marks_the_arm_itself() -> None:

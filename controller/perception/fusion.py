@@ -198,6 +198,53 @@ class Remembered:
         return self._grown
 
 
+class CameraMemory:
+    """What cameras whose frames stopped last saw occupied, grown, added to the fused map (module docstring).
+
+    One implementation for every fusing source: the service's :class:`FusedWorker` and the lock-step
+    ``SimVision`` with several cameras, so a simulated camera dying tests what the service does."""
+
+    def __init__(self, cfg: Config, q_source: QSource | None) -> None:
+        self.cfg = cfg
+        self._q_source = q_source
+        self._levers = cspace_levers(ArmModel.from_config(cfg.robot))
+        self._memory: dict[str, Remembered] = {}
+        self.remembered: tuple[str, ...] = ()
+        """Cameras whose last occupancy (grown) is in the newest fused snapshot."""
+
+    def apply(self, fused: CObstacleSnapshot, cameras: Sequence[tuple[str, CObstacleSnapshot | None, bool]],
+              now: float) -> CObstacleSnapshot:
+        """``fused`` plus the grown last seen occupancy of every camera ``(name, last snapshot, forget)`` whose
+        ``forget`` is False (its frames stopped); a camera with ``forget`` (fresh: it is in ``fused``; or knocked:
+        its map is wrong) or without a snapshot is dropped from the memory."""
+        pc = self.cfg.perception
+        extra: NDArray[np.bool_] | None = None
+        names, growth = [], 0.0
+        for name, last, forget in cameras:
+            if forget or last is None:
+                self._memory.pop(name, None)
+                continue
+            m = self._memory.get(name)
+            if m is None or m.base is not last:
+                seen = last.occupied & ~last.occluded if last.occluded is not None else last.occupied
+                q = self._q_source() if self._q_source is not None else None
+                # no arm state: no growth at all (a map grown into the arm would give the C-Force no direction)
+                cap = arm_cap_m(dataclasses.replace(last, occupied=seen), np.asarray(q, dtype=float), self._levers,
+                                pc.fallback_growth_max_m) if q is not None else 0.0
+                m = self._memory[name] = Remembered(last, seen, cap)
+            g = m.grown(min(pc.fallback_human_speed_mps * max(0.0, now - last.stamp), m.cap_m), self._levers)
+            extra = g if extra is None else extra | g
+            names.append(name)
+            growth = max(growth, m.growth_m)
+        self.remembered = tuple(names)
+        if extra is None:
+            return fused
+        occ = fused.occupied | extra
+        return dataclasses.replace(fused, occupied=occ, stats={
+            **fused.stats, "occupied_cells": float(np.count_nonzero(occ)), "cameras_remembered": float(len(names)),
+            "remembered_growth_m": growth})
+
+
 class FusedWorker:
     """One :class:`PerceptionWorker` per configured camera, their snapshots fused on the workers' threads.
 
@@ -228,12 +275,7 @@ class FusedWorker:
         self.used: tuple[str, ...] = ()
         """Cameras in the newest fused snapshot."""
         self.degraded_events: deque[tuple[float, tuple[str, ...]]] = deque(maxlen=32)
-        # cameras whose frames stopped: their last snapshot, the growth cap at the arm, the grown seen occupancy
-        self._q_source = q_source
-        self._levers = cspace_levers(ArmModel.from_config(cfg.robot))
-        self._memory: dict[str, Remembered] = {}
-        self.remembered: tuple[str, ...] = ()
-        """Cameras whose last occupancy (grown) is in the newest fused snapshot."""
+        self.memory = CameraMemory(cfg, q_source)  # cameras whose frames stopped: their last occupancy, grown
         self._fuse_ms: deque[float] = deque(maxlen=256)
 
     # ------------------------------------------------------------------ lifecycle
@@ -280,7 +322,8 @@ class FusedWorker:
             names = tuple(w.camera.name for w in fresh)
             fused = fuse([w.latest() for w in fresh], names,  # type: ignore[misc]
                          grey_counts=self.cfg.perception.grey_policy == "occupied")
-            fused = self._with_remembered(fused, fresh, now)
+            fused = self.memory.apply(fused, [(w.camera.name, w.latest(), w in fresh or w.pose_monitor.untrusted)
+                                              for w in self.workers], now)
             # a knocked camera is left out of the map but not out of the report
             resid = [w.pose_monitor.residual for w in self.workers if not math.isnan(w.pose_monitor.residual)]
             fused = dataclasses.replace(fused, stats={**fused.stats, "pose_residual": max(resid, default=math.nan),
@@ -303,39 +346,12 @@ class FusedWorker:
             if self._bodies_pub is not None:  # every fusion, like a single camera's every frame
                 self._bodies_pub.put(encode_bodies(fused, wall, "+".join(names)))
 
-    def _with_remembered(self, fused: CObstacleSnapshot, fresh: list[PerceptionWorker],
-                         now: float) -> CObstacleSnapshot:
-        """``fused`` plus the grown last occupancy of every camera whose frames stopped (module docstring)."""
-        pc = self.cfg.perception
-        extra: NDArray[np.bool_] | None = None
-        names, growth = [], 0.0
-        for w in self.workers:
-            name = w.camera.name
-            last = w.latest()
-            if w in fresh or last is None or w.pose_monitor.untrusted:
-                self._memory.pop(name, None)
-                continue
-            m = self._memory.get(name)
-            if m is None or m.base is not last:
-                seen = last.occupied & ~last.occluded if last.occluded is not None else last.occupied
-                q = self._q_source() if self._q_source is not None else None
-                # no arm state: no growth at all (a map grown into the arm would give the C-Force no direction)
-                cap = arm_cap_m(dataclasses.replace(last, occupied=seen), q, self._levers, pc.fallback_growth_max_m) \
-                    if q is not None else 0.0
-                m = self._memory[name] = Remembered(last, seen, cap)
-            g = m.grown(min(pc.fallback_human_speed_mps * max(0.0, now - last.stamp), m.cap_m), self._levers)
-            extra = g if extra is None else extra | g
-            names.append(name)
-            growth = max(growth, m.growth_m)
-        self.remembered = tuple(names)
-        if extra is None:
-            return fused
-        occ = fused.occupied | extra
-        return dataclasses.replace(fused, occupied=occ, stats={
-            **fused.stats, "occupied_cells": float(np.count_nonzero(occ)), "cameras_remembered": float(len(names)),
-            "remembered_growth_m": growth})
-
     # ------------------------------------------------------------------ output
+
+    @property
+    def remembered(self) -> tuple[str, ...]:
+        """Cameras whose last occupancy (grown) is in the newest fused snapshot."""
+        return self.memory.remembered
 
     def latest(self) -> CObstacleSnapshot | None:
         return self._snapshot

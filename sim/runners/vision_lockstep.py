@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from controller.config import Config
 from controller.control.arm_model import ArmModel
 from controller.perception.cobstacle import CObstacleSnapshot
-from controller.perception.fusion import fuse
+from controller.perception.fusion import CameraMemory, fuse
 from controller.perception.mapper import CObstacleMapper
 from controller.perception.precompute import ArmDepthIndex, geometry_from_config, load_or_build
 from sim.plant.arm import SoftArmPlant
@@ -105,7 +105,8 @@ class SimVision:
     own rate, latency, noise stream and precomputed index; with more than one, the snapshot is their per-cell
     fusion (controller/perception/fusion.py) over the cameras that delivered within
     ``perception.stale_after_ms`` — :meth:`drop_camera` takes one away to show the map degrading to the
-    others."""
+    others, with what the dropped one last saw occupied kept and grown (``CameraMemory``, as the service's
+    ``FusedWorker`` does)."""
 
     def __init__(self, cfg: Config, scene: Scene, q_true: QSource, q_estimate: QSource | None = None, *,
                  seed: int = 0, index: ArmDepthIndex | None = None, processing_s: float = 0.0,
@@ -142,6 +143,8 @@ class SimVision:
         self.stale_s = cfg.perception.stale_after_ms * 1e-3
         self._snapshot: CObstacleSnapshot | None = None
         self.dead: dict[str, float] = {}
+        # several cameras: a dead one's last occupancy stays in the fused map, grown (the service's FusedWorker code)
+        self.memory = CameraMemory(cfg, self.q_estimate)
         self.processed = 0
         self.update_ms: list[float] = []
         self.log: list[dict[str, Any]] = []  # per processed frame: times, cells, distance estimate
@@ -183,6 +186,7 @@ class SimVision:
             fresh = [c for c in self.cams if c.snapshot is not None and now - c.last_processed <= self.stale_s]
             snap = fuse([c.snapshot for c in fresh], [c.name for c in fresh],  # type: ignore[misc]
                         grey_counts=self.cfg.perception.grey_policy == "occupied")
+            snap = self.memory.apply(snap, [(c.name, c.snapshot, c in fresh) for c in self.cams], now)
         assert snap is not None
         self._snapshot = snap
         self.processed += 1
