@@ -187,6 +187,7 @@ perception:
   fallback_contact: true
   fallback_contact_scale: 0.75
   fallback_retreat: true
+  fallback_retract_m: 0.1
   cpu_affinity: []
   nice: 0
   isolation: process

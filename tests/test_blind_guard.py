@@ -14,6 +14,7 @@ from controller.perception.growth import cspace_levers
 from controller.safety.blind_guard import (
     CLEAR_S,
     HOLD_MARGIN,
+    RETRACT_SPEED_MPS,
     BlindContact,
     Retreat,
     cspace_distance,
@@ -146,6 +147,47 @@ def test_retreat_is_bounded_by_joint_speed_travel_limits_and_remembered_obstacle
         t += 0.002
         h += far.step(t, h)
     assert h[2] >= -(ARM.limits[2] - 0.05) - 1e-9 and not far.active
+
+
+def test_retract_after_a_float_goes_along_the_push_bounded_then_holds() -> None:
+    """After a blind float the hold point moves on along the residual (the way the body pushed the arm) at the
+    Cartesian speed bound, for the given distance, within the whole loss's travel budget and the limits."""
+    q = np.array([0.1, -0.2, 0.0])
+    levers = cspace_levers(ARM)
+    vmax = np.asarray(CFG.control.max_velocity_radps)
+    rt = Retreat(ARM, vmax, 0.15, levers)
+    rt.enter(1.0, [], q, measure=False)
+    assert not rt.active
+    push = (0.4, -0.3, 0.05)
+    assert rt.retract(1.0, push, 0.1) and rt.active and rt.retracting
+    h, t, speeds = q.copy(), 1.0, []
+    while rt.active and t < 3.0:
+        t += 0.002
+        step = rt.step(t, h)
+        speeds.append(float(np.sum(levers * np.abs(step))) / 0.002)
+        assert np.all(np.abs(step) <= vmax * 0.002 + 1e-12)
+        h += step
+    d = h - q
+    assert np.all(np.sign(d) == np.sign(push)), "along the push, joint by joint"
+    assert np.allclose(d / np.linalg.norm(d), np.asarray(push) / np.linalg.norm(push), atol=1e-9)
+    assert 0.09 < rt.travel_m <= 0.1 + 1e-9 and max(speeds) <= RETRACT_SPEED_MPS + 1e-9
+    assert not rt.active and np.allclose(rt.step(t + 0.01, h), 0.0), "then it holds"
+    # the loss's budget (0.15 m) bounds the next retract; then none is left
+    assert rt.retract(t, (-0.2, 0.0, 0.0), 0.1)
+    while rt.active and t < 6.0:
+        t += 0.002
+        h += rt.step(t, h)
+    assert rt.travel_m <= 0.15 + 1e-9 and rt.travel_m > 0.14
+    assert not rt.retract(t, (-0.2, 0.0, 0.0), 0.1)
+    # no direction, no distance: nothing
+    fresh = Retreat(ARM, vmax, 0.15, levers)
+    fresh.enter(0.0, [], q, measure=False)
+    assert not fresh.retract(0.0, (0.0, 0.0, 0.0), 0.1) and not fresh.retract(0.0, push, 0.0)
+    assert not fresh.retract(0.0, (math.nan, 0.1, 0.0), 0.1)
+    # leaving a remembered obstacle's cells is allowed; entering new ones ends it
+    assert fresh.retract(0.0, push, 0.1)
+    assert np.any(fresh.step(0.002, q, blocked=lambda x: True) != 0.0), "inside one already: keep getting out"
+    assert np.allclose(fresh.step(0.004, q, blocked=lambda x: bool(x[0] > q[0])), 0.0) and not fresh.active
 
 
 def test_occupied_at_reads_the_nearest_cell() -> None:

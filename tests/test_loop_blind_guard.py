@@ -118,5 +118,11 @@ def test_a_contact_while_blind_floats_the_arm_soft_and_it_holds_where_pushed() -
         # near where it was pushed, not pulled back to where it was (q3 = 0): the muscles' own elasticity at the
         # float's low P_t brings it part of the way (measured: pushed to 0.60, held at 0.29-0.48 rad)
         assert np.min(after[:, 2]) > 0.4 * q_pushed[2]
+        # ... and since the float ended, the hold point retracted on along the push (the way the body pushed
+        # it: +q3), so a body dwelling where it pushed from is not met again
+        assert svc.retreat is not None and svc.retreat.retracts >= 1
+        assert np.median(after[:, 2]) > q_pushed[2] and svc.hold.q[2] > q_pushed[2] + 0.1
+        assert svc.hold.q[2] <= svc.arm.limits[2] - 0.05 + 1e-9
+        assert svc.retreat.travel_m <= cfg.perception.fallback_retract_m + 1e-9
     finally:
         r.close()

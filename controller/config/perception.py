@@ -127,6 +127,10 @@ class PerceptionConfig:
                                          doc="vision lost: safety.contact_threshold_nm times this")
     fallback_retreat: bool = spec(True, doc="vision lost: the arm retreats, bounded by fallback_growth_max_m, "
                                             "from a body tracked as still approaching at the loss")
+    fallback_retract_m: float = spec(0.1, lo=0.0, hi=1.0, unit="m",
+                                     doc="vision lost: after a blind contact's float the arm moves on this far "
+                                         "(Cartesian bound) along the direction the body pushed it, then holds "
+                                         "(0 = hold where pushed; controller/safety/blind_guard.py)")
     cpu_affinity: tuple[int, ...] = spec([], lo=0, hi=4095,
                                          doc="isolation process: CPUs the perception process runs on; [] = any")
     nice: int = spec(0, lo=0, hi=19,

@@ -22,6 +22,19 @@ Two parts the service runs while vision is lost (``controller.safety.vision_fall
   next hold point lies in the grown remembered map: a bounded retreat along the worst-case approach, where
   the grown map alone (capped at the arm) stops pushing. Tracks (``BodyTrack``) are not used: with no
   learned background the static/dynamic split is degraded and they follow the table.
+- :meth:`Retreat.retract` — after a blind float the arm must not stay where the body pushed it: a body that
+  dwells there is met again (the float is not neutral: the muscles' own elasticity at the float's low P_t
+  pulls the arm back into it; suite seeds 10005/10006 hit again 0.5-1.3 s after the first touch at 100-250 N).
+  When the float ends, the hold point moves on along the residual at the detection that started the float
+  (the joint-space direction the body pushed the arm, tau_ext = J^T F: moving along it moves the contact
+  point along F, away from the body; later detections in the same float can be the muscles' pull back)
+  at ``RETRACT_SPEED_MPS`` (Cartesian bound), for ``perception.fallback_retract_m``, within the same
+  joint-limit, travel (``fallback_growth_max_m`` over the whole loss) and remembered-map bounds; then it holds.
+  From a blind contact on (for the rest of this loss of vision) the remembered map's repulsion F_R is left
+  out of the torque: the contact proved the map wrong around the arm (a body is where it had none, or has
+  pushed the arm into its grown region), and there F_R at its clamp (40 Nm) threw the held arm back into
+  the dwelling body (seed 10005: 99.6 N second hit with it, 64.6 N first touch only without it); the
+  measured push direction is what the retract follows instead.
 """
 
 from __future__ import annotations
@@ -46,6 +59,15 @@ HOLD_MARGIN = 1.3
 HOLD_FLOOR = 0.1
 #: joints stay this far inside their limits when retreating (rad)
 RETREAT_LIMIT_MARGIN_RAD = 0.05
+#: the retract after a blind float: Cartesian speed bound of the hold point (sum rho_j |dq_j/dt|, m/s)
+RETRACT_SPEED_MPS = 0.25
+#: ... and no retract when less travel than this is left of the loss's budget (m)
+RETRACT_MIN_M = 0.005
+#: while retracting the hold point may lead the arm by this much per joint (rad; the hold's yield band then),
+#: and it waits for the arm beyond RETRACT_WAIT of it: the PD pulls (Kp * lead) against the muscles' own
+#: elasticity at low P_t, which a hold point within the 0.03 rad yield band could not (it stayed put)
+RETRACT_LEAD_RAD = 0.15
+RETRACT_WAIT = 0.7
 
 
 def holding_pt(muscles: MuscleModel, q: FloatArray, tau: FloatArray, pt_max: float) -> FloatArray:
@@ -77,6 +99,7 @@ class BlindContact:
         self.last_t = math.nan
         self.first_t = math.nan
         self.last_event: ContactEvent | None = None
+        self.push_nm: tuple[float, ...] | None = None  # the residual at the detection that started the float
         self._clear_since = math.nan
 
     def reset(self) -> None:
@@ -98,6 +121,8 @@ class BlindContact:
             return self.floating
         ev = self.detector.update(t, residual, q)
         if ev is not None:
+            if not self.floating:  # the detection that starts a float: the push's direction (later ones may be
+                self.push_nm = ev.residual_nm  # the muscles' elastic pull back, seen as the opposite torque)
             self.floating, self.contacts, self.last_t, self.last_event = True, self.contacts + 1, t, ev
             self.recent += 1
             if self.first_t != self.first_t:
@@ -173,7 +198,8 @@ def measure_approach(history: Sequence[CObstacleSnapshot], q: FloatArray) -> App
 
 
 class Retreat:
-    """The hold point's bounded retreat from a body still approaching at the loss (module docstring)."""
+    """The hold point's bounded retreat from a body still approaching at the loss, and its retract along the
+    residual after a blind float (module docstring)."""
 
     def __init__(self, arm: ArmModel, max_speed_radps: Sequence[float], max_travel_m: float,
                  levers: FloatArray) -> None:
@@ -185,10 +211,16 @@ class Retreat:
         self.rate = np.zeros(arm.n)  # rad/s along the retreat direction
         self.travel_m = 0.0          # Cartesian bound of the arm's motion so far (sum rho_j |dq_j|)
         self._t = math.nan
+        self.retracting = False      # the current motion is a retract after a blind float (not an approach)
+        self.retracts = 0
+        self._stop_at_m = math.inf   # this motion's end (travel_m), the loss's bound applying too
 
-    def enter(self, now: float, history: Sequence[CObstacleSnapshot], q: FloatArray) -> None:
-        self.approach = a = measure_approach(history, q)
-        self._t, self.travel_m = now, 0.0
+    def enter(self, now: float, history: Sequence[CObstacleSnapshot], q: FloatArray,
+              measure: bool = True) -> None:
+        """Vision lost at ``now``: a fresh travel budget; with ``measure``, the retreat from a body still
+        approaching (:func:`measure_approach`)."""
+        self.approach = a = measure_approach(history, q) if measure else None
+        self._t, self.travel_m, self.retracting, self._stop_at_m = now, 0.0, False, math.inf
         if a is not None:
             cell = history[-1].cell_size
             self.rate = np.asarray(a.away, dtype=float) * cell * a.rate_cells_s
@@ -196,27 +228,51 @@ class Retreat:
             if m > 1.0:
                 self.rate /= m  # within the joint speed limits, direction kept
 
+    def retract(self, now: float, residual_nm: Sequence[float], distance_m: float) -> bool:
+        """After a blind float: move the hold point along ``residual_nm`` (the direction the body pushed the
+        arm) for ``distance_m`` more of Cartesian travel; False (no motion) without a direction or budget."""
+        r = np.asarray(residual_nm, dtype=float)[:self.vmax.size]
+        lev = float(np.sum(self.levers * np.abs(r)))
+        if not (distance_m > 0.0 and lev > 1e-12 and np.all(np.isfinite(r))) or \
+                self.travel_m >= self.max_travel_m - RETRACT_MIN_M:
+            return False
+        rate = r * (RETRACT_SPEED_MPS / lev)  # Cartesian bound sum rho_j |qd_j| = RETRACT_SPEED_MPS
+        m = float(np.max(np.abs(rate) / self.vmax))
+        self.rate = rate / m if m > 1.0 else rate
+        self.approach = Approach(0.0, tuple(float(x) for x in r / float(np.linalg.norm(r))), 0.0)
+        self.retracting, self.retracts = True, self.retracts + 1
+        self._stop_at_m = self.travel_m + distance_m
+        self._t = now
+        return True
+
     def leave(self) -> None:
         self.approach = None
         self._t = math.nan
+        self.retracting = False
 
     @property
     def active(self) -> bool:
         return self.approach is not None
 
-    def step(self, now: float, q_hold: FloatArray, blocked: Callable[[FloatArray], bool] | None = None) -> FloatArray:
+    def step(self, now: float, q_hold: FloatArray, blocked: Callable[[FloatArray], bool] | None = None,
+             q: FloatArray | None = None) -> FloatArray:
         """The hold point's step this cycle; ends (for good) at the travel bound, a joint limit or where
-        ``blocked`` (a remembered obstacle) says the next point is occupied."""
+        ``blocked`` (a remembered obstacle) says the next point is occupied (and this one is not). A retract
+        waits while the hold point leads the arm ``q`` by more than RETRACT_WAIT * RETRACT_LEAD_RAD."""
         dq = np.zeros(q_hold.size)
         t0, self._t = self._t, now
         if self.approach is None or t0 != t0 or now <= t0:
             return dq
+        if self.retracting and q is not None and \
+                float(np.max(np.abs(q_hold - q))) > RETRACT_WAIT * RETRACT_LEAD_RAD:
+            return dq
         dq = self.rate * (now - t0)
         nxt = q_hold + dq
         travel = float(np.sum(self.levers * np.abs(dq)))
-        if np.any(np.abs(nxt) > self.lim) or self.travel_m + travel > self.max_travel_m or \
-                (blocked is not None and blocked(nxt)):
+        if np.any(np.abs(nxt) > self.lim) or self.travel_m + travel > min(self.max_travel_m, self._stop_at_m) or \
+                (blocked is not None and blocked(nxt) and not blocked(q_hold)):  # leaving a cell is fine
             self.approach = None
+            self.retracting = False
             return np.zeros(q_hold.size)
         self.travel_m += travel
         return dq

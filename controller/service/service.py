@@ -43,7 +43,14 @@ from controller.control.estimator import JointEstimator
 from controller.control.trajectory import PointToPoint
 from controller.perception.cobstacle import CObstacleSnapshot
 from controller.perception.shm import QHistory, q_history_for
-from controller.safety.blind_guard import APPROACH_HISTORY_S, BlindContact, Retreat, holding_pt, occupied_at
+from controller.safety.blind_guard import (
+    APPROACH_HISTORY_S,
+    RETRACT_LEAD_RAD,
+    BlindContact,
+    Retreat,
+    holding_pt,
+    occupied_at,
+)
 from controller.safety.bus_plausibility import BusPlausibility
 from controller.safety.contact import ContactEvent
 from controller.safety.layer import SafetyLayer
@@ -174,7 +181,7 @@ class ControllerService:
                                           pc.fallback_contact_scale, sc.contact_limit_margin_rad) \
             if pc.fallback_contact else None
         self.retreat = Retreat(self.arm, c.max_velocity_radps, pc.fallback_growth_max_m, self.fallback.levers) \
-            if pc.fallback_retreat else None
+            if pc.fallback_retreat or pc.fallback_retract_m > 0.0 else None
         self._snap_history: deque[CObstacleSnapshot] = deque(maxlen=16)  # the last ~0.3 s of camera maps
         self._kd = np.asarray(c.kd_nms_per_rad[:n], dtype=float)  # the blind float's damping
         self.sat_watch = SaturationWatch(force_limits(cfg.cforce.max_force_nm, n).tolist(), c.hold_no_progress_s,
@@ -487,7 +494,8 @@ class ControllerService:
             if self.blind_contact is not None:
                 self.blind_contact.reset()
             if self.retreat is not None and self.fallback.params.hold:
-                self.retreat.enter(now, list(self._snap_history), self.estimator.q)
+                self.retreat.enter(now, list(self._snap_history), self.estimator.q,
+                                   self.cfg.perception.fallback_retreat)
                 if self.retreat.active:
                     self.fallback.held = True
             if self.fallback.held:
@@ -506,6 +514,7 @@ class ControllerService:
                 self.blind_contact.reset()
             if self.retreat is not None:
                 self.retreat.leave()
+            self.hold.yield_rad = self.cfg.control.hold_yield_rad
             if was_held:
                 self._resume(now, "vision back: resumed")
             else:
@@ -571,12 +580,15 @@ class ControllerService:
 
     def _blind_guard(self, now: float, q: FloatArray, qd: FloatArray) -> None:
         """Vision lost (controller.safety.blind_guard): a detected contact floats the arm (tau = G - Kd qd) at the
-        softest P_t that holds it, the hold point following the arm; a body still approaching at the loss moves
-        the hold point away from it (bounded)."""
-        bc, h = self.blind_contact, self.hold
+        softest P_t that holds it, the hold point following the arm, and when it ends the hold point retracts
+        along the push (bounded); a body still approaching at the loss moves the hold point away from it."""
+        bc, h, rt = self.blind_contact, self.hold, self.retreat
         if bc is not None and not self.fallback.released:
             obs = self.safety.observer
+            was = bc.floating
             if bc.update(now, q, qd, self.p_meas_ag, self.p_meas_ant, None if obs is None else self.safety.residual):
+                if rt is not None:
+                    rt.leave()  # a contact ends any retreat: the body is here, not where the map said
                 if h.reason != "vision_lost":
                     h.engage("vision_lost", now)
                     self.fallback.held = True
@@ -587,9 +599,16 @@ class ControllerService:
                 np.subtract(g, self._kd * qd, out=self.tau)
                 np.minimum(self.pt, holding_pt(self.muscles, q, g, self.cfg.pressure.pt_max_bar), out=self.pt)
                 return
-        rt = self.retreat
+            if bc.recent:  # after a blind contact the remembered map is proven wrong here (blind_guard docstring)
+                self.tau -= self.f_r
+                self.f_r[:] = 0.0
+            if was and rt is not None and bc.push_nm is not None and \
+                    rt.retract(now, bc.push_nm, self.cfg.perception.fallback_retract_m):
+                self.supervisor.note(now, "vision lost: blind contact over, retracting along the push, then holding")
         if rt is not None and rt.active and h.reason == "vision_lost" and h.placed:
-            h.q += rt.step(now, h.q, self._blocked)
+            h.q += rt.step(now, h.q, self._blocked, q)
+        # a retract's hold point leads the arm (blind_guard.RETRACT_LEAD_RAD); otherwise the usual yield band
+        h.yield_rad = RETRACT_LEAD_RAD if rt is not None and rt.retracting else self.cfg.control.hold_yield_rad
 
     def _blocked(self, q: FloatArray) -> bool:
         """Is q in an occupied cell of the map served now (the grown remembered one while vision is lost)?"""
