@@ -59,7 +59,8 @@ def run_one(c: dict[str, Any], seconds: float) -> dict[str, Any]:
         stack.callback(stop_processes, procs)
         valves = "".join(f"  - {{node_id: {n}, joint: {n - 1}, feedback_divider: {c['divider']}}}\n" for n in (1, 2, 3))
         base = (f"loop:\n  rate_hz: {c['rate']}\nboards:\n  valve:\n{valves}"
-                f"bus:\n  fd: {'true' if c['fd'] else 'false'}\n")
+                f"bus:\n  fd: {'true' if c['fd'] else 'false'}\n"
+                "perception:\n  enabled: false\n")  # no camera on this bench (on by default)
         (td / "hub.yaml").write_text(base)
         hub_out = td / "hub.out"
         with open(hub_out, "wb") as f:

@@ -115,8 +115,8 @@ control:
   velocity_filter_hz: 40.0
   target_tolerance_rad: 0.02
   stall_timeout_s: 2.0
-  cforce_leash_rad: 0.0
-  cforce_damping: 0.0
+  cforce_leash_rad: 0.15
+  cforce_damping: 5.0
   hold_on_saturation: true
   hold_no_progress_s: 0.5
   hold_resume_s: 0.3
@@ -159,7 +159,7 @@ camera:
   max_clock_skew_ms: 100.0
   device_mode: ''
 perception:
-  enabled: false
+  enabled: true
   stale_speed_scale: 0.5
   stale_stiffness: low
   grid: 32
@@ -194,28 +194,28 @@ perception:
   monitor_rate_hz: 2.0
 cforce:
   method: md
-  ks: 0.02
+  ks: 0.6
   k: 0.5
   radius_rad: 0.35
   distance_fn: linear
   max_force_nm:
-  - 6.0
-  - 3.0
-  - 1.0
+  - 40.0
+  - 20.0
+  - 8.0
   shift_rad: 0.05
-  taper: false
+  taper: true
   d_min_rad: 0.01
   track_gate_rad: 0.5
   approach_only: false
   normalise_cells: true
   reference_grid: 32
 stiffness:
-  policy: max
+  policy: cf_vst
   constant_pct: 100.0
-  min_pct: 68.0
+  min_pct: 30.0
   max_pct: 100.0
   k1: 1.0
-  k2: 1.0
+  k2: 0.2
   gamma: 0.5
   rise_limit_pct_per_s: 0.0
 safety:

@@ -55,6 +55,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
                          "many seeded hand approaches per avoidance method and stiffness policy"),
     "experiment strike": ("softarm.commands.experiment_strike",
                           "the fast hand strike at 1.2 and 2 m/s against its physical bound"),
+    "experiment camera-sweep": ("softarm.commands.experiment_camera_sweep",
+                                "hand contacts against the camera's rate and latency (where physics ends)"),
     "tune": ("softarm.commands.tune", "search safety parameters for the Pareto front of safety vs task time"),
     "bench loop": ("softarm.commands.bench_loop", "measure the control loop's timing at 500 Hz and 1 kHz"),
     "bench cobstacle": ("softarm.commands.bench_cobstacle", "measure how fast a depth frame becomes a C-obstacle"),

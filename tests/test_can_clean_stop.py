@@ -27,7 +27,8 @@ RUNS = 20
 
 def test_twenty_clean_stops_send_no_emcy() -> None:
     ch = f"test-clean-stop-{os.getpid()}-{next(_channels)}"
-    cfg = config_from_dict({"bus": {"channel": ch}, "loop": {"rt_priority": 0, "lock_memory": False}})
+    cfg = config_from_dict({"bus": {"channel": ch}, "loop": {"rt_priority": 0, "lock_memory": False},
+                            "perception": {"enabled": False}})  # no camera in this rig
     box: list[SimBoards] = []
     stop_boards = threading.Event()
 

@@ -20,6 +20,7 @@ def cells(pts: list[tuple[float, float]], stamp: float, seq: int) -> CObstacleSn
 
 
 def cfg(method: str, ks: float = 1.0, k: float = 1.0, **kw: object) -> CForceConfig:
+    kw.setdefault("taper", False)  # the paper's field: the formulas below are untapered
     return CForceConfig(method=method, ks=ks, k=k, radius_rad=0.6, d_min_rad=1e-9, max_force_nm=(1e3,) * 3,
                         **kw)  # type: ignore[arg-type]
 

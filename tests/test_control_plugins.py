@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 from controller.cforce import make_cforce
 from controller.config import load_config
 from controller.perception.cobstacle import CObstacleSnapshot, grid_axes
+from sim.experiments.paper import paper_config
 from sim.runners.lockstep import LockstepRunner
 
 
@@ -38,7 +39,7 @@ class HalfStiffness:
 
 
 def test_perception_cforce_and_policy_plug_in() -> None:
-    cfg = load_config()
+    cfg = paper_config()  # the paper's field, PD and MAX (sim/experiments/paper.py)
     cfg = replace(cfg, cforce=replace(cfg.cforce, method="rs", ks=0.05, radius_rad=0.3))
     perception = StubPerception()
     r = LockstepRunner(cfg, record_s=6.0, perception=perception,

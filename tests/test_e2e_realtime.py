@@ -43,6 +43,7 @@ def test_plant_controller_and_zenoh_client_in_three_processes(tmp_path: Path) ->
     conf.write_text("bus:\n  interface: udp_multicast\n  channel: 239.74.163.41\n"
                     f"zenoh:\n  listen: [tcp/127.0.0.1:{port}]\n  connect: []\n"
                     "  allow_unauthenticated: true\n"  # the development switch (sim bus): plumbing under test
+                    "perception:\n  enabled: false\n"  # no camera in this rig (on by default)
                     f"flight_recorder:\n  dir: {tmp_path / 'flight'}\n")
     status_file = tmp_path / "status.json"
     py = sys.executable

@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 from controller.cforce import make_cforce
-from controller.config import Config, load_config
+from controller.config import Config
 from controller.perception.cobstacle import CObstacleSnapshot, grid_axes
 from controller.service.telemetry import decode, encode_state
+from sim.experiments.paper import paper_config
 from sim.runners.lockstep import LockstepRunner
 
 LEASH = 0.08
@@ -42,7 +43,7 @@ def wall(cfg: Config, grid: int = 32) -> CObstacleSnapshot:
 
 
 def config(leash: float = 0.0, method: str = "rs") -> Config:
-    cfg = load_config()
+    cfg = paper_config()  # the paper's set-up (sim/experiments/paper.py), not the shipped defaults
     return replace(cfg, cforce=replace(cfg.cforce, method=method),
                    control=replace(cfg.control, cforce_leash_rad=leash))
 
@@ -131,7 +132,7 @@ def test_pinned_at_joint_limit_is_the_boundary_stall() -> None:
 
 
 def test_ks_normalised_to_grid_resolution() -> None:
-    cfg = load_config()
+    cfg = paper_config()  # the paper's set-up (sim/experiments/paper.py), not the shipped defaults
     c = replace(cfg.cforce, method="rs", max_force_nm=(1e3, 1e3, 1e3))
     q, qd = np.array([0.05, 0.0, 0.0]), np.zeros(3)
     forces = {}

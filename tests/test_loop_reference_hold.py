@@ -8,9 +8,10 @@ from typing import Any
 
 import numpy as np
 
-from controller.config import Config, load_config
+from controller.config import Config
 from controller.perception.cobstacle import CObstacleSnapshot, grid_axes
 from controller.service.telemetry import decode, encode_state
+from sim.experiments.paper import paper_config
 from sim.runners.lockstep import LockstepRunner
 
 #: a leash whose pull (Kp * leash = 18 / 9 / 3 Nm) is above the default F_R clamp (6 / 3 / 1 Nm): without the
@@ -35,7 +36,7 @@ def wall(cfg: Config, grid: int = 32) -> CObstacleSnapshot:
 
 
 def run(hold: bool, seconds: float = 5.0) -> dict[str, Any]:
-    cfg = load_config()
+    cfg = paper_config()  # the paper's set-up (sim/experiments/paper.py), not the shipped defaults
     cfg = replace(cfg, cforce=replace(cfg.cforce, method="rs"),
                   control=replace(cfg.control, cforce_leash_rad=LEASH, hold_on_saturation=hold))
     src = Source()

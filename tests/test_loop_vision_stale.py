@@ -7,12 +7,13 @@ from typing import Any
 
 import numpy as np
 
-from controller.config import Config, load_config
+from controller.config import Config
 from controller.perception.cobstacle import CObstacleSnapshot, grid_axes
 from controller.perception.vision import StaleAfter
 from controller.service.commands import Command
 from controller.service.service import ControllerService
 from controller.service.telemetry import decode, encode_state
+from sim.experiments.paper import paper_config
 from sim.runners.lockstep import LockstepRunner
 
 
@@ -62,7 +63,7 @@ TARGET = np.array([0.8, -0.8, 0.0])
 
 
 def _run(release: bool) -> Run:
-    cfg = load_config()
+    cfg = paper_config()  # the paper's field, PD and MAX (sim/experiments/paper.py)
     cfg = replace(cfg, cforce=replace(cfg.cforce, method="rs", ks=0.05, radius_rad=0.35))
     cam = FakeCamera()
     src = StaleAfter(cam, cfg.perception.stale_after_ms * 1e-3)

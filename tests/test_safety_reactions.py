@@ -260,7 +260,7 @@ def test_trajectory_rate_scales_the_profile() -> None:
 
 def test_check_config_warns_about_disabled_safety_functions(tmp_path: Path) -> None:
     from controller.config.perception import StaticBoxConfig
-    from controller.safety.config_check import safety_warnings
+    from controller.safety.config_check import safety_notes, safety_warnings
 
     box = StaticBoxConfig("table", (-1.0, -1.0, -0.5), (1.0, -0.1, 0.5))
     on = replace(CFG, perception=replace(CFG.perception, enabled=True, static_boxes=(box,)),
@@ -269,8 +269,10 @@ def test_check_config_warns_about_disabled_safety_functions(tmp_path: Path) -> N
     assert safety_warnings(on) == []
     off = replace(on, safety=replace(on.safety, contact_detection=False, ssm=False))
     w = safety_warnings(off)
-    assert any("contact_detection" in x for x in w) and any("safety.ssm" in x for x in w)
-    assert any("perception.enabled" in x for x in safety_warnings(CFG))
+    assert any("contact_detection" in x for x in w) and not any("safety.ssm" in x for x in w)
+    assert any("safety.ssm" in x for x in safety_notes(off)) and safety_notes(on) == []
+    blind = replace(CFG, perception=replace(CFG.perception, enabled=False))
+    assert any("perception.enabled" in x for x in safety_warnings(blind))
     # SSM without a static scene (no boxes, no learned background file): the table is a body
     bare = replace(on, perception=replace(on.perception, static_boxes=(), cache_dir=str(tmp_path)))
     assert any("no static scene for camera(s) cam0" in x for x in safety_warnings(bare))
@@ -286,3 +288,27 @@ def test_strike_bound_two_mass_model() -> None:
     v, m_h, m_r, k = 2.0, 0.6, 1.0, 75e3
     assert analytic_limp_peak(v, m_h, m_r, k, 0.0) == pytest.approx(v * m_r * math.sqrt(k / (m_h + m_r)), rel=1e-3)
     assert analytic_limp_peak(v, m_h, 2 * m_r, k, 0.0) > analytic_limp_peak(v, m_h, m_r, k, 0.0)
+
+
+def test_shipped_defaults_are_the_measured_safe_ones() -> None:
+    """The embedded defaults (= config/default.yaml) are the hand experiments' field, gains and policy, with
+    perception and contact detection on, and check without a warning; the paper's set-up is stated apart."""
+    from controller.safety.config_check import safety_warnings
+    from sim.experiments.hand_scenario import POLICIES, hand_config
+    from sim.experiments.paper import PAPER_KEYS, paper_config
+    from sim.experiments.suite import HAND_CONFIG_KEYS
+
+    d = Config()
+    exp = hand_config(d, "md")
+    pol, lo, hi = POLICIES["CF-VST"]
+    exp = replace(exp, stiffness=replace(exp.stiffness, policy=pol, min_pct=lo, max_pct=hi))
+    for key in HAND_CONFIG_KEYS:
+        sec, name = key.split(".")
+        assert getattr(getattr(d, sec), name) == getattr(getattr(exp, sec), name), key
+    assert d.perception.enabled and d.safety.contact_detection and safety_warnings(d) == []
+    paper = paper_config(d)
+    assert not paper.cforce.taper and paper.stiffness.policy == "max" and not paper.safety.contact_detection
+    w = safety_warnings(replace(paper, safety=replace(paper.safety, contact_detection=True)))
+    for key in ("cforce.taper", "control.cforce_damping", "control.cforce_leash_rad", "stiffness.policy"):
+        assert any(x.startswith(key) for x in w), key
+    assert set(PAPER_KEYS) >= set(HAND_CONFIG_KEYS)

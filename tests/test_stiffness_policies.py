@@ -52,7 +52,8 @@ def test_constant_policies() -> None:
     cfg = StiffnessConfig(min_pct=68.0, max_pct=100.0, constant_pct=80.0)
     z = np.zeros(3)
     assert make_stiffness_policy(StiffnessConfig(policy="max"), PT).total_pressure(z, z) == pytest.approx([5.0] * 3)
-    assert make_stiffness_policy(StiffnessConfig(policy="min"), PT).total_pressure(z, z) == pytest.approx([3.4] * 3)
+    assert make_stiffness_policy(StiffnessConfig(policy="min", min_pct=68.0), PT).total_pressure(
+        z, z) == pytest.approx([3.4] * 3)
     assert make_stiffness_policy(StiffnessConfig(policy="constant", constant_pct=80.0), PT).total_pressure(
         z, z) == pytest.approx([4.0] * 3)
     assert ConstantStiffness(PT).total_pressure(z, z) == pytest.approx([5.0] * 3)

@@ -24,7 +24,8 @@ from sim.boards.realtime import run_realtime
 
 cfg = load_config()
 cfg = with_overrides(cfg, bus=replace(cfg.bus, interface="virtual", channel=f"notify-{os.getpid()}"),
-                     loop=replace(cfg.loop, rt_priority=0, lock_memory=False))
+                     loop=replace(cfg.loop, rt_priority=0, lock_memory=False),
+                     perception=replace(cfg.perception, enabled=False))  # no camera in this rig
 stop_plant = threading.Event()
 plant = threading.Thread(target=run_realtime, args=(cfg,), kwargs={"stop": stop_plant}, daemon=True)
 plant.start()

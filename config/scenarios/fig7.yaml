@@ -11,7 +11,7 @@ target_tolerance: 0.02
 safe_distance: 0.05
 mobility: {max_velocity: 0.5, max_accel: 3.0, kp: 2.0, kv: 6.0}
 obstacle: {centre: [0.05, -0.05], semi_axes: [0.28, 0.14], angle_deg: 20.0, velocity: [0.0, 0.0]}
-cforce: {ks: 0.01, k: 0.5, radius_rad: 0.3, distance_fn: linear, d_min_rad: 0.01, max_force: 20.0}
+cforce: {taper: false, ks: 0.01, k: 0.5, radius_rad: 0.3, distance_fn: linear, d_min_rad: 0.01, max_force: 20.0}
 methods:
   rs: {}
   cog: {k: 0.5}

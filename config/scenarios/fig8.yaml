@@ -12,7 +12,7 @@ target_tolerance: 0.02
 safe_distance: 0.02
 mobility: {max_velocity: 0.5, max_accel: 4.0, kp: 2.0, kv: 6.0}
 obstacle: {centre: [0.0, 1.7], semi_axes: [0.2, 0.12], angle_deg: -90.0, velocity: [0.0, -1.0]}
-cforce: {ks: 0.00667, radius_rad: 0.45, distance_fn: linear, d_min_rad: 0.01, max_force: 20.0,
+cforce: {taper: false, ks: 0.00667, radius_rad: 0.45, distance_fn: linear, d_min_rad: 0.01, max_force: 20.0,
          approach_only: true}
 methods:
   rs: {}

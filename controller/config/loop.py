@@ -37,11 +37,13 @@ class ControlConfig:
     target_tolerance_rad: float = spec(0.02, lo=0.001, hi=0.5, unit="rad")
     stall_timeout_s: float = spec(2.0, lo=0.1, hi=60.0, unit="s",
                                   doc="no progress toward the target for this long while F_R != 0: 'stalled'")
-    cforce_leash_rad: float = spec(0.0, lo=0.0, hi=2.0, unit="rad",
+    # the two C-Force companions default to the values the hand experiments measured (docs/safety.md
+    # "Shipped defaults"); the paper had neither (0: sim/experiments/paper.py)
+    cforce_leash_rad: float = spec(0.15, lo=0.0, hi=2.0, unit="rad",
                                    doc="while F_R != 0 the PD error q_ref - q is scaled down to at most this "
-                                       "(0 = off): the attractor stays within what F_R can hold")
-    cforce_damping: float = spec(0.0, lo=0.0, hi=100.0,
-                                 doc="while F_R != 0, extra damping along F_R in units of Kd (0 = off): "
+                                       "(0 = off, the paper): the attractor stays within what F_R can hold")
+    cforce_damping: float = spec(5.0, lo=0.0, hi=100.0,
+                                 doc="while F_R != 0, extra damping along F_R in units of Kd (0 = off, the paper): "
                                      "-beta Kd^1/2 n n^T Kd^1/2 qd, so the arm does not bounce off the field")
     motion_check_s: float = spec(0.2, lo=0.0, hi=10.0, unit="s",
                                  doc="a joint driven >= motion_check_error_rad from its reference with F_R = 0 "

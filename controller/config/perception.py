@@ -71,7 +71,9 @@ class StaticBoxConfig:
 
 @dataclass(frozen=True)
 class PerceptionConfig:
-    enabled: bool = spec(False, doc="softarm controller runs the perception worker on the camera's depth key")
+    enabled: bool = spec(True, doc="softarm controller runs the perception worker on the camera's depth key (on: a "
+                                   "camera is configured; without frames the vision-lost fallback holds the arm; "
+                                   "false only for a cell with no camera, check-config warns)")
     stale_speed_scale: float = spec(0.5, lo=0.05, hi=1.0,
                                     doc="vision stale: the reference's joint speed limits times this")
     stale_stiffness: str = spec("low", choices=["low", "v_vst", "keep"],

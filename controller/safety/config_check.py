@@ -1,5 +1,11 @@
 """Which safety functions a configuration leaves off: ``softarm check-config`` prints each as a warning
-(the configuration still runs; docs/safety.md says what each function does)."""
+(the configuration still runs; docs/safety.md says what each function does and "Shipped defaults" which
+measurement each default rests on).
+
+Warnings name what a configuration turns off that the shipped defaults have on; :func:`safety_notes` names the
+functions the defaults themselves leave off for a measured reason (SSM, PFL, pre-emptive softening), so the
+default configuration checks without a warning and an operator still reads what is not there.
+"""
 
 from __future__ import annotations
 
@@ -8,26 +14,20 @@ from controller.perception.background import background_path
 
 
 def safety_warnings(cfg: Config) -> list[str]:
-    s, out = cfg.safety, []
+    s, per, out = cfg.safety, cfg.perception, []
     if not s.contact_detection:
         out.append("safety.contact_detection is off: a contact is not noticed, the arm keeps pushing (kp * error) "
                    "into whatever it touches")
     elif s.reaction[-1] == "hold" and s.hold_escalate_s <= 0.0:
         out.append("safety.reaction ends in hold with hold_escalate_s 0: a clamped or pinned body is held "
                    "against, never let go")
-    if not cfg.perception.enabled:
+    if not per.enabled:
         out.append("perception.enabled is off: no C-Force avoidance, speed and separation monitoring, force "
                    "limiting or pre-emptive softening (the camera is not used)")
     else:
-        if cfg.cforce.method == "none":
-            out.append("cforce.method is none: perception runs but nothing avoids what it sees")
-        for key, on, what in (("ssm", s.ssm, "speed and separation monitoring"),
-                              ("pfl", s.pfl, "power and force limiting near people"),
-                              ("preemptive_stiffness", s.preemptive_stiffness, "pre-emptive softening")):
-            if not on:
-                out.append(f"safety.{key} is off: no {what}")
-        if (s.ssm or s.pfl or s.preemptive_stiffness) and not cfg.perception.static_boxes:
-            missing = [c.name for c in cfg.cameras if not background_path(cfg.perception, c).is_file()]
+        out.extend(_avoidance_warnings(cfg))
+        if (s.ssm or s.pfl or s.preemptive_stiffness) and not per.static_boxes:
+            missing = [c.name for c in cfg.cameras if not background_path(per, c).is_file()]
             if missing:
                 out.append(f"no static scene for camera(s) {', '.join(missing)} (perception.static_boxes empty, no "
                            "learned background file): every seen point counts as a body, the table too, and SSM "
@@ -36,4 +36,48 @@ def safety_warnings(cfg: Config) -> list[str]:
     if cfg.stiffness.policy in ("max", "constant"):
         out.append(f"stiffness.policy is {cfg.stiffness.policy}: the arm does not soften near a person "
                    "(cf_vst or combined do)")
+    return out
+
+
+def _avoidance_warnings(cfg: Config) -> list[str]:
+    """With perception on: the parts of the avoidance the hand experiments showed to be needed, turned off."""
+    cf, ctl, per, out = cfg.cforce, cfg.control, cfg.perception, []
+    if cf.method == "none":
+        return ["cforce.method is none: perception runs but nothing avoids what it sees"]
+    if not cf.taper:
+        out.append("cforce.taper is off (the paper's field): F_R steps to its clamp as cells enter the radius; "
+                   "in real time the arm chatters between the body and its joint limit")
+    if ctl.cforce_damping <= 0.0:
+        out.append("control.cforce_damping is 0: the arm bounces off the field back into the body (slow hand, "
+                   "CF-VST: 0.5 cm minimum clearance at 0 against 10.7 cm at 5)")
+    if ctl.cforce_leash_rad <= 0.0:
+        out.append("control.cforce_leash_rad is 0: the PD attractor grows past what F_R holds and drives the arm "
+                   "through a hand standing in its path")
+    if not ctl.hold_on_saturation:
+        out.append("control.hold_on_saturation is off: with F_R at its clamp the reference keeps pulling the arm "
+                   "into the body")
+    if per.grey_policy == "ignore":
+        out.append("perception.grey_policy is ignore: a body hidden behind a seen surface or in a dropout is not "
+                   "avoided")
+    if not per.fallback_hold and per.fallback_motion != "stop":
+        out.append("perception.fallback_hold is off and fallback_motion is away: with vision lost the arm keeps "
+                   "moving on a map that is getting older")
+    if not per.fallback_contact:
+        out.append("perception.fallback_contact is off: with vision lost a contact is not floated off")
+    return out
+
+
+def safety_notes(cfg: Config) -> list[str]:
+    """Safety functions that are off, also in the shipped defaults, and why (measured: docs/experiments.md)."""
+    s = cfg.safety
+    out: list[str] = []
+    if not cfg.perception.enabled:
+        return out
+    for key, on, what in (("ssm", s.ssm, "speed and separation monitoring"),
+                          ("pfl", s.pfl, "power and force limiting near people"),
+                          ("preemptive_stiffness", s.preemptive_stiffness, "pre-emptive softening")):
+        if not on:
+            out.append(f"safety.{key} is off: no {what} (off by default: on the 100-seed hand suite SSM + PFL + "
+                       "pre-emptive softening gave more contacts, 31 against 22, stopping the arm in a fast "
+                       "hand's path; docs/experiments.md)")
     return out

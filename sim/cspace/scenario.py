@@ -50,7 +50,8 @@ class Scenario:
     duration_s: float = 12.0
     target_tolerance: float = 0.02
     safe_distance: float = 0.05
-    cforce: CForceConfig = field(default_factory=CForceConfig)
+    cforce: CForceConfig = field(default_factory=lambda: CForceConfig(taper=False))
+    """The paper's field: untapered, whatever the shipped default (docs/safety.md "Shipped defaults")."""
     methods: dict[str, dict[str, Any]] = field(default_factory=dict)
     """method name -> CForceConfig overrides (gains), e.g. {'pd': {'k': 0.05}}."""
     sweep: Sweep = field(default_factory=Sweep)
@@ -82,6 +83,7 @@ def scenario_from_dict(raw: dict[str, Any]) -> Scenario:
                        math.radians(float(ob.get("angle_deg", 0.0))),
                        _pair(ob.get("velocity", [0.0, 0.0]), "obstacle.velocity"))
     cf_raw = dict(r.pop("cforce", {}) or {})
+    cf_raw.setdefault("taper", False)  # the paper's field unless the scenario asks for the taper
     max_force = cf_raw.pop("max_force", None)
     cforce = build(CForceConfig, cf_raw, "cforce")
     if max_force is not None:

@@ -34,6 +34,9 @@ DEMO_TARGETS: tuple[tuple[float, float, float], ...] = (
 )
 #: stiffness policy per target: MAX, then V-VST (soft while moving, stiff at rest) set over Zenoh
 DEMO_POLICIES: tuple[str, ...] = ("max", "max", "max", "max", "v_vst")
+#: V-VST's range in this demo: the paper's 68-100 %. At the shipped 30 % (CF-VST's range, which is at 100 % in
+#: free motion) V-VST left target 5 0.111 rad short against gravity (measured, docs/safety.md)
+DEMO_MIN_PCT = 68.0
 HOLD_S = 1.0  # time kept at each target after its reference has arrived
 
 
@@ -78,9 +81,12 @@ def _query(session: Any, key: str, payload: dict[str, Any] | str) -> dict[str, A
 
 def run_demo(cfg: Config, out: Path, duration: float | None = None, paced: bool = True,
              progress: Any = print) -> dict[str, Any]:
+    from dataclasses import replace
+
     from controller.service.remote import RemoteInterface
     from drivers.zenoh_session import free_tcp_port, open_session
 
+    cfg = replace(cfg, stiffness=replace(cfg.stiffness, min_pct=DEMO_MIN_PCT))
     out.mkdir(parents=True, exist_ok=True)
     port = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"

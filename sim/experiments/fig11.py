@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +23,7 @@ from controller.config import Config, load_config
 from controller.perception.cobstacle import CObstacleSnapshot, grid_axes
 from sim.experiments.arm_common import policy_for, write_json
 from sim.experiments.hand_scenario import plain_cforce_config
+from sim.experiments.paper import paper_config
 from sim.plant.arm import SoftArmPlant
 from sim.runners.lockstep import LockstepRunner
 
@@ -77,11 +78,9 @@ def clearance(sc: Fig11Scenario, q: FloatArray, surf: FloatArray) -> FloatArray:
 def run_fig11(out_dir: Path, cfg: Config | None = None, sc: Fig11Scenario | None = None, plots: bool = True,
               progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     sc = sc or Fig11Scenario()
-    cfg = plain_cforce_config(cfg or load_config(), sc.method)
-    # the paper's set-up: no safety layer (the injected snapshot carries no separation, which SSM would read
-    # as unknown and slow the arm down)
-    cfg = replace(cfg, safety=replace(cfg.safety, contact_detection=False, ssm=False, pfl=False,
-                                      preemptive_stiffness=False))
+    # the paper's set-up (sim/experiments/paper.py): its plain field, no safety layer (the injected snapshot
+    # carries no separation, which SSM would read as unknown and slow the arm down)
+    cfg = plain_cforce_config(paper_config(cfg or load_config()), sc.method)
     t_wall = time.perf_counter()
     period = 1.0 / cfg.loop.rate_hz
     plant = SoftArmPlant(cfg, q0=sc.start)

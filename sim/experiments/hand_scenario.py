@@ -250,8 +250,10 @@ CF_VST_K2 = 0.2
 def plain_cforce_config(cfg: Config, method: str, ks: float = 0.1,
                         max_force_nm: tuple[float, ...] = (40.0, 20.0, 8.0)) -> Config:
     """The paper's plain field at experiment strength: ``method``, K_S and a clamp that lets F_R balance the
-    Arimoto PD (kp * 0.67 rad); no taper, damping or leash (Fig. 11 shows the paper's equilibria with it)."""
-    return replace(cfg, cforce=replace(cfg.cforce, method=method, ks=ks, max_force_nm=max_force_nm))
+    Arimoto PD (kp * 0.67 rad); no taper, damping or leash (Fig. 11 shows the paper's equilibria with it),
+    whatever the defaults say."""
+    return replace(cfg, cforce=replace(cfg.cforce, method=method, ks=ks, max_force_nm=max_force_nm, taper=False),
+                   control=replace(cfg.control, cforce_damping=0.0, cforce_leash_rad=0.0))
 
 
 def hand_config(cfg: Config, method: str, ks: float = TAPER_KS, damping: float = CFORCE_DAMPING,

@@ -34,8 +34,10 @@ from controller.cforce.factory import make_cforce
 from controller.config import Config, load_config
 from controller.safety.stiffness import StiffnessPolicy
 from sim.experiments.arm_common import FRStiffness, StiffnessOnlyCForce, policy_for, step_config, write_json
+from sim.experiments.paper import paper_config
 from sim.plant.arm import SoftArmPlant
 from sim.plant.contact import ForcePlateSpec
+from sim.plant.perturb import Perturbation, perturbed_camera, perturbed_config
 from sim.runners.lockstep import LockstepRunner
 from sim.runners.vision_lockstep import SimVision, build_index, experiment_config, plant_scene
 from sim.scene.shapes import room
@@ -105,11 +107,15 @@ class Trace:
     contacts: list[dict[str, Any]] = field(default_factory=list)  # the safety layer's contact events
 
 
-def _run(cfg: Config, task: Table1Task, strategy: str, contact: bool, index: Any) -> Trace:
+def _run(cfg: Config, task: Table1Task, strategy: str, contact: bool, index: Any,
+         perturb: Perturbation | None = None) -> Trace:
+    """One run; ``perturb``: the plant (and the simulated camera's latency) differ from the controller's
+    nominal model, as on a real robot."""
     pol_name, lo, hi = STRATEGIES[strategy]
     period = 1.0 / cfg.loop.rate_hz
     q0 = np.array([task.q_start, 0.0, 0.0])
-    plant = SoftArmPlant(cfg, seed=task.seed, q0=q0, force_plate=task.plate() if contact else None)
+    p = perturb or Perturbation()
+    plant = SoftArmPlant(perturbed_config(cfg, p), seed=task.seed, q0=q0, force_plate=task.plate() if contact else None)
     policy: StiffnessPolicy = policy_for(cfg, pol_name, lo, hi, period)
     adapter = StiffnessOnlyCForce(make_cforce(cfg.cforce))
     vision: SimVision | None = None
@@ -120,8 +126,8 @@ def _run(cfg: Config, task: Table1Task, strategy: str, contact: bool, index: Any
         kw = {"stiffness": policy}
     runner = LockstepRunner(cfg, plant=plant, **kw)
     if "cforce" in kw:
-        vision = SimVision(cfg, plant_scene(plant, room()), lambda: plant.q, lambda: runner.service.estimator.q,
-                           seed=task.seed, index=index)
+        vision = SimVision(perturbed_camera(cfg, p), plant_scene(plant, room()), lambda: plant.q,
+                           lambda: runner.service.estimator.q, seed=task.seed, index=index)
         runner.service.perception = vision
         runner.hooks.append(vision.hook)
     fr_log: list[FloatArray] = []
@@ -172,11 +178,14 @@ def contact_metrics(tr: Trace, task: Table1Task) -> dict[str, float | None]:
 
 def run_table1(out_dir: Path, cfg: Config | None = None, task: Table1Task | None = None,
                strategies: list[str] | None = None, plots: bool = True,
-               progress: Callable[[str], None] | None = None, detector: bool = False) -> dict[str, Any]:
+               progress: Callable[[str], None] | None = None, detector: bool = False,
+               perturb: Perturbation | None = None) -> dict[str, Any]:
     """The paper's Table I; ``detector``: the contact observer and its reaction on (otherwise the paper's
-    set-up: no safety layer beyond the stiffness policy)."""
+    set-up: no safety layer beyond the stiffness policy); ``perturb``: the simulated plant and camera differ
+    from the controller's nominal model (``sim.plant.perturb``)."""
     task = task or Table1Task()
-    cfg = step_config(experiment_config(cfg or load_config(), grid=task.grid))
+    # the paper's configuration (sim/experiments/paper.py), not the shipped safe defaults
+    cfg = step_config(experiment_config(paper_config(cfg or load_config()), grid=task.grid))
     cfg = replace(cfg, safety=replace(cfg.safety, contact_detection=detector, ssm=False, pfl=False,
                                       preemptive_stiffness=False))
     # the contact runs press the arm into the clamped plate for 3 s on purpose: a blocked joint, which the
@@ -189,8 +198,8 @@ def run_table1(out_dir: Path, cfg: Config | None = None, task: Table1Task | None
     hit: dict[str, Trace] = {}
     res: dict[str, dict[str, Any]] = {}
     for name in names:
-        free[name] = _run(cfg, task, name, False, index)
-        hit[name] = _run(cfg, task, name, True, index)
+        free[name] = _run(cfg, task, name, False, index, perturb)
+        hit[name] = _run(cfg, task, name, True, index, perturb)
         m: dict[str, Any] = {**free_metrics(free[name], task), **contact_metrics(hit[name], task)}
         sel = (hit[name].t >= hit[name].t_step) & (hit[name].t <= hit[name].t_step + 0.2)
         m["stiffness_pct_at_step"] = float(np.mean(hit[name].pt_pct[sel])) if sel.any() else math.nan
@@ -210,6 +219,7 @@ def run_table1(out_dir: Path, cfg: Config | None = None, task: Table1Task | None
         plot_fig10(hit, task, out_dir / "fig10_contact.png")
         figures = ["fig9_step.png", "fig10_contact.png"]
     doc = {"experiment": "table1", "task": asdict(task), "cforce_method": cfg.cforce.method, "detector": detector,
+           "perturbation": asdict(perturb or Perturbation()), "orderings": orderings(res),
            "cforce_torque": "not applied (stiffness only, as in the paper's VST tests)",
            "stiffness": {"k1": cfg.stiffness.k1, "k2": cfg.stiffness.k2},
            "strategies": res, "paper": PAPER, "figures": figures,
@@ -217,6 +227,27 @@ def run_table1(out_dir: Path, cfg: Config | None = None, task: Table1Task | None
     write_json(out_dir / "results.json", doc)
     (out_dir / "table1.md").write_text(table_markdown(res), encoding="utf-8")
     return doc
+
+
+def orderings(res: dict[str, dict[str, Any]]) -> dict[str, bool]:
+    """The six orderings of Table I that the method predicts (docs/experiments.md), each held or not, strictly
+    as measured (no margin turns a failure into a pass); empty when a strategy is missing."""
+    if set(res) != set(STRATEGIES):
+        return {}
+    ov = {k: v["overshoot_pct"] for k, v in res.items()}
+    peak = {k: v["peak_force_n"] for k, v in res.items()}
+    imp = {k: v["impulse_3s_ns"] for k, v in res.items()}
+    free_same = all(abs(ov[k] - ov["MAX"]) <= 0.05
+                    and abs(res[k]["mean_error_rad"] - res["MAX"]["mean_error_rad"]) <= 1e-3
+                    for k in ("CF-VSTa", "CF-VSTb"))
+    return {
+        "overshoot MAX < V-VST < MIN": ov["MAX"] < ov["V-VST"] < ov["MIN"],
+        "CF-VST = MAX in free motion": free_same,
+        "peak highest at MAX": peak["MAX"] >= max(peak.values()),
+        "peak lowest at CF-VSTb": min(peak, key=lambda k: peak[k]) == "CF-VSTb",
+        "impulse V-VST = MAX (5 %)": abs(imp["V-VST"] - imp["MAX"]) <= 0.05 * imp["MAX"],
+        "impulse lowest at CF-VSTb": min(imp, key=lambda k: imp[k]) == "CF-VSTb",
+    }
 
 
 def table_markdown(res: dict[str, dict[str, Any]]) -> str:

@@ -19,6 +19,8 @@ class Perturbation:
     muscle_force_scale: float = 1.0
     valve_lag_scale: float = 1.0
     name: str = "nominal"
+    camera_latency_ms: float | None = None
+    """The simulated camera's latency (None: as configured); the controller is not told (Table I's set)."""
 
 
 def perturbed_config(cfg: Config, p: Perturbation) -> Config:
@@ -29,6 +31,28 @@ def perturbed_config(cfg: Config, p: Perturbation) -> Config:
                    muscles=replace(cfg.muscles, r0_m=cfg.muscles.r0_m * math.sqrt(p.muscle_force_scale)),
                    plant=replace(cfg.plant, valve_lag_s=cfg.plant.valve_lag_s * p.valve_lag_scale))
 
+
+def perturbed_camera(cfg: Config, p: Perturbation) -> Config:
+    """``cfg`` with the simulated camera's latency perturbed (use it for the camera simulation only)."""
+    if p.camera_latency_ms is None:
+        return cfg
+    return replace(cfg, camera=replace(cfg.camera, latency_ms=p.camera_latency_ms))
+
+
+#: Table I on a perturbed plant (docs/experiments.md): each factor alone, then the two combinations that
+#: hurt a model most, the controller nominal throughout
+TABLE1_PERTURBATIONS: tuple[Perturbation, ...] = (
+    Perturbation(name="nominal"),
+    Perturbation((1.2, 1.2, 1.2), name="mass+20"),
+    Perturbation((0.8, 0.8, 0.8), name="mass-20"),
+    Perturbation(muscle_force_scale=1.15, name="force+15"),
+    Perturbation(muscle_force_scale=0.85, name="force-15"),
+    Perturbation(valve_lag_scale=0.7, name="lag x0.7"),
+    Perturbation(valve_lag_scale=1.5, name="lag x1.5"),
+    Perturbation(name="camera 90 ms", camera_latency_ms=90.0),
+    Perturbation((1.2, 1.2, 1.2), 0.85, 1.5, "mass+20 force-15 lag x1.5 camera 90 ms", 90.0),
+    Perturbation((0.8, 0.8, 0.8), 1.15, 0.7, "mass-20 force+15 lag x0.7"),
+)
 
 #: the robustness set of the contact observer (docs/safety.md): link masses +-20 %, muscle force +-15 %,
 #: valve lag x0.7 / x1.5, in the combinations that hurt the model most (gravity and inertia errors add up

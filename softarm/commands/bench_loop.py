@@ -154,7 +154,7 @@ def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber:
         from controller.service.auth import make_credentials
 
         creds = make_credentials(Path(td) / "zenoh")
-        per = "perception:\n  enabled: true\n" if perception else ""
+        per = f"perception:\n  enabled: {'true' if perception else 'false'}\n"  # on by default
         conf.write_text(base + f"\n{bus}{per}zenoh:\n  listen: [tcp/127.0.0.1:{port}]\n  connect: []\n"
                         f"  config_file: '{creds.controller_file}'\n")
         viewer_conf = Path(td) / "viewer.yaml"

@@ -185,10 +185,12 @@ def run(args: argparse.Namespace) -> int:
     print(f"configuration: {path or 'embedded defaults'}")
     for line in lines:
         print(line)
-    from controller.safety.config_check import safety_warnings
+    from controller.safety.config_check import safety_notes, safety_warnings
 
     for w in safety_warnings(cfg):
         print(f"WARNING: {w}")
+    for n in safety_notes(cfg):
+        print(f"note: {n}")
     if problems:
         for prob in problems:
             print(f"REFUSED: {prob}")
