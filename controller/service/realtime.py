@@ -18,6 +18,7 @@ from typing import Any
 from controller.config import Config
 from controller.service.clock import WallClock
 from controller.service.flight_recorder import FlightRecorder, ServiceTap
+from controller.service.gc_watch import GcWatch
 from controller.service.internal_peer import InternalPeer, NoInternalLogin, internal_peer
 from controller.service.loop import FixedRateLoop
 from controller.service.rt import (
@@ -138,8 +139,12 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
     old_switch = sys.getswitchinterval()
     sys.setswitchinterval(max(1e-4, min(old_switch, 0.25 / svc.rate_hz)))
 
+    gcw = GcWatch()
+
     def body() -> None:
         rt_box.append(prepare_thread(cfg.loop.rt_priority, cfg.loop.lock_memory, cpus=cfg.loop.cpu_affinity))
+        gcw.loop_ident = threading.get_ident()
+        gcw.install()  # after prepare_thread's own gc.collect(): only the collections while the loop runs count
         try:
             loop.run(duration=duration)
         finally:
@@ -191,6 +196,8 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
         status = svc.status()
         status["wall_s"] = round(time.monotonic() - t0, 3)
         status["rt"] = rt_box[0].as_dict() if rt_box else {}
+        status["gc"] = gcw.as_dict()
+        gcw.remove()
         if remote is not None:
             status["telemetry"]["published"] = remote.publisher.published
             remote.close()

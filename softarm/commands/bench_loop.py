@@ -44,7 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-subscriber-runs", action="store_true", help="only the runs without a subscriber")
     parser.add_argument("--perception", action="store_true",
                         help="as the service really runs: perception on (its own process, perception.isolation), "
-                             "a simulated camera publishing depth frames at camera.rate_hz")
+                             "a simulated camera rendering the plant's truth (the arm where it is, the room as "
+                             "static scene, the demo's hand waiting at its start) at camera.rate_hz")
     parser.add_argument(WORKER_FLAG, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--worker-rate", type=float, default=500.0, help=argparse.SUPPRESS)
     parser.add_argument("--worker-thread-plant", action="store_true", help=argparse.SUPPRESS)
@@ -113,7 +114,7 @@ def _figures(status: dict[str, Any], seconds: float) -> dict[str, Any]:
             "worst_cycle": lp.get("worst_cycle"), "phase_histograms": lp.get("phase_histograms"),
             "preempted_us": lp.get("preempted_us"), "blocked_us": lp.get("blocked_us"),
             "wake_runqueue_us": lp.get("wake_runqueue_us"),
-            "perception": (status.get("vision") or {}).get("perception")}
+            "perception": (status.get("vision") or {}).get("perception"), "gc": status.get("gc")}
 
 
 def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber: bool,
@@ -157,6 +158,11 @@ def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber:
         per = f"perception:\n  enabled: {'true' if perception else 'false'}\n"  # on by default
         conf.write_text(base + f"\n{bus}{per}zenoh:\n  listen: [tcp/127.0.0.1:{port}]\n  connect: []\n"
                         f"  config_file: '{creds.controller_file}'\n")
+        tport = free_tcp_port() if perception else 0
+        while perception and tport == port:
+            tport = free_tcp_port()
+        if perception:  # the room as configured static scene, as the demo and a deployment write it
+            conf.write_text(_perception_config(conf, str(creds.controller_file)))
         viewer_conf = Path(td) / "viewer.yaml"
         viewer_conf.write_text(f"zenoh:\n  config_file: '{creds.peer_files['viewer']}'\n")
         status_file = Path(td) / "status.json"
@@ -167,15 +173,21 @@ def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber:
         else:
             plant = [*fifo_prefix(PLANT_PRIORITY), py, "-m", "softarm", "sim", "plant", "--config", str(conf),
                      "--duration", str(seconds + 6)]
+            if perception:  # the camera renders the arm where the plant has it (its truth channel), as in the demo
+                plant_conf = Path(td) / "plant.yaml"
+                plant_conf.write_text(_peer_config(conf, str(creds.listener_file)))
+                plant = [*fifo_prefix(PLANT_PRIORITY), py, "-m", "sim.demo.node", "plant", "--config",
+                         str(plant_conf), "--truth-listen", f"tcp/127.0.0.1:{tport}", "--duration", str(seconds + 6)]
             procs.append(subprocess.Popen(wrap(plant), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
             time.sleep(1.0)
         ctl = subprocess.Popen(wrap(worker), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         procs.append(ctl)
-        if perception:  # the camera logs in as the camera role; frames of the 'beside' scene at camera.rate_hz
+        if perception:  # the camera logs in as the camera role and renders the plant's truth at camera.rate_hz
             cam_conf = Path(td) / "camera.yaml"
-            cam_conf.write_text(f"{per}zenoh:\n  config_file: '{creds.peer_files['camera']}'\n")
+            cam_conf.write_text(_peer_config(conf, str(creds.peer_files["camera"])))
             procs.append(subprocess.Popen(wrap([py, "-m", "softarm", "camera", "--config", str(cam_conf), "--source",
-                                                "sim", "--scene", "beside", "--connect", f"tcp/127.0.0.1:{port}"]),
+                                                "sim", "--truth", "--connect", f"tcp/127.0.0.1:{port}",
+                                                "--connect", f"tcp/127.0.0.1:{tport}"]),
                                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         mon = None
         if subscriber:
@@ -202,6 +214,30 @@ def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber:
     # a stall no scheduling inside the guest can prevent
     fig["host_steal_ms"] = round(steal * 1e3, 1) if steal == steal else None
     return fig
+
+
+def _perception_config(conf: Path, zenoh_file: str) -> str:
+    """The bench config with perception as a deployment runs it: on, the room's table and wall configured as
+    static scene (so the tracked bodies are the person, not the furniture), everything else as configured."""
+    from dataclasses import replace
+
+    from controller.config import dump_config, load_config
+    from sim.scene.shapes import room_static_boxes
+
+    cfg = load_config(str(conf))
+    per = replace(cfg.perception, enabled=True, static_boxes=cfg.perception.static_boxes or room_static_boxes())
+    return dump_config(replace(cfg, perception=per, zenoh=replace(cfg.zenoh, config_file=zenoh_file)))
+
+
+def _peer_config(conf: Path, zenoh_file: str) -> str:
+    """The bench config for another process of the run (plant, camera): its own identity, listening nowhere (the
+    controller's endpoint is the controller's; each peer gets its endpoints on the command line)."""
+    from dataclasses import replace
+
+    from controller.config import dump_config, load_config
+
+    cfg = load_config(str(conf))
+    return dump_config(replace(cfg, zenoh=replace(cfg.zenoh, listen=(), connect=(), config_file=zenoh_file)))
 
 
 def fit_bus(cfg_path: str, rate: float) -> tuple[str, int]:
