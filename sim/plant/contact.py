@@ -291,20 +291,34 @@ class Obstacle:
     def ringing(self) -> bool:
         if not self.compliant:
             return False
-        return bool((self.body.velocity - self.mount.velocity).length > RINGING_MPS)
+        bx, by = self.body.velocity
+        mx, my = self.mount.velocity
+        return math.sqrt((bx - mx) ** 2 + (by - my) ** 2) > RINGING_MPS  # Vec2d.length of the difference
+
+    def _mount_force_xy(self) -> tuple[float, float]:
+        """Force the contact mass pushes into its mount with: k * deflection + c * relative velocity.
+
+        In floats, in the order pymunk's ``Vec2d`` arithmetic takes (so the result is the same to the bit):
+        it runs four times per physics micro-step per body, and the ``Vec2d`` temporaries were a third of
+        the real-time plant's CPU."""
+        k = self.spec.stiffness_npm or 0.0
+        c = self.spec.damping_nspm
+        bx, by = self.body.position
+        mx, my = self.mount.position
+        vx, vy = self.body.velocity
+        wx, wy = self.mount.velocity
+        return (bx - mx) * k + (vx - wx) * c, (by - my) * k + (vy - wy) * c
 
     def _mount_force(self) -> pymunk.Vec2d:
-        """Force the contact mass pushes into its mount with: k * deflection + c * relative velocity."""
-        k = self.spec.stiffness_npm or 0.0
-        return (self.body.position - self.mount.position) * k + \
-            (self.body.velocity - self.mount.velocity) * self.spec.damping_nspm
+        return pymunk.Vec2d(*self._mount_force_xy())
 
     def before_step(self) -> None:
         self.touch.reset()
         if self.compliant:
             self.body.angle = self.mount.angle
             self.body.angular_velocity = self.mount.angular_velocity
-            self.body.force = -self._mount_force() + pymunk.Vec2d(0.0, -self.body.mass * self._gravity_y)
+            fx, fy = self._mount_force_xy()
+            self.body.force = pymunk.Vec2d(-fx + 0.0, -fy + -self.body.mass * self._gravity_y)
 
     def after_step(self, t: float, h: float) -> None:
         if self.compliant:

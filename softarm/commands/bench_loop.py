@@ -218,15 +218,19 @@ def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber:
 
 def _perception_config(conf: Path, zenoh_file: str) -> str:
     """The bench config with perception as a deployment runs it: on, the room's table and wall configured as
-    static scene (so the tracked bodies are the person, not the furniture), everything else as configured."""
+    static scene (so the tracked bodies are the person, not the furniture), everything else as configured;
+    the plant as the demo runs it."""
     from dataclasses import replace
 
     from controller.config import dump_config, load_config
+    from sim.demo.realtime import PHYSICS_HZ
     from sim.scene.shapes import room_static_boxes
 
     cfg = load_config(str(conf))
     per = replace(cfg.perception, enabled=True, static_boxes=cfg.perception.static_boxes or room_static_boxes())
-    return dump_config(replace(cfg, perception=per, zenoh=replace(cfg.zenoh, config_file=zenoh_file)))
+    # the demo's plant (the hand and forearm are compliant bodies) at the demo's physics rate
+    return dump_config(replace(cfg, perception=per, zenoh=replace(cfg.zenoh, config_file=zenoh_file),
+                               plant=replace(cfg.plant, physics_rate_hz=PHYSICS_HZ)))
 
 
 def _peer_config(conf: Path, zenoh_file: str) -> str:
