@@ -132,6 +132,7 @@ zenoh:
   telemetry_queue: 256
   config_file: ''
   allow_unauthenticated: false
+  gateway: process
 camera:
   name: cam0
   width: 160

@@ -47,6 +47,10 @@ class ZenohConfig:
                                     "peers unless allow_unauthenticated (docs/security.md)")
     allow_unauthenticated: bool = spec(False, doc="DEVELOPMENT ONLY: let the controller run Zenoh without "
                                                   "authentication/ACL (logged loudly; refused on a real CAN bus)")
+    gateway: str = spec("process", choices=["process", "thread"],
+                        doc="where commands and status queries are parsed and validated: their own process (the "
+                            "loop's process receives only fixed-size validated records) or a thread of the "
+                            "loop's process (docs/security.md)")
 
     def validate(self) -> None:
         check_name("robot", self.robot)

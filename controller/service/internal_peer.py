@@ -1,4 +1,4 @@
-"""The perception process's login to the controller's own Zenoh session: a per-run identity, never configured.
+"""The helper processes' logins to the controller's own Zenoh session: per-run identities, never configured.
 
 With perception in its own process (``perception.isolation: process``) the child dials the controller as a
 Zenoh client, so the camera's frames reach it through the controller's Zenoh runtime. When the controller
@@ -7,6 +7,10 @@ does not have. :func:`internal_peer` makes one for this run: a random user and 1
 a private copy of the dictionary (directory 0700, files 0600, removed on :meth:`InternalPeer.close`), and an
 ACL subject allowed exactly what perception does — subscribe to depth frames, publish the perception keys.
 The controller's session is opened with those overrides; the deployer's files are never written.
+
+The command gateway in its own process (``zenoh.gateway: process``, controller/service/gateway.py) gets a
+second identity the same way, allowed exactly what the gateway does: declare the command subscriber and
+queryables (``cmd/*``, ``status``), receive the puts and queries routed to them, reply, publish ``cmd/reply``.
 """
 
 from __future__ import annotations
@@ -22,17 +26,31 @@ from typing import Any
 from controller.service.auth import _write_private
 
 RULE_ID = "softarm-perception-process"
+#: what each helper process may do on the controller's session: (messages, key expressions), both flows
+ROLES: dict[str, tuple[list[str], list[str]]] = {
+    "perception": (["put", "declare_subscriber"], ["softarm/*/camera/*/depth", "softarm/*/perception/**"]),
+    "gateway": (["put", "declare_subscriber", "query", "declare_queryable", "reply"],
+                ["softarm/*/cmd/*", "softarm/*/status"]),
+}
 
 
 @dataclass(frozen=True)
 class InternalPeer:
     """``session_extra``: overrides for the controller's own session (``make_config(extra=...)``);
-    ``child_config_file``: the child's Zenoh config (its login), or None when the controller authenticates
+    ``child_config_files``: each helper role's Zenoh config (its login); empty when the controller authenticates
     nobody (the development switch)."""
 
     session_extra: dict[str, Any] = field(default_factory=dict)
-    child_config_file: str | None = None
+    child_config_files: dict[str, str] = field(default_factory=dict)
     directory: Path | None = None
+
+    @property
+    def child_config_file(self) -> str | None:
+        """The perception process's login (None: no credentials)."""
+        return self.child_config_files.get("perception")
+
+    def config_for(self, role: str) -> str | None:
+        return self.child_config_files.get(role)
 
     def close(self) -> None:
         if self.directory is not None:
@@ -50,9 +68,10 @@ def _json(zc: Any, key: str) -> Any:
         return None
 
 
-def internal_peer(config_file: str) -> InternalPeer:
-    """The identity for the perception process under the controller's ``zenoh.config_file`` (may be '')."""
-    if not config_file:
+def internal_peer(config_file: str, roles: tuple[str, ...] = ("perception",)) -> InternalPeer:
+    """The identities for the helper processes (``roles``, keys of :data:`ROLES`) under the controller's
+    ``zenoh.config_file`` (may be '')."""
+    if not config_file or not roles:
         return InternalPeer()
     import zenoh
 
@@ -62,27 +81,36 @@ def internal_peer(config_file: str) -> InternalPeer:
     if not dictionary:
         tls = _json(zc, "transport/link/tls") or {}
         if tls.get("enable_mtls"):
-            raise NoInternalLogin("the controller authenticates peers by mutual TLS: perception runs as a thread")
-        return InternalPeer()  # nobody is authenticated: the child dials as anyone does
-    directory = Path(tempfile.mkdtemp(prefix="softarm-perception-"))  # 0700
-    user, password = f"softarm-perception-{secrets.token_hex(4)}", secrets.token_hex(16)
+            raise NoInternalLogin("the controller authenticates peers by mutual TLS: no per-run login for "
+                                  f"{', '.join(roles)}")
+        return InternalPeer()  # nobody is authenticated: the children dial as anyone does
+    directory = Path(tempfile.mkdtemp(prefix="softarm-internal-"))  # 0700
+    users = {role: (f"softarm-{role}-{secrets.token_hex(4)}", secrets.token_hex(16)) for role in roles}
+    files: dict[str, str] = {}
     try:
         text = Path(dictionary).expanduser().read_text(encoding="utf-8")
         merged = directory / "users.txt"
-        _write_private(merged, text + ("" if text.endswith("\n") or not text else "\n") + f"{user}:{password}\n")
-        child = directory / "perception.json5"
-        _write_private(child, json.dumps({"transport": {"auth": {"usrpwd": {"user": user, "password": password}}}}))
+        lines = "".join(f"{u}:{pw}\n" for u, pw in users.values())
+        _write_private(merged, text + ("" if text.endswith("\n") or not text else "\n") + lines)
+        for role, (user, password) in users.items():
+            child = directory / f"{role}.json5"
+            _write_private(child, json.dumps({"transport": {"auth": {"usrpwd": {"user": user, "password": password}}}}))
+            files[role] = str(child)
     except OSError:
         shutil.rmtree(directory, ignore_errors=True)
         raise
     extra: dict[str, Any] = {"transport/auth/usrpwd/dictionary_file": str(merged)}
     acl = _json(zc, "access_control") or {}
     if acl.get("enabled"):
-        both = ["ingress", "egress"]
-        extra["access_control/rules"] = [*acl.get("rules", []), {
-            "id": RULE_ID, "permission": "allow", "flows": both, "messages": ["put", "declare_subscriber"],
-            "key_exprs": ["softarm/*/camera/*/depth", "softarm/*/perception/**"]}]
-        extra["access_control/subjects"] = [*acl.get("subjects", []), {"id": RULE_ID, "usernames": [user]}]
-        extra["access_control/policies"] = [*acl.get("policies", []), {"rules": [RULE_ID], "subjects": [RULE_ID]}]
-    return InternalPeer(extra, str(child), directory)
-
+        rules, subjects, policies = list(acl.get("rules", [])), list(acl.get("subjects", [])), \
+            list(acl.get("policies", []))
+        for role, (user, _) in users.items():
+            rid = RULE_ID if role == "perception" else f"softarm-{role}-process"
+            messages, key_exprs = ROLES[role]
+            rules.append({"id": rid, "permission": "allow", "flows": ["ingress", "egress"], "messages": messages,
+                          "key_exprs": key_exprs})
+            subjects.append({"id": rid, "usernames": [user]})
+            policies.append({"rules": [rid], "subjects": [rid]})
+        extra.update({"access_control/rules": rules, "access_control/subjects": subjects,
+                      "access_control/policies": policies})
+    return InternalPeer(extra, files, directory)

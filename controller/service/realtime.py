@@ -37,24 +37,31 @@ from drivers.can import open_bus
 log = logging.getLogger(__name__)
 
 
-def _perception_login(cfg: Config, own_session: bool) -> InternalPeer | None:
-    """The perception process's per-run login when it will run as a process; None: it runs as a thread (a
-    caller's own Zenoh session — tests — has endpoints the config does not name; mutual TLS has no per-run
-    login)."""
-    if not (cfg.perception.enabled and cfg.perception.isolation == "process"):
-        return None
+def _internal_login(cfg: Config, own_session: bool) -> tuple[InternalPeer | None, set[str]]:
+    """The per-run logins of the helper processes that will run (``perception`` when ``perception.isolation:
+    process``, ``gateway`` when ``zenoh.gateway: process``) and which ones; (None, {}) when none runs as a
+    process (a caller's own Zenoh session — tests — has endpoints the config does not name; mutual TLS has
+    no per-run login): then each runs as a thread of this process."""
+    roles = []
+    if cfg.perception.enabled and cfg.perception.isolation == "process":
+        roles.append("perception")
+    if cfg.zenoh.gateway == "process":
+        roles.append("gateway")
+    if not roles:
+        return None, set()
     if not own_session:
-        log.info("perception: the caller's Zenoh session is not described by the config: it runs as a thread")
-        return None
+        log.info("%s: the caller's Zenoh session is not described by the config: thread(s) of this process",
+                 " and ".join(roles))
+        return None, set()
     try:
-        return internal_peer(cfg.zenoh.config_file)
+        return internal_peer(cfg.zenoh.config_file, tuple(roles)), set(roles)
     except NoInternalLogin as exc:
-        log.warning("perception: %s", exc)
-        return None
+        log.warning("%s", exc)
+        return None, set()
 
 
 def _start_perception(cfg: Config, svc: ControllerService, session: Any, telemetry: bool,
-                      login: InternalPeer | None) -> Any:
+                      login: InternalPeer | None) -> Any:  # login None: a thread
     """The perception worker of a running service, started: in its own process (``perception.isolation:
     process``, the default: the loop's process never sees a depth frame; ``login`` says how it dials the
     controller's session) or as a thread beside the loop (``login`` None)."""
@@ -116,7 +123,7 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
         svc.flight = ServiceTap(FlightRecorder.from_config(cfg.flight_recorder, svc.rate_hz, svc.arm.n), svc)
     hooks = SystemdHooks()  # READY / STATUS / WATCHDOG / STOPPING; a no-op outside systemd
     own_session = session is None and (telemetry or vision)
-    login = _perception_login(cfg, own_session)
+    login, helpers = _internal_login(cfg, own_session)
     if own_session:
         z = cfg.zenoh
         from drivers.camera.wire import frame_size
@@ -130,9 +137,22 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
                                extra=extra)
     worker: Any = None
     if vision:
-        worker = _start_perception(cfg, svc, session, telemetry, login)
+        worker = _start_perception(cfg, svc, session, telemetry, login if "perception" in helpers else None)
     pub_prio = helper_priority(cfg)
-    remote = RemoteInterface(svc, session, publisher_rt_priority=pub_prio) if session is not None else None
+    gateway = None
+    if session is not None and login is not None and "gateway" in helpers:
+        from controller.service.gateway import GatewayProcess
+
+        gateway = GatewayProcess(svc, zenoh_config_file=login.config_for("gateway"),
+                                 thread_setup=(lambda: quiet_fifo(pub_prio, "gateway receiver")) if pub_prio else None)
+        try:
+            log.info("commands: the gateway process serves cmd/* and status (ready in %.1f s)", gateway.start())
+        except RuntimeError as exc:  # the same validation runs on a thread of this process instead
+            log.error("commands: %s; serving them on a thread of the loop's process", exc)
+            gateway.stop()
+            gateway = None
+    remote = RemoteInterface(svc, session, publisher_rt_priority=pub_prio,
+                             gateway=gateway) if session is not None else None
     loop = FixedRateLoop(svc.cycle, WallClock(cfg.loop.spin_us * 1e-6), svc.rate_hz, svc.stats)
     stop = stop or threading.Event()
     rt_box: list[RtReport] = []
@@ -189,6 +209,8 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
         if worker is not None:
             worker.stop()
             svc.q_history.close()
+        if gateway is not None:
+            gateway.stop()
         if login is not None:
             login.close()
         if svc.flight is not None:
@@ -198,6 +220,8 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
         status["rt"] = rt_box[0].as_dict() if rt_box else {}
         status["gc"] = gcw.as_dict()
         gcw.remove()
+        if gateway is not None:
+            status["gateway"] = gateway.stats()
         if remote is not None:
             status["telemetry"]["published"] = remote.publisher.published
             remote.close()

@@ -6,7 +6,13 @@ Keys under ``softarm/<robot>/`` (payloads in docs/telemetry.md): ``telemetry/sta
 answered on ``cmd/reply``; a ``get`` with the command as payload is answered in the query reply, after
 the loop has applied it).
 
-No Python runs on a Zenoh thread. The subscriber and the queryables hand their samples and queries to
+With ``zenoh.gateway: process`` (the default for a service run by ``softarm controller``) the command and
+status endpoints live in the command gateway process instead (controller/service/gateway.py): this class is
+then given that ``gateway`` and only publishes telemetry and holds the liveliness token; the counters it
+publishes (refusals by kind, the gateway's figures) come from the gateway process.
+
+In one process (``zenoh.gateway: thread``, a caller's own session, the lock-step demo): no Python runs on a
+Zenoh thread. The subscriber and the queryables hand their samples and queries to
 bounded Zenoh FIFO channels (Rust, no GIL); one *gateway* thread of ours drains them every
 :data:`POLL_S`, validates, submits to the loop and answers. The reason is the GIL: a Zenoh runtime thread
 is an ordinary (SCHED_OTHER) thread, and one that is preempted by another process while it holds the GIL
@@ -49,8 +55,11 @@ def stiffness_policy_names() -> set[str]:
 class RemoteInterface:
     def __init__(self, service: ControllerService, session: Any, *, robot: str | None = None,
                  loop_period_s: float = 1.0, validator: CommandValidator | None = None,
-                 publisher_rt_priority: int = 0, gateway_rt_priority: int | None = None) -> None:
-        """``gateway_rt_priority``: SCHED_FIFO priority of the gateway thread (None: the publisher's)."""
+                 publisher_rt_priority: int = 0, gateway_rt_priority: int | None = None,
+                 gateway: Any = None) -> None:
+        """``gateway_rt_priority``: SCHED_FIFO priority of the gateway thread (None: the publisher's);
+        ``gateway``: a started :class:`~controller.service.gateway.GatewayProcess` serving the commands and
+        status (then nothing here declares them and no gateway thread runs)."""
         import zenoh
 
         self.service = service
@@ -60,11 +69,16 @@ class RemoteInterface:
         self.validator = validator or CommandValidator(service.arm.limits, stiffness_policy_names())
         self.publisher = TelemetryPublisher(session, robot, service.telemetry, self._loop_info, loop_period_s,
                                             replies=service.replies, rt_priority=publisher_rt_priority)
+        self.external = gateway
         cmd_keys = f"{self.keys['cmd']}/*"
         fifo = zenoh.handlers.FifoChannel
-        self._sub = session.declare_subscriber(cmd_keys, fifo(CHANNEL_CAPACITY))
-        self._cmd_q = session.declare_queryable(cmd_keys, fifo(CHANNEL_CAPACITY))
-        self._status_q = session.declare_queryable(self.keys["status"], fifo(CHANNEL_CAPACITY))
+        self._sub: Any = None
+        self._cmd_q: Any = None
+        self._status_q: Any = None
+        if gateway is None:
+            self._sub = session.declare_subscriber(cmd_keys, fifo(CHANNEL_CAPACITY))
+            self._cmd_q = session.declare_queryable(cmd_keys, fifo(CHANNEL_CAPACITY))
+            self._status_q = session.declare_queryable(self.keys["status"], fifo(CHANNEL_CAPACITY))
         self._token = session.liveliness().declare_token(self.keys["alive"])
         self._json = zenoh.Encoding.APPLICATION_JSON
         self._pending: list[tuple[Any, str, Command, ReplySlot, float]] = []
@@ -80,7 +94,8 @@ class RemoteInterface:
         self.gateway_max_cpu_by: dict[str, float] = {}  # the same per kind: put, get, status
         self._gateway = threading.Thread(target=self._serve, name="softarm-gateway", daemon=True)
         self.publisher.start()
-        self._gateway.start()
+        if gateway is None:
+            self._gateway.start()
 
     def _loop_info(self) -> dict[str, Any]:
         s = self.service
@@ -90,6 +105,9 @@ class RemoteInterface:
                      "bus_drops": s.link.drops, "commands_rejected": self.validator.rejected,
                      "commands_rejected_by": dict(self.validator.rejected_by),
                      "gateway": self.gateway_stats()})
+        if self.external is not None:
+            info.update({"commands_rejected": self.external.rejected,
+                         "commands_rejected_by": self.external.rejected_by, "gateway": self.external.stats()})
         return info
 
     def gateway_stats(self) -> dict[str, Any]:
@@ -236,5 +254,7 @@ class RemoteInterface:
             self._gateway.join(timeout=2.0)
         self.publisher.stop()
         for ent in (self._sub, self._cmd_q, self._status_q, self._token):
+            if ent is None:
+                continue
             with contextlib.suppress(Exception):  # closing twice or after the session is fine
                 ent.undeclare()

@@ -1,0 +1,336 @@
+"""The command gateway process: the Zenoh command and status endpoints, parsing and validation, off the loop's
+process (``zenoh.gateway: process``, the default; docs/security.md "Where inputs are parsed").
+
+Spawned by :class:`controller.service.gateway.GatewayProcess` (a fresh interpreter; its Zenoh session opened
+after it starts, as a *client* of the controller's own session with a per-run identity,
+controller/service/internal_peer.py). It declares the ``cmd/*`` subscriber and queryable and the ``status``
+queryable, drains their FIFO channels every :data:`POLL_S`, bounds and validates each input
+(:class:`~controller.service.commands.CommandValidator`, the same code as in one process) and:
+
+- a refused ``put`` is published on ``cmd/reply`` here, a refused ``get`` answered here, both counted by kind;
+- an accepted command goes to the loop's process as one fixed-size record (controller/service/gateway_wire.py);
+  a ``get`` is answered when the loop's verdict comes back (the loop's process owns the time-out, so a command
+  answered "not applied" is never applied), or after :data:`BACKSTOP_S` if the loop's process never answers;
+- a status query asks the loop's process for a fresh status record (coalesced: one request answers every query
+  waiting for it) and is answered from the shared-memory record, or after :data:`STATUS_WAIT_S` from the last
+  one (or an error object) — every query is answered.
+
+The parent's death (EOF on the pipe) ends this process; its death is seen by the parent, which restarts it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import math
+import os
+import time
+from typing import Any
+
+from controller.config import Config, config_from_dict
+from controller.service.commands import (
+    MAX_PAYLOAD_BYTES,
+    Command,
+    CommandValidator,
+    Rejection,
+    reply_payload,
+    short_op,
+)
+from controller.service.gateway_wire import (
+    MAX_MESSAGE,
+    GatewayShm,
+    RecordError,
+    decode_seq,
+    decode_verdict,
+    encode_command,
+    encode_seq,
+)
+
+log = logging.getLogger(__name__)
+POLL_S = 0.002  # how often the channels are drained (and the longest a verdict waits for the pipe poll)
+CHANNEL_CAPACITY = 256
+DRAIN_PER_POLL = 64
+QUERY_WAIT_S = 1.0  # the loop's process refuses a command it has not applied by then (controller/service/gateway.py)
+BACKSTOP_S = QUERY_WAIT_S + 1.0  # a get still waiting then is answered here: the loop's process is not answering
+STATUS_WAIT_S = 1.0
+STATS_PERIOD_S = 0.2
+RX_MAX_MESSAGE = 2 << 20  # no message over 2 MiB is even reassembled for this process (commands are <= 1 KiB)
+
+
+def helper_endpoints(cfg: Config) -> list[str]:
+    """Where a helper process dials, as a Zenoh client: the controller's own listener (wildcards on loopback),
+    else its connect endpoints — as the perception process does (controller/perception/process.py)."""
+    z = cfg.zenoh
+    return [e.replace("/0.0.0.0:", "/127.0.0.1:").replace("/[::]:", "/[::1]:") for e in z.listen] or list(z.connect)
+
+
+def policy_names(cfg: Config) -> tuple[str, ...]:
+    """The stiffness policies a command may name, in a fixed order (the record carries an index)."""
+    import dataclasses
+
+    from controller.config.cforce import StiffnessConfig
+
+    f = {x.name: x for x in dataclasses.fields(StiffnessConfig)}["policy"]
+    return tuple(sorted(f.metadata["choices"]))
+
+
+class GatewayServer:
+    """The gateway process's work (also usable in a test with any ``conn``/``shm``)."""
+
+    def __init__(self, cfg: Config, session: Any, conn: Any, shm: GatewayShm) -> None:
+        import numpy as np
+        import zenoh
+
+        self.cfg, self.session, self.conn, self.shm = cfg, session, conn, shm
+        self.policies = policy_names(cfg)
+        self.validator = CommandValidator(np.asarray(cfg.robot.joint_limit_rad, dtype=float),
+                                          set(self.policies))
+        base = f"softarm/{cfg.zenoh.robot}"
+        self.status_key = f"{base}/status"
+        self.reply_key = f"{base}/cmd/reply"
+        fifo = zenoh.handlers.FifoChannel
+        self._sub = session.declare_subscriber(f"{base}/cmd/*", fifo(CHANNEL_CAPACITY))
+        self._cmd_q = session.declare_queryable(f"{base}/cmd/*", fifo(CHANNEL_CAPACITY))
+        self._status_q = session.declare_queryable(self.status_key, fifo(CHANNEL_CAPACITY))
+        self._reply_pub = session.declare_publisher(self.reply_key)
+        self._json = zenoh.Encoding.APPLICATION_JSON
+        self._token = 0
+        self._pending: dict[int, tuple[Any, str, str | int | None, float]] = {}  # token -> query, op, id, backstop
+        self._status_waiting: list[tuple[Any, int, float]] = []  # query, request it needs, deadline
+        self._status_sent = 0  # the newest status request sent
+        self._status_have = 0  # the newest status record seen
+        self._quit = False
+        self._stats_due = 0.0
+        self.handled = 0
+        self.errors = 0
+        self.forwarded = 0
+        self.backstops = 0
+        self.status_late = 0
+        self.max_s = 0.0
+        self.max_cpu_s = 0.0
+        self.max_cpu_by: dict[str, float] = {}
+
+    # ------------------------------------------------------------------ the loop's process
+    def _send(self, data: bytes) -> bool:
+        try:
+            self.conn.send_bytes(data)
+            return True
+        except (OSError, ValueError):
+            self._quit = True  # the loop's process is gone: so are we
+            return False
+
+    def _from_parent(self) -> None:
+        try:
+            while self.conn.poll(0):
+                msg = self.conn.recv_bytes(MAX_MESSAGE)
+                kind = msg[:1]
+                if kind == b"q":
+                    self._quit = True
+                    return
+                if kind == b"V":
+                    self._on_verdict(*decode_verdict(msg))
+                elif kind == b"s":
+                    self._status_have = max(self._status_have, decode_seq(msg))
+                    self._answer_status(time.monotonic())
+        except RecordError as exc:
+            self.errors += 1
+            log.warning("gateway: bad record from the loop's process: %s", exc)
+        except (EOFError, OSError):
+            self._quit = True
+
+    def state(self) -> str:
+        """The supervisor state the loop's process last wrote (for a refusal's reply)."""
+        return self.shm.read_state() or "unknown"
+
+    # ------------------------------------------------------------------ inputs
+    def _validate(self, op: str, payload: Any) -> Command | Rejection:
+        """The payload's length on the ZBytes before it is copied; then the bounded validator. Never raises."""
+        try:
+            n = len(payload) if payload is not None else 0
+            if n > MAX_PAYLOAD_BYTES:
+                self.validator.count_rejection("too_large")
+                return Rejection(op, f"payload of {n} bytes: at most {MAX_PAYLOAD_BYTES}", None, "too_large")
+            return self.validator.validate(op, payload.to_bytes() if payload is not None else b"", time.monotonic())
+        except Exception as exc:  # noqa: BLE001 - a bad command must never end the gateway
+            self.validator.count_rejection("internal")
+            return Rejection(op, f"command could not be read ({type(exc).__name__})", None, "internal")
+
+    def _on_put(self, sample: Any) -> None:
+        op = short_op(str(sample.key_expr).rsplit("/", 1)[-1])
+        if op == "reply":
+            return
+        out = self._validate(op, sample.payload)
+        if isinstance(out, Rejection):
+            self._reply_pub.put(reply_payload(op, False, out.reason, out.id, self.state()), encoding=self._json)
+            return
+        if self._send(encode_command(out, 0, self.policies)):
+            self.forwarded += 1
+
+    def _on_query(self, query: Any) -> None:
+        op = short_op(str(query.key_expr).rsplit("/", 1)[-1])
+        if op == "reply":
+            return
+        out = self._validate(op, query.payload)
+        if isinstance(out, Rejection):
+            self._reply(query, query.key_expr, reply_payload(op, False, out.reason, out.id, self.state()))
+            return
+        self._token = self._token % 0xFFFFFFFF + 1
+        if not self._send(encode_command(out, self._token, self.policies)):
+            self._reply(query, query.key_expr, reply_payload(op, False, "the controller is stopping", out.id,
+                                                             self.state()))
+            return
+        self.forwarded += 1
+        self._pending[self._token] = (query, op, out.id, time.monotonic() + BACKSTOP_S)
+
+    def _on_verdict(self, token: int, ok: bool, state: str, reason: str) -> None:
+        item = self._pending.pop(token, None)
+        if item is None:
+            return
+        query, op, cid, _ = item
+        self._reply(query, query.key_expr, reply_payload(op, ok, reason, cid, state))
+
+    def _on_status(self, query: Any) -> None:
+        if self._status_sent <= self._status_have:  # nothing asked for yet that is not answered
+            if not self._send(encode_seq(b"S", self._status_sent + 1)):
+                self._reply(query, self.status_key,
+                            json.dumps({"v": 1, "error": "the controller is stopping"}).encode())
+                return
+            self._status_sent += 1
+        self._status_waiting.append((query, self._status_sent, time.monotonic() + STATUS_WAIT_S))
+
+    def _answer_status(self, now: float) -> None:
+        if not self._status_waiting:
+            return
+        tag, body = self.shm.status.read()
+        keep = []
+        for query, need, deadline in self._status_waiting:
+            if tag >= need and body:
+                self._reply(query, self.status_key, body)
+            elif now >= deadline:
+                self.status_late += 1
+                self._reply(query, self.status_key, body or json.dumps(
+                    {"v": 1, "error": "status unavailable: the loop's process did not answer in time"}).encode())
+            else:
+                keep.append((query, need, deadline))
+        self._status_waiting = keep
+
+    def _backstop(self, now: float) -> None:
+        """Gets the loop's process never answered (it is stuck or gone): answered, never dropped."""
+        for token, (query, op, cid, deadline) in list(self._pending.items()):
+            if now >= deadline or self._quit:
+                del self._pending[token]
+                self.backstops += 1
+                self._reply(query, query.key_expr, reply_payload(
+                    op, False, "the loop's process did not answer in time; the command may or may not be applied",
+                    cid, self.state()))
+
+    def _reply(self, query: Any, key: Any, body: bytes) -> None:
+        try:
+            query.reply(key, body, encoding=self._json)
+        except Exception as exc:  # noqa: BLE001 - the querier may be gone; the gateway goes on
+            self.errors += 1
+            log.debug("query reply failed: %s", exc)
+
+    # ------------------------------------------------------------------ serving
+    def stats(self) -> dict[str, Any]:
+        v = self.validator
+        return {"handled": self.handled, "max_us": round(self.max_s * 1e6, 1),
+                "max_cpu_us": round(self.max_cpu_s * 1e6, 1),
+                "max_cpu_us_by": {k: round(x * 1e6, 1) for k, x in self.max_cpu_by.items()},
+                "errors": self.errors, "pending": len(self._pending), "forwarded": self.forwarded,
+                "backstops": self.backstops, "status_late": self.status_late,
+                "accepted": v.accepted, "rejected": v.rejected, "rejected_by": dict(v.rejected_by),
+                "pid": os.getpid(), "alive_at": time.monotonic()}
+
+    def write_stats(self) -> None:
+        with contextlib.suppress(ValueError):
+            self.shm.stats.write(json.dumps(self.stats()).encode())
+
+    def serve_once(self, wait_s: float = POLL_S) -> None:
+        """One period: the loop's process's messages, every channel (bounded per kind), the time-outs."""
+        self._from_parent()
+        handlers = ((self._sub, self._on_put, "put"), (self._cmd_q, self._on_query, "get"),
+                    (self._status_q, self._on_status, "status"))
+        for source, handle, kind in handlers:
+            for _ in range(DRAIN_PER_POLL):
+                if self._quit:
+                    break
+                try:
+                    item = source.try_recv()
+                except Exception:  # noqa: BLE001 - a closed session ends the channel
+                    item = None
+                if item is None:
+                    break
+                t0, c0 = time.perf_counter(), time.thread_time()
+                try:
+                    handle(item)
+                except Exception as exc:  # noqa: BLE001 - the gateway must outlive any input
+                    self.errors += 1
+                    log.warning("command gateway: %s", exc)
+                dt, dc = time.perf_counter() - t0, time.thread_time() - c0
+                self.handled += 1
+                self.max_s = max(self.max_s, dt)
+                self.max_cpu_s = max(self.max_cpu_s, dc)
+                if dc > self.max_cpu_by.get(kind, 0.0):
+                    self.max_cpu_by[kind] = dc
+        now = time.monotonic()
+        if self._pending:
+            self._backstop(now)
+        if self._status_waiting:
+            self._answer_status(now)
+        if now >= self._stats_due:
+            self._stats_due = now + STATS_PERIOD_S
+            self.write_stats()
+        if not self._quit:
+            try:
+                self.conn.poll(wait_s)  # the sleep; a verdict or "status ready" ends it early
+            except (EOFError, OSError):
+                self._quit = True
+
+    def serve(self) -> None:
+        while not self._quit:
+            self.serve_once()
+        self._backstop(math.inf)
+        self._answer_status(math.inf)
+        self.write_stats()
+
+    def close(self) -> None:
+        for ent in (self._sub, self._cmd_q, self._status_q, self._reply_pub):
+            with contextlib.suppress(Exception):
+                ent.undeclare()
+
+
+def _ordinary_scheduling() -> None:
+    """Spawned from a SCHED_FIFO thread, this process would inherit its policy: parsing must never preempt the
+    loop, so it runs on the ordinary scheduler (lowering the policy needs no privilege)."""
+    if hasattr(os, "sched_setscheduler"):
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def gateway_main(cfg_text: str, shm_name: str, conn: Any, zenoh_config_file: str | None) -> None:
+    """Entry point of the gateway process: sends ``r`` once its endpoints are declared, serves until the parent
+    sends ``q`` or goes away."""
+    import yaml
+
+    from drivers.zenoh_session import open_session
+
+    _ordinary_scheduling()
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s gateway[%(process)d] %(levelname)s %(message)s")
+    cfg = config_from_dict(yaml.safe_load(cfg_text))
+    shm = GatewayShm.attach(shm_name)
+    session = open_session(mode="client", listen=[], connect=helper_endpoints(cfg), config_file=zenoh_config_file,
+                           extra={"transport/link/rx/max_message_size": RX_MAX_MESSAGE})
+    server = GatewayServer(cfg, session, conn, shm)
+    try:
+        server.write_stats()
+        conn.send_bytes(b"r")
+        server.serve()
+    except (EOFError, OSError):
+        pass
+    finally:
+        server.close()
+        with contextlib.suppress(Exception):
+            session.close()
+        shm.close()
