@@ -202,8 +202,11 @@ def test_commands_and_status_are_served_by_the_gateway_process_and_it_is_restart
     # the gateway process dies: detected, reported, restarted; the loop's process runs on
     cycles0 = st["loop"]["cycles"]
     os.kill(gw["pid"], signal.SIGKILL)
-    assert _wait(lambda: (lambda s: bool(s) and s[0]["gateway"]["restarts"] >= 1)(_get(op, f"{key}/status", timeout=1.0)),
-                 60), (tmp / "ctl.err").read_text()[-3000:]
+    def restarted() -> bool:
+        s = _get(op, f"{key}/status", timeout=1.0)
+        return bool(s) and s[0]["gateway"]["restarts"] >= 1
+
+    assert _wait(restarted, 60), (tmp / "ctl.err").read_text()[-3000:]
     st2 = _get(op, f"{key}/status")[0]
     assert st2["gateway"]["pid"] != gw["pid"] and st2["gateway"]["deaths"] == 1 and proc.poll() is None
     assert st2["loop"]["cycles"] > cycles0

@@ -49,7 +49,7 @@ RESTART_AFTER_S = 1.0
 READY_TIMEOUT_S = 60.0
 IDLE_WAIT_S = 0.1  # the receiver's wait with nothing pending (it still wakes for a record at once)
 BUSY_WAIT_S = 0.002  # with a get waiting for the loop's verdict or a status record due
-STATUS_MIN_INTERVAL_S = 0.05  # at most 20 status builds a second in the loop's process, however many queries
+STATUS_MIN_INTERVAL_S = 0.1  # at most 10 status builds a second in the loop's process, however many queries
 MAX_PER_WAKE = 64
 
 

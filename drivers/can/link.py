@@ -348,8 +348,13 @@ class BoardLink:
         if late > 1:
             counters["late_reply"] += 1
             counters["late_reply_cycles"] += late - 1
-            if rx.last_counter < 0 or p.sync_delta(rx.last_counter, echo) < p.SYNC_MODULO // 2:
-                rx.last_counter = echo  # not lost, only late: the next on-time reply is in sequence
+            # not lost, only late: the next on-time reply is in sequence — but only an echo between the last
+            # accepted one and the newest SYNC is a late reply; one "ahead" of the newest SYNC (a forged frame,
+            # a random payload whose CRC passed) would put the last counter in the future and make every real
+            # reply after it look old until the feedback times out
+            if late < p.SYNC_MODULO // 2 and (rx.last_counter < 0 or
+                                              p.sync_delta(rx.last_counter, echo) < p.sync_delta(rx.last_counter, k)):
+                rx.last_counter = echo
             return False
         if rx.last_counter >= 0 and rx.last_rx >= resync_before:
             d = p.sync_delta(rx.last_counter, echo)
