@@ -114,13 +114,33 @@ def test_soak_hostile_inputs_at_running_processes(tmp_path: Path) -> None:
         valve_ids = {ValveCmdCodec(v.node_id).can_id: ValveCmdCodec(v.node_id) for v in cfg.boards.valve}
         setpoints: list[tuple[float, float]] = []
         sniff_stop = threading.Event()
+        fb_ids = {p.ENCODER_FB_BASE + cfg.boards.encoder_node_id: "encoder",
+                  **{p.PRESSURE_FB_BASE + v.node_id: f"pressure_{v.node_id}" for v in cfg.boards.valve}}
+        #: per feedback id, arrival times (here) of the replies that answer one of the two newest SYNCs seen
+        #: here — what the plant's boards really sent on time, whatever the controller then made of them
+        on_time: dict[str, list[float]] = {n: [] for n in fb_ids.values()}
+        recent_syncs: list[int] = []
 
         def sniffer() -> None:
-            while not sniff_stop.is_set():
+            from controller.service.rt import set_fifo
+
+            set_fifo(60)  # where permitted: below the hub, boards and loop, above the host's ordinary load, so the
+            while not sniff_stop.is_set():  # arrival times here are the bus's, not this process's scheduling
                 m = sniff.recv(0.1)
-                if m is not None and m.arbitration_id in valve_ids and len(m.data) == p.VALVE_CMD_DLC:
+                if m is None:
+                    continue
+                if m.arbitration_id in valve_ids and len(m.data) == p.VALVE_CMD_DLC:
                     _, _, a, b = valve_ids[m.arbitration_id].decode(m.data)
                     setpoints.append((a, b))
+                elif m.arbitration_id == p.SYNC_ID and len(m.data) == 1 and not m.is_extended_id:
+                    recent_syncs[:] = [*recent_syncs[-1:], m.data[0]]
+                elif m.arbitration_id in fb_ids and len(m.data) > 1 and not m.is_extended_id \
+                        and m.data[1] in recent_syncs:
+                    on_time[fb_ids[m.arbitration_id]].append(time.monotonic())
+
+        def largest_gap_ms(ts: list[float], lo: float, hi: float) -> float | None:
+            w = [t for t in ts if lo <= t <= hi]
+            return round(1e3 * max((b - a for a, b in zip(w[:-1], w[1:], strict=True)), default=0.0), 1) if w else None
 
         th = threading.Thread(target=sniffer, daemon=True)
         th.start()
@@ -242,7 +262,13 @@ def test_soak_hostile_inputs_at_running_processes(tmp_path: Path) -> None:
                    "depth_refused": {k: v for k, v in per.items() if k.startswith("rejected_")},
                    "depth_processed": per.get("frames_processed"), "plausibility": st1.get("plausibility"),
                    # the longest single input the command gateway handled: what an input can hold the GIL for
-                   "gateway": st1.get("gateway")}
+                   "gateway": st1.get("gateway"),
+                   # the largest gap between on-time replies the boards really sent (seen on the bus): if it
+                   # stays far below the feedback timeout, a "feedback stale" fault was the controller refusing
+                   # frames, not the plant or the hub delaying them
+                   "feedback_gap_ms": {n: largest_gap_ms(ts, t0, t1) for n, ts in on_time.items()},
+                   "baseline_feedback_gap_ms": {n: largest_gap_ms(ts, tb, t0) for n, ts in on_time.items()},
+                   "fault_times": [round(tr["t"] - t0, 3) for tr in st1["transitions"] if tr["state"] == "fault"]}
         assert not bad, bad[:5]
         assert len(setpoints) > cfg.loop.rate_hz * SOAK_S * 0.5 * len(valve_ids)
         # >= 90 % of the rate the same processes kept without the inputs just before (on an idle host: ~100 %;
