@@ -136,7 +136,8 @@ def controller(tmp_path: Path) -> Any:
     pw = dict(ln.split(":") for ln in creds.dictionary_file.read_text().split())
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     cfg = replace(CFG, zenoh=replace(CFG.zenoh, listen=(ep,), connect=(), config_file=str(creds.controller_file)),
-                  flight_recorder=replace(CFG.flight_recorder, enabled=False))
+                  flight_recorder=replace(CFG.flight_recorder, enabled=False),
+                  perception=replace(CFG.perception, enabled=False))  # not what is tested here; it costs a core
     assert cfg.zenoh.gateway == "process"  # the default
     conf = tmp_path / "ctl.yaml"
     conf.write_text(dump_config(cfg))
