@@ -60,8 +60,9 @@ def test_soak_hostile_inputs_at_running_processes(tmp_path: Path) -> None:
     from drivers.can import protocol as p
     from drivers.can.codec import ValveCmdCodec
     from drivers.zenoh_session import free_tcp_port, open_session
-    from sim.procs.hub import await_hub_address, hub_args
-    from sim.procs.netns import stop_processes
+    from sim.demo.node import PLANT_RT_PRIORITY
+    from sim.procs.hub import HUB_RT_PRIORITY, await_hub_address, hub_args
+    from sim.procs.netns import fifo_prefix, stop_processes
 
     creds = make_credentials(tmp_path / "zenoh")
     pw = dict(ln.split(":") for ln in creds.dictionary_file.read_text().split())
@@ -69,9 +70,9 @@ def test_soak_hostile_inputs_at_running_processes(tmp_path: Path) -> None:
     logs = tmp_path / "logs"
     logs.mkdir()
 
-    def start(name: str, argv: list[str]) -> subprocess.Popen[bytes]:
+    def start(name: str, argv: list[str], prefix: list[str] | None = None) -> subprocess.Popen[bytes]:
         out, err = open(logs / f"{name}.out", "wb"), open(logs / f"{name}.err", "wb")  # noqa: SIM115
-        procs[name] = subprocess.Popen([PY, *argv], cwd=ROOT, stdout=out, stderr=err)
+        procs[name] = subprocess.Popen([*(prefix or []), PY, *argv], cwd=ROOT, stdout=out, stderr=err)
         out.close()
         err.close()
         return procs[name]
@@ -79,7 +80,10 @@ def test_soak_hostile_inputs_at_running_processes(tmp_path: Path) -> None:
     sessions: list[Any] = []
     figures: dict[str, Any] = {}
     try:
-        start("canhub", hub_args())
+        # as softarm demo starts them: the hub and the simulated boards stand in for a bus and boards with their
+        # own CPUs, so SCHED_FIFO where permitted — on an ordinary scheduler a loaded host delays their replies
+        # past one period, the controller (rightly) refuses them as late and the feedback goes stale
+        start("canhub", hub_args(), prefix=fifo_prefix(HUB_RT_PRIORITY))
         hub = await_hub_address(procs["canhub"], logs / "canhub.out")
         ep = f"tcp/127.0.0.1:{free_tcp_port()}"
         base = load_config()
@@ -92,7 +96,8 @@ def test_soak_hostile_inputs_at_running_processes(tmp_path: Path) -> None:
                       zenoh=replace(base.zenoh, listen=(ep,), connect=(), config_file=str(creds.controller_file)))
         conf = tmp_path / "ctl.yaml"
         conf.write_text(dump_config(cfg))
-        start("plant", ["-m", "softarm", "sim", "plant", "--config", str(conf), "--duration", str(SOAK_S + 60)])
+        start("plant", ["-m", "softarm", "sim", "plant", "--config", str(conf), "--duration", str(SOAK_S + 60)],
+              prefix=fifo_prefix(PLANT_RT_PRIORITY))
         start("controller", ["-m", "softarm", "controller", "--config", str(conf), "--duration", str(SOAK_S + 50),
                              "--status-json", str(tmp_path / "status.json")])
 

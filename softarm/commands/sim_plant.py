@@ -37,7 +37,10 @@ def run(args: argparse.Namespace) -> int:
         from sim.faults.control import fault_setup
 
         setup = fault_setup(cfg.zenoh.robot, args.fault_listen or [], args.fault_connect or [])
-    s = run_realtime(cfg, duration=args.duration, log_path=args.log, setup=setup)
+    import sys
+
+    sys.setswitchinterval(2e-4)  # as the demo's plant: the board thread gets the GIL back from the physics
+    s = run_realtime(cfg, duration=args.duration, log_path=args.log, setup=setup)  # within a fraction of a ms
     print(f"sim plant: {s.wall_s:.2f} s wall, plant time {s.plant_time_s:.2f} s, {s.plant_steps} plant steps "
           f"({s.plant_stalls} stalls), {s.frames_handled} frames handled, board counters {s.board_counters}")
     return 0
