@@ -49,6 +49,7 @@ RESTART_AFTER_S = 1.0
 READY_TIMEOUT_S = 60.0
 IDLE_WAIT_S = 0.1  # the receiver's wait with nothing pending (it still wakes for a record at once)
 BUSY_WAIT_S = 0.002  # with a get waiting for the loop's verdict or a status record due
+LOOP_SUMMARY_MAX_AGE_S = 1.0  # the loop's percentiles in a status record are at most this old (the costly part)
 STATUS_MIN_INTERVAL_S = 0.1  # at most 10 status builds a second in the loop's process, however many queries
 MAX_PER_WAKE = 64
 
@@ -74,6 +75,8 @@ class GatewayProcess:
         self._status_wanted = 0
         self._status_done = 0
         self._status_at = -1e9
+        self._loop_summary: dict[str, Any] | None = None
+        self._loop_summary_at = -1e9
         self._state = ""
         self._died_at: float | None = None
         self._carried: Counter[str] = Counter()  # refusals counted by gateway processes that have died
@@ -257,7 +260,13 @@ class GatewayProcess:
         c0 = time.thread_time()
         want = self._status_wanted
         try:
-            st = self.svc.status()
+            stats = self.svc.stats
+            if self._loop_summary is None or now - self._loop_summary_at > LOOP_SUMMARY_MAX_AGE_S:
+                self._loop_summary, self._loop_summary_at = stats.summary(), now
+            # the counters are always current (cheap); only the percentiles over the ring may be up to 1 s old
+            loop = {**self._loop_summary, "cycles": stats.cycles, "overruns": stats.overruns,
+                    "missed_periods": stats.missed_periods, "percentiles_age_s": round(now - self._loop_summary_at, 3)}
+            st = self.svc.status(loop)
             st["gateway"] = self.stats()
             st["commands_rejected_by"] = self.rejected_by
             body = json.dumps(st).encode()

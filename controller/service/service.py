@@ -755,7 +755,9 @@ class ControllerService:
             out["scene"] = scene()
         return out
 
-    def status(self) -> dict[str, Any]:
+    def status(self, loop_summary: dict[str, Any] | None = None) -> dict[str, Any]:
+        """``loop_summary``: a recent ``stats.summary()`` to reuse (its percentiles over the whole ring are most
+        of a status build's cost; the command gateway's status record passes one at most 1 s old)."""
         link = self.link
         return {
             "v": 1,
@@ -782,6 +784,7 @@ class ControllerService:
                       "timeout_s": self.cfg.control.stall_timeout_s},
             "rate_hz": self.rate_hz,
             "telemetry": {"queued": self.telemetry.put_count, "dropped": self.telemetry.dropped},
-            "loop": {**self.stats.summary(), "degraded": self.degrade.degraded,
+            "loop": {**(self.stats.summary() if loop_summary is None else loop_summary),
+                     "degraded": self.degrade.degraded,
                      "degrade_episodes": self.degrade.episodes, "phase_histograms": self.phases.histograms()},
         }
