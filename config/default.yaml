@@ -182,6 +182,7 @@ perception:
   background_change_s: 2.0
   fallback_human_speed_mps: 1.6
   fallback_growth_max_m: 0.5
+  fallback_growth_clear_m: 0.1
   fallback_hold: true
   fallback_stiffness_pct: 50.0
   fallback_motion: stop

@@ -64,7 +64,10 @@ TARGET = np.array([0.8, -0.8, 0.0])
 
 def _run(release: bool) -> Run:
     cfg = paper_config()  # the paper's field, PD and MAX (sim/experiments/paper.py)
-    cfg = replace(cfg, cforce=replace(cfg.cforce, method="rs", ks=0.05, radius_rad=0.35))
+    cfg = replace(cfg, cforce=replace(cfg.cforce, method="rs", ks=0.05, radius_rad=0.35),
+                  # the slab sits at the edge of F_R's radius: grown right up to the arm it keeps acting
+                  # (the default stops the growth 0.1 m short, which here is no growth at all)
+                  perception=replace(cfg.perception, fallback_growth_clear_m=0.0))
     cam = FakeCamera()
     src = StaleAfter(cam, cfg.perception.stale_after_ms * 1e-3)
     r = LockstepRunner(cfg, record_s=8.0, perception=src)

@@ -96,6 +96,28 @@ def test_map_grows_with_age_up_to_the_arm_never_over_it() -> None:
     assert fb.mode == "" and fb.snapshot(3.0, q) is None
 
 
+def test_growth_stops_the_clear_margin_short_of_the_arm() -> None:
+    """perception.fallback_growth_clear_m: the grown map stops that much (Cartesian bound) before the arm's
+    cell box, so its F_R does not shove the held arm; the rest of the growth is the same."""
+    base = _slab_snapshot(stamp=0.0)
+    q = np.array([0.0, 0.0, -0.9])
+    full = VisionFallback(_arm(), FallbackParams(human_speed_mps=1.6, growth_max_m=0.5))
+    short = VisionFallback(_arm(), FallbackParams(human_speed_mps=1.6, growth_max_m=0.5, clear_m=0.1))
+    for fb in (full, short):
+        fb.enter(0.1, base)
+        fb.snapshot(5.0, q)  # long after: grown to its cap
+    assert full.growth_m > 0.1
+    assert math.isclose(short.growth_m, full.growth_m - 0.1, abs_tol=1e-9)
+    a, b = full.snapshot(5.0, q), short.snapshot(5.0, q)
+    assert a is not None and b is not None and int(b.occupied.sum()) < int(a.occupied.sum())
+    assert not (b.occupied & ~a.occupied).any() and not (base.occupied & ~b.occupied).any()
+    # a body nearer the arm than the margin: no growth at all, the map as seen
+    near = VisionFallback(_arm(), FallbackParams(human_speed_mps=1.6, growth_max_m=0.5, clear_m=10.0))
+    near.enter(0.1, base)
+    c = near.snapshot(5.0, q)
+    assert c is not None and near.growth_m == 0.0 and np.array_equal(c.occupied, base.occupied)
+
+
 def test_release_serves_the_last_map_ungrown() -> None:
     fb = VisionFallback(_arm(), FallbackParams(human_speed_mps=1.6, growth_max_m=0.5))
     fb.enter(0.1, _slab_snapshot(stamp=0.0))

@@ -114,6 +114,10 @@ class PerceptionConfig:
                                                "have moved since its capture (docs/supervisor.md)")
     fallback_growth_max_m: float = spec(0.5, lo=0.0, hi=5.0, unit="m",
                                         doc="vision lost: the map stops growing at this Cartesian distance")
+    fallback_growth_clear_m: float = spec(0.1, lo=0.0, hi=5.0, unit="m",
+                                          doc="vision lost: the growth stops this far (Cartesian bound) short of "
+                                              "the arm where vision was lost: grown right up to it, the map's "
+                                              "F_R shoves the held arm (into bodies the camera never saw)")
     fallback_hold: bool = spec(True, doc="vision lost: protective stop of the reference until frames return or "
                                          "an operator sends release (false: keep moving at stale_speed_scale)")
     fallback_stiffness_pct: float = spec(50.0, lo=1.0, hi=100.0, unit="%",

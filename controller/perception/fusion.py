@@ -15,8 +15,9 @@ out, so losing one camera degrades the map to the others' views instead of blind
 stale only when every camera is. What a camera whose frames *stopped* last saw occupied is not forgotten,
 though (issue 20: a body only it saw is still there): its last seen occupancy is added to the fused map,
 grown like the single-camera fallback (``controller.perception.growth``: at
-``perception.fallback_human_speed_mps`` since its capture, at most ``fallback_growth_max_m``, never into
-the arm's cell box at the configuration when it went stale), until its frames return. Its free views and
+``perception.fallback_human_speed_mps`` since its capture, at most ``fallback_growth_max_m``, stopping
+``fallback_growth_clear_m`` short of the arm's cell box at the configuration when it went stale), until
+its frames return. Its free views and
 grey cells count no more (a cell it saw free may hold a body now). A knocked camera's map is wrong, not
 old: it is dropped. The minimum distance is the smallest of the cameras'. Body fields (issue 12's tracker) are
 taken from the camera reporting the nearest body, and are unknown (None) if any fresh camera does not
@@ -230,7 +231,7 @@ class CameraMemory:
                 q = self._q_source() if self._q_source is not None else None
                 # no arm state: no growth at all (a map grown into the arm would give the C-Force no direction)
                 cap = arm_cap_m(dataclasses.replace(last, occupied=seen), np.asarray(q, dtype=float), self._levers,
-                                pc.fallback_growth_max_m) if q is not None else 0.0
+                                pc.fallback_growth_max_m, pc.fallback_growth_clear_m) if q is not None else 0.0
                 m = self._memory[name] = Remembered(last, seen, cap)
             g = m.grown(min(pc.fallback_human_speed_mps * max(0.0, now - last.stamp), m.cap_m), self._levers)
             extra = g if extra is None else extra | g

@@ -113,8 +113,10 @@ def _first_clear_candidate(offsets: FloatArray, levers: FloatArray, cell: FloatA
     return max(0, first - 2)
 
 
-def arm_cap_m(snap: CObstacleSnapshot, q: FloatArray, levers: FloatArray, growth_max_m: float) -> float:
-    """The largest growth (m, <= ``growth_max_m``) that leaves q's own cell box free: a C-obstacle that
-    contains q gives the C-Force no direction to push the arm."""
+def arm_cap_m(snap: CObstacleSnapshot, q: FloatArray, levers: FloatArray, growth_max_m: float,
+              clear_m: float = 0.0) -> float:
+    """The largest growth (m, <= ``growth_max_m``) that leaves q's own cell box free, less ``clear_m``: a
+    C-obstacle that contains q gives the C-Force no direction to push the arm, and one grown right up to it
+    pushes the held arm at F_R's clamp (``perception.fallback_growth_clear_m``, docs/supervisor.md)."""
     top = growth_cells(growth_max_m, levers, snap.cell_size)
-    return clear_growth(guard_cells(snap, q), top, levers, snap.cell_size, growth_max_m)[1]
+    return max(0.0, clear_growth(guard_cells(snap, q), top, levers, snap.cell_size, growth_max_m)[1] - clear_m)

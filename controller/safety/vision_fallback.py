@@ -57,6 +57,8 @@ class FallbackParams:
     growth_max_m: float = 0.5
     hold: bool = True
     stiffness_pct: float = 30.0
+    clear_m: float = 0.0
+    """the growth stops this much (Cartesian) short of the arm's cell box at the loss (``arm_cap_m``)"""
 
 
 class VisionFallback:
@@ -129,7 +131,7 @@ class VisionFallback:
         p = self.params
         cell = base.cell_size
         if math.isnan(self._cap_m):  # once, at the configuration where vision was lost
-            self._cap_m = arm_cap_m(base, q, self.levers, p.growth_max_m)
+            self._cap_m = arm_cap_m(base, q, self.levers, p.growth_max_m, p.clear_m)
         used = min(p.human_speed_mps * max(0.0, base.age(now)), self._cap_m)
         cells = growth_cells(used, self.levers, cell)
         self._grown_at = now

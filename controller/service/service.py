@@ -170,7 +170,8 @@ class ControllerService:
         # vision lost: remembered, grown map + protective stop; held off by a body: the reference holds
         pc = cfg.perception
         self.fallback = VisionFallback(self.arm, FallbackParams(pc.fallback_human_speed_mps, pc.fallback_growth_max_m,
-                                                                pc.fallback_hold, pc.fallback_stiffness_pct))
+                                                                pc.fallback_hold, pc.fallback_stiffness_pct,
+                                                                pc.fallback_growth_clear_m))
         self._blind_policy: StiffnessPolicy = ConstantStiffness(cfg.pressure.pt_max_bar, pc.fallback_stiffness_pct,
                                                                 name="fallback_low")
         self.hold = ReferenceHold(n, c.hold_yield_rad)
