@@ -79,7 +79,13 @@ def cell_extent_m(arm: ArmModel, axes: tuple[FloatArray, ...]) -> FloatArray:
     j to l), so by at most h_j R_jl; the joints act in sequence and each later rotation preserves the
     distances the earlier bound used, so the displacement is at most sum_j<=l h_j R_jl, for every q.
     """
-    h = np.array([0.5 * float(a[1] - a[0]) if len(a) > 1 else 0.0 for a in axes])
+    return pose_reach_m(arm, np.array([0.5 * float(a[1] - a[0]) if len(a) > 1 else 0.0 for a in axes]))
+
+
+def pose_reach_m(arm: ArmModel, dq: FloatArray) -> FloatArray:
+    """Per link, the farthest any of its points moves when each joint j turns by at most ``dq[j]``:
+    sum_{j<=l} dq_j R_jl, R_jl = the sum of the link lengths from j to l (see :func:`cell_extent_m`)."""
+    h = np.abs(np.asarray(dq, dtype=float))
     out = np.zeros(arm.n)
     for link in range(arm.n):
         out[link] = sum(h[j] * float(arm.lengths[j:link + 1].sum()) for j in range(link + 1))

@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.config.perception import CameraConfig, PerceptionConfig
-from controller.perception.arm_depth import ArmGeometry, arm_segments, cell_extent_m, render_arm
+from controller.perception.arm_depth import ArmGeometry, arm_segments, cell_extent_m, pose_reach_m, render_arm
 from controller.perception.background import load_background_for
 from controller.perception.bodies import BodyPerception, BodyResult
 from controller.perception.camera_model import PinholeCamera
@@ -30,7 +30,7 @@ from controller.perception.cobstacle import CObstacleSnapshot
 from controller.perception.obstacle_map import ObstacleMap, build_obstacle_map, disc_kernel, valid_mask
 from controller.perception.precompute import ArmDepthIndex
 from controller.perception.scan import min_distance_pixels, scan_tiles, thresholds, tile_bounds
-from controller.perception.selffilter import arm_pixels, ring_width_px
+from controller.perception.selffilter import PoseSlack, arm_pixels, ring_width_px
 
 U8 = NDArray[np.uint8]
 NEG = -(1 << 40)
@@ -70,6 +70,8 @@ class CObstacleMapper:
         self.tau = perception.obstacle_depth_m
         self.fill_px = perception.invalid_fill_px
         self.self_pad = perception.self_filter_pad_m
+        self.self_lag = perception.self_filter_lag_ms * 1e-3
+        self._q_prev: tuple[float, NDArray[np.float64]] | None = None
         self.sigma = camera.noise_m
         self.unit = camera.depth_unit_m
         self.self_tol = 5.0 * camera.noise_m + 2.0 * camera.depth_unit_m
@@ -120,20 +122,41 @@ class CObstacleMapper:
         """The pixels the arm at q explains (selffilter.arm_pixels)."""
         return self._arm(np.asarray(depth_m, dtype=np.float32), q)[0]
 
-    def _arm(self, d: NDArray[np.float32], q: NDArray[np.float64]) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+    def _arm(self, d: NDArray[np.float32], q: NDArray[np.float64],
+             dq: NDArray[np.float64] | None = None) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
         near0, far0 = render_arm(self.cam, self.geom.arm, q)
         nearp, farp = render_arm(self.cam, self.geom.arm, q, self.self_pad) if self.self_pad > 0 else (near0, far0)
         self._near0 = (np.array(q, dtype=float), near0)  # reused by distance() for the same q
         self._renders = (self._near0[0], near0, nearp, farp)
+        slack = None
+        if dq is not None and self.self_pad > 0:
+            reach = np.minimum(pose_reach_m(self.geom.arm, dq), self.self_pad)
+            if float(reach.max()) > 0.0:
+                slack = PoseSlack(self.rays.reshape(self.cam.height, self.cam.width, 3), self.cam.position,
+                                  arm_segments(self.geom.arm, q), self.geom.arm.widths / 2.0, reach)
         own = arm_pixels(d, valid_mask(d, self.max_range), near0, far0, nearp, farp, sigma=self.sigma,
-                         unit=self.unit, pad_m=self.self_pad, ring_px=self.ring_px)
+                         unit=self.unit, pad_m=self.self_pad, ring_px=self.ring_px, slack=slack)
         return own, far0 + self.self_tol
 
-    def obstacle_map(self, depth_m: NDArray[np.floating], q: NDArray[np.float64] | None) -> ObstacleMap:
+    def pose_uncertainty(self, q: NDArray[np.float64] | None, stamp: float) -> NDArray[np.float64] | None:
+        """Each joint's uncertainty for the self-filter: |qdot| x ``perception.self_filter_lag_ms``, qdot from
+        the q of this frame and the previous one (None: the first frame, a gap of more than 0.25 s, time going
+        backwards, or no lag configured). Frames must come in capture order, as for the tracks."""
+        prev, self._q_prev = self._q_prev, (None if q is None else (stamp, np.array(q, dtype=float)))
+        if q is None or prev is None or self.self_lag <= 0.0:
+            return None
+        dt = stamp - prev[0]
+        if not 0.0 < dt <= 0.25:
+            return None
+        return np.abs(np.asarray(q, dtype=float) - prev[1]) / dt * self.self_lag
+
+    def obstacle_map(self, depth_m: NDArray[np.floating], q: NDArray[np.float64] | None,
+                     dq: NDArray[np.float64] | None = None) -> ObstacleMap:
+        """``dq``: each joint's uncertainty of q (:meth:`pose_uncertainty`; None = q is exact)."""
         d = np.asarray(depth_m, dtype=np.float32)
         if q is None:
             return build_obstacle_map(d, None, self.fill_px, self.kernels, self.max_range)
-        own, back = self._arm(d, q)
+        own, back = self._arm(d, q, dq)
         return build_obstacle_map(d, own, self.fill_px, self.kernels, self.max_range, back)
 
     def thresholds(self, om: ObstacleMap) -> tuple[list[NDArray[np.int64]], list[NDArray[np.int64]]]:
@@ -241,7 +264,9 @@ class CObstacleMapper:
         return r[1], r[2], r[3]
 
     def reset_tracks(self) -> None:
-        """Forget the body tracks (after a synthetic warm-up frame, or a jump in the frame stream)."""
+        """Forget the body tracks and the previous frame's q (after a synthetic warm-up frame, or a jump in the
+        frame stream)."""
+        self._q_prev = None
         if self.bodies is not None:
             self.bodies.tracker.reset()
 
@@ -255,7 +280,7 @@ class CObstacleMapper:
         if np.shape(depth_m) != (self.cam.height, self.cam.width):
             raise ValueError(f"depth frame is {np.shape(depth_m)}, the camera is {self.cam.height}x{self.cam.width}"
                              " (rows x columns)")
-        om = self.obstacle_map(depth_m, q)
+        om = self.obstacle_map(depth_m, q, self.pose_uncertainty(q, stamp))
         c1 = time.thread_time()
         tqs, uqs = self.thresholds(om)
         marks = self.mark(tqs, uqs, start, self.unknown_thresholds(om))
