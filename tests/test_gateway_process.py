@@ -214,3 +214,70 @@ def test_commands_and_status_are_served_by_the_gateway_process_and_it_is_restart
     r = _get(op, f"{key}/cmd/reset", b'{"id": 3}')
     assert len(r) == 1 and r[0]["id"] == 3
     assert "command gateway process gone" in (tmp / "ctl.err").read_text()
+
+
+def test_every_query_is_answered_even_when_the_loops_process_does_not_answer() -> None:
+    """The gateway process alone (its pipe's other end never answers): a valid get is answered after the
+    backstop, a status query after its wait, a refused put is published, and refusals are counted by kind."""
+    import multiprocessing as mp
+    import threading
+
+    from controller.service.gateway_child import BACKSTOP_S, GatewayServer
+    from controller.service.gateway_wire import decode_command, encode_verdict
+    from drivers.zenoh_session import free_tcp_port, open_session
+
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    ctl = open_session(listen=[ep], connect=[])
+    cli = open_session(connect=[ep])
+    mine, theirs = mp.Pipe(duplex=True)
+    shm = GatewayShm.create()
+    server = GatewayServer(CFG, ctl, theirs, shm)
+    stop = threading.Event()
+
+    def serve() -> None:
+        while not stop.is_set():
+            server.serve_once(0.002)
+
+    th = threading.Thread(target=serve, daemon=True)
+    th.start()
+    key = f"softarm/{CFG.zenoh.robot}"
+    replies: list[dict[str, Any]] = []
+    cli.declare_subscriber(f"{key}/cmd/reply", lambda s: replies.append(json.loads(s.payload.to_bytes())))
+    try:
+        time.sleep(0.5)
+        t0 = time.monotonic()
+        r = _get(cli, f"{key}/cmd/stop", b'{"id": 5}', timeout=BACKSTOP_S + 3)
+        assert len(r) == 1 and not r[0]["ok"] and r[0]["id"] == 5 and "did not answer" in r[0]["reason"]
+        assert time.monotonic() - t0 >= BACKSTOP_S - 0.1
+        assert mine.poll(0) and decode_command(mine.recv_bytes(), POLICIES, LIMITS)[1].op == "stop"
+        s = _get(cli, f"{key}/status", timeout=3.0)
+        assert len(s) == 1 and "error" in s[0]
+        cli.put(f"{key}/cmd/move", b'{"q": [NaN, 0, 0]}')
+        assert _wait(lambda: any("finite" in x["reason"] for x in replies), 3.0), replies
+        # a verdict that does arrive is the answer
+        while mine.poll(0):
+            mine.recv_bytes()  # the status request
+        got: list[list[dict[str, Any]]] = []
+        q = threading.Thread(target=lambda: got.append(_get(cli, f"{key}/cmd/reset", b'{"id": "r"}')))
+        q.start()
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end:
+            if not mine.poll(0.05):
+                continue
+            msg = mine.recv_bytes()
+            if msg[:1] == b"C":
+                token, cmd = decode_command(msg, POLICIES, LIMITS)
+                assert cmd.op == "reset" and cmd.id == "r"
+                mine.send_bytes(encode_verdict(token, True, "ready", "reset"))
+                break
+        q.join(5.0)
+        assert got and got[0] and got[0][0]["ok"] and got[0][0]["state"] == "ready" and got[0][0]["id"] == "r"
+        server.write_stats()
+        assert shm.read_stats()["rejected_by"].get("number", 0) >= 1
+    finally:
+        stop.set()
+        th.join(2.0)
+        server.close()
+        cli.close()
+        ctl.close()
+        shm.close()

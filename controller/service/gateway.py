@@ -49,7 +49,7 @@ RESTART_AFTER_S = 1.0
 READY_TIMEOUT_S = 60.0
 IDLE_WAIT_S = 0.1  # the receiver's wait with nothing pending (it still wakes for a record at once)
 BUSY_WAIT_S = 0.002  # with a get waiting for the loop's verdict or a status record due
-LOOP_SUMMARY_MAX_AGE_S = 1.0  # the loop's percentiles in a status record are at most this old (the costly part)
+LOOP_SUMMARY_MAX_AGE_S = 1.5  # the loop percentiles in a status record are at most this old (the costly part)
 STATUS_MIN_INTERVAL_S = 0.1  # at most 10 status builds a second in the loop's process, however many queries
 MAX_PER_WAKE = 64
 
@@ -255,6 +255,11 @@ class GatewayProcess:
         if self._pending:
             log.warning("command gateway: %d command(s) it waited for are not applied (%s)", len(self._pending), why)
         self._pending.clear()
+
+    def offer_loop_summary(self, summary: dict[str, Any]) -> None:
+        """The telemetry publisher's ``stats.summary()`` (computed once a second on its thread anyway): a
+        status record built within :data:`LOOP_SUMMARY_MAX_AGE_S` uses it and computes no percentiles."""
+        self._loop_summary, self._loop_summary_at = summary, time.monotonic()
 
     def _write_status(self, now: float) -> None:
         c0 = time.thread_time()

@@ -100,6 +100,8 @@ class RemoteInterface:
     def _loop_info(self) -> dict[str, Any]:
         s = self.service
         info = s.stats.summary()
+        if self.external is not None:  # the status record reuses these percentiles instead of computing its own
+            self.external.offer_loop_summary(dict(info))
         info.update({"state": s.supervisor.state.value, "telemetry_dropped": s.telemetry.dropped,
                      "telemetry_published": self.publisher.published,
                      "bus_drops": s.link.drops, "commands_rejected": self.validator.rejected,
