@@ -89,6 +89,7 @@ class GatewayProcess:
         self.verdicts = 0
         self.status_builds = 0
         self.status_max_cpu_s = 0.0
+        self._status_cpu: list[float] = []  # the last 32 builds' CPU times (the max alone may be a one-off)
         self.rx_max_cpu_s = 0.0
 
     # ------------------------------------------------------------------ lifecycle
@@ -284,7 +285,9 @@ class GatewayProcess:
         self.shm.status.write(body, tag=want)
         self._status_done, self._status_at = want, now
         self.status_builds += 1
-        self.status_max_cpu_s = max(self.status_max_cpu_s, time.thread_time() - c0)
+        dc = time.thread_time() - c0
+        self.status_max_cpu_s = max(self.status_max_cpu_s, dc)
+        self._status_cpu = [*self._status_cpu[-31:], dc]
         self._send(encode_seq(b"s", want))
 
     def _write_state(self) -> None:
@@ -359,5 +362,7 @@ class GatewayProcess:
                       "deaths": self.deaths, "records": self.records, "bad_records": self.bad_records,
                       "verdicts": self.verdicts, "waiting": len(self._pending), "status_builds": self.status_builds,
                       "status_max_cpu_us": round(self.status_max_cpu_s * 1e6, 1),
+                      "status_p50_cpu_us": round(float(np.median(self._status_cpu)) * 1e6, 1)
+                      if self._status_cpu else 0.0,
                       "rx_max_cpu_us": round(self.rx_max_cpu_s * 1e6, 1)})
         return child
