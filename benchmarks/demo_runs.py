@@ -22,10 +22,20 @@ from pathlib import Path
 from typing import Any
 
 
+def steal_s() -> float:
+    """All CPUs' steal time so far (s): time the hypervisor ran something else on this VM's CPUs."""
+    try:
+        with open("/proc/stat") as f:
+            return int(f.readline().split()[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
 def one(i: int, watchdog_ms: float, keep: Path | None) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="softarm-demo-run-") as tmp:
         out = Path(tmp) / "demo"
         load0 = os.getloadavg()[0]
+        steal0 = steal_s()
         t0 = time.monotonic()
         p = subprocess.run([sys.executable, "-m", "softarm", "demo", "--out", str(out), "--watchdog-ms",
                             str(watchdog_ms)], capture_output=True, text=True, timeout=600)
@@ -43,6 +53,12 @@ def one(i: int, watchdog_ms: float, keep: Path | None) -> dict[str, Any]:
                    contact=s.get("hand", {}).get("contact"), lateness_us=lp.get("lateness_us"),
                    overruns=lp.get("overruns"), cycles=lp.get("cycles"),
                    false_detections=(s.get("contact_detection") or {}).get("false_detections"))
+        try:  # the plant process's own stalls: a feedback fault with a punctual loop is the boards' side
+            plant = json.loads((out / "logs" / "plant-status.json").read_text())
+            row.update(plant_stalls=plant.get("plant_stalls"), plant_stall_ms=plant.get("stall_ms"))
+        except (OSError, ValueError):
+            pass
+        row["host_steal_ms"] = round((steal_s() - steal0) * 1e3, 1)
         if keep is not None and row["fault"]:
             dest = keep / f"run{i:02d}"
             subprocess.run(["cp", "-r", str(out), str(dest)], check=False)
@@ -64,7 +80,9 @@ def main() -> int:
         rows.append(r)
         print(f"run {i + 1}/{a.runs}: exit {r['exit_code']} state {r.get('final_state')} reached "
               f"{r.get('all_reached')} contact {r.get('contact')} load {r['load_before']}->{r['load_after']} "
-              f"{r.get('reason') or ''}", flush=True)
+              f"{r.get('reason') or ''}; plant stalls {r.get('plant_stall_ms')}, "
+              f"host steal {r.get('host_steal_ms')} ms",
+              flush=True)
     doc = {"watchdog_ms": a.watchdog_ms, "runs": len(rows), "faulted": sum(bool(r.get("fault")) for r in rows),
            "all_reached": sum(bool(r.get("all_reached")) for r in rows), "cpus": os.cpu_count(),
            "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),

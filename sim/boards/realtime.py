@@ -34,6 +34,7 @@ log = logging.getLogger(__name__)
 
 LOG_SUFFIXES = (".asc", ".blf", ".log", ".csv")
 MAX_STEP_S = 0.02
+STALLS_KEPT = 20
 Setup = Callable[[SimBoards, PlantIO, threading.Lock, can.BusABC], Callable[[], None] | None]
 
 
@@ -44,6 +45,9 @@ class RunSummary:
     frames_handled: int = 0
     plant_steps: int = 0
     plant_stalls: int = 0
+    #: the longest stalls (ms, at most STALLS_KEPT): their length says what stopped the process — ~50 ms is the
+    #: kernel's RT throttling (docs/deploy.md "RT throttling"), a few ms the host
+    stall_ms: list[float] = field(default_factory=list)
     board_counters: dict[str, int] = field(default_factory=dict)
 
 
@@ -70,6 +74,10 @@ class PlantClock:
         self.last = now
         if dt > MAX_STEP_S:
             self.summary.plant_stalls += 1
+            kept = self.summary.stall_ms
+            kept.append(round(dt * 1e3, 1))
+            if len(kept) > STALLS_KEPT:
+                kept.remove(min(kept))
             dt = MAX_STEP_S
         self.plant.step(dt)
 
