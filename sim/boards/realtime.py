@@ -26,6 +26,7 @@ import can
 
 from controller.config import Config
 from controller.service.boards_layout import layout_from_config
+from controller.service.gc_watch import GcWatch
 from drivers.can import open_bus
 from sim.boards.board import SimBoards
 from sim.plant.interface import PlantIO
@@ -48,6 +49,7 @@ class RunSummary:
     #: the longest stalls (ms, at most STALLS_KEPT): their length says what stopped the process — ~50 ms is the
     #: kernel's RT throttling (docs/deploy.md "RT throttling"), a few ms the host
     stall_ms: list[float] = field(default_factory=list)
+    gc: dict[str, object] = field(default_factory=dict)  # the process's garbage collections (GcWatch)
     board_counters: dict[str, int] = field(default_factory=dict)
 
 
@@ -134,6 +136,7 @@ def run_realtime(cfg: Config, *, duration: float | None = None, log_path: str | 
     plant_thread = threading.Thread(target=_plant_loop, args=(clock, lock, period, stop, summary),
                                     name="softarm-plant", daemon=True)
     t0 = time.monotonic()
+    gcw = GcWatch().install()
     plant_thread.start()
     try:
         with lock:
@@ -161,6 +164,8 @@ def run_realtime(cfg: Config, *, duration: float | None = None, log_path: str | 
         summary.wall_s = time.monotonic() - t0
         summary.plant_time_s = plant.time
         summary.board_counters = dict(boards.counters)
+        summary.gc = gcw.as_dict()
+        gcw.remove()
         if cleanup is not None:
             cleanup()
         time.sleep(0.05)  # let the logger see the last frames

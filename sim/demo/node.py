@@ -82,7 +82,7 @@ def run_plant(cfg: Any, args: argparse.Namespace) -> int:
     s = run_realtime(cfg, duration=args.duration, stop=stop, **_plant_kwargs(cfg, args.truth_listen, args.scene))
     doc = {"wall_s": round(s.wall_s, 3), "plant_time_s": round(s.plant_time_s, 3), "plant_steps": s.plant_steps,
            "plant_stalls": s.plant_stalls, "stall_ms": sorted(s.stall_ms, reverse=True),
-           "frames_handled": s.frames_handled, "board_counters": s.board_counters}
+           "frames_handled": s.frames_handled, "board_counters": s.board_counters, "gc": s.gc}
     print(f"sim plant: {json.dumps(doc)}", flush=True)
     if args.status_json:
         Path(args.status_json).write_text(json.dumps(doc, indent=2))
