@@ -38,6 +38,7 @@ from numpy.typing import NDArray
 from controller.control.arm_model import ArmModel
 from controller.perception.cobstacle import CObstacleSnapshot
 from controller.perception.growth import arm_cap_m, clear_growth, cspace_levers, dilate, growth_cells
+from controller.safety.fallback_grower import FallbackGrower, grow_snapshot
 
 #: the growth functions live in controller.perception.growth (fusion uses them too); re-exported here
 __all__ = ["AwayGate", "FallbackParams", "VisionFallback", "clear_growth", "cspace_levers", "dilate", "growth_cells"]
@@ -46,6 +47,8 @@ FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 #: the grown map is rebuilt at most this often (and whenever the growth in cells changes)
 REGROW_PERIOD_S = 0.02
+#: the next regrow comes at the first cycle after REGROW_PERIOD_S: this much later at most (loops >= 200 Hz)
+REGROW_SLACK_S = 0.005
 #: grown snapshots carry negative sequence numbers (never a camera's): the C-Force sees a new update with the
 #: same capture stamp, so moving-obstacle terms (which need a positive time step) stay off
 GROWN_SEQ_BASE = -1
@@ -78,6 +81,10 @@ class VisionFallback:
         self._grown_at = -math.inf
         self._cap_m = math.nan  # the growth that reaches the arm's cell box at the loss (set on the first call)
         self._seq = GROWN_SEQ_BASE
+        #: grows the map one regrow ahead on its own thread (controller.safety.fallback_grower); the service
+        #: sets it, with the C-Force's prepare; None: every map is grown on the calling (loop) thread
+        self.grower: FallbackGrower | None = None
+        self.grown_here = 0  # maps grown on the calling thread
 
     @property
     def served(self) -> bool:
@@ -101,6 +108,8 @@ class VisionFallback:
         self._base = last
         self._grown, self._grown_at, self._cap_m = None, -math.inf, math.nan
         self.growth_m, self.growth_cells = math.nan, ()
+        if self.grower is not None:
+            self.grower.forget()
 
     def leave(self) -> None:
         """Fresh frames again: forget the remembered map; the camera's snapshots take over."""
@@ -108,6 +117,8 @@ class VisionFallback:
         self._base = self._grown = None
         self.growth_m, self.growth_cells = math.nan, ()
         self.since = math.nan
+        if self.grower is not None:
+            self.grower.forget()
 
     def release(self) -> bool:
         """Operator release (vision still lost); False when there was nothing to release."""
@@ -137,13 +148,24 @@ class VisionFallback:
         self._grown_at = now
         if self._grown is not None and cells == self.growth_cells:
             return self._grown
-        occ = dilate(base.occupied, cells) if any(cells) else base.occupied
-        self._seq -= 1
-        stats = dict(base.stats)
-        stats["occupied_cells"] = float(np.count_nonzero(occ))
-        stats["fallback_growth_m"] = used
-        self._grown = CObstacleSnapshot(occ, base.axes, base.stamp, self._seq, base.occluded, None, stats)
+        grown = self.grower.ready(base, cells) if self.grower is not None else None
+        if grown is None:  # the first map at the loss, or the thread fell behind: grown here, as always
+            self._seq -= 1
+            grown = grow_snapshot(base, cells, self._seq)
+            self.grown_here += 1
+        grown.stats["fallback_growth_m"] = used  # type: ignore[index]  # the dict grow_snapshot made
+        self._grown = grown
         self.growth_m, self.growth_cells = used, cells
+        if self.grower is not None:  # the cells the next regrow will need (it comes within a loop period of
+            wanted: list[tuple[tuple[int, ...], int]] = []  # REGROW_PERIOD_S from now), grown meanwhile
+            for dt in (REGROW_PERIOD_S, REGROW_PERIOD_S + REGROW_SLACK_S):
+                nxt = growth_cells(min(p.human_speed_mps * max(0.0, base.age(now + dt)), self._cap_m), self.levers,
+                                   cell)
+                if nxt != cells and all(nxt != w for w, _ in wanted):
+                    self._seq -= 1
+                    wanted.append((nxt, self._seq))
+            if wanted:
+                self.grower.request(base, wanted)
         return self._grown
 
 

@@ -16,6 +16,7 @@ from collections.abc import Callable
 from typing import Any
 
 from controller.config import Config
+from controller.safety.fallback_grower import FallbackGrower
 from controller.service.clock import WallClock
 from controller.service.flight_recorder import FlightRecorder, ServiceTap
 from controller.service.gc_watch import GcWatch
@@ -119,6 +120,13 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
         cforce = make_cforce(cfg.cforce, cells_per_axis=cfg.perception.grid)
     svc = ControllerService(cfg, bus, rate_hz=rate_hz, cforce=cforce)
     svc.sync_clock = time.monotonic  # the loop's clock (WallClock): SYNC stamped when it is sent
+    grower_prio = helper_priority(cfg)
+    # vision lost: the remembered map grown (and the C-Force prepared on it) one regrow ahead, off the loop thread
+
+    def grower_setup() -> None:
+        quiet_fifo(grower_prio, "fallback grower")
+
+    svc.fallback.grower = FallbackGrower(prepare=lambda snap: svc.cforce.prepare(snap), thread_setup=grower_setup)
     if cfg.flight_recorder.enabled:
         svc.flight = ServiceTap(FlightRecorder.from_config(cfg.flight_recorder, svc.rate_hz, svc.arm.n), svc)
     hooks = SystemdHooks()  # READY / STATUS / WATCHDOG / STOPPING; a no-op outside systemd
@@ -209,6 +217,8 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
         if worker is not None:
             worker.stop()
             svc.q_history.close()
+        if svc.fallback.grower is not None:
+            svc.fallback.grower.stop()
         if gateway is not None:
             gateway.stop()
         if login is not None:
