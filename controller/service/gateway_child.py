@@ -48,7 +48,9 @@ from controller.service.gateway_wire import (
 )
 
 log = logging.getLogger(__name__)
-POLL_S = 0.002  # how often the channels are drained (and the longest a verdict waits for the pipe poll)
+POLL_S = 0.002  # how often the channels are drained while inputs arrive
+IDLE_POLL_S = 0.01  # ... and after IDLE_AFTER_S without any (idle, measured: 3.8 % -> 1.5 % of a core)
+IDLE_AFTER_S = 1.0
 CHANNEL_CAPACITY = 256
 DRAIN_PER_POLL = 64
 QUERY_WAIT_S = 1.0  # the loop's process refuses a command it has not applied by then (controller/service/gateway.py)
@@ -102,6 +104,7 @@ class GatewayServer:
         self._status_have = 0  # the newest status record seen
         self._quit = False
         self._stats_due = 0.0
+        self._last_input = 0.0
         self.handled = 0
         self.errors = 0
         self.forwarded = 0
@@ -269,6 +272,7 @@ class GatewayServer:
                     self.errors += 1
                     log.warning("command gateway: %s", exc)
                 dt, dc = time.perf_counter() - t0, time.thread_time() - c0
+                self._last_input = time.monotonic()
                 self.handled += 1
                 self.max_s = max(self.max_s, dt)
                 self.max_cpu_s = max(self.max_cpu_s, dc)
@@ -290,7 +294,8 @@ class GatewayServer:
 
     def serve(self) -> None:
         while not self._quit:
-            self.serve_once()
+            busy = self._pending or self._status_waiting or time.monotonic() - self._last_input < IDLE_AFTER_S
+            self.serve_once(POLL_S if busy else IDLE_POLL_S)  # a message from the loop's process ends it early
         self._backstop(math.inf)
         self._answer_status(math.inf)
         self.write_stats()
