@@ -264,6 +264,8 @@ def test_soak_hostile_inputs_at_running_processes(tmp_path: Path) -> None:
                    "state": st1["state"], "reason": st1["reason"],
                    "bus_counters": {k: st1["bus_counters"][k] - st0["bus_counters"].get(k, 0)
                                     for k in st1["bus_counters"]},
+                   "commands_refused": {k: v - st0.get("commands_rejected_by", {}).get(k, 0)
+                                        for k, v in st1.get("commands_rejected_by", {}).items()},
                    "depth_refused": {k: v for k, v in per.items() if k.startswith("rejected_")},
                    "depth_processed": per.get("frames_processed"), "plausibility": st1.get("plausibility"),
                    # the longest single input the command gateway handled: what an input can hold the GIL for
@@ -280,6 +282,8 @@ def test_soak_hostile_inputs_at_running_processes(tmp_path: Path) -> None:
         # on a host shared with other work the baseline says what the host left over)
         assert rate_share >= 0.9 * min(1.0, base_share), figures
         assert counts["cmd_get_answered"] == counts["cmd_get"], (counts, unanswered)
+        if "cmd" in MIX and "commands_rejected_by" in st1:  # counted by kind in the gateway (process or thread)
+            assert sum(figures["commands_refused"].values()) > 0 and "number" in figures["commands_refused"]
         if "depth" in MIX:
             assert per.get("rejected_camera_id", 0) > 0 and per.get("rejected_stamp_old", 0) > 0
             assert per.get("rejected_stamp_future", 0) > 0 and per.get("rejected_depth_unit", 0) > 0
