@@ -123,9 +123,9 @@ class GatewayProcess:
                 code = self._proc.exitcode if self._proc is not None else None
                 self._kill()
                 raise RuntimeError(f"command gateway process exited (code {code}) while starting") from None
-            if time.monotonic() - t0 > READY_TIMEOUT_S:
-                self._kill()
-                raise RuntimeError(f"command gateway process not ready after {READY_TIMEOUT_S:.0f} s")
+            if time.monotonic() - t0 > READY_TIMEOUT_S or (self._stop.is_set() and self._thread is not None):
+                self._kill()  # not ready in time, or the service stops while a restart waits for it
+                raise RuntimeError(f"command gateway process not ready after {time.monotonic() - t0:.0f} s")
 
     def start(self) -> float:
         """Spawn the gateway process, wait until it serves, start the receiver thread; returns seconds taken."""

@@ -230,19 +230,22 @@ class GatewayShm:
 
     def read_stats(self) -> dict[str, Any]:
         """The gateway's counters ({} before its first write)."""
-        if self.closed:
-            return {}
-        _, blob = self.stats.read()
-        try:
+        try:  # closing (another thread, at shutdown) releases the views under a reader: then nothing
+            if self.closed:
+                return {}
+            _, blob = self.stats.read()
             out = json.loads(blob) if blob else {}
-        except ValueError:
+        except (AttributeError, TypeError, ValueError):
             return {}
         return out if isinstance(out, dict) else {}
 
     def read_state(self) -> str:
-        if self.closed:
+        try:
+            if self.closed:
+                return ""
+            _, blob = self.state.read()
+        except (AttributeError, TypeError, ValueError):
             return ""
-        _, blob = self.state.read()
         return blob.decode("utf-8", "replace")
 
     def close(self) -> None:
