@@ -68,10 +68,20 @@ class FallbackGrower:
             if self._stopped:
                 return
             self._want = (base, list(wanted))
-            if self._thread is None:
-                self._thread = threading.Thread(target=self._run, name="softarm-fallback-grow", daemon=True)
-                self._thread.start()
+            if self._thread is None:  # not started by its owner: start it now (not from a real-time thread:
+                self._start()         # a new thread's stack is faulted in under mlockall)
             self._cv.notify()
+
+    def start(self) -> FallbackGrower:
+        """Start the thread now, from an ordinary thread at set-up (not lazily from the loop)."""
+        with self._cv:
+            if self._thread is None and not self._stopped:
+                self._start()
+        return self
+
+    def _start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="softarm-fallback-grow", daemon=True)
+        self._thread.start()
 
     def ready(self, base: CObstacleSnapshot, cells: tuple[int, ...]) -> CObstacleSnapshot | None:
         """The map grown from ``base`` by exactly ``cells``, if the thread has it (else None)."""

@@ -126,7 +126,8 @@ def run_service(cfg: Config, *, duration: float | None = None, rate_hz: float | 
     def grower_setup() -> None:
         quiet_fifo(grower_prio, "fallback grower")
 
-    svc.fallback.grower = FallbackGrower(prepare=lambda snap: svc.cforce.prepare(snap), thread_setup=grower_setup)
+    svc.fallback.grower = FallbackGrower(prepare=lambda snap: svc.cforce.prepare(snap),
+                                         thread_setup=grower_setup).start()
     if cfg.flight_recorder.enabled:
         svc.flight = ServiceTap(FlightRecorder.from_config(cfg.flight_recorder, svc.rate_hz, svc.arm.n), svc)
     hooks = SystemdHooks()  # READY / STATUS / WATCHDOG / STOPPING; a no-op outside systemd
