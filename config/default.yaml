@@ -241,6 +241,7 @@ safety:
   resume_clear_s: 1.0
   resume_clear_m: 0.15
   ssm: false
+  ssm_carry_on_mps: 0.0
   human_speed_mps: 1.6
   processing_s: 0.015
   stopping_time_s: 0.5

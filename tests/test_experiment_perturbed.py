@@ -75,3 +75,10 @@ def test_paper_config_pins_the_reproductions_whatever_the_defaults() -> None:
     odd = replace(load_config(), cforce=replace(load_config().cforce, ks=3.0, taper=True))
     p = paper_config(odd)
     assert p.cforce.ks == 0.02 and not p.cforce.taper and p.stiffness.k2 == 1.0 and p.control.cforce_leash_rad == 0.0
+
+
+def test_every_perturbed_plant_gets_its_own_directory() -> None:
+    from sim.experiments.table1_perturbed import _slug
+
+    slugs = [_slug(p.name) for p in TABLE1_PERTURBATIONS]
+    assert len(set(slugs)) == len(slugs)

@@ -312,3 +312,22 @@ def test_shipped_defaults_are_the_measured_safe_ones() -> None:
     for key in ("cforce.taper", "control.cforce_damping", "control.cforce_leash_rad", "stiffness.policy"):
         assert any(x.startswith(key) for x in w), key
     assert set(PAPER_KEYS) >= set(HAND_CONFIG_KEYS)
+
+
+def test_ssm_carries_on_only_for_a_fast_measured_body_it_cannot_stop_for() -> None:
+    """safety.ssm_carry_on_mps: a stop that cannot end before a fast body arrives is not made (the arm would
+    brake in its path); a slow body, an unknown speed or a stop that can end in time still stop."""
+    from controller.safety.layer import too_late_to_stop
+
+    layer, traj = _layer(ssm=True, pfl=False, ssm_carry_on_mps=1.0)
+    t_stop = layer.t_r + CFG.safety.stopping_time_s
+    assert too_late_to_stop(0.5, 2.0, t_stop) and not too_late_to_stop(0.5, 0.5, t_stop)
+    _run_layer(layer, traj, _snap(0.5, 2.0))
+    assert layer.ssm_state == "carry_on" and layer.speed_scale == 1.0 and traj.rate == 1.0
+    _run_layer(layer, traj, _snap(0.1, 0.5))  # slow: stop
+    assert layer.ssm_state == "stop" and layer.speed_scale == 0.0
+    _run_layer(layer, traj, _snap(0.5, None))  # speed unknown (1.6 assumed, not measured): stop
+    assert layer.ssm_state == "stop"
+    off, traj2 = _layer(ssm=True, pfl=False)
+    _run_layer(off, traj2, _snap(0.5, 2.0))
+    assert off.ssm_state == "stop"

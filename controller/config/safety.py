@@ -46,6 +46,11 @@ class SafetyConfig:
                                      "the operator's resume command")
     resume_clear_m: float = spec(0.15, lo=0.0, hi=5.0, unit="m", doc="separation needed for an automatic resume")
     ssm: bool = spec(False, doc="speed and separation monitoring (ISO/TS 15066 5.5.4); needs a perception source")
+    ssm_carry_on_mps: float = spec(0.0, lo=0.0, hi=10.0, unit="m/s",
+                                   doc="SSM does not stop the arm for a body whose *measured* approach speed is at "
+                                       "least this when the stop could not end before it arrives (separation / "
+                                       "speed < T_r + T_s): such a stop waits in a fast hand's path; the C-Force "
+                                       "and the contact reaction act instead (0 = off, always stop)")
     human_speed_mps: float = spec(1.6, lo=0.0, hi=5.0, unit="m/s", doc="v_h when no approach speed is measured")
     processing_s: float = spec(0.015, lo=0.0, hi=1.0, unit="s",
                                doc="perception time per frame (mapping + C-Force prepare), part of T_r")

@@ -71,6 +71,12 @@ def separation_of(snap: Any) -> Separation:
     return Separation(float(md) if md is not None and math.isfinite(md) else None, None, None, False)
 
 
+def too_late_to_stop(distance_m: float, v_h: float, t_stop_s: float) -> bool:
+    """A body closing at ``v_h`` covers ``distance_m`` before a protective stop taking ``t_stop_s`` (reaction +
+    stopping time) has ended: the stop would leave the arm braking where the body is going."""
+    return v_h > 0.0 and distance_m / v_h < t_stop_s
+
+
 class ResidualStats:
     """|r_j| over every new observer sample while running (a joint at its hard stop counts as 0, as for the
     detector): count, maximum and a histogram in steps of 1/50 of the threshold (p99 from it) — a few float
@@ -323,6 +329,10 @@ class SafetyLayer:
                 v_allowed = (sep.distance_m - base) / (self.t_r + s.stopping_distance_m / self.v_nom)
                 target = min(1.0, max(0.0, v_allowed / self.v_nom))
                 self.ssm_state = "stop" if target <= 0.0 else ("limited" if target < 1.0 else "clear")
+                fast = s.ssm_carry_on_mps > 0.0 and sep.approach_mps is not None \
+                    and sep.approach_mps >= s.ssm_carry_on_mps
+                if fast and target < 1.0 and too_late_to_stop(sep.distance_m, v_h, self.t_r + s.stopping_time_s):
+                    target, self.ssm_state = 1.0, "carry_on"
         else:
             self.ssm_state = "off"
         if attached and s.pfl and not self.reaction:

@@ -13,7 +13,7 @@ Output: ``OUT/sweep.json``, ``OUT/sweep.md``, ``OUT/sweep.png``.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -48,7 +48,10 @@ def sweep_scenarios(n: int, arm: ArmModel, lo_mps: float = 0.5, hi_mps: float = 
 
 def run_camera_sweep(out_dir: Path, cfg: Config | None = None, *, seeds: int = 30, grid: int = 24,
                      rates_hz: Sequence[float] = RATES_HZ, latencies_ms: Sequence[float] = LATENCIES_MS,
-                     workers: int = 1, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+                     workers: int = 1, params: Mapping[str, Any] | None = None,
+                     progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """``params``: dotted config keys over the sweep's own (contact detection on) for every run, e.g. the SSM
+    switches; the camera keys are the sweep's."""
     cfg = experiment_config(cfg or load_config(), grid=grid)
     arm = ArmModel.from_config(cfg.robot)
     scenarios = sweep_scenarios(seeds, arm)
@@ -60,9 +63,9 @@ def run_camera_sweep(out_dir: Path, cfg: Config | None = None, *, seeds: int = 3
     try:
         for rate in rates_hz:
             for lat in latencies_ms:
-                params = (("camera.latency_ms", float(lat)), ("camera.rate_hz", float(rate)),
-                          ("safety.contact_detection", True))
-                jobs = [RunJob(sc, "md", "CF-VST", params) for sc in scenarios]
+                keys = {"safety.contact_detection": True, **(params or {}), "camera.latency_ms": float(lat),
+                        "camera.rate_hz": float(rate)}
+                jobs = [RunJob(sc, "md", "CF-VST", tuple(sorted(keys.items()))) for sc in scenarios]
                 t0 = time.perf_counter()
                 rows = []
                 for o in ex.run(cfg, jobs):
@@ -79,7 +82,8 @@ def run_camera_sweep(out_dir: Path, cfg: Config | None = None, *, seeds: int = 3
                              f"({cell['wall_s']} s)")
     finally:
         ex.close()
-    doc = {"experiment": "camera_sweep", "grid": grid, "seeds": sorted(speeds), "speeds_mps": speeds,
+    doc = {"experiment": "camera_sweep", "grid": grid, "params": dict(sorted((params or {}).items())),
+           "seeds": sorted(speeds), "speeds_mps": speeds,
            "rates_hz": list(rates_hz), "latencies_ms": list(latencies_ms), "cells": cells,
            "wall_s": round(time.perf_counter() - t_wall, 1)}
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -116,7 +120,8 @@ def cell_summary(rate: float, lat: float, rows: list[dict[str, Any]], speeds: di
 
 
 def sweep_markdown(doc: dict[str, Any]) -> str:
-    lines = [f"Seeds {doc['seeds']} (hands 0.5-2 m/s), md / CF-VST + contact detection, grid {doc['grid']}^3.", "",
+    lines = [f"Seeds {doc['seeds']} (hands 0.5-2 m/s), md / CF-VST + contact detection, grid {doc['grid']}^3"
+             + (f", params {doc['params']}" if doc.get("params") else "") + ".", "",
              "| rate Hz | latency ms | contacts | by speed bin (m/s) | peak N mean / max | within ISO | reached |",
              "|---|---|---|---|---|---|---|"]
     for c in doc["cells"]:

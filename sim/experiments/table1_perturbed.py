@@ -22,7 +22,8 @@ from sim.plant.perturb import TABLE1_PERTURBATIONS, Perturbation
 
 
 def _slug(name: str) -> str:
-    return re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_")
+    """A directory name per plant; + and - kept apart ("mass+20" and "mass-20" are two plants)."""
+    return re.sub(r"[^a-z0-9]+", "_", name.lower().replace("+", "p").replace("-", "m")).strip("_")
 
 
 def run_table1_perturbed(out_dir: Path, cfg: Config | None = None, task: Table1Task | None = None,

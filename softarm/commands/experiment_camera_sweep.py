@@ -13,16 +13,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rates", default="30,60,90", help="comma-separated camera rates (Hz)")
     parser.add_argument("--latencies", default="60,30,15", help="comma-separated camera latencies (ms)")
     parser.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
+    parser.add_argument("--params", type=Path, default=None,
+                        help="YAML config snippet set over every run (e.g. safety: {ssm: true}), as for the suite")
 
 
 def run(args: argparse.Namespace) -> int:
+    import sys
+
     from controller.config import load_config
     from sim.experiments.camera_sweep import run_camera_sweep
 
+    params = None
+    if args.params is not None:
+        import yaml
+
+        from sim.experiments.tune import TuneError, params_from_snippet
+
+        try:
+            params = params_from_snippet(yaml.safe_load(args.params.read_text(encoding="utf-8")), str(args.params))
+        except (OSError, yaml.YAMLError, TuneError) as exc:
+            print(f"softarm experiment camera-sweep: --params: {exc}", file=sys.stderr)
+            return 2
     res = run_camera_sweep(args.out, load_config(args.config), seeds=args.seeds, grid=args.grid,
                            rates_hz=[float(x) for x in args.rates.split(",")],
                            latencies_ms=[float(x) for x in args.latencies.split(",")], workers=args.workers,
-                           progress=print)
+                           params=params, progress=print)
     print((args.out / "sweep.md").read_text(encoding="utf-8"))
     print(f"wrote {args.out / 'sweep.json'} in {res['wall_s']} s")
     return 0
