@@ -331,3 +331,14 @@ def test_ssm_carries_on_only_for_a_fast_measured_body_it_cannot_stop_for() -> No
     off, traj2 = _layer(ssm=True, pfl=False)
     _run_layer(off, traj2, _snap(0.5, 2.0))
     assert off.ssm_state == "stop"
+
+
+def test_strike_warning_is_the_cameras_first_frame_of_the_motion() -> None:
+    """The strike's warning: the first frame that can show the hand moving arrives one frame period plus the
+    latency after it starts (worst phase) — not the first F_R, which a body at rest can already cause."""
+    from sim.experiments.strike import camera_first_motion_s
+
+    c = CFG.camera
+    assert camera_first_motion_s(CFG, 0.5) == pytest.approx(0.5 + 1.0 / c.rate_hz + c.latency_ms / 1e3)
+    fast = replace(CFG, camera=replace(c, rate_hz=90.0, latency_ms=15.0))
+    assert camera_first_motion_s(fast, 0.5) < camera_first_motion_s(CFG, 0.5)

@@ -13,7 +13,12 @@ the arm waiting at rest (``sim.experiments.hand.strike_scenario``). Three figure
   vented faster. With a warning shorter than the dead time this is the arm at full stiffness;
 - the controlled runs (MAX / CF-VST, paper avoidance alone and with contact detection + reaction).
 
-The warning time is measured in the CF-VST run: the impact time minus the first cycle with F_R != 0.
+The warning is the camera's: the impact time (measured in the CF-VST run) minus the arrival of the first
+frame that can show the hand moving — the hand starts at ``t_enter_s``, the next capture is at most one frame
+period later and arrives ``camera.latency_ms`` after it (worst phase). Until session 5 it was the first cycle
+with F_R != 0; since the perception margins grew (issue 12) the hand resting 40 cm away already gives a tiny
+tapered F_R from the start, so that measure said 530-650 ms. What the controller actually used is reported
+beside it: the first cycle with |F_R| > 0.5 Nm (``f_r_warning_s``).
 """
 
 from __future__ import annotations
@@ -36,6 +41,13 @@ from sim.runners.vision_lockstep import build_index, experiment_config
 
 SPEEDS = (1.2, 2.0)
 HAND_DAMPING_NSPM = 50.0  # the hand obstacle's damper (hand_scenario._bodies)
+F_R_ACTING_NM = 0.5  # |F_R| above this: the C-Force reacts to the strike (a tapered cell at the edge gives less)
+
+
+def camera_first_motion_s(cfg: Config, t_start_s: float) -> float:
+    """Latest arrival of the first frame that can show a body that starts moving at ``t_start_s``: the next
+    capture within one frame period, delivered ``camera.latency_ms`` after it."""
+    return t_start_s + 1.0 / cfg.camera.rate_hz + cfg.camera.latency_ms * 1e-3
 
 
 def analytic_limp_peak(v: float, m_hand: float, m_robot: float, k: float, c: float, dt: float = 1e-6) -> float:
@@ -91,15 +103,17 @@ def run_strike(out_dir: Path, cfg: Config | None = None, *, grid: int = 24, spee
                                "iso_annex_a_n": v * math.sqrt(hand["stiffness_npm"] * hand["mass_kg"] * m_r
                                                               / (hand["mass_kg"] + m_r)),
                                "runs": {}}
-        warn = None
+        warn = f_r_warn = None
         for policy in ("MAX", "CF-VST"):
             for safety in ("paper", "detect"):
                 r = run_hand(cfg, sc, "md", policy, index, safety=safety)
                 m = r.metrics
                 t_imp = m["first_touch_s"]
-                acting = np.flatnonzero(np.any(r.f_r != 0.0, axis=1))
-                if policy == "CF-VST" and safety == "paper" and t_imp is not None and acting.size:
-                    warn = t_imp - float(r.t[acting[0]])
+                acting = np.flatnonzero(np.linalg.norm(r.f_r, axis=1) > F_R_ACTING_NM)
+                if policy == "CF-VST" and safety == "paper" and t_imp is not None:
+                    warn = t_imp - camera_first_motion_s(cfg, sc.t_enter_s)
+                    if acting.size:
+                        f_r_warn = t_imp - float(r.t[acting[0]])
                 row["runs"][f"{policy}+{safety}"] = {
                     "peak_force_n": m["peak_force_n"], "impulse_ns": m["impulse_ns"],
                     "quasi_static_peak_n": max((x["quasi_static_peak_n"] for x in m["iso"].values()), default=0.0),
@@ -110,7 +124,7 @@ def run_strike(out_dir: Path, cfg: Config | None = None, *, grid: int = 24, spee
         p = cfg.plant
         vent = 0.0 if warn is None else max(0.0, warn - p.valve_dead_time_s)
         pt_impact = cfg.pressure.pt_max_bar * math.exp(-vent / p.valve_lag_s) if p.valve_lag_s > 0 else 0.0
-        row.update({"warning_s": warn, "pt_at_impact_bar": pt_impact,
+        row.update({"warning_s": warn, "f_r_warning_s": f_r_warn, "pt_at_impact_bar": pt_impact,
                     "sim_bound_n": simulated_bound(cfg, v, pt_impact),
                     "sim_limp_n": simulated_bound(cfg, v, 0.0),
                     "sim_full_stiffness_n": simulated_bound(cfg, v, cfg.pressure.pt_max_bar)})
@@ -160,13 +174,14 @@ def plot_strike(doc: dict[str, Any], out: Path) -> None:
 
 
 def strike_markdown(doc: dict[str, Any]) -> str:
-    lines = ["| v (m/s) | m_R (kg) | warning (ms) | P_t at impact (bar) | analytic limp N | sim limp N | "
-             "sim bound N | sim full stiffness N | MAX N | CF-VST N | CF-VST + detect N | best / bound |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| v (m/s) | m_R (kg) | camera warning (ms) | F_R warning (ms) | P_t at impact (bar) | analytic limp N | "
+             "sim limp N | sim bound N | sim full stiffness N | MAX N | CF-VST N | CF-VST + detect N | best / bound |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for v, r in doc["speeds"].items():
         runs = r["runs"]
         warn = "-" if r["warning_s"] is None else f"{1e3 * r['warning_s']:.0f}"
-        lines.append(f"| {v} | {r['effective_mass_kg']:.2f} | {warn} | {r['pt_at_impact_bar']:.2f} | "
+        frw = "-" if r.get("f_r_warning_s") is None else f"{1e3 * r['f_r_warning_s']:.0f}"
+        lines.append(f"| {v} | {r['effective_mass_kg']:.2f} | {warn} | {frw} | {r['pt_at_impact_bar']:.2f} | "
                      f"{r['analytic_limp_n']:.0f} | {r['sim_limp_n']:.0f} | {r['sim_bound_n']:.0f} | "
                      f"{r['sim_full_stiffness_n']:.0f} | {runs['MAX+paper']['peak_force_n']:.1f} | "
                      f"{runs['CF-VST+paper']['peak_force_n']:.1f} | {runs['CF-VST+detect']['peak_force_n']:.1f} | "
