@@ -58,3 +58,18 @@ def test_ring_buffer_wraps_and_percentiles() -> None:
     assert s["lateness_us"]["max"] == pytest.approx(19.0)  # type: ignore[index]
     p = percentiles(np.arange(1001, dtype=float))
     assert p.p50 == 500.0 and p.p999 == pytest.approx(999.0) and p.max == 1000.0
+
+
+def test_percentiles_equal_numpys_to_the_bit() -> None:
+    """One sort instead of np.percentile's selection: the same numbers (linear interpolation), NaN in -> NaN."""
+    rng = np.random.default_rng(7)
+    for n in [*range(1, 40), 999, 1000, 1001, 4097, 65536]:
+        x = rng.random(n) * 10.0 ** float(rng.integers(-7, 2))
+        p = percentiles(x)
+        ref = np.percentile(x, [50.0, 99.0, 99.9])
+        assert (p.p50, p.p99, p.p999, p.max) == (ref[0], ref[1], ref[2], x.max())
+    x = rng.random(100)
+    x[17] = np.nan
+    assert all(np.isnan(v) for v in (percentiles(x).p50, percentiles(x).max))
+    col = rng.random((50, 3))[:, 1]  # a strided column, as the phase summary passes
+    assert percentiles(col).p99 == np.percentile(col, 99.0)

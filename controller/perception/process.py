@@ -100,7 +100,13 @@ def _child_main(cfg_text: str, hist_name: str, hist_size: int, channel_name: str
 
 def _schedule(cpus: tuple[int, ...], nice: int) -> None:
     """The perception process below the loop: its own CPUs if configured, and a nice value (never SCHED_FIFO:
-    a frame's work must never preempt the loop thread)."""
+    a frame's work must never preempt the loop thread). A restart is spawned from the SCHED_FIFO receiver
+    thread and would inherit its policy: the ordinary scheduler first (lowering it needs no privilege)."""
+    if hasattr(os, "sched_setscheduler"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except OSError as exc:
+            log.warning("perception: SCHED_OTHER refused (%s)", exc)
     if cpus:
         try:
             os.sched_setaffinity(0, set(cpus))

@@ -9,6 +9,7 @@ float store per quantity per cycle); percentiles are computed on demand by a non
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -31,11 +32,28 @@ class Percentiles:
                 (("p50", self.p50), ("p99", self.p99), ("p999", self.p999), ("max", self.max))}
 
 
+_QUANTILES = np.true_divide(np.array([50.0, 99.0, 99.9]), 100)
+
+
 def percentiles(x: np.ndarray) -> Percentiles:
+    """p50 / p99 / p99.9 / max, equal to the bit to ``np.percentile`` (linear interpolation; NaN if any value is
+    NaN) but from one sort: ``np.percentile``'s multi-point selection costs 3-4x a sort of the 65 536-cycle ring,
+    and this runs once a second in the loop's process, on a thread that preempts the simulated boards
+    (1.1 -> 0.33 ms of CPU per ring; tests/test_loop_timing.py compares with numpy)."""
     if x.size == 0:
         return Percentiles(0.0, 0.0, 0.0, 0.0)
-    p = np.percentile(x, [50.0, 99.0, 99.9])
-    return Percentiles(float(p[0]), float(p[1]), float(p[2]), float(np.max(x)))
+    s = np.sort(x, axis=None)
+    if np.isnan(s[-1]):  # NaN sorts last; numpy's percentile of anything with a NaN is NaN
+        return Percentiles(math.nan, math.nan, math.nan, math.nan)
+    vi = (s.size - 1) * _QUANTILES
+    prev = np.floor(vi)
+    gamma = vi - prev
+    lo = prev.astype(np.intp)
+    a, b = s[lo], s[np.minimum(lo + 1, s.size - 1)]
+    d = b - a
+    p = a + d * gamma  # numpy's _lerp: from the nearer end
+    np.subtract(b, d * (1 - gamma), out=p, where=gamma >= 0.5)
+    return Percentiles(float(p[0]), float(p[1]), float(p[2]), float(s[-1]))
 
 
 class LoopStats:
