@@ -747,6 +747,9 @@ class ControllerService:
                                "fallback_floating": self.blind_contact is not None and self.blind_contact.floating,
                                "fallback_contacts": 0 if self.blind_contact is None else self.blind_contact.contacts,
                                "fallback_retreating": bool(self.retreat is not None and self.retreat.active),
+                               # remembered maps grown on the loop thread / ahead on the grower's (fallback_grower)
+                               "fallback_maps_grown_in_loop": fb.grown_here,
+                               "fallback_maps_grown_ahead": 0 if fb.grower is None else fb.grower.built,
                                "events": [{"t": round(t, 4), "stale": s} for t, s in list(self.vision_events)]}
         stats = getattr(src, "stats", None)
         if callable(stats):
