@@ -166,7 +166,7 @@ perception:
   grid: 32
   eps_m: 0.03
   self_filter_pad_m: 0.02
-  self_filter_lag_ms: 10.0
+  self_filter_lag_ms: 5.0
   stale_after_ms: 250.0
   cache_dir: ~/.cache/softarm
   obstacle_depth_m: 0.25

@@ -54,8 +54,10 @@ def test_obstacle_in_front_of_the_arm_is_kept(mapper: CObstacleMapper) -> None:
 
 # ---------------------------------------------------------------- a moving arm seen obliquely (q's uncertainty)
 
-def _oblique(lag_ms: float, width: int = 80) -> CObstacleMapper:
-    cfg = small_config(grid=16, width=width, self_filter_lag_ms=lag_ms)
+def _oblique(lag_ms: float | None = None, width: int = 80) -> CObstacleMapper:
+    """The mapper of the oblique second view; ``lag_ms`` None = the configured default."""
+    cfg = small_config(grid=16, width=width) if lag_ms is None else small_config(grid=16, width=width,
+                                                                                 self_filter_lag_ms=lag_ms)
     cfg = replace(cfg, camera=replace(cfg.camera, position_m=(0.7, 0.2, 1.45), look_at_m=(0.0, 0.35, 0.0)))
     geom, cam = geometry_from_config(cfg)
     return CObstacleMapper(build_index(geom, cam), geom, cam, cfg.perception, cfg.camera)
@@ -90,7 +92,8 @@ def test_a_moving_arm_seen_obliquely_leaves_no_ghost_obstacle() -> None:
     """The arm drawn at a q estimate 12 ms behind an arm moving at up to 3 rad/s: obliquely, the real arm's
     edge is seen up to ~2 cm in front of the drawn one. Without the allowance it is kept as an obstacle
     touching the arm (thousands of cells right at q); with it, nothing is."""
-    exact, slack = _oblique(0.0), _oblique(10.0)
+    exact, slack = _oblique(0.0), _oblique()
+    assert slack.self_lag > 0
     sim = SimDepthCamera(replace(small_config(width=80).camera, position_m=(0.7, 0.2, 1.45),
                                  look_at_m=(0.0, 0.35, 0.0)), exact.geom.arm, Scene([]), seed=2)
     rng = np.random.default_rng(3)
@@ -111,7 +114,8 @@ def test_a_hand_just_in_front_of_a_moving_link_stays(gap: float) -> None:
     """A flat hand (palm 9 x 9 x 1.2 cm) 1-3 cm in front of link 2, between it and the camera, the arm moving
     at ~1 rad/s with its estimate 8 ms behind: no pixel whose point is beyond the allowance from the drawn arm
     is removed, most of the hand is kept, and q itself stays occupied."""
-    m = _oblique(10.0, width=160)
+    m = _oblique(width=160)
+    lag = m.self_lag
     camcfg = replace(small_config(width=160).camera, position_m=(0.7, 0.2, 1.45), look_at_m=(0.0, 0.35, 0.0))
     q, qd = np.array([0.3, -0.4, 0.5]), np.array([1.0, -0.8, 0.6])
     segs = arm_segments(m.geom.arm, q)
@@ -130,11 +134,11 @@ def test_a_hand_just_in_front_of_a_moving_link_stays(gap: float) -> None:
     m.reset_tracks()  # the mapper's own estimate from the two frames: |qdot| x the lag
     m.pose_uncertainty(q - qd / 30, 1.0)
     dq = m.pose_uncertainty(q, 1.0 + 1 / 30)
-    assert dq is not None and np.allclose(dq, np.abs(qd) * 0.010)
+    assert dq is not None and np.allclose(dq, np.abs(qd) * lag)
     om = m.obstacle_map(depth, q, dq)
     kept = np.isfinite(om.seen) & (om.seen > 0)
     reach = np.minimum(pose_reach_m(m.geom.arm, dq), m.self_pad)
-    assert reach.max() > 0.005
+    assert reach.max() > 0.004
     pts = m.cam.back_project(depth)
     beyond = np.zeros_like(hand_px)
     beyond[hand_px] = ~within_reach(pts[hand_px], segs, m.geom.arm.widths / 2, reach, m.self_tol)

@@ -82,7 +82,7 @@ class PerceptionConfig:
     grid: int = spec(32, lo=8, hi=128, doc="C-space cells per joint axis")
     eps_m: float = spec(0.03, lo=0.0, hi=0.5, unit="m", doc="safety margin of eq. 2")
     self_filter_pad_m: float = spec(0.02, lo=0.0, hi=0.3, unit="m")
-    self_filter_lag_ms: float = spec(10.0, lo=0.0, hi=200.0, unit="ms",
+    self_filter_lag_ms: float = spec(5.0, lo=0.0, hi=200.0, unit="ms",
                                      doc="error of the capture-time q estimate the self-filter allows for: each "
                                          "joint's uncertainty is |qdot| times this (qdot from consecutive frames' "
                                          "q), the arm's surface may be that much nearer than drawn (capped at the "
