@@ -117,3 +117,18 @@ def test_off_cpu_time_is_split_into_preempted_and_blocked_where_linux_says() -> 
     assert s["blocked_us"]["p50"] >= 2500  # type: ignore[index]
     assert s["preempted_us"]["p50"] < s["blocked_us"]["p50"]  # type: ignore[index]
     assert "preempted" in ph.histograms() and s["worst_cycle"]["preempted_us"] is not None  # type: ignore[index]
+
+
+def test_slow_cycles_are_counted_by_what_took_their_time() -> None:
+    from controller.service.phases import PHASES, CyclePhases
+
+    ph = CyclePhases(capacity=16)
+    rows = [(0.0001, 0.0, 0.0), (0.0009, 0.0, 0.0), (0.0009, 0.0008, 0.0007), (0.0009, 0.0008, 0.0), (0.0002, 0.0, 0.0)]
+    for wall_s, off, pre in rows:  # each cycle's wall time all in one phase: "control" for the first three
+        ph.durations[ph.cycles, :] = 0.0
+        ph.durations[ph.cycles, PHASES.index("control" if ph.cycles < 3 else "poll")] = wall_s
+        ph.off_cpu[ph.cycles], ph.preempted[ph.cycles] = off, pre
+        ph.cycles += 1
+    sc = ph.slow_cycles(0.0005)
+    assert sc == {"cycles": 3, "on_cpu_control": 1, "off_cpu_preempted": 1, "off_cpu_blocked": 1}
+    assert ph.summary(0.001)["slow_cycles"] == sc

@@ -112,7 +112,7 @@ class LoopStats:
             "overruns": self.overruns,
             "missed_periods": self.missed_periods,
             "overruns_per_min": round(self.overruns / elapsed * 60.0, 3) if elapsed > 0 else 0.0,
-            **(self.phases.summary() if self.phases is not None else {}),
+            **(self.phases.summary(1.0 / self.rate_hz) if self.phases is not None else {}),
         }
 
 

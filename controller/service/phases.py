@@ -126,8 +126,29 @@ class CyclePhases:
             out["preempted"] = np.histogram(np.nan_to_num(pre) * 1e6, HIST_EDGES_US)[0].tolist()
         return out
 
-    def summary(self) -> dict[str, object]:
-        """µs percentiles per phase and of the off-CPU time, over the ring window."""
+    def slow_cycles(self, threshold_s: float) -> dict[str, int]:
+        """Cycles of the ring window whose wall time exceeded ``threshold_s``, by what took most of it:
+        ``off_cpu_preempted`` / ``off_cpu_blocked`` when the thread was off the CPU for over half of it
+        (preempted: the scheduler ran something else; blocked: the GIL, a system call or the hypervisor),
+        else the phase that ran longest on the CPU (``on_cpu_<phase>``) — the question behind an overrun."""
+        n = min(self.cycles, self.capacity)
+        d = self.durations[:n]
+        wall = d.sum(axis=1)
+        slow = wall > threshold_s
+        d, wall, off, pre = d[slow], wall[slow], self.off_cpu[:n][slow], self.preempted[:n][slow]
+        away = off > 0.5 * wall
+        by_pre = away & (pre > 0.5 * off)  # NaN (not measurable) compares False: counted as blocked
+        out: dict[str, int] = {"cycles": int(wall.size)}
+        counts = {"off_cpu_preempted": int(by_pre.sum()), "off_cpu_blocked": int((away & ~by_pre).sum())}
+        top = np.argmax(d[~away], axis=1) if d.size else np.zeros(0, dtype=int)
+        for k, name in enumerate(PHASES):
+            counts["on_cpu_" + name] = int(np.count_nonzero(top == k))
+        out.update({k: v for k, v in counts.items() if v})
+        return out
+
+    def summary(self, period_s: float | None = None) -> dict[str, object]:
+        """µs percentiles per phase and of the off-CPU time, over the ring window; with ``period_s``, also the
+        cycles longer than half a period by cause (:meth:`slow_cycles`)."""
         n = min(self.cycles, self.capacity)
         d = self.durations[:n].copy()
         off = self.off_cpu[:n].copy()
@@ -149,4 +170,6 @@ class CyclePhases:
             out["preempted_us"] = percentiles(p).as_dict(1e6)
             out["blocked_us"] = percentiles(np.maximum(off - p, 0.0)).as_dict(1e6)
             out["wake_runqueue_us"] = percentiles(np.nan_to_num(wake)).as_dict(1e6)
+        if period_s is not None:
+            out["slow_cycles"] = self.slow_cycles(0.5 * period_s)
         return out

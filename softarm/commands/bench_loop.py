@@ -113,7 +113,7 @@ def _figures(status: dict[str, Any], seconds: float) -> dict[str, Any]:
             "phases_us": lp.get("phases_us", {}), "off_cpu_us": lp.get("off_cpu_us", {}),
             "worst_cycle": lp.get("worst_cycle"), "phase_histograms": lp.get("phase_histograms"),
             "preempted_us": lp.get("preempted_us"), "blocked_us": lp.get("blocked_us"),
-            "wake_runqueue_us": lp.get("wake_runqueue_us"),
+            "wake_runqueue_us": lp.get("wake_runqueue_us"), "slow_cycles": lp.get("slow_cycles"),
             "perception": (status.get("vision") or {}).get("perception"), "gc": status.get("gc")}
 
 
@@ -412,6 +412,10 @@ def run(args: argparse.Namespace) -> int:
                 print(f"           worst cycle #{w['cycle']}: {w['wall_us']} µs (off-CPU {w['off_cpu_us']}, preempted "
                       f"{w.get('preempted_us')}): "
                       + "  ".join(f"{k} {v}" for k, v in w["phases_us"].items()), flush=True)
+            sc = fig.get("slow_cycles")
+            if sc:
+                print(f"           cycles over half a period: {sc['cycles']}, by cause: "
+                      + ", ".join(f"{k} {v}" for k, v in sc.items() if k != "cycles"), flush=True)
             if args.perception and fig["perception"]:
                 pc = fig["perception"]
                 print(f"           perception: {pc.get('frames_processed', 0):.0f} frames mapped, update p50 "
