@@ -163,6 +163,7 @@ def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber:
             tport = free_tcp_port()
         if perception:  # the room as configured static scene, as the demo and a deployment write it
             conf.write_text(_perception_config(conf, str(creds.controller_file)))
+        conf.write_text(_flight_dir_config(conf, Path(td) / "flight"))  # a fault's dump stays in the run's tmp
         viewer_conf = Path(td) / "viewer.yaml"
         viewer_conf.write_text(f"zenoh:\n  config_file: '{creds.peer_files['viewer']}'\n")
         status_file = Path(td) / "status.json"
@@ -231,6 +232,17 @@ def _perception_config(conf: Path, zenoh_file: str) -> str:
     # the demo's plant (the hand and forearm are compliant bodies) at the demo's physics rate
     return dump_config(replace(cfg, perception=per, zenoh=replace(cfg.zenoh, config_file=zenoh_file),
                                plant=replace(cfg.plant, physics_rate_hz=PHYSICS_HZ)))
+
+
+def _flight_dir_config(conf: Path, flight: Path) -> str:
+    """The bench config with the flight recorder dumping into this run's temporary directory (not the
+    directory the bench was started in)."""
+    from dataclasses import replace
+
+    from controller.config import dump_config, load_config
+
+    cfg = load_config(str(conf))
+    return dump_config(replace(cfg, flight_recorder=replace(cfg.flight_recorder, dir=str(flight))))
 
 
 def _peer_config(conf: Path, zenoh_file: str) -> str:
