@@ -146,13 +146,16 @@ def plot_sweep(doc: dict[str, Any], out: Path) -> None:
     for c in doc["cells"]:
         grid[rates.index(c["rate_hz"]), lats.index(c["latency_ms"])] = c["contacts"]
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
-    im = ax.imshow(grid, cmap="Reds", origin="lower")
+    runs = doc["cells"][0]["runs"]
+    im = ax.imshow(grid, cmap="Reds", origin="lower", vmin=0, vmax=max(1, runs // 2))
     for i in range(len(rates)):
         for j in range(len(lats)):
-            ax.text(j, i, f"{grid[i, j]:.0f}", ha="center", va="center", fontsize=9)
+            dark = grid[i, j] > 0.6 * max(1, runs // 2)
+            ax.text(j, i, f"{grid[i, j]:.0f}", ha="center", va="center", fontsize=10,
+                    color="white" if dark else "black")
     ax.set_xticks(range(len(lats)), [f"{v:g} ms" for v in lats])
     ax.set_yticks(range(len(rates)), [f"{v:g} Hz" for v in rates])
-    ax.set_title(f"contacts of {doc['cells'][0]['runs']} runs (hands 0.5-2 m/s)")
+    ax.set_title(f"contacts of {runs} runs (hands 0.5-2 m/s)")
     fig.colorbar(im, ax=ax, shrink=0.8)
     dead = [c["latency_ms"] + 1e3 / c["rate_hz"] for c in doc["cells"]]
     ax2.scatter(dead, [c["contacts"] for c in doc["cells"]], color="tab:red")
