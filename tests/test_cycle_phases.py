@@ -132,3 +132,4 @@ def test_slow_cycles_are_counted_by_what_took_their_time() -> None:
     sc = ph.slow_cycles(0.0005)
     assert sc == {"cycles": 3, "on_cpu_control": 1, "off_cpu_preempted": 1, "off_cpu_blocked": 1}
     assert ph.summary(0.001)["slow_cycles"] == sc
+

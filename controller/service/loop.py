@@ -42,7 +42,13 @@ def percentiles(x: np.ndarray) -> Percentiles:
     (1.1 -> 0.33 ms of CPU per ring; tests/test_loop_timing.py compares with numpy)."""
     if x.size == 0:
         return Percentiles(0.0, 0.0, 0.0, 0.0)
-    s = np.sort(x, axis=None)
+    return percentiles_of_sorted(np.sort(x, axis=None))
+
+
+def percentiles_of_sorted(s: np.ndarray) -> Percentiles:
+    """:func:`percentiles` of an already ascending 1-D array (e.g. one column of a column-wise sort)."""
+    if s.size == 0:
+        return Percentiles(0.0, 0.0, 0.0, 0.0)
     if np.isnan(s[-1]):  # NaN sorts last; numpy's percentile of anything with a NaN is NaN
         return Percentiles(math.nan, math.nan, math.nan, math.nan)
     vi = (s.size - 1) * _QUANTILES
@@ -100,15 +106,16 @@ class LoopStats:
 
     def summary(self) -> dict[str, object]:
         """The figures of ``summary.json``/telemetry: µs, over the ring window (counters are totals)."""
-        lat, comp, per = self._window(self.lateness), self._window(self.compute), self._window(self.period)
+        n = min(self.cycles, self.capacity)  # the sort is the copy: the loop may write the ring meanwhile
+        lat, comp, per = np.sort(self.lateness[:n]), np.sort(self.compute[:n]), np.sort(self.period[:n])
         elapsed = (self.last_wake - self.started_at) if self.last_wake is not None and self.started_at else 0.0
         return {
             "rate_hz": self.rate_hz,
             "cycles": self.cycles,
             "window": int(lat.size),
-            "lateness_us": percentiles(lat).as_dict(1e6),
-            "compute_us": percentiles(comp).as_dict(1e6),
-            "period_us": percentiles(per).as_dict(1e6),
+            "lateness_us": percentiles_of_sorted(lat).as_dict(1e6),
+            "compute_us": percentiles_of_sorted(comp).as_dict(1e6),
+            "period_us": percentiles_of_sorted(per).as_dict(1e6),
             "overruns": self.overruns,
             "missed_periods": self.missed_periods,
             "overruns_per_min": round(self.overruns / elapsed * 60.0, 3) if elapsed > 0 else 0.0,

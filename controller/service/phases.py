@@ -26,7 +26,7 @@ import weakref
 
 import numpy as np
 
-from controller.service.loop import percentiles
+from controller.service.loop import percentiles, percentiles_of_sorted
 
 #: the phases of ``ControllerService.cycle``, in order
 PHASES = ("sync", "poll", "supervise", "control", "send", "record")
@@ -150,12 +150,12 @@ class CyclePhases:
         """µs percentiles per phase and of the off-CPU time, over the ring window; with ``period_s``, also the
         cycles longer than half a period by cause (:meth:`slow_cycles`)."""
         n = min(self.cycles, self.capacity)
-        d = self.durations[:n].copy()
+        cols = np.sort(self.durations[:n], axis=0)  # every phase's column sorted in one call (and copied)
         off = self.off_cpu[:n].copy()
         pre, wake = self.preempted[:n], self.wake_runqueue[:n]
         measured = n > 0 and not np.isnan(pre).all()
         out: dict[str, object] = {
-            "phases_us": {name: percentiles(d[:, k]).as_dict(1e6) for k, name in enumerate(PHASES)},
+            "phases_us": {name: percentiles_of_sorted(cols[:, k]).as_dict(1e6) for k, name in enumerate(PHASES)},
             "off_cpu_us": percentiles(off).as_dict(1e6),
             "phase_window": n,
             "worst_cycle": {"cycle": self.worst_at, "wall_us": round(self.worst_wall * 1e6, 1),
