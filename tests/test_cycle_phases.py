@@ -133,3 +133,17 @@ def test_slow_cycles_are_counted_by_what_took_their_time() -> None:
     assert sc == {"cycles": 3, "on_cpu_control": 1, "off_cpu_preempted": 1, "off_cpu_blocked": 1}
     assert ph.summary(0.001)["slow_cycles"] == sc
 
+
+
+def test_histograms_reused_within_their_age_only_when_asked() -> None:
+    from controller.service.phases import CyclePhases
+
+    ph = CyclePhases(capacity=16)
+    ph.durations[0, :] = 1e-4
+    ph.cycles = 1
+    first = ph.histograms()
+    ph.durations[1, :] = 1e-2
+    ph.cycles = 2
+    assert ph.histograms(max_age_s=60.0) is first  # a status build within the minute: the same counts
+    fresh = ph.histograms()
+    assert fresh is not first and sum(fresh["sync"]) == 2  # type: ignore[arg-type]

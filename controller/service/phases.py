@@ -56,6 +56,7 @@ class CyclePhases:
         self.worst_row = np.zeros(len(PHASES))
         self.worst_off_cpu = 0.0
         self.worst_preempted = 0.0
+        self._hist_cache: tuple[float, dict[str, object]] | None = None
         self._fd = -2  # /proc/thread-self/schedstat of the thread that calls begin(); -2 not yet, -1 none
         self._rq0 = 0
         self._rq_end = -1
@@ -111,10 +112,13 @@ class CyclePhases:
             self._finalizer()
         self._fd = -2
 
-    def histograms(self) -> dict[str, object]:
+    def histograms(self, max_age_s: float = 0.0) -> dict[str, object]:
         """Counts per log-spaced bin (:data:`HIST_EDGES_US`) of each phase and of the off-CPU time over the
         ring window: the shape of the tail, which three percentiles hide (status and ``softarm bench loop``,
         not the 1 Hz telemetry)."""
+        cached = self._hist_cache
+        if cached is not None and max_age_s > 0.0 and time.monotonic() - cached[0] <= max_age_s:
+            return cached[1]  # a status build reusing the last second's (8 sorts of the ring each otherwise)
         n = min(self.cycles, self.capacity)
         d = self.durations[:n] * 1e6
         out: dict[str, object] = {"edges_us": [round(float(e), 2) for e in HIST_EDGES_US[:-1]] + ["inf"]}
@@ -124,6 +128,7 @@ class CyclePhases:
         pre = self.preempted[:n]
         if n and not np.isnan(pre).all():
             out["preempted"] = np.histogram(np.nan_to_num(pre) * 1e6, HIST_EDGES_US)[0].tolist()
+        self._hist_cache = (time.monotonic(), out)
         return out
 
     def slow_cycles(self, threshold_s: float) -> dict[str, int]:

@@ -790,5 +790,7 @@ class ControllerService:
             "telemetry": {"queued": self.telemetry.put_count, "dropped": self.telemetry.dropped},
             "loop": {**(self.stats.summary() if loop_summary is None else loop_summary),
                      "degraded": self.degrade.degraded,
-                     "degrade_episodes": self.degrade.episodes, "phase_histograms": self.phases.histograms()},
+                     "degrade_episodes": self.degrade.episodes,
+                     # with a reused summary (the gateway's status record), histograms of the last second too
+                     "phase_histograms": self.phases.histograms(1.0 if loop_summary is not None else 0.0)},
         }
