@@ -30,6 +30,7 @@ from collections.abc import Callable
 from typing import Any
 
 from controller.config import Config, config_from_dict, dump_config
+from controller.perception.child_process import ordinary_scheduling, stop_child
 from controller.perception.cobstacle import CObstacleSnapshot, Prepare, run_prepare
 from controller.perception.precompute import geometry_from_config
 from controller.perception.shm import ChannelLayout, QHistory, SnapshotChannel
@@ -102,11 +103,9 @@ def _schedule(cpus: tuple[int, ...], nice: int) -> None:
     """The perception process below the loop: its own CPUs if configured, and a nice value (never SCHED_FIFO:
     a frame's work must never preempt the loop thread). A restart is spawned from the SCHED_FIFO receiver
     thread and would inherit its policy: the ordinary scheduler first (lowering it needs no privilege)."""
-    if hasattr(os, "sched_setscheduler"):
-        try:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        except OSError as exc:
-            log.warning("perception: SCHED_OTHER refused (%s)", exc)
+    why = ordinary_scheduling()
+    if why:
+        log.warning("perception: SCHED_OTHER refused (%s)", why)
     if cpus:
         try:
             os.sched_setaffinity(0, set(cpus))
@@ -221,19 +220,7 @@ class PerceptionProcess:
     def _kill(self) -> None:
         proc, conn = self._proc, self._conn
         self._proc = self._conn = None
-        if proc is None:
-            return
-        with contextlib.suppress(Exception):
-            conn.send_bytes(b"q")
-        proc.join(timeout=5.0)
-        if proc.is_alive():
-            proc.terminate()
-            proc.join(timeout=2.0)
-        if proc.is_alive():
-            proc.kill()
-            proc.join(timeout=2.0)
-        with contextlib.suppress(Exception):
-            conn.close()
+        stop_child(proc, conn, 5.0)
 
     # ------------------------------------------------------------------ receiver thread
 

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from controller.config import dump_config
+from controller.perception.child_process import stop_child
 from controller.service.gateway_child import QUERY_WAIT_S, gateway_main, policy_names
 from controller.service.gateway_wire import (
     MAX_MESSAGE,
@@ -153,19 +154,7 @@ class GatewayProcess:
     def _kill(self) -> None:
         proc, conn = self._proc, self._conn
         self._proc = self._conn = None
-        if proc is None:
-            return
-        with contextlib.suppress(Exception):
-            conn.send_bytes(b"q")
-        proc.join(timeout=3.0)
-        if proc.is_alive():
-            proc.terminate()
-            proc.join(timeout=2.0)
-        if proc.is_alive():
-            proc.kill()
-            proc.join(timeout=2.0)
-        with contextlib.suppress(Exception):
-            conn.close()
+        stop_child(proc, conn, 3.0)
 
     @property
     def alive(self) -> bool:

@@ -29,6 +29,7 @@ import time
 from typing import Any
 
 from controller.config import Config, config_from_dict
+from controller.perception.child_process import ordinary_scheduling
 from controller.service.commands import (
     MAX_PAYLOAD_BYTES,
     Command,
@@ -306,14 +307,6 @@ class GatewayServer:
                 ent.undeclare()
 
 
-def _ordinary_scheduling() -> None:
-    """Spawned from a SCHED_FIFO thread, this process would inherit its policy: parsing must never preempt the
-    loop, so it runs on the ordinary scheduler (lowering the policy needs no privilege)."""
-    if hasattr(os, "sched_setscheduler"):
-        with contextlib.suppress(OSError):
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-
-
 def gateway_main(cfg_text: str, shm_name: str, conn: Any, zenoh_config_file: str | None) -> None:
     """Entry point of the gateway process: sends ``r`` once its endpoints are declared, serves until the parent
     sends ``q`` or goes away."""
@@ -321,7 +314,7 @@ def gateway_main(cfg_text: str, shm_name: str, conn: Any, zenoh_config_file: str
 
     from drivers.zenoh_session import open_session
 
-    _ordinary_scheduling()
+    ordinary_scheduling()  # spawned from a SCHED_FIFO thread it inherits the policy: parsing never preempts the loop
     logging.basicConfig(level=logging.INFO, format="%(asctime)s gateway[%(process)d] %(levelname)s %(message)s")
     cfg = config_from_dict(yaml.safe_load(cfg_text))
     shm = GatewayShm.attach(shm_name)
