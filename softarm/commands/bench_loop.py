@@ -193,10 +193,13 @@ def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber:
         mon = None
         if subscriber:
             time.sleep(1.0 if transport == "thread" else 0.5)
+            # into a file, read at the end: a pipe nobody reads during the run fills after ~46 state lines and
+            # stalls the subscriber (the earlier runs' "received 46")
+            mon_out = stack.enter_context(open(Path(td) / "monitor.jsonl", "wb"))
             mon = subprocess.Popen(wrap([py, "-m", "softarm", "monitor", "--config", str(viewer_conf), "--json",
                                          "--connect",
                                          f"tcp/127.0.0.1:{port}", "--timeout", str(seconds + 2)]),
-                                   stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+                                   stdout=mon_out, stderr=subprocess.DEVNULL)
             procs.append(mon)
         steal0 = host_steal_s()
         _, err = ctl.communicate(timeout=seconds + 60)
@@ -205,8 +208,9 @@ def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber:
             raise RuntimeError(f"controller run failed: {err.decode()[-2000:]}")
         received = 0
         if mon is not None:
-            out, _ = mon.communicate(timeout=seconds + 10)
-            received = sum(1 for line in out.splitlines() if b"telemetry/state" in line)
+            mon.wait(timeout=seconds + 10)
+            received = sum(1 for line in (Path(td) / "monitor.jsonl").read_bytes().splitlines()
+                           if b"telemetry/state" in line)
         status = json.loads(status_file.read_text())
     fig = _figures(status, seconds)
     fig["subscriber_received"] = received if subscriber else None
