@@ -106,5 +106,8 @@ def test_short_study_resumes_and_writes_a_snippet_check_config_accepts(
     snip = yaml.safe_load(chosen.read_text())
     cfg = load_config(chosen)
     trial = again["chosen"]["params"]
-    assert cfg.cforce.ks == pytest.approx(trial["cforce.ks"]) and snip["stiffness"]["policy"] == "cf_vst"
+    # the snippet leaves out keys at their defaults: CF-VST is the shipped policy, so the loaded config has it
+    # whether or not the snippet names it
+    assert cfg.cforce.ks == pytest.approx(trial["cforce.ks"]) and cfg.stiffness.policy == "cf_vst"
+    assert snip.get("stiffness", {}).get("policy", "cf_vst") == "cf_vst"
     assert cfg.control.cforce_damping == pytest.approx(trial["control.cforce_damping"])
