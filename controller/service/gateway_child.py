@@ -47,13 +47,13 @@ from controller.service.gateway_wire import (
     encode_command,
     encode_seq,
 )
+from controller.service.input_drain import InputCost, drain
 
 log = logging.getLogger(__name__)
 POLL_S = 0.002  # how often the channels are drained while inputs arrive
 IDLE_POLL_S = 0.01  # ... and after IDLE_AFTER_S without any (idle, measured: 3.8 % -> 1.5 % of a core)
 IDLE_AFTER_S = 1.0
 CHANNEL_CAPACITY = 256
-DRAIN_PER_POLL = 64
 QUERY_WAIT_S = 1.0  # the loop's process refuses a command it has not applied by then (controller/service/gateway.py)
 BACKSTOP_S = QUERY_WAIT_S + 1.0  # a get still waiting then is answered here: the loop's process is not answering
 STATUS_WAIT_S = 1.0
@@ -105,15 +105,10 @@ class GatewayServer:
         self._status_have = 0  # the newest status record seen
         self._quit = False
         self._stats_due = 0.0
-        self._last_input = 0.0
-        self.handled = 0
-        self.errors = 0
+        self.cost = InputCost(last_input=0.0)  # inputs handled, their longest wall/CPU time, handler errors
         self.forwarded = 0
         self.backstops = 0
         self.status_late = 0
-        self.max_s = 0.0
-        self.max_cpu_s = 0.0
-        self.max_cpu_by: dict[str, float] = {}
 
     # ------------------------------------------------------------------ the loop's process
     def _send(self, data: bytes) -> bool:
@@ -138,7 +133,7 @@ class GatewayServer:
                     self._status_have = max(self._status_have, decode_seq(msg))
                     self._answer_status(time.monotonic())
         except RecordError as exc:
-            self.errors += 1
+            self.cost.errors += 1
             log.warning("gateway: bad record from the loop's process: %s", exc)
         except (EOFError, OSError):
             self._quit = True
@@ -233,16 +228,13 @@ class GatewayServer:
         try:
             query.reply(key, body, encoding=self._json)
         except Exception as exc:  # noqa: BLE001 - the querier may be gone; the gateway goes on
-            self.errors += 1
+            self.cost.errors += 1
             log.debug("query reply failed: %s", exc)
 
     # ------------------------------------------------------------------ serving
     def stats(self) -> dict[str, Any]:
         v = self.validator
-        return {"handled": self.handled, "max_us": round(self.max_s * 1e6, 1),
-                "max_cpu_us": round(self.max_cpu_s * 1e6, 1),
-                "max_cpu_us_by": {k: round(x * 1e6, 1) for k, x in self.max_cpu_by.items()},
-                "errors": self.errors, "pending": len(self._pending), "forwarded": self.forwarded,
+        return {**self.cost.figures(), "pending": len(self._pending), "forwarded": self.forwarded,
                 "backstops": self.backstops, "status_late": self.status_late,
                 "accepted": v.accepted, "rejected": v.rejected, "rejected_by": dict(v.rejected_by),
                 "pid": os.getpid(), "alive_at": time.monotonic()}
@@ -256,29 +248,7 @@ class GatewayServer:
         self._from_parent()
         handlers = ((self._sub, self._on_put, "put"), (self._cmd_q, self._on_query, "get"),
                     (self._status_q, self._on_status, "status"))
-        for source, handle, kind in handlers:
-            for _ in range(DRAIN_PER_POLL):
-                if self._quit:
-                    break
-                try:
-                    item = source.try_recv()
-                except Exception:  # noqa: BLE001 - a closed session ends the channel
-                    item = None
-                if item is None:
-                    break
-                t0, c0 = time.perf_counter(), time.thread_time()
-                try:
-                    handle(item)
-                except Exception as exc:  # noqa: BLE001 - the gateway must outlive any input
-                    self.errors += 1
-                    log.warning("command gateway: %s", exc)
-                dt, dc = time.perf_counter() - t0, time.thread_time() - c0
-                self._last_input = time.monotonic()
-                self.handled += 1
-                self.max_s = max(self.max_s, dt)
-                self.max_cpu_s = max(self.max_cpu_s, dc)
-                if dc > self.max_cpu_by.get(kind, 0.0):
-                    self.max_cpu_by[kind] = dc
+        drain(handlers, self.cost, lambda: self._quit)
         now = time.monotonic()
         if self._pending:
             self._backstop(now)
@@ -295,7 +265,7 @@ class GatewayServer:
 
     def serve(self) -> None:
         while not self._quit:
-            busy = self._pending or self._status_waiting or time.monotonic() - self._last_input < IDLE_AFTER_S
+            busy = self._pending or self._status_waiting or time.monotonic() - self.cost.last_input < IDLE_AFTER_S
             self.serve_once(POLL_S if busy else IDLE_POLL_S)  # a message from the loop's process ends it early
         self._backstop(math.inf)
         self._answer_status(math.inf)

@@ -35,6 +35,7 @@ from typing import Any
 
 from controller.config.cforce import StiffnessConfig
 from controller.service.commands import MAX_PAYLOAD_BYTES, Command, CommandValidator, Rejection, reply_payload, short_op
+from controller.service.input_drain import InputCost, drain
 from controller.service.service import ControllerService, ReplySlot
 from controller.service.telemetry import TelemetryPublisher, keys
 
@@ -42,7 +43,6 @@ log = logging.getLogger(__name__)
 QUERY_WAIT_S = 1.0  # how long a command query waits for the loop to apply the command
 POLL_S = 0.002  # the gateway thread's period: what a command waits at most before it is validated
 CHANNEL_CAPACITY = 256  # samples/queries Zenoh holds for the gateway (a flood back-pressures Zenoh, not the loop)
-DRAIN_PER_POLL = 64  # at most this many of each kind per period, so one flood cannot starve the others
 
 
 def stiffness_policy_names() -> set[str]:
@@ -84,14 +84,11 @@ class RemoteInterface:
         self._pending: list[tuple[Any, str, Command, ReplySlot, float]] = []
         self._gateway_prio = publisher_rt_priority if gateway_rt_priority is None else gateway_rt_priority
         self._stop = threading.Event()
-        self.gateway_errors = 0
-        self.gateway_handled = 0  # inputs (puts, gets, status queries) handled
-        # the longest one took: wall time (includes the loop preempting the gateway) and the gateway thread's
-        # CPU time — it can hold the GIL only while it runs, so that is the bound on the stall an input can
-        # cause the loop (and the loop takes the GIL back after one switch interval in any case)
-        self.gateway_max_s = 0.0
-        self.gateway_max_cpu_s = 0.0
-        self.gateway_max_cpu_by: dict[str, float] = {}  # the same per kind: put, get, status
+        # inputs (puts, gets, status queries) handled and the longest one: wall time (includes the loop
+        # preempting the gateway) and the gateway thread's CPU time — it can hold the GIL only while it runs, so
+        # that is the bound on the stall an input can cause the loop (which takes the GIL back after one switch
+        # interval in any case); per kind too
+        self.cost = InputCost()
         self._gateway = threading.Thread(target=self._serve, name="softarm-gateway", daemon=True)
         self.publisher.start()
         if gateway is None:
@@ -114,11 +111,7 @@ class RemoteInterface:
 
     def gateway_stats(self) -> dict[str, Any]:
         """Inputs the gateway handled, the longest one (µs wall and CPU), errors, gets waiting for the loop."""
-        return {"handled": self.gateway_handled, "max_us": round(self.gateway_max_s * 1e6, 1),
-                "max_cpu_us": round(self.gateway_max_cpu_s * 1e6, 1),
-                "max_cpu_us_by": {k: round(v * 1e6, 1) for k, v in self.gateway_max_cpu_by.items()},
-                "errors": self.gateway_errors,
-                "pending": len(self._pending)}
+        return {**self.cost.figures(), "pending": len(self._pending)}
 
     def _op(self, key: Any) -> str:
         return str(key).rsplit("/", 1)[-1]
@@ -198,7 +191,7 @@ class RemoteInterface:
         try:
             query.reply(key, body, encoding=self._json)
         except Exception as exc:  # noqa: BLE001 - the querier may be gone; the gateway goes on
-            self.gateway_errors += 1
+            self.cost.errors += 1
             log.debug("query reply failed: %s", exc)
 
     def _serve(self) -> None:
@@ -212,28 +205,7 @@ class RemoteInterface:
         handlers = ((self._sub, self._on_put, "put"), (self._cmd_q, self._on_query, "get"),
                     (self._status_q, self._on_status, "status"))
         while not self._stop.is_set():
-            for source, handle, kind in handlers:
-                for _ in range(DRAIN_PER_POLL):
-                    try:
-                        item = source.try_recv()
-                    except Exception as exc:  # noqa: BLE001 - a closed session ends the channel
-                        if not self._stop.is_set():
-                            log.debug("gateway channel: %s", exc)
-                        item = None
-                    if item is None:
-                        break
-                    t0, c0 = time.perf_counter(), time.thread_time()
-                    try:
-                        handle(item)
-                    except Exception as exc:  # noqa: BLE001 - the gateway must outlive any input
-                        self.gateway_errors += 1
-                        log.warning("command gateway: %s", exc)
-                    dt, dc = time.perf_counter() - t0, time.thread_time() - c0
-                    self.gateway_handled += 1
-                    self.gateway_max_s = max(self.gateway_max_s, dt)
-                    self.gateway_max_cpu_s = max(self.gateway_max_cpu_s, dc)
-                    if dc > self.gateway_max_cpu_by.get(kind, 0.0):
-                        self.gateway_max_cpu_by[kind] = dc
+            drain(handlers, self.cost, self._stop.is_set)
             if self._pending:
                 self._answer_pending(time.monotonic())
             self._stop.wait(POLL_S)
