@@ -62,6 +62,9 @@ def _run(cfg: Config, log: Path, seconds: float) -> BoardLink:
     return link
 
 
+# plant and controller threads on wall-clock time: a host stall moves the watchdog's 50-60 ms window (62 ms seen
+# once in a fresh-clone CI run): a re-run, named in the log, as for the other real-time tests
+@pytest.mark.realtime
 def test_log_decodes_completely_with_counters_rolling_and_rates_as_configured(tmp_path: Path) -> None:
     cfg = _cfg()
     log = tmp_path / "run.asc"
