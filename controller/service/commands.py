@@ -200,6 +200,20 @@ class CommandValidator:
             self.accepted += 1
         return out
 
+    def validate_zbytes(self, op: str, payload: Any, now: float) -> Command | Rejection:
+        """:meth:`validate` for a Zenoh payload (ZBytes or None) as a gateway receives it: the length is checked
+        on the ZBytes before it is copied into Python (a 1 MB put costs nothing but its transport). Never
+        raises: a payload that cannot be read is a refusal (kind ``internal``)."""
+        try:
+            n = len(payload) if payload is not None else 0
+            if n > MAX_PAYLOAD_BYTES:
+                self.count_rejection("too_large")
+                return Rejection(op, f"payload of {n} bytes: at most {MAX_PAYLOAD_BYTES}", None, "too_large")
+            return self.validate(op, payload.to_bytes() if payload is not None else b"", now)
+        except Exception as exc:  # noqa: BLE001 - a bad command must never end the gateway
+            self.count_rejection("internal")
+            return Rejection(op, f"command could not be read ({type(exc).__name__})", None, "internal")
+
     def count_rejection(self, kind: str) -> None:
         self.rejected += 1
         self.rejected_by[kind] += 1

@@ -31,7 +31,6 @@ from typing import Any
 from controller.config import Config, config_from_dict
 from controller.perception.child_process import ordinary_scheduling
 from controller.service.commands import (
-    MAX_PAYLOAD_BYTES,
     Command,
     CommandValidator,
     Rejection,
@@ -144,16 +143,7 @@ class GatewayServer:
 
     # ------------------------------------------------------------------ inputs
     def _validate(self, op: str, payload: Any) -> Command | Rejection:
-        """The payload's length on the ZBytes before it is copied; then the bounded validator. Never raises."""
-        try:
-            n = len(payload) if payload is not None else 0
-            if n > MAX_PAYLOAD_BYTES:
-                self.validator.count_rejection("too_large")
-                return Rejection(op, f"payload of {n} bytes: at most {MAX_PAYLOAD_BYTES}", None, "too_large")
-            return self.validator.validate(op, payload.to_bytes() if payload is not None else b"", time.monotonic())
-        except Exception as exc:  # noqa: BLE001 - a bad command must never end the gateway
-            self.validator.count_rejection("internal")
-            return Rejection(op, f"command could not be read ({type(exc).__name__})", None, "internal")
+        return self.validator.validate_zbytes(op, payload, time.monotonic())
 
     def _on_put(self, sample: Any) -> None:
         op = short_op(str(sample.key_expr).rsplit("/", 1)[-1])

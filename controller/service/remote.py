@@ -34,7 +34,7 @@ import time
 from typing import Any
 
 from controller.config.cforce import StiffnessConfig
-from controller.service.commands import MAX_PAYLOAD_BYTES, Command, CommandValidator, Rejection, reply_payload, short_op
+from controller.service.commands import Command, CommandValidator, Rejection, reply_payload, short_op
 from controller.service.input_drain import InputCost, drain
 from controller.service.service import ControllerService, ReplySlot
 from controller.service.telemetry import TelemetryPublisher, keys
@@ -117,17 +117,7 @@ class RemoteInterface:
         return str(key).rsplit("/", 1)[-1]
 
     def _validate(self, op: str, payload: Any) -> Command | Rejection:
-        """The payload's length is checked on the ZBytes before it is copied into Python (a 1 MB put costs
-        nothing but its transport); then the bounded validator. Never raises."""
-        try:
-            n = len(payload) if payload is not None else 0
-            if n > MAX_PAYLOAD_BYTES:
-                self.validator.count_rejection("too_large")
-                return Rejection(op, f"payload of {n} bytes: at most {MAX_PAYLOAD_BYTES}", None, "too_large")
-            return self.validator.validate(op, payload.to_bytes() if payload is not None else b"", time.monotonic())
-        except Exception as exc:  # noqa: BLE001 - a bad command must never kill the Zenoh thread
-            self.validator.count_rejection("internal")
-            return Rejection(op, f"command could not be read ({type(exc).__name__})", None, "internal")
+        return self.validator.validate_zbytes(op, payload, time.monotonic())
 
     def _on_put(self, sample: Any) -> None:
         """Every put is answered on cmd/reply: accepted ones by the loop, refused ones here."""
