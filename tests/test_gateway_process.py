@@ -13,7 +13,6 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -22,6 +21,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from waiting import wait_for as _wait
 
 from controller.config import dump_config, load_config
 from controller.service.auth import make_credentials
@@ -42,15 +42,6 @@ ROOT = Path(__file__).resolve().parents[1]
 CFG = load_config()
 POLICIES = policy_names(CFG)
 LIMITS = np.asarray(CFG.robot.joint_limit_rad, dtype=float)
-
-
-def _wait(cond: Callable[[], bool], timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.1)
-    return cond()
 
 
 # ---------------------------------------------------------------------- records

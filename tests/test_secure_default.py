@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from waiting import wait_for
 
 from controller.config import ConfigError, load_config
 from controller.service.auth import controller_acl, inspect_zenoh_file, make_credentials, require_secure
@@ -26,12 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _wait(cond: Callable[[], bool], timeout: float = 5.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.02)
-    return cond()
+    return wait_for(cond, timeout, poll_s=0.02)
 
 
 def test_default_configuration_refuses_unauthenticated_zenoh() -> None:

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from waiting import wait_for
 
 from controller.service.telemetry import keys
 from drivers.zenoh_session import free_tcp_port, open_session
@@ -27,12 +28,7 @@ PASSWORDS = {"operator": "op-secret", "viewer": "view-secret", "camera": "cam-se
 
 
 def _wait(cond: Callable[[], bool], timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.02)
-    return cond()
+    return wait_for(cond, timeout, poll_s=0.02)
 
 
 class Controller:

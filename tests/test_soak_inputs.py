@@ -20,12 +20,12 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from waiting import wait_for as _wait
 
 from controller.config import dump_config, load_config
 from controller.service.auth import make_credentials
@@ -43,15 +43,6 @@ pytestmark = pytest.mark.realtime
 #: which input classes the soak sends (docs/faults.md measures them one at a time with this variable):
 #: can, cmd, depth, anon (the default: all four at once), depth32 (only 32 MiB frames), cmd1m (only 1 MB commands)
 MIX = set(os.environ.get("SOFTARM_SOAK_MIX", "can,cmd,depth,anon").split(","))
-
-
-def _wait(cond: Callable[[], bool], timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.1)
-    return cond()
 
 
 def test_soak_hostile_inputs_at_running_processes(tmp_path: Path) -> None:
