@@ -162,8 +162,8 @@ def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber:
         while perception and tport == port:
             tport = free_tcp_port()
         if perception:  # the room as configured static scene, as the demo and a deployment write it
-            conf.write_text(_perception_config(conf, str(creds.controller_file)))
-        conf.write_text(_flight_dir_config(conf, Path(td) / "flight"))  # a fault's dump stays in the run's tmp
+            conf.write_text(_rewrite(conf, _perception_keys(conf)))
+        conf.write_text(_rewrite(conf, {"flight_recorder.dir": str(Path(td) / "flight")}))  # dumps stay in the tmp
         viewer_conf = Path(td) / "viewer.yaml"
         viewer_conf.write_text(f"zenoh:\n  config_file: '{creds.peer_files['viewer']}'\n")
         status_file = Path(td) / "status.json"
@@ -176,7 +176,7 @@ def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber:
                      "--duration", str(seconds + 6)]
             if perception:  # the camera renders the arm where the plant has it (its truth channel), as in the demo
                 plant_conf = Path(td) / "plant.yaml"
-                plant_conf.write_text(_peer_config(conf, str(creds.listener_file)))
+                plant_conf.write_text(_rewrite(conf, _peer_keys(str(creds.listener_file))))
                 plant = [*fifo_prefix(PLANT_PRIORITY), py, "-m", "sim.demo.node", "plant", "--config",
                          str(plant_conf), "--truth-listen", f"tcp/127.0.0.1:{tport}", "--duration", str(seconds + 6)]
             procs.append(subprocess.Popen(wrap(plant), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
@@ -185,7 +185,7 @@ def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber:
         procs.append(ctl)
         if perception:  # the camera logs in as the camera role and renders the plant's truth at camera.rate_hz
             cam_conf = Path(td) / "camera.yaml"
-            cam_conf.write_text(_peer_config(conf, str(creds.peer_files["camera"])))
+            cam_conf.write_text(_rewrite(conf, _peer_keys(str(creds.peer_files["camera"]))))
             procs.append(subprocess.Popen(wrap([py, "-m", "softarm", "camera", "--config", str(cam_conf), "--source",
                                                 "sim", "--truth", "--connect", f"tcp/127.0.0.1:{port}",
                                                 "--connect", f"tcp/127.0.0.1:{tport}"]),
@@ -221,43 +221,30 @@ def _run(transport: str, cfg_path: str, rate: float, seconds: float, subscriber:
     return fig
 
 
-def _perception_config(conf: Path, zenoh_file: str) -> str:
-    """The bench config with perception as a deployment runs it: on, the room's table and wall configured as
-    static scene (so the tracked bodies are the person, not the furniture), everything else as configured;
-    the plant as the demo runs it."""
-    from dataclasses import replace
+def _rewrite(conf: Path, keys: dict[str, Any]) -> str:
+    """The YAML of ``conf`` with dotted ``keys`` set (``controller.config.with_keys``: validated like a file)."""
+    from controller.config import dump_config, load_config, with_keys
 
-    from controller.config import dump_config, load_config
+    return dump_config(with_keys(load_config(str(conf)), keys))
+
+
+def _peer_keys(zenoh_file: str) -> dict[str, Any]:
+    """Another process of the run (plant, camera): its own identity, listening nowhere (the controller's
+    endpoint is the controller's; each peer gets its endpoints on the command line)."""
+    return {"zenoh.listen": [], "zenoh.connect": [], "zenoh.config_file": zenoh_file}
+
+
+def _perception_keys(conf: Path) -> dict[str, Any]:
+    """Perception as a deployment runs it: on, the room's table and wall configured as static scene (so the
+    tracked bodies are the person, not the furniture) unless the config has its own; the demo's plant (the
+    hand and forearm are compliant bodies) at the demo's physics rate."""
+    from controller.config import load_config
+    from controller.config.schema import to_plain
     from sim.demo.realtime import PHYSICS_HZ
     from sim.scene.shapes import room_static_boxes
 
-    cfg = load_config(str(conf))
-    per = replace(cfg.perception, enabled=True, static_boxes=cfg.perception.static_boxes or room_static_boxes())
-    # the demo's plant (the hand and forearm are compliant bodies) at the demo's physics rate
-    return dump_config(replace(cfg, perception=per, zenoh=replace(cfg.zenoh, config_file=zenoh_file),
-                               plant=replace(cfg.plant, physics_rate_hz=PHYSICS_HZ)))
-
-
-def _flight_dir_config(conf: Path, flight: Path) -> str:
-    """The bench config with the flight recorder dumping into this run's temporary directory (not the
-    directory the bench was started in)."""
-    from dataclasses import replace
-
-    from controller.config import dump_config, load_config
-
-    cfg = load_config(str(conf))
-    return dump_config(replace(cfg, flight_recorder=replace(cfg.flight_recorder, dir=str(flight))))
-
-
-def _peer_config(conf: Path, zenoh_file: str) -> str:
-    """The bench config for another process of the run (plant, camera): its own identity, listening nowhere (the
-    controller's endpoint is the controller's; each peer gets its endpoints on the command line)."""
-    from dataclasses import replace
-
-    from controller.config import dump_config, load_config
-
-    cfg = load_config(str(conf))
-    return dump_config(replace(cfg, zenoh=replace(cfg.zenoh, listen=(), connect=(), config_file=zenoh_file)))
+    boxes = load_config(str(conf)).perception.static_boxes or room_static_boxes()
+    return {"perception.enabled": True, "plant.physics_rate_hz": PHYSICS_HZ, "perception.static_boxes": to_plain(boxes)}
 
 
 def fit_bus(cfg_path: str, rate: float) -> tuple[str, int]:
