@@ -535,7 +535,7 @@ class BodyPerception:
         if body_ids.size and labels is not None:
             remap = np.zeros(n, dtype=np.int32)
             remap[body_ids] = np.arange(1, body_ids.size + 1, dtype=np.int32)
-            lab = remap[labels].reshape(-1)
+            lab = remap[np.asarray(labels, dtype=np.int32)].reshape(-1)  # OpenCV 5 types labels as Mat | any
             m = body_ids.size + 1
             bd_ = np.empty(m)
             bp = np.empty(m, dtype=np.int64)

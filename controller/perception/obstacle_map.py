@@ -66,7 +66,8 @@ def fill_small_holes(o: F32, holes: Mask, arm: Mask, fill_px: int) -> tuple[F32,
     if fill_px <= 0:
         o[unknown] = 0.0
         return o, unknown
-    _n, lab, st, _c = cv2.connectedComponentsWithStats(holes.view(np.uint8), connectivity=8)
+    _n, lab_, st, _c = cv2.connectedComponentsWithStats(holes.view(np.uint8), connectivity=8)
+    lab = np.asarray(lab_, dtype=np.int32)  # OpenCV 5's stubs type the labels as Mat | any numeric array
     side = 2 * fill_px + 1
     small_id = (st[:, cv2.CC_STAT_WIDTH] <= side) & (st[:, cv2.CC_STAT_HEIGHT] <= side)
     small_id[0] = False
