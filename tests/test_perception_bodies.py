@@ -24,13 +24,20 @@ from controller.perception.background import (
     load_background_for,
     save_background,
 )
-from controller.perception.bodies import FIT_BAND_M, capsule_nearest, fit_sphere
+from controller.perception.bodies import (
+    FIT_BAND_M,
+    REFINE_RADIUS_M,
+    REFINE_SCALE_M,
+    capsule_nearest,
+    fit_sphere,
+    refine_sphere,
+)
 from controller.perception.bodies_msg import decode_bodies, encode_bodies
 from controller.perception.camera_model import PinholeCamera
 from controller.perception.mapper import CObstacleMapper
 from controller.perception.precompute import build_index, geometry_from_config
 from sim.scene.camera import SimDepthCamera
-from sim.scene.shapes import Box, Scene, Sphere, room
+from sim.scene.shapes import Box, Capsule, Scene, Sphere, room
 
 
 def _cfg(tmp: Path | str = "/tmp/softarm-test-unused", **per: float | str) -> Config:
@@ -208,6 +215,15 @@ def test_separation_and_approach_speed_against_truth(index_geom: tuple[object, o
     assert appr_err and max(appr_err) <= 0.15, appr_err
 
 
+def _sums(p: np.ndarray) -> np.ndarray:
+    f = np.zeros(14)
+    f[:6] = [(p[:, i] * p[:, j]).sum() for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))]
+    r2 = (p ** 2).sum(axis=1)
+    f[6:9] = (r2[:, None] * p).sum(axis=0)
+    f[9], f[10], f[11:14] = r2.sum(), len(p), p.sum(axis=0)
+    return f
+
+
 def test_sphere_fit_sums_give_the_centre_and_refuse_a_flat_patch() -> None:
     rng = np.random.default_rng(3)
     centre, r = np.array([0.1, -0.05, 1.2]), 0.045  # relative to the camera centre, camera looking along +z
@@ -216,22 +232,45 @@ def test_sphere_fit_sums_give_the_centre_and_refuse_a_flat_patch() -> None:
     dirs = dirs[dirs[:, 2] < -0.3][:60]  # the cap that faces the camera, as it sees it
     pts = centre + r * dirs + rng.normal(scale=0.003, size=(len(dirs), 3))
 
-    def sums(p: np.ndarray) -> np.ndarray:
-        f = np.zeros(14)
-        f[[0, 1, 2, 3, 4, 5]] = [(p[:, i] * p[:, j]).sum() for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))]
-        r2 = (p ** 2).sum(axis=1)
-        f[6:9] = (r2[:, None] * p).sum(axis=0)
-        f[9], f[10], f[11:14] = r2.sum(), len(p), p.sum(axis=0)
-        return f
-
-    got = fit_sphere(sums(pts), 0.003)
+    got = fit_sphere(_sums(pts), 0.003)
     assert got is not None
     c, rad = got
     assert np.linalg.norm(c - centre) < 0.012 and abs(rad - r) < 0.012, (c, rad)
     flat = np.column_stack([rng.uniform(-0.03, 0.03, 60), rng.uniform(-0.03, 0.03, 60),
                             1.2 + rng.normal(scale=0.003, size=60)])
-    assert fit_sphere(sums(flat), 0.003) is None  # a plane within the noise: no curvature, no centre
-    assert fit_sphere(sums(pts[:8]), 0.003) is None  # too few points
+    assert fit_sphere(_sums(flat), 0.003) is None  # a plane within the noise: no curvature, no centre
+    assert fit_sphere(_sums(pts[:8]), 0.003) is None  # too few points
+
+
+def test_refined_sphere_is_not_pulled_off_the_hand_by_its_forearm() -> None:
+    """A hand (sphere r 4.5 cm) 1 m in front of the camera with its forearm (capsule r 4 cm) going sideways: the
+    algebraic fit of the points near its front weighs the forearm's in and is 2 cm off; the robust geometric
+    refinement from a start 1.8 cm off lands within a few mm, and one started where no points are refuses."""
+    cam = PinholeCamera.from_config(_cfg().camera)
+    rays = cam.ray_dirs().reshape(-1, 3)
+    ray = rays[(cam.height // 2) * cam.width + cam.width // 2]
+    ray = ray / np.linalg.norm(ray)
+    c = cam.position + 1.0 * ray
+    d = Scene([Sphere(tuple(c), 0.045), Capsule(tuple(c), tuple(c + np.array([0.0, 0.25, 0.0])), 0.04)]).depth(cam)
+    d = d.astype(np.float32).reshape(-1)
+    noise = np.random.default_rng(5).normal(scale=0.003, size=d.shape)
+    d = np.where(np.isfinite(d), d + noise, 0.0).astype(np.float32)
+    labels = (d > 0).astype(np.int32)
+    pts = cam.position + rays * d[:, None]
+    on = np.flatnonzero(labels)
+    pix = int(on[np.argmin(((pts[on] - (c - 0.045 * ray)) ** 2).sum(axis=1))])  # its front, facing the camera
+    near = pts[on[((pts[on] - pts[pix]) ** 2).sum(axis=1) <= REFINE_RADIUS_M ** 2]]
+    alg = fit_sphere(_sums(near - cam.position), 0.003)
+    assert alg is not None and np.linalg.norm(cam.position + alg[0] - c) > 0.015, alg
+    win = np.array([0, cam.height, 0, cam.width], dtype=np.int64)
+    out = np.empty(6)
+    refine_sphere(labels, 1, cam.width, win, d, rays, cam.position, pts[pix], REFINE_RADIUS_M,
+                  c + np.array([0.012, -0.008, 0.01]), 0.04, REFINE_SCALE_M, 8, out)
+    assert np.linalg.norm(out[:3] - c) < 0.006 and abs(out[3] - 0.045) < 0.005, out
+    assert out[4] < out[5]  # the forearm's points got no weight
+    refine_sphere(labels, 1, cam.width, win, d, rays, cam.position, pts[pix], REFINE_RADIUS_M,
+                  c + 0.2 * ray, 0.04, REFINE_SCALE_M, 8, out)
+    assert out[4] < 12  # no sphere there: too few points with weight, the caller keeps the algebraic fit
 
 
 def test_direction_comes_from_the_hands_centre_not_its_rim(index_geom: tuple[object, object, PinholeCamera]

@@ -17,8 +17,9 @@ Per frame, after the self-filter (the obstacle map's ``seen`` pixels):
    ``track_gate_m``, greedy nearest-first assignment; a track unseen for more than ``track_max_missed``
    frames is dropped (until then it coasts: predicted, its uncertainty growing). Approach speed is the
    filtered velocity along the unit vector to the axis of the nearest link, positive when closing, taken from
-   the centre of a sphere fitted to the body's leading part (its points within FIT_BAND_M of its nearest
-   distance) where that fit is round and consistent with the measured distance, else from the nearest
+   the centre of a sphere fitted to the body's leading part (an algebraic fit of its points within FIT_BAND_M
+   of its nearest distance, refined by a robust geometric fit of its points within REFINE_RADIUS_M of its
+   nearest point) where that fit is round and consistent with the measured distance, else from the nearest
    measured point. The camera sees only the side of a hand facing it: its nearest visible point is often on
    its rim, and the direction from there to the link was off by 15-35 degrees within ~10 cm of the arm.
    Everything is stamped with the frame's capture time.
@@ -53,6 +54,9 @@ CHI2_3_999 = 16.27
 LEAD_BAND_M = 0.03
 FIT_BAND_M = 0.06
 HIDDEN_M = 0.04
+REFINE_RADIUS_M = 0.08
+REFINE_SCALE_M = 0.01
+REFINE_ITERS = 8
 
 
 @njit(cache=True, nogil=True)
@@ -244,6 +248,99 @@ def split_static(seen: NDArray[np.float32], bg: NDArray[np.float32], band: NDArr
     out[3] = nd
     out[4] = known
     out[5] = dev
+
+
+@njit(cache=True, nogil=True)
+def solve_spd(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """x with a x = b for a small symmetric positive definite ``a`` (Cholesky; numba's own solve needs scipy)."""
+    n = a.shape[0]
+    low = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            s = a[i, j]
+            for k in range(j):
+                s -= low[i, k] * low[j, k]
+            if i == j:
+                low[i, i] = math.sqrt(max(s, 1e-30))
+            else:
+                low[i, j] = s / low[j, j]
+    y = np.zeros(n)
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= low[i, k] * y[k]
+        y[i] = s / low[i, i]
+    x = np.zeros(n)
+    for i in range(n - 1, -1, -1):
+        s = y[i]
+        for k in range(i + 1, n):
+            s -= low[k, i] * x[k]
+        x[i] = s / low[i, i]
+    return x
+
+
+@njit(cache=True, nogil=True)
+def refine_sphere(labels: NDArray[np.int32], lab: int, width: int, win: NDArray[np.int64], depth: NDArray[np.float32],
+                  rays: NDArray[np.float64], pos: NDArray[np.float64], anchor: NDArray[np.float64], radius: float,
+                  c0: NDArray[np.float64], r0: float, scale: float, iters: int, out: NDArray[np.float64]) -> None:
+    """Robust geometric sphere fit to the points of label ``lab`` within ``radius`` of ``anchor`` (pixel window
+    ``win`` = [row0, row1, col0, col1) bounds them): Gauss-Newton on the residual |p - c| - r with Tukey biweight
+    weights of scale ``scale``, from (c0, r0), so that points off the sphere (a forearm behind a hand, a stray
+    edge pixel) get no weight. out = [cx, cy, cz, r, points with weight, points within ``radius``]."""
+    cap = (win[1] - win[0]) * (win[3] - win[2])
+    pts = np.empty((max(cap, 1), 3))
+    n = 0
+    r2 = radius * radius
+    for row in range(win[0], win[1]):
+        for col in range(win[2], win[3]):
+            p = row * width + col
+            if labels[p] != lab:
+                continue
+            d = np.float64(depth[p])
+            if not (d > 0.0 and d < np.inf):
+                continue
+            x = pos[0] + rays[p, 0] * d
+            y = pos[1] + rays[p, 1] * d
+            z = pos[2] + rays[p, 2] * d
+            if (x - anchor[0]) ** 2 + (y - anchor[1]) ** 2 + (z - anchor[2]) ** 2 > r2:
+                continue
+            pts[n, 0], pts[n, 1], pts[n, 2] = x, y, z
+            n += 1
+    cx, cy, cz, r = c0[0], c0[1], c0[2], r0
+    a = np.zeros((4, 4))
+    b = np.zeros(4)
+    jj = np.zeros(4)
+    used = 0
+    for _it in range(iters):
+        a[:, :] = 0.0
+        b[:] = 0.0
+        used = 0
+        for i in range(n):
+            dx, dy, dz = pts[i, 0] - cx, pts[i, 1] - cy, pts[i, 2] - cz
+            dd = math.sqrt(dx * dx + dy * dy + dz * dz)
+            e = dd - r
+            t = e / scale
+            if dd < 1e-9 or abs(t) >= 1.0:
+                continue
+            w = (1.0 - t * t) ** 2
+            jj[0], jj[1], jj[2], jj[3] = -dx / dd, -dy / dd, -dz / dd, -1.0
+            for u in range(4):
+                b[u] += w * jj[u] * e
+                for v in range(4):
+                    a[u, v] += w * jj[u] * jj[v]
+            used += 1
+        if used < 4:
+            break
+        for u in range(4):
+            a[u, u] += 1e-9
+        step = solve_spd(a, b)
+        cx -= step[0]
+        cy -= step[1]
+        cz -= step[2]
+        r -= step[3]
+    out[0], out[1], out[2], out[3] = cx, cy, cz, r
+    out[4] = used
+    out[5] = n
 
 
 def fit_sphere(fit: FloatArray, noise_m: float, rmin: float = 0.015,
@@ -471,23 +568,48 @@ class BodyPerception:
         self._bg_depth = (bg.depth if bg is not None else np.zeros(shape, np.float32)).reshape(-1)
         self._bg_band = (bg.band if bg is not None else np.zeros(shape, np.float32)).reshape(-1)
 
-    def _centre(self, lead: FloatArray, fit: FloatArray, dist: float, segs: FloatArray,
-                radii: FloatArray) -> FloatArray | None:
-        """The leading patch's fitted sphere centre (world), if it explains the measured distance: the sphere's
-        own distance to the arm at most 1.5 cm more than the nearest measured point's and at most HIDDEN_M less
-        (its nearest part may be on the side the camera does not see), and the centre behind the patch as the
-        camera sees it (a sphere fitted to a concave or noisy patch fails one or the other)."""
+    def _centre(self, lead: FloatArray, fit: FloatArray, dist: float, segs: FloatArray, radii: FloatArray,
+                labels: NDArray[np.int32], lab: int, depth: F32, pix: int) -> FloatArray | None:
+        """The centre (world) of the sphere the body's leading part lies on, if it explains the measured distance.
+
+        First the algebraic fit of the leading patch (:func:`fit_sphere`), then that refined by a robust
+        geometric fit (:func:`refine_sphere`) to all of the body's points within REFINE_RADIUS_M of its nearest
+        point: the algebraic fit weighs every point of the band alike, and where the band takes in some of a
+        forearm, or the arm hides part of the hand, its centre was 2.6 cm off at p95 (7.7 mm for the refined
+        one, ``softarm bench bodies`` seed 1). Without an algebraic fit the refinement starts 4 cm behind the
+        nearest point. A candidate is kept when its radius is 1.5-15 cm, at least 12 points carry weight, its
+        centre lies behind the patch as the camera sees it, and its own distance to the arm is at most 1.5 cm
+        more than the nearest measured point's and at most HIDDEN_M less (its nearest part may be on the side
+        the camera does not see); the refined one first, else the algebraic one, else None."""
         got = fit_sphere(fit, self.sigma)
-        if got is None:
-            return None
-        c_rel, rad = got
-        c = self.cam.position + c_rel
-        if float(c_rel @ c_rel) <= float((lead - self.cam.position) @ (lead - self.cam.position)):
-            return None
-        dc = capsule_nearest(c, segs, radii)[0] - rad
-        if not -HIDDEN_M <= dc - dist <= 0.015:
-            return None
-        return c
+        cands: list[tuple[FloatArray, float]] = []
+        anchor = self.cam.position + self.rays[pix] * float(depth[pix])
+        if got is not None:
+            c0, r0 = self.cam.position + got[0], got[1]
+        else:
+            ray = anchor - self.cam.position
+            c0, r0 = anchor + 0.04 * ray / float(np.linalg.norm(ray)), 0.04
+        d0 = float(depth[pix])
+        half = int(math.ceil(REFINE_RADIUS_M * max(self.cam.fx, self.cam.fy) / max(d0 - REFINE_RADIUS_M, 0.05)))
+        row, col = divmod(pix, self.cam.width)
+        win = np.array([max(row - half, 0), min(row + half + 1, self.cam.height), max(col - half, 0),
+                        min(col + half + 1, self.cam.width)], dtype=np.int64)
+        out = np.empty(6)
+        refine_sphere(labels, lab, self.cam.width, win, depth, self.rays, self.cam.position, anchor,
+                      REFINE_RADIUS_M, np.ascontiguousarray(c0), float(r0), REFINE_SCALE_M, REFINE_ITERS, out)
+        if np.all(np.isfinite(out[:4])) and out[4] >= 12:
+            cands.append((out[:3].copy(), float(out[3])))
+        if got is not None:
+            cands.append((self.cam.position + got[0], got[1]))
+        lead_r2 = float((lead - self.cam.position) @ (lead - self.cam.position))
+        for c, rad in cands:
+            c_rel = c - self.cam.position
+            if not 0.015 <= rad <= 0.15 or float(c_rel @ c_rel) <= lead_r2:
+                continue
+            dc = capsule_nearest(c, segs, radii)[0] - rad
+            if -HIDDEN_M <= dc - dist <= 0.015:
+                return c
+        return None
 
     # ------------------------------------------------------------------ per frame
 
@@ -554,8 +676,8 @@ class BodyPerception:
                 pt = self.cam.position + self.rays[bp[i]] * float(flat[bp[i]])
                 lead = ps[i] / pc[i] if pc[i] else pt
                 dist = max(float(bd_[i]), 0.0)
-                meas.append(BodyMeasurement(bc[i] / bn[i], pt, dist, int(bl[i]), int(bn[i]), lead,
-                                            self._centre(lead, fs[i], float(bd_[i]), segs, radii)))
+                ctr = self._centre(lead, fs[i], float(bd_[i]), segs, radii, lab, i, flat, int(bp[i]))
+                meas.append(BodyMeasurement(bc[i] / bn[i], pt, dist, int(bl[i]), int(bn[i]), lead, ctr))
         pairs = self.tracker.update(meas, stamp)
         tracks: list[BodyTrack] = []
         for t, mm in pairs:
