@@ -294,18 +294,13 @@ def refine_sphere(labels: NDArray[np.int32], lab: int, width: int, win: NDArray[
     for row in range(win[0], win[1]):
         for col in range(win[2], win[3]):
             p = row * width + col
-            if labels[p] != lab:
-                continue
             d = np.float64(depth[p])
-            if not (d > 0.0 and d < np.inf):
+            if labels[p] != lab or not (d > 0.0 and d < np.inf):
                 continue
-            x = pos[0] + rays[p, 0] * d
-            y = pos[1] + rays[p, 1] * d
-            z = pos[2] + rays[p, 2] * d
-            if (x - anchor[0]) ** 2 + (y - anchor[1]) ** 2 + (z - anchor[2]) ** 2 > r2:
-                continue
-            pts[n, 0], pts[n, 1], pts[n, 2] = x, y, z
-            n += 1
+            for j in range(3):
+                pts[n, j] = pos[j] + rays[p, j] * d
+            if (pts[n, 0] - anchor[0]) ** 2 + (pts[n, 1] - anchor[1]) ** 2 + (pts[n, 2] - anchor[2]) ** 2 <= r2:
+                n += 1
     cx, cy, cz, r = c0[0], c0[1], c0[2], r0
     a = np.zeros((4, 4))
     b = np.zeros(4)
