@@ -191,6 +191,8 @@ perception:
   fallback_contact_scale: 0.75
   fallback_retreat: true
   fallback_retract_m: 0.1
+  fallback_clear_m: 1.0
+  fallback_bend_rad: 0.0
   cpu_affinity: []
   nice: 0
   isolation: process

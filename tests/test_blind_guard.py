@@ -9,7 +9,9 @@ import numpy as np
 from controller.config import load_config
 from controller.control.actuator import MuscleModel
 from controller.control.arm_model import ArmModel
-from controller.perception.cobstacle import CObstacleSnapshot, grid_axes
+from controller.perception.arm_depth import arm_segments
+from controller.perception.bodies import capsule_nearest
+from controller.perception.cobstacle import BodyTrack, CObstacleSnapshot, grid_axes
 from controller.perception.growth import cspace_levers
 from controller.safety.blind_guard import (
     CLEAR_S,
@@ -17,10 +19,12 @@ from controller.safety.blind_guard import (
     RETRACT_SPEED_MPS,
     BlindContact,
     Retreat,
+    body_clearance,
     cspace_distance,
     holding_pt,
     measure_approach,
     occupied_at,
+    remembered_bodies,
 )
 
 CFG = load_config()
@@ -193,3 +197,106 @@ def test_retract_after_a_float_goes_along_the_push_bounded_then_holds() -> None:
 def test_occupied_at_reads_the_nearest_cell() -> None:
     s = _slab(0.35, 0.65, 1.0)
     assert occupied_at(s, np.array([0.0, 0.0, 0.5])) and not occupied_at(s, np.array([0.0, 0.0, 0.0]))
+
+
+def _track(pos: tuple[float, float, float], dist: float) -> BodyTrack:
+    return BodyTrack(1, pos, (0.0, 0.0, 0.0), 0.01, 0.1, pos, dist, 2, 0.0, 100, 5)
+
+
+def test_remembered_bodies_are_the_tracks_within_range_and_none_on_a_degraded_split() -> None:
+    base = _slab(0.35, 0.65, 1.0)
+    near, far = _track((-0.3, 0.8, 0.0), 0.3), _track((1.5, 1.5, 0.0), 1.6)
+    snap = CObstacleSnapshot(base.occupied, base.axes, 1.0, tracks=(near, far))
+    got = remembered_bodies(snap, 1.0)
+    assert got.shape == (1, 3) and np.allclose(got[0], near.position)
+    assert remembered_bodies(snap, 2.0).shape == (2, 3)
+    degraded = CObstacleSnapshot(base.occupied, base.axes, 1.0, tracks=(near,), scene_status=("no_background",))
+    assert remembered_bodies(degraded, 1.0).shape == (0, 3), "the table tracked as a body: no clearing from it"
+    assert remembered_bodies(None, 1.0).shape == (0, 3) and remembered_bodies(snap, 0.0).shape == (0, 3)
+
+
+def _potential(q: np.ndarray, bodies: np.ndarray) -> float:
+    """The potential whose gradient body_clearance's direction is: the sum over bodies of -1/d."""
+    s, radii = arm_segments(ARM, q), ARM.widths / 2.0
+    return float(sum(-1.0 / max(capsule_nearest(b, s, radii)[0], 0.01) for b in bodies))
+
+
+def test_body_clearance_is_the_surface_distance_and_its_direction_increases_it() -> None:
+    rng = np.random.default_rng(5)
+    for _ in range(30):
+        q = rng.uniform(-0.6, 0.6, 3)
+        bodies = np.c_[rng.uniform(-0.6, 0.6, (2, 1)), rng.uniform(0.2, 1.0, (2, 1)), np.zeros((2, 1))]
+        d, g = body_clearance(ARM, q, bodies)
+        segs, radii = arm_segments(ARM, q), ARM.widths / 2.0
+        assert math.isclose(d, min(capsule_nearest(b, segs, radii)[0] for b in bodies), abs_tol=1e-12)
+        if d < 0.01:
+            continue
+        step = 1e-4 * g / np.linalg.norm(g)
+        assert _potential(q + step, bodies) > _potential(q, bodies), "the direction raises the weighted clearance"
+    assert body_clearance(ARM, np.zeros(3), np.zeros((0, 3)))[0] == math.inf
+
+
+def test_clear_moves_the_hold_point_away_from_a_still_body_until_clear_or_bounded() -> None:
+    """A body standing next to the arm (not approaching: no rate for the retreat) when vision is lost: the
+    hold point moves away from it at the Cartesian speed bound, re-aimed every step, until the arm is the
+    given distance from it; the loss's travel budget, the joint limits and the remembered map bound it."""
+    q = np.array([0.2, 0.1, 0.05])
+    tip = ARM.joint_positions(q)[-1]
+    body = np.array([[tip[0] + 0.12, tip[1] + 0.02, 0.0]])  # beside the tip, to the right
+    levers = cspace_levers(ARM)
+    vmax = np.asarray(CFG.control.max_velocity_radps)
+    d0, _ = body_clearance(ARM, q, body)
+    rt = Retreat(ARM, vmax, 0.5, levers)
+    rt.enter(1.0, [], q, measure=False)
+    assert rt.clear(1.0, body, q, d0 + 0.1) and rt.active and rt.clearing and rt.leading
+    h, t, speeds = q.copy(), 1.0, []
+    while rt.active and t < 5.0:
+        t += 0.002
+        step = rt.step(t, h)
+        speeds.append(float(np.sum(levers * np.abs(step))) / 0.002)
+        assert np.all(np.abs(step) <= vmax * 0.002 + 1e-12)
+        h += step
+    d1, _ = body_clearance(ARM, h, body)
+    assert d0 + 0.1 <= d1 < d0 + 0.1 + 0.01, "it stops once clear by the distance asked"
+    assert ARM.joint_positions(h)[-1][0] < tip[0], "away from the body: the tip went left"
+    assert max(speeds) <= RETRACT_SPEED_MPS + 1e-9 and not rt.clearing
+    # already that far: nothing; no bodies: nothing
+    assert not rt.clear(t, body, h, d1 - 0.01) and not rt.clear(t, np.zeros((0, 3)), h, 1.0)
+    # the travel budget bounds it
+    small = Retreat(ARM, vmax, 0.03, levers)
+    small.enter(1.0, [], q, measure=False)
+    assert small.clear(1.0, body, q, 1.0)
+    h, t = q.copy(), 1.0
+    while small.active and t < 5.0:
+        t += 0.002
+        h += small.step(t, h)
+    assert small.travel_m <= 0.03 + 1e-9 and not small.active
+    # a remembered obstacle in the way ends it; a blind contact's retract replaces it
+    rt.enter(1.0, [], q, measure=False)
+    assert rt.clear(1.0, body, q, 1.0)
+    assert np.allclose(rt.step(1.002, q, blocked=lambda x: bool(x[0] != q[0])), 0.0) and not rt.active
+    assert rt.clear(1.0, body, q, 1.0) and rt.retract(1.0, (0.1, 0.0, 0.0), 0.05)
+    assert rt.retracting and not rt.clearing
+
+
+def test_the_bend_option_bends_a_straight_chain_while_clearing() -> None:
+    """fallback_bend_rad: while clearing, joints 2..n are also turned on (their own sign) until each is bent by
+    at least that much, within the same speed and travel bounds; without bodies to clear from nothing moves."""
+    q = np.array([0.2, 0.02, -0.01])
+    tip = ARM.joint_positions(q)[-1]
+    body = np.array([[tip[0] + 0.3, tip[1] + 0.3, 0.0]])
+    levers = cspace_levers(ARM)
+    vmax = np.asarray(CFG.control.max_velocity_radps)
+    rt = Retreat(ARM, vmax, 1.0, levers)
+    rt.enter(0.0, [], q, measure=False)
+    d0, _ = body_clearance(ARM, q, body)
+    assert rt.clear(0.0, body, q, d0 - 0.01, bend_rad=0.2), "already clear of the body, but not bent: it moves"
+    h, t = q.copy(), 0.0
+    while rt.active and t < 10.0:
+        t += 0.002
+        step = rt.step(t, h)
+        assert float(np.sum(levers * np.abs(step))) <= RETRACT_SPEED_MPS * 0.002 + 1e-12
+        h += step
+    assert h[1] >= 0.2 and h[2] <= -0.2 and abs(h[0] - q[0]) < 1e-12, h
+    assert h[1] < 0.2 + 0.01 and h[2] > -0.2 - 0.01, "and stops there"
+    assert not rt.clear(t, np.zeros((0, 3)), q, 1.0, bend_rad=0.2)

@@ -1,5 +1,6 @@
-"""Vision lost (issue 20), in the loop: a body still approaching makes the held arm retreat (bounded), and
-a contact while blind floats the arm at the softest pressure that holds it."""
+"""Vision lost (issue 20), in the loop: a body still approaching makes the held arm retreat (bounded), a body
+standing near it makes it clear away (bounded), and a contact while blind floats the arm at the softest
+pressure that holds it."""
 
 from __future__ import annotations
 
@@ -8,8 +9,10 @@ from dataclasses import replace
 import numpy as np
 
 from controller.config import Config, load_config
-from controller.perception.cobstacle import CObstacleSnapshot, grid_axes
+from controller.control.arm_model import ArmModel
+from controller.perception.cobstacle import BodyTrack, CObstacleSnapshot, grid_axes
 from controller.perception.vision import StaleAfter
+from controller.safety.blind_guard import body_clearance
 from sim.runners.lockstep import LockstepRunner
 
 N = 16
@@ -126,3 +129,64 @@ def test_a_contact_while_blind_floats_the_arm_soft_and_it_holds_where_pushed() -
         assert svc.retreat.travel_m <= cfg.perception.fallback_retract_m + 1e-9
     finally:
         r.close()
+
+
+class StillBody:
+    """A body standing beside the arm: the tracker's view of it (one track, not approaching; a valid static
+    split) and an empty C-space map (it is beyond the C-Force's reach)."""
+
+    def __init__(self, point: tuple[float, float, float], distance_m: float, period: float = 1 / 30) -> None:
+        self.axes = grid_axes([1.0, 1.0, 1.0], N)
+        self.on, self.seq, self.next, self.period = True, 0, 0.0, period
+        self.track = BodyTrack(1, point, (0.0, 0.0, 0.0), 0.01, 0.05, point, distance_m, 2, 0.0, 200, 30)
+        self.snap: CObstacleSnapshot | None = None
+
+    def hook(self, now: float) -> None:
+        if self.on and now >= self.next:
+            self.seq += 1
+            occ = np.zeros((N, N, N), dtype=bool)
+            self.snap = CObstacleSnapshot(occ, self.axes, stamp=now, seq=self.seq, tracks=(self.track,),
+                                          separation_m=self.track.distance_m, bodies=1,
+                                          stats={"occupied_cells": 0.0, "occluded_cells": 0.0})
+            self.next = now + self.period
+
+    def latest(self) -> CObstacleSnapshot | None:
+        return self.snap
+
+
+def _still(clear_m: float) -> tuple[float, float, dict[str, object]]:
+    """The arm holds q = (0.2, 0.1, 0.05), a body stands 12 cm right of its tip; the camera dies. The arm's
+    distance to the body at the kill and 2 s later."""
+    cfg = _cfg(fallback_clear_m=clear_m)
+    arm = ArmModel.from_config(cfg.robot)
+    q0 = np.array([0.2, 0.1, 0.05])
+    tip = arm.joint_positions(q0)[-1]
+    body = (float(tip[0]) + 0.12, float(tip[1]) + 0.02, 0.0)
+    cam = StillBody(body, 0.1)
+    r = LockstepRunner(cfg, record_s=6.0, perception=StaleAfter(cam, cfg.perception.stale_after_ms * 1e-3))
+    svc = r.service
+    pts = np.asarray([body])
+    r.hooks.append(cam.hook)
+    try:
+        r.start()
+        svc.move_to(q0)
+        r.run(2.0)
+        d_kill = body_clearance(arm, svc.estimator.q, pts)[0]
+        cam.on = False
+        r.run(2.0)
+        d_end = body_clearance(arm, svc.estimator.q, pts)[0]
+        status = svc.status()["vision"]
+    finally:
+        r.close()
+    return d_kill, d_end, status
+
+
+def test_a_body_standing_near_the_arm_when_the_camera_dies_is_cleared_from() -> None:
+    """Not approaching (no rate for the retreat), it would stay where the arm holds: with fallback_clear_m the
+    held arm moves away from where the tracker last saw it; without, it holds."""
+    d_kill, d_end, st = _still(0.3)
+    d0_kill, d0_end, _st = _still(0.0)
+    assert abs(d0_end - d0_kill) < 0.01, "without the clearing the arm holds"
+    assert d_end > d_kill + 0.1, (d_kill, d_end)
+    assert d_end < 0.3 + 0.03, "and stops once it is the distance asked away (the arm lags its hold point)"
+    assert st["fallback_contacts"] == 0

@@ -142,6 +142,15 @@ class PerceptionConfig:
                                      doc="vision lost: after a blind contact's float the arm moves on this far "
                                          "(Cartesian bound) along the direction the body pushed it, then holds "
                                          "(0 = hold where pushed; controller/safety/blind_guard.py)")
+    fallback_clear_m: float = spec(1.0, lo=0.0, hi=2.0, unit="m",
+                                   doc="vision lost: the held arm moves away (bounded by fallback_growth_max_m, "
+                                       "at 0.25 m/s) from every body the last frame tracked within this distance "
+                                       "of it, moving or not, until it is this far from all of them (0 = off; "
+                                       "needs the static scene: controller/safety/blind_guard.py)")
+    fallback_bend_rad: float = spec(0.0, lo=0.0, hi=1.5, unit="rad",
+                                    doc="vision lost, while clearing (fallback_clear_m): joints 2..n are also bent "
+                                        "on to at least this much, so a push along a straight link can yield "
+                                        "(0 = off)")
     cpu_affinity: tuple[int, ...] = spec([], lo=0, hi=4095,
                                          doc="isolation process: CPUs the perception process runs on; [] = any")
     nice: int = spec(0, lo=0, hi=19,

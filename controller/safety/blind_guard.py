@@ -48,6 +48,8 @@ from numpy.typing import NDArray
 
 from controller.control.actuator import MuscleModel
 from controller.control.arm_model import ArmModel
+from controller.perception.arm_depth import arm_segments
+from controller.perception.bodies import capsule_nearest
 from controller.perception.cobstacle import CObstacleSnapshot
 from controller.safety.contact import ContactDetector, ContactEvent, MomentumObserver
 
@@ -197,12 +199,62 @@ def measure_approach(history: Sequence[CObstacleSnapshot], q: FloatArray) -> App
     return Approach((d0 - d1) / (last.stamp - prev.stamp), tuple(float(x) for x in u), d1)
 
 
+def remembered_bodies(snap: CObstacleSnapshot | None, within_m: float) -> FloatArray:
+    """(k, 3) world points: the nearest point of every body the snapshot's tracker saw within ``within_m`` of
+    the arm. None of them when the static/dynamic split is degraded (``scene_status``): the "bodies" tracked
+    then include the table and the wall, and moving away from those is not moving away from a person."""
+    if snap is None or snap.scene_status or within_m <= 0.0:
+        return np.zeros((0, 3))
+    pts = [tr.position for tr in snap.tracks if tr.distance_m < within_m]
+    return np.asarray(pts, dtype=float).reshape(-1, 3)
+
+
+#: a tracked body closing on the arm faster than this (m/s) counts as approaching (tracker noise on a standing
+#: body: |approach| < 0.03 m/s in the suite's scenarios)
+BODY_APPROACH_MPS = 0.1
+
+
+def tracker_says_approaching(snap: CObstacleSnapshot | None, within_m: float) -> bool | None:
+    """Did the last frame's tracker see a body within ``within_m`` of the arm closing on it (faster than
+    BODY_APPROACH_MPS)? None when it cannot tell: no snapshot, a degraded static/dynamic split, or no
+    tracked body within range (the C-space measure of :func:`measure_approach` decides then)."""
+    if snap is None or snap.scene_status:
+        return None
+    near = [tr for tr in snap.tracks if tr.distance_m < within_m]
+    if not near:
+        return None
+    return any(tr.approach_mps is not None and tr.approach_mps > BODY_APPROACH_MPS for tr in near)
+
+
+def body_clearance(arm: ArmModel, q: FloatArray, bodies: FloatArray) -> tuple[float, FloatArray]:
+    """The arm's surface distance at q to the nearest of ``bodies`` ((k, 3) points, z ignored: the arm moves
+    in its plane), and the joint-space direction that increases the distances: sum over bodies of
+    J_c^T n / max(d, 1 cm)^2 (c the arm's axis point nearest the body, n the unit vector from the body to c).
+    (inf, 0) without bodies; a zero direction where it is undefined (a body on a link's axis)."""
+    g = np.zeros(arm.n)
+    if bodies.shape[0] == 0:
+        return math.inf, g
+    segs, radii = arm_segments(arm, q), arm.widths / 2.0
+    d_min = math.inf
+    for p in bodies:
+        d, k, c = capsule_nearest(np.asarray(p, dtype=float), segs, radii)
+        d_min = min(d_min, d)
+        n = (c - p)[:2]
+        nn = float(np.linalg.norm(n))
+        if nn < 1e-9:
+            continue
+        s = float(np.linalg.norm(c[:2] - segs[k, 0, :2])) / float(arm.lengths[k])
+        g += arm.point_jacobian(q, k, min(max(s, 0.0), 1.0)).T @ (n / nn) / max(d, 0.01) ** 2
+    return d_min, g
+
+
 class Retreat:
-    """The hold point's bounded retreat from a body still approaching at the loss, and its retract along the
-    residual after a blind float (module docstring)."""
+    """The hold point's bounded retreat from a body still approaching at the loss, its retract along the
+    residual after a blind float, and its clearing away from the bodies last seen near it (module docstring)."""
 
     def __init__(self, arm: ArmModel, max_speed_radps: Sequence[float], max_travel_m: float,
                  levers: FloatArray) -> None:
+        self.arm = arm
         self.vmax = np.asarray(max_speed_radps, dtype=float)[:arm.n]
         self.max_travel_m = max_travel_m
         self.levers = np.asarray(levers, dtype=float)
@@ -213,6 +265,11 @@ class Retreat:
         self._t = math.nan
         self.retracting = False      # the current motion is a retract after a blind float (not an approach)
         self.retracts = 0
+        self.clearing = False        # the current motion clears the arm from the bodies last seen (clear())
+        self.clears = 0
+        self._bodies = np.zeros((0, 3))
+        self._clear_to_m = 0.0
+        self._bend = 0.0
         self._stop_at_m = math.inf   # this motion's end (travel_m), the loss's bound applying too
 
     def enter(self, now: float, history: Sequence[CObstacleSnapshot], q: FloatArray,
@@ -221,6 +278,7 @@ class Retreat:
         approaching (:func:`measure_approach`)."""
         self.approach = a = measure_approach(history, q) if measure else None
         self._t, self.travel_m, self.retracting, self._stop_at_m = now, 0.0, False, math.inf
+        self.clearing = False
         if a is not None:
             cell = history[-1].cell_size
             self.rate = np.asarray(a.away, dtype=float) * cell * a.rate_cells_s
@@ -240,19 +298,70 @@ class Retreat:
         m = float(np.max(np.abs(rate) / self.vmax))
         self.rate = rate / m if m > 1.0 else rate
         self.approach = Approach(0.0, tuple(float(x) for x in r / float(np.linalg.norm(r))), 0.0)
-        self.retracting, self.retracts = True, self.retracts + 1
+        self.retracting, self.clearing, self.retracts = True, False, self.retracts + 1
         self._stop_at_m = self.travel_m + distance_m
+        self._t = now
+        return True
+
+    def clear(self, now: float, bodies: FloatArray, q: FloatArray, clear_to_m: float, bend_rad: float = 0.0) -> bool:
+        """Start moving the hold point away from ``bodies`` (:func:`remembered_bodies`) until the arm is
+        ``clear_to_m`` from every one of them (step() re-computes the direction at the hold point every cycle);
+        False (no motion) when they are that far already, there are none, or nothing is left of the budget."""
+        if bodies.shape[0] == 0 or clear_to_m <= 0.0 or self.travel_m >= self.max_travel_m - RETRACT_MIN_M:
+            return False
+        self._bend = bend_rad
+        d, g = body_clearance(self.arm, q, bodies)
+        g = self._with_bend(q, g, d < clear_to_m)
+        if float(np.sum(self.levers * np.abs(g))) <= 1e-12:
+            return False
+        self._bodies, self._clear_to_m = np.asarray(bodies, dtype=float), clear_to_m
+        self.approach = Approach(0.0, tuple(float(x) for x in g / float(np.linalg.norm(g))), 0.0)
+        self.clearing, self.retracting, self.clears = True, False, self.clears + 1
+        self._stop_at_m = math.inf
         self._t = now
         return True
 
     def leave(self) -> None:
         self.approach = None
         self._t = math.nan
-        self.retracting = False
+        self.retracting = self.clearing = False
 
     @property
     def active(self) -> bool:
         return self.approach is not None
+
+    @property
+    def leading(self) -> bool:
+        """The hold point leads the arm (a retract or a clearing: RETRACT_LEAD_RAD, not the hold's yield band)."""
+        return self.active and (self.retracting or self.clearing)
+
+    def _with_bend(self, q: FloatArray, g: FloatArray, clearing: bool) -> FloatArray:
+        """The clearing direction (unit Cartesian bound; zero once clear) plus, with a bend set, joints 2..n
+        bent on (their own sign) until each is bent by at least that much: a straight chain pushed along its
+        links has no joint that can yield."""
+        lev = float(np.sum(self.levers * np.abs(g)))
+        u = g / lev if clearing and lev > 1e-12 else np.zeros_like(g)
+        if self._bend > 0.0:
+            b = np.zeros_like(g)
+            for j in range(1, g.size):
+                if abs(float(q[j])) < self._bend:
+                    b[j] = 1.0 if q[j] >= 0.0 else -1.0
+            lb = float(np.sum(self.levers * np.abs(b)))
+            if lb > 0.0:
+                u = u + b / lb
+        return u
+
+    def _clear_rate(self, q_hold: FloatArray) -> bool:
+        """The clearing's rate at the hold point; False when it is done (clear, or no direction left)."""
+        d, g = body_clearance(self.arm, q_hold, self._bodies)
+        g = self._with_bend(q_hold, g, d < self._clear_to_m)
+        lev = float(np.sum(self.levers * np.abs(g)))
+        if lev <= 1e-12:
+            return False
+        rate = g * (RETRACT_SPEED_MPS / lev)  # Cartesian bound sum rho_j |qd_j| = RETRACT_SPEED_MPS
+        m = float(np.max(np.abs(rate) / self.vmax))
+        self.rate = rate / m if m > 1.0 else rate
+        return True
 
     def step(self, now: float, q_hold: FloatArray, blocked: Callable[[FloatArray], bool] | None = None,
              q: FloatArray | None = None) -> FloatArray:
@@ -263,16 +372,18 @@ class Retreat:
         t0, self._t = self._t, now
         if self.approach is None or t0 != t0 or now <= t0:
             return dq
-        if self.retracting and q is not None and \
+        if self.leading and q is not None and \
                 float(np.max(np.abs(q_hold - q))) > RETRACT_WAIT * RETRACT_LEAD_RAD:
+            return dq
+        if self.clearing and not self._clear_rate(q_hold):
+            self.leave()
             return dq
         dq = self.rate * (now - t0)
         nxt = q_hold + dq
         travel = float(np.sum(self.levers * np.abs(dq)))
         if np.any(np.abs(nxt) > self.lim) or self.travel_m + travel > min(self.max_travel_m, self._stop_at_m) or \
                 (blocked is not None and blocked(nxt) and not blocked(q_hold)):  # leaving a cell is fine
-            self.approach = None
-            self.retracting = False
+            self.leave()
             return np.zeros(q_hold.size)
         self.travel_m += travel
         return dq

@@ -50,6 +50,8 @@ from controller.safety.blind_guard import (
     Retreat,
     holding_pt,
     occupied_at,
+    remembered_bodies,
+    tracker_says_approaching,
 )
 from controller.safety.bus_plausibility import BusPlausibility
 from controller.safety.contact import ContactEvent
@@ -182,7 +184,7 @@ class ControllerService:
                                           pc.fallback_contact_scale, sc.contact_limit_margin_rad) \
             if pc.fallback_contact else None
         self.retreat = Retreat(self.arm, c.max_velocity_radps, pc.fallback_growth_max_m, self.fallback.levers) \
-            if pc.fallback_retreat or pc.fallback_retract_m > 0.0 else None
+            if pc.fallback_retreat or pc.fallback_retract_m > 0.0 or pc.fallback_clear_m > 0.0 else None
         self._snap_history: deque[CObstacleSnapshot] = deque(maxlen=16)  # the last ~0.3 s of camera maps
         self._kd = np.asarray(c.kd_nms_per_rad[:n], dtype=float)  # the blind float's damping
         self.sat_watch = SaturationWatch(force_limits(cfg.cforce.max_force_nm, n).tolist(), c.hold_no_progress_s,
@@ -495,8 +497,16 @@ class ControllerService:
             if self.blind_contact is not None:
                 self.blind_contact.reset()
             if self.retreat is not None and self.fallback.params.hold:
+                pc = self.cfg.perception
+                # the C-space approach measure, unless the tracker (valid static split) says that no body near
+                # the arm was approaching (it fired for a standing forearm in suite seed 10028: tracked 0.003 m/s)
+                seen = tracker_says_approaching(last, pc.fallback_clear_m) if pc.fallback_clear_m > 0.0 else None
                 self.retreat.enter(now, list(self._snap_history), self.estimator.q,
-                                   self.cfg.perception.fallback_retreat)
+                                   pc.fallback_retreat and seen is not False)
+                if not self.retreat.active and self.retreat.clear(
+                        now, remembered_bodies(last, pc.fallback_clear_m), self.estimator.q, pc.fallback_clear_m,
+                        pc.fallback_bend_rad):
+                    self.supervisor.note(now, "vision lost: clearing away from the bodies last seen near the arm")
                 if self.retreat.active:
                     self.fallback.held = True
             if self.fallback.held:
@@ -609,7 +619,7 @@ class ControllerService:
         if rt is not None and rt.active and h.reason == "vision_lost" and h.placed:
             h.q += rt.step(now, h.q, self._blocked, q)
         # a retract's hold point leads the arm (blind_guard.RETRACT_LEAD_RAD); otherwise the usual yield band
-        h.yield_rad = RETRACT_LEAD_RAD if rt is not None and rt.retracting else self.cfg.control.hold_yield_rad
+        h.yield_rad = RETRACT_LEAD_RAD if rt is not None and rt.leading else self.cfg.control.hold_yield_rad
 
     def _blocked(self, q: FloatArray) -> bool:
         """Is q in an occupied cell of the map served now (the grown remembered one while vision is lost)?"""
