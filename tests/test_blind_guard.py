@@ -153,6 +153,20 @@ def test_retreat_is_bounded_by_joint_speed_travel_limits_and_remembered_obstacle
     assert h[2] >= -(ARM.limits[2] - 0.05) - 1e-9 and not far.active
 
 
+def _drive(rt: Retreat, q: np.ndarray, t: float, t_end: float, levers: np.ndarray,
+           vmax: np.ndarray) -> tuple[np.ndarray, float, list[float]]:
+    """Step the hold point from q at 500 Hz while rt moves it (until t_end): where it ends, when, and its
+    Cartesian-bound speeds; every step within the joint speed limits."""
+    h, speeds = q.copy(), []
+    while rt.active and t < t_end:
+        t += 0.002
+        step = rt.step(t, h)
+        speeds.append(float(np.sum(levers * np.abs(step))) / 0.002)
+        assert np.all(np.abs(step) <= vmax * 0.002 + 1e-12)
+        h += step
+    return h, t, speeds
+
+
 def test_retract_after_a_float_goes_along_the_push_bounded_then_holds() -> None:
     """After a blind float the hold point moves on along the residual (the way the body pushed the arm) at the
     Cartesian speed bound, for the given distance, within the whole loss's travel budget and the limits."""
@@ -164,13 +178,7 @@ def test_retract_after_a_float_goes_along_the_push_bounded_then_holds() -> None:
     assert not rt.active
     push = (0.4, -0.3, 0.05)
     assert rt.retract(1.0, push, 0.1) and rt.active and rt.retracting
-    h, t, speeds = q.copy(), 1.0, []
-    while rt.active and t < 3.0:
-        t += 0.002
-        step = rt.step(t, h)
-        speeds.append(float(np.sum(levers * np.abs(step))) / 0.002)
-        assert np.all(np.abs(step) <= vmax * 0.002 + 1e-12)
-        h += step
+    h, t, speeds = _drive(rt, q, 1.0, 3.0, levers, vmax)
     d = h - q
     assert np.all(np.sign(d) == np.sign(push)), "along the push, joint by joint"
     assert np.allclose(d / np.linalg.norm(d), np.asarray(push) / np.linalg.norm(push), atol=1e-9)
@@ -249,13 +257,7 @@ def test_clear_moves_the_hold_point_away_from_a_still_body_until_clear_or_bounde
     rt = Retreat(ARM, vmax, 0.5, levers)
     rt.enter(1.0, [], q, measure=False)
     assert rt.clear(1.0, body, q, d0 + 0.1) and rt.active and rt.clearing and rt.leading
-    h, t, speeds = q.copy(), 1.0, []
-    while rt.active and t < 5.0:
-        t += 0.002
-        step = rt.step(t, h)
-        speeds.append(float(np.sum(levers * np.abs(step))) / 0.002)
-        assert np.all(np.abs(step) <= vmax * 0.002 + 1e-12)
-        h += step
+    h, t, speeds = _drive(rt, q, 1.0, 5.0, levers, vmax)
     d1, _ = body_clearance(ARM, h, body)
     assert d0 + 0.1 <= d1 < d0 + 0.1 + 0.01, "it stops once clear by the distance asked"
     assert ARM.joint_positions(h)[-1][0] < tip[0], "away from the body: the tip went left"
@@ -266,10 +268,7 @@ def test_clear_moves_the_hold_point_away_from_a_still_body_until_clear_or_bounde
     small = Retreat(ARM, vmax, 0.03, levers)
     small.enter(1.0, [], q, measure=False)
     assert small.clear(1.0, body, q, 1.0)
-    h, t = q.copy(), 1.0
-    while small.active and t < 5.0:
-        t += 0.002
-        h += small.step(t, h)
+    h, t, _s = _drive(small, q, 1.0, 5.0, levers, vmax)
     assert small.travel_m <= 0.03 + 1e-9 and not small.active
     # a remembered obstacle in the way ends it; a blind contact's retract replaces it
     rt.enter(1.0, [], q, measure=False)
@@ -291,12 +290,8 @@ def test_the_bend_option_bends_a_straight_chain_while_clearing() -> None:
     rt.enter(0.0, [], q, measure=False)
     d0, _ = body_clearance(ARM, q, body)
     assert rt.clear(0.0, body, q, d0 - 0.01, bend_rad=0.2), "already clear of the body, but not bent: it moves"
-    h, t = q.copy(), 0.0
-    while rt.active and t < 10.0:
-        t += 0.002
-        step = rt.step(t, h)
-        assert float(np.sum(levers * np.abs(step))) <= RETRACT_SPEED_MPS * 0.002 + 1e-12
-        h += step
+    h, t, speeds = _drive(rt, q, 0.0, 10.0, levers, vmax)
+    assert max(speeds) <= RETRACT_SPEED_MPS + 1e-9
     assert h[1] >= 0.2 and h[2] <= -0.2 and abs(h[0] - q[0]) < 1e-12, h
     assert h[1] < 0.2 + 0.01 and h[2] > -0.2 - 0.01, "and stops there"
     assert not rt.clear(t, np.zeros((0, 3)), q, 1.0, bend_rad=0.2)

@@ -20,8 +20,9 @@ Two parts the service runs while vision is lost (``controller.safety.vision_fall
   travel bound (sum rho_j |dq_j|, ``controller.perception.growth``) reaches
   ``perception.fallback_growth_max_m``, a joint comes within RETREAT_LIMIT_MARGIN_RAD of its limit, or the
   next hold point lies in the grown remembered map: a bounded retreat along the worst-case approach, where
-  the grown map alone (capped at the arm) stops pushing. Tracks (``BodyTrack``) are not used: with no
-  learned background the static/dynamic split is degraded and they follow the table.
+  the grown map alone (capped at the arm) stops pushing. Tracks (``BodyTrack``) do not steer it: with no
+  learned background the static/dynamic split is degraded and they follow the table (where the split is
+  valid, :func:`tracker_says_approaching` decides between it and the clearing below).
 - :meth:`Retreat.retract` — after a blind float the arm must not stay where the body pushed it: a body that
   dwells there is met again (the float is not neutral: the muscles' own elasticity at the float's low P_t
   pulls the arm back into it; suite seeds 10005/10006 hit again 0.5-1.3 s after the first touch at 100-250 N).
