@@ -230,6 +230,7 @@ safety:
   - 4.5
   - 1.8
   - 0.3
+  contact_inertia_uncertainty: 0.2
   contact_confirm_samples: 3
   observer_settle_s: 0.012
   contact_release_ratio: 0.5

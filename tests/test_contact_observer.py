@@ -185,8 +185,8 @@ class _PointMasses(MomentumObserver):
     M = 0.3
 
     def momentum_terms(self, q: list[float], qd: list[float], p_ag: list[float],
-                       p_ant: list[float]) -> tuple[list[float], list[float], list[float]]:
-        return [self.M * x for x in qd], list(p_ag), list(p_ag)
+                       p_ant: list[float]) -> tuple[list[float], list[float], list[float], list[float]]:
+        return [self.M * x for x in qd], list(p_ag), list(p_ag), [0.0] * len(qd)
 
 
 def _toy(settle_s: float) -> _PointMasses:
@@ -254,3 +254,61 @@ def test_sync_is_stamped_when_it_is_sent() -> None:
         assert r.service.estimator.stamp == pytest.approx(r.t - r.period + 0.0007, abs=1e-9)
     finally:
         r.close()
+
+
+def test_observer_estimates_the_inertial_torque_beside_the_residual() -> None:
+    """``inertial`` is M qdd + C qd as read from the motion: for point masses driven by u plus an external
+    torque it follows u + ext, while r follows ext alone (so inertial - r is the model's own torque)."""
+    dt = 0.002
+    stamps = [k * dt for k in range(120)]
+    obs = _toy(0.0)
+    _feed(obs, stamps, stamps, 2.0, lambda t: 0.0)
+    assert obs.inertial[0] == pytest.approx(2.0, rel=0.02) and abs(obs.r[0]) < 0.02
+    obs = _toy(0.0)
+    _feed(obs, stamps, stamps, 2.0, lambda t: 1.5)
+    assert obs.inertial[0] == pytest.approx(3.5, rel=0.02) and obs.r[0] == pytest.approx(1.5, rel=0.02)
+
+
+def test_dynamic_threshold_grows_with_the_inertial_torque() -> None:
+    """eps = 0.2: while the arm accelerates (inertial torque 10 Nm on joint 1) a residual of 1.5x the static
+    threshold is what a 20 % inertia error leaves, not a contact; the same residual at rest is one."""
+    z = np.zeros(3)
+    r = np.array([1.5, 0.0, 0.0])
+    det = ContactDetector((1.0, 1.0, 1.0), 0.5, ARM.limits, 0.03, confirm_samples=3, inertia_uncertainty=0.2)
+    for k in range(6):
+        assert det.update(0.002 * k, r, z, 0.002 * k, np.array([10.0, 0.0, 0.0])) is None
+    assert det.on[0] == pytest.approx(3.0)
+    still = ContactDetector((1.0, 1.0, 1.0), 0.5, ARM.limits, 0.03, confirm_samples=3, inertia_uncertainty=0.2)
+    evs = [still.update(0.002 * k, r, z, 0.002 * k, z) for k in range(3)]
+    assert evs[:2] == [None, None] and evs[2] is not None
+    # an impact raises the inertial estimate with the residual (the contact torque is in both): the threshold
+    # is the least of the last confirm_samples samples', i.e. the free motion's just before the impact
+    hit = ContactDetector((1.0, 1.0, 1.0), 0.5, ARM.limits, 0.03, confirm_samples=3, inertia_uncertainty=0.2)
+    for k in range(5):
+        hit.update(0.002 * k, np.array([0.2, 0.0, 0.0]), z, 0.002 * k, np.array([2.0, 0.0, 0.0]))
+    evs = [hit.update(0.010 + 0.002 * k, np.array([x, 0.0, 0.0]), z, 0.010 + 0.002 * k, np.array([x, 0.0, 0.0]))
+           for k, x in enumerate((2.0, 3.0))]
+    assert evs[0] is None and evs[1] is not None
+    assert hit.on[0] == pytest.approx(1.4)  # 1 + 0.2 * 2 Nm, not 1 + 0.2 * 3 Nm
+    with pytest.raises(ValueError):
+        ContactDetector((1.0, 1.0, 1.0), 0.5, ARM.limits, 0.03, inertia_uncertainty=1.0)
+
+
+def test_an_impact_is_confirmed_at_its_second_rising_sample() -> None:
+    """confirm_samples = 3: a residual still rising at its second sample over the threshold, with the two adding
+    up to 3 thresholds, is an impact and confirmed there; two samples that do not rise, or do not add up,
+    wait for the third; a spike followed by the other sign never confirms."""
+    z = np.zeros(3)
+
+    def run(xs: tuple[float, ...]) -> int | None:
+        det = ContactDetector((1.0, 1.0, 1.0), 0.5, ARM.limits, 0.03, confirm_samples=3)
+        for k, x in enumerate(xs):
+            if det.update(0.002 * k, np.array([x, 0.0, 0.0]), z, 0.002 * k) is not None:
+                return k
+        return None
+
+    assert run((1.2, 2.0, 0.0)) == 1            # rising, 3.2 thresholds: an impact
+    assert run((2.0, 1.6, 1.5)) == 2            # falling: the third sample confirms
+    assert run((1.2, 1.4, 1.5)) == 2            # rising but only 2.6 thresholds: the third
+    assert run((5.0, -3.0, 0.5, 0.2)) is None   # a displaced sample's spike
+    assert run((-1.2, -2.5)) == 1               # either sign

@@ -19,6 +19,11 @@ class SafetyConfig:
                                       doc="K_O: the residual follows the external torque with this bandwidth")
     contact_threshold_nm: tuple[float, ...] = spec([4.5, 1.8, 0.3], lo=0.01, hi=1000.0, unit="Nm", length=3,
                                                    doc="|residual_j| above this is a contact")
+    contact_inertia_uncertainty: float = spec(0.2, lo=0.0, hi=0.9,
+                                              doc="relative error of the arm model's link masses and inertias: "
+                                                  "each joint's threshold grows by this times its inertial "
+                                                  "torque |M(q) qdd + C qd| as the observer estimates it "
+                                                  "(dynamic threshold; 0 = the static thresholds only)")
     contact_confirm_samples: int = spec(3, lo=1, hi=20,
                                         doc="a joint must stay above its threshold, with the same sign, for this "
                                             "many consecutive encoder samples (a single displaced sample gives "

@@ -136,7 +136,8 @@ class SafetyLayer:
                                          velocity_filter_hz=cfg.control.velocity_filter_hz) \
             if s.contact_detection else None
         self.detector = ContactDetector(s.contact_threshold_nm, s.contact_release_ratio, arm.limits,
-                                        s.contact_limit_margin_rad, s.contact_confirm_samples)
+                                        s.contact_limit_margin_rad, s.contact_confirm_samples,
+                                        s.contact_inertia_uncertainty)
         self.residual = np.zeros(arm.n)
         self.stats = ResidualStats(s.contact_threshold_nm)
         self.pt_max = cfg.pressure.pt_max_bar
@@ -182,7 +183,7 @@ class SafetyLayer:
             r = self.observer.update(ts, q, qd, p_ag, p_ant)
             self.residual[:] = r
             # the residual's own time: a value held through a bridge is not a new sample for the confirmation
-            ev = self.detector.update(now, r, q, self.observer.r_time)
+            ev = self.detector.update(now, r, q, self.observer.r_time, self.observer.inertial)
             self.stats.add(ts, r, self.detector.usable(q))
         if ev is not None:
             if defer:
