@@ -28,7 +28,12 @@ from controller.perception.bodies import (
     FIT_BAND_M,
     REFINE_RADIUS_M,
     REFINE_SCALE_M,
+    BodyMeasurement,
+    PointFilter,
+    Tracker,
+    approach_speed,
     capsule_nearest,
+    closing_speed,
     fit_sphere,
     refine_sphere,
 )
@@ -375,3 +380,40 @@ def test_background_learn_command_writes_a_loadable_background(tmp_path: Path) -
     bg = load_background(out, background_key(cam, cfg.camera.depth_unit_m), (cam.height, cam.width))
     assert bg.frames == 5 and bg.known_fraction > 0.9
     assert main(["background", "learn", "--config", str(cfg_file), "--frames", "2"]) == 2
+
+
+def test_point_filter_skips_an_outlier_and_restarts_after_a_persistent_jump() -> None:
+    f = PointFilter()
+    v = np.array([0.0, -1.0, 0.0])
+    for k in range(10):
+        f.step(np.array([0.5, 0.0, 0.0]) + v * k / 30, k / 30, 36.0, 0.008 ** 2, np.zeros(3), 4.0)
+    assert f.current and np.linalg.norm(f.vel - v) < 0.1, f.vel
+    f.step(np.array([0.5, -10 / 30 + 0.1, 0.0]), 10 / 30, 36.0, 0.008 ** 2, np.zeros(3), 4.0)  # 10 cm off: skipped
+    assert not f.current and np.linalg.norm(f.vel - v) < 0.1
+    for k in (11, 12):  # the point now lies 20 cm along: skipped once more, then (POINT_MISSES) it starts there
+        f.step(np.array([0.5, 0.2, 0.0]) + v * k / 30, k / 30, 36.0, 0.008 ** 2, v, 4.0)
+    assert f.hits == 1 and np.allclose(f.pos, np.array([0.5, 0.2, 0.0]) + v * 12 / 30)
+    f.step(np.array([0.5, 0.2, 0.0]) + v * 13 / 30, 13 / 30, 36.0, 0.008 ** 2, v, 4.0)
+    assert f.hits == 2 and np.linalg.norm(f.vel - v) < 0.1
+
+
+def test_approach_is_not_the_sliding_patch_s_velocity() -> None:
+    """A body closing on a link at 0.5 m/s whose leading patch slides toward the link along it at 0.4 m/s more
+    (its nearest part changing): the patch's filter reads ~0.9 m/s; with the fitted centre and the centroid
+    moving with the body, the approach is the median of the three, ~0.5 m/s."""
+    segs = np.array([[[0.0, -0.5, 0.0], [0.0, 0.5, 0.0]]])
+    radii = np.array([0.05])
+    tr = Tracker(6.0, 0.3, 3)
+    v, slide = np.array([-0.5, 0.0, 0.0]), np.array([-0.4, 0.0, 0.0])
+    for k in range(15):
+        body = np.array([0.6, 0.0, 0.0]) + v * k / 30
+        lead = body + slide * k / 30
+        m = BodyMeasurement(body + np.array([0.05, 0.0, 0.0]), lead, 0.0, 0, 200, lead, body)
+        ((t, _m),) = tr.update([m], k / 30)
+    ref = t.pos
+    patch_only = closing_speed(ref, t.vel, segs, radii)
+    assert patch_only is not None and patch_only > 0.8, patch_only
+    a = approach_speed(t, ref, segs, radii)
+    assert a is not None and abs(a - 0.5) < 0.05, a
+    t.centre_f = PointFilter()  # no centre filter running: the patch's own
+    assert approach_speed(t, ref, segs, radii) == pytest.approx(patch_only, abs=1e-6)

@@ -15,8 +15,10 @@ Per frame, after the self-filter (the obstacle map's ``seen`` pixels):
    time) — state position + velocity, white
    acceleration noise ``track_accel_mps2``), gated by Mahalanobis distance (chi^2 3 dof, 99.9 %) and by
    ``track_gate_m``, greedy nearest-first assignment; a track unseen for more than ``track_max_missed``
-   frames is dropped (until then it coasts: predicted, its uncertainty growing). Approach speed is the
-   filtered velocity along the unit vector to the axis of the nearest link, positive when closing, taken from
+   frames is dropped (until then it coasts: predicted, its uncertainty growing). Beside it each track runs two
+   more such filters (:class:`PointFilter`), on the body's fitted centre and on its centroid. Approach speed is
+   a filtered velocity along the unit vector to the axis of the nearest link, positive when closing — the
+   median of the three filters' where the other two run (:func:`approach_speed`), else the patch's — taken from
    the centre of a sphere fitted to the body's leading part (an algebraic fit of its points within FIT_BAND_M
    of its nearest distance, refined by a robust geometric fit of its points within REFINE_RADIUS_M of its
    nearest point) where that fit is round and consistent with the measured distance, else from the nearest
@@ -57,6 +59,9 @@ HIDDEN_M = 0.04
 REFINE_RADIUS_M = 0.08
 REFINE_SCALE_M = 0.01
 REFINE_ITERS = 8
+CENTRE_SIGMA_M = 0.008
+CENTROID_SIGMA_M = 0.01
+POINT_MISSES = 2
 
 
 @njit(cache=True, nogil=True)
@@ -399,6 +404,83 @@ def closing_speed(point: FloatArray, vel: FloatArray, segs: FloatArray, radii: F
     return float(vel @ u) / nu if nu > 1e-9 else None
 
 
+def cv_predict(pos: FloatArray, vel: FloatArray, p: FloatArray, dt: float,
+               a2: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Constant-velocity prediction over ``dt`` with white acceleration noise of variance ``a2``; ``p`` is the
+    (pp, pv, vv) covariance every axis shares (isotropic noise and start)."""
+    pp, pv, vv = p
+    q = np.array([pp + 2 * dt * pv + dt * dt * vv + a2 * dt ** 4 / 4, pv + dt * vv + a2 * dt ** 3 / 2,
+                  vv + a2 * dt * dt])
+    return pos + dt * vel, vel, q
+
+
+def cv_update(x: FloatArray, v: FloatArray, p: FloatArray, z: FloatArray,
+              r2: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Kalman update of a predicted (x, v, p) with a position measurement ``z`` of variance ``r2`` per axis."""
+    s_ = p[0] + r2
+    k1, k2 = p[0] / s_, p[1] / s_
+    y = z - x
+    return x + k1 * y, v + k2 * y, np.array([(1 - k1) * p[0], (1 - k1) * p[1], p[2] - k2 * p[1]])
+
+
+def approach_speed(t: _Track, ref: FloatArray, segs: FloatArray, radii: FloatArray) -> float | None:
+    """A track's closing speed from ``ref`` toward the capsules ``segs``: None until it was seen twice; the
+    median of three velocity estimates that fail in different ways where the centre's and the centroid's
+    filters run (3 or more measurements each, the centre's taken this frame) — the leading patch's (slides
+    along the body as its nearest part changes), the fitted centre's (a fit pulled off by the arm's shadow), the
+    centroid's (moves with the outline while the body enters the view or is hidden) — else the patch's."""
+    if t.hits < 2:
+        return None
+    a = closing_speed(ref, t.vel, segs, radii)
+    if a is None or not (t.centre_f.current and t.centroid_f.hits >= 3):
+        return a
+    b = closing_speed(ref, t.centre_f.vel, segs, radii)
+    c = closing_speed(ref, t.centroid_f.vel, segs, radii)
+    return a if b is None or c is None else sorted((a, b, c))[1]  # (np.median costs 50 us here)
+
+
+@dataclass
+class PointFilter:
+    """A constant-velocity filter on one more point of a body (its fitted centre, its centroid), beside the
+    track's own on the leading patch: a measurement outside its chi^2 gate (99.9 %) is skipped as an outlier
+    (a fit that jumped, a centroid that moved with the outline), and after POINT_MISSES skipped or absent
+    measurements in a row the filter restarts at the next one, with the track's velocity and its variance."""
+
+    pos: FloatArray = field(default_factory=lambda: np.zeros(3))
+    vel: FloatArray = field(default_factory=lambda: np.zeros(3))
+    p: FloatArray = field(default_factory=lambda: np.zeros(3))
+    stamp: float = 0.0
+    hits: int = 0
+    """Measurements taken since it (re)started (0: not running)."""
+    misses: int = 0
+    """Frames in a row without a measurement taken."""
+
+    def step(self, z: FloatArray | None, stamp: float, a2: float, r2: float, vel0: FloatArray, vv0: float) -> None:
+        if self.hits:
+            x, v, p = cv_predict(self.pos, self.vel, self.p, max(stamp - self.stamp, 0.0), a2)
+            self.pos, self.p, self.stamp = x, p, stamp
+            if z is not None:
+                y = z - x
+                if float(y @ y) / (p[0] + r2) <= CHI2_3_999:
+                    self.pos, self.vel, self.p = cv_update(x, v, p, z, r2)
+                    self.hits += 1
+                    self.misses = 0
+                    return
+            self.misses += 1
+            if self.misses <= POINT_MISSES or z is None:
+                if self.misses > POINT_MISSES:
+                    self.hits = 0
+                return
+        if z is not None:
+            self.pos, self.vel, self.p, self.stamp = z.copy(), vel0.copy(), np.array([r2, 0.0, vv0]), stamp
+            self.hits, self.misses = 1, 0
+
+    @property
+    def current(self) -> bool:
+        """Running for 3 or more measurements, the last one this frame."""
+        return self.hits >= 3 and self.misses == 0
+
+
 @dataclass
 class _Track:
     id: int
@@ -415,6 +497,9 @@ class _Track:
     pixels: int = 0
     centre_off: FloatArray | None = None
     """Offset of the leading part's fitted centre from the tracked point (None: none fitted last time)."""
+    centre_f: PointFilter = field(default_factory=PointFilter)
+    """The fitted centre's own filter (see Tracker.points)."""
+    centroid_f: PointFilter = field(default_factory=PointFilter)
 
 
 @dataclass(frozen=True)
@@ -461,12 +546,13 @@ class Tracker:
         self.tracks, self.stamp = [], None
 
     def _predict(self, t: _Track, stamp: float) -> tuple[FloatArray, FloatArray, FloatArray]:
-        dt = max(stamp - t.stamp, 0.0)
+        return cv_predict(t.pos, t.vel, t.p, max(stamp - t.stamp, 0.0), self.accel ** 2)
+
+    def _points(self, t: _Track, m: BodyMeasurement | None, stamp: float) -> None:
+        """Step the track's centre and centroid filters (after its own)."""
         a2 = self.accel ** 2
-        pp, pv, vv = t.p
-        p = np.array([pp + 2 * dt * pv + dt * dt * vv + a2 * dt ** 4 / 4, pv + dt * vv + a2 * dt ** 3 / 2,
-                      vv + a2 * dt * dt])
-        return t.pos + dt * t.vel, t.vel, p
+        t.centre_f.step(None if m is None else m.centre, stamp, a2, CENTRE_SIGMA_M ** 2, t.vel, float(t.p[2]))
+        t.centroid_f.step(None if m is None else m.centroid, stamp, a2, CENTROID_SIGMA_M ** 2, t.vel, float(t.p[2]))
 
     def update(self, meas: list[BodyMeasurement], stamp: float) -> list[tuple[_Track, BodyMeasurement | None]]:
         """Advance every track to ``stamp`` and assign ``meas``; returns (track, its measurement or None)."""
@@ -493,17 +579,14 @@ class Tracker:
             used_m.add(mi)
             t, m = self.tracks[ti], meas[mi]
             x, v, p = preds[ti]
-            s_ = p[0] + self.r2
-            k1, k2 = p[0] / s_, p[1] / s_
-            y = m.lead - x
-            t.pos, t.vel = x + k1 * y, v + k2 * y
-            t.p = np.array([(1 - k1) * p[0], (1 - k1) * p[1], p[2] - k2 * p[1]])
+            t.pos, t.vel, t.p = cv_update(x, v, p, m.lead, self.r2)
             t.stamp, t.missed = stamp, 0
             t.age += 1
             t.hits += 1
             t.nearest = m.centroid - m.lead
             t.centre_off = None if m.centre is None else m.centre - m.lead
             t.pixels = m.pixels
+            self._points(t, m, stamp)
             out.append((t, m))
         keep: list[_Track] = []
         for ti, t in enumerate(self.tracks):
@@ -514,6 +597,7 @@ class Tracker:
             if t.missed > self.max_missed:
                 continue
             t.pos, t.vel, t.p = preds[ti]
+            self._points(t, None, stamp)
             t.stamp = stamp
             t.age += 1
             keep.append(t)
@@ -524,6 +608,7 @@ class Tracker:
             t = _Track(self.next_id, m.lead.copy(), np.zeros(3), np.array([self.r2, 0.0, self.v0 ** 2]), stamp,
                        nearest=m.centroid - m.lead, pixels=m.pixels,
                        centre_off=None if m.centre is None else m.centre - m.lead)
+            self._points(t, m, stamp)
             self.next_id += 1
             keep.append(t)
             out.append((t, m))
@@ -689,7 +774,7 @@ class BodyPerception:
             v = t.vel
             # toward the axis of the link the measured nearest point is nearest to (the reported link): near a
             # joint the centre can be nearer the other link's axis, the two being about equally far there
-            approach = closing_speed(ref, v, segs[lk:lk + 1], radii[lk:lk + 1]) if t.hits >= 2 else None
+            approach = approach_speed(t, ref, segs[lk:lk + 1], radii[lk:lk + 1])
             tracks.append(BodyTrack(
                 id=t.id, position=(float(pos[0]), float(pos[1]), float(pos[2])),
                 velocity=(float(v[0]), float(v[1]), float(v[2])),
