@@ -348,3 +348,38 @@ def test_a_stopped_camera_s_last_occupancy_stays_grown_until_it_is_back(two) -> 
     f = fw.latest()
     assert fw.remembered == () and fw.used == ("cam0", "cam1")
     assert f is not None and not f.occupied.any() and "cameras_remembered" not in f.stats
+
+
+def test_suite_twin_with_one_of_two_cameras_killed(two, tmp_path) -> None:
+    """``run_suite(kill_camera=...)``: the twin loses only that camera, so vision does not go stale after the
+    kill (the map degrades to the other camera) while with every camera killed it does; a bad name is refused
+    up front."""
+    from sim.experiments.hand_scenario import HandScenario, run_hand
+    from sim.experiments.suite import run_suite
+
+    cfg, indexes = two
+    kw = {"methods": ["md"], "policies": ["MAX"], "grid": 16, "workers": 1, "duration_s": 2.0}
+    with pytest.raises(ValueError, match="cam9"):
+        run_suite(tmp_path / "bad", 1, cfg, camera_kill_before_s=0.5, kill_camera="cam9", **kw)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="camera_kill_before_s"):
+        run_suite(tmp_path / "bad2", 1, cfg, kill_camera="cam1", **kw)  # type: ignore[arg-type]
+    doc = run_suite(tmp_path / "one", 1, cfg, first_seed=7, camera_kill_before_s=0.5, kill_camera="cam1",
+                    **kw)  # type: ignore[arg-type]
+    (row,) = doc["runs"]
+    twin = row["camera_killed"]
+    assert twin["camera_kill_name"] == "cam1" and twin["camera_kill_s"] is not None
+    assert "md/MAX/cam1-killed" in doc["summary"] and doc["kill_camera"] == "cam1"
+    assert "Camera cam1 (only) killed" in (tmp_path / "one" / "summary.md").read_text()
+
+    from sim.runners.vision_lockstep import experiment_config
+
+    sc = HandScenario(**{**doc["scenarios"][0], "camera_kill_s": 0.5})
+    ecfg = experiment_config(cfg, grid=16)
+
+    def lost_after_kill(name: str | None) -> list[float]:
+        sc_k = HandScenario(**{**doc["scenarios"][0], "camera_kill_s": 0.5, "camera_kill_name": name})
+        r = run_hand(ecfg, sc_k, "md", "MAX", indexes[cfg.camera.name], keep_trace=False)
+        return [t for t, mode, _h in r.fallback if mode and t > sc.camera_kill_s]
+
+    assert lost_after_kill("cam1") == [], "one camera left: vision stays up, no vision-lost fallback"
+    assert lost_after_kill(None), "every camera dead: the vision-lost fallback engages"

@@ -43,6 +43,8 @@ class RunJob:
     kill_before_s: float | None = None
     """Also run the scenario with the camera dying this long before this run's closest approach; its metrics
     go into the row as ``camera_killed`` (the vision-lost fallback, issue 20)."""
+    kill_camera: str | None = None
+    """With ``kill_before_s``: only this camera dies in the twin (the map degrades to the others); None: all."""
 
     @property
     def key(self) -> RunKey:
@@ -84,7 +86,8 @@ def run_job(cfg: Config, job: RunJob) -> dict[str, Any]:
     row = {"seed": job.scenario.seed, "method": job.method, "policy": job.policy, **m}
     if job.kill_before_s is not None:
         t_kill = max(0.0, float(m["t_min_clearance_s"]) - job.kill_before_s)
-        row["camera_killed"] = _metrics(cfg, job, replace(job.scenario, camera_kill_s=t_kill))
+        row["camera_killed"] = _metrics(cfg, job, replace(job.scenario, camera_kill_s=t_kill,
+                                                          camera_kill_name=job.kill_camera))
     return row
 
 

@@ -23,12 +23,11 @@ from numpy.typing import NDArray
 
 from controller.cforce.factory import make_cforce
 from controller.config import Config, with_keys
-from controller.perception.vision import StaleAfter
 from sim.experiments.arm_common import policy_for
 from sim.plant.arm import SoftArmPlant
 from sim.plant.contact import Obstacle, ObstacleSpec
 from sim.runners.lockstep import LockstepRunner
-from sim.runners.vision_lockstep import SimVision, plant_scene
+from sim.runners.vision_lockstep import CamerasStale, SimVision, plant_scene
 from sim.scene.shapes import Shape, room, room_static_boxes
 
 FloatArray = NDArray[np.float64]
@@ -71,6 +70,9 @@ class HandScenario:
     camera_kill_s: float | None = None
     """The camera dies at this time (no frame captured from then on); the service sees vision go stale
     ``perception.stale_after_ms`` later and falls back (docs/supervisor.md). None: the camera works."""
+    camera_kill_name: str | None = None
+    """With ``camera_kill_s``: only this camera (a name of ``camera:``) dies and the map degrades to the
+    others (fused, its last occupancy kept and grown); None: every camera dies."""
 
     def direction(self) -> FloatArray:
         d = np.subtract(self.hand_to, self.hand_from)
@@ -312,8 +314,11 @@ def run_hand(cfg: Config, sc: HandScenario, method: str, policy: str, index: Any
     vision = SimVision(cfg, plant_scene(plant, [*room(), *(camera_only or [])]), lambda: plant.q,
                        lambda: runner.service.estimator.q, seed=sc.seed, index=index)
     if sc.camera_kill_s is not None:
-        vision.stop_at = sc.camera_kill_s
-        runner.service.perception = StaleAfter(vision, cfg.perception.stale_after_ms * 1e-3)
+        if sc.camera_kill_name is not None:  # one camera dies, the others go on: vision stays up on them
+            vision.drop_camera(sc.camera_kill_name, sc.camera_kill_s)
+        else:
+            vision.stop_at = sc.camera_kill_s
+        runner.service.perception = CamerasStale(vision, cfg.perception.stale_after_ms * 1e-3)
     else:
         runner.service.perception = vision
     clear: list[float] = []
@@ -391,6 +396,7 @@ def hand_metrics(run: HandRun, q_b: FloatArray, tol: float) -> dict[str, Any]:
                                                                          run.scenario.t_enter_s))])),
         "camera_frames": run.frames,
         "camera_kill_s": run.scenario.camera_kill_s,
+        "camera_kill_name": run.scenario.camera_kill_name,
         "t_min_clearance_s": float(run.t[int(np.argmin(run.clearance_m))]) if run.t.size else None,
         "held_s": _held_s(run),
         "fallback_modes": sorted({m for _t, m, _h in run.fallback if m}),

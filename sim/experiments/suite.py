@@ -13,7 +13,9 @@ the end, ordered by seed regardless of completion order.
 With ``camera_kill_before_s`` every run is paired (``RunJob.kill_before_s``): the camera working, then the
 same seed with the camera dying that long before the working run's closest approach (the vision-lost
 fallback, issue 20); the summary then has a ``/camera-killed`` row per method/policy and ``camera_kill``
-compares the pairs against the issue-20 target.
+compares the pairs against the issue-20 target. With ``kill_camera`` as well, only that camera of a
+multi-camera set-up dies in the twin (issue 18: the map degrades to the other cameras, not to blind); the
+twin's rows are then ``/<name>-killed``.
 """
 
 from __future__ import annotations
@@ -99,7 +101,8 @@ def with_killed(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         k = r.get("camera_killed")
         if k is not None:
             out.append({"seed": r["seed"], "method": r["method"], "policy": r["policy"],
-                        "condition": "camera-killed", **k})
+                        "condition": f"{k['camera_kill_name']}-killed" if k.get("camera_kill_name")
+                        else "camera-killed", **k})
     return out
 
 
@@ -187,36 +190,47 @@ def ignored_config_keys(cfg: Config) -> list[str]:
 
 
 def suite_jobs(scenarios: Sequence[HandScenario], methods: Sequence[str], policies: Sequence[str],
-               params: Mapping[str, Any] | None = None, kill_before_s: float | None = None) -> list[RunJob]:
+               params: Mapping[str, Any] | None = None, kill_before_s: float | None = None,
+               kill_camera: str | None = None) -> list[RunJob]:
     """Every method x policy on every scenario (the same approaches: a paired comparison)."""
     for p in policies:
         if p not in POLICIES:
             raise ValueError(f"unknown stiffness policy {p!r}; known: {', '.join(POLICIES)}")
     frozen = tuple(sorted((params or {}).items()))
-    return [RunJob(sc, m, p, frozen, kill_before_s) for sc in scenarios for m in methods for p in policies]
+    return [RunJob(sc, m, p, frozen, kill_before_s, kill_camera)
+            for sc in scenarios for m in methods for p in policies]
 
 
 def run_suite(out_dir: Path, seeds: int, cfg: Config | None = None, *, first_seed: int = 0,
               methods: list[str] | None = None, policies: list[str] | None = None, grid: int = 24,
               workers: int = 2, executor: Executor | None = None, params: Mapping[str, Any] | None = None,
               duration_s: float = 5.0, fresh: bool = False, progress_out: TextIO | None = None,
-              camera_kill_before_s: float | None = None) -> dict[str, Any]:
+              camera_kill_before_s: float | None = None, kill_camera: str | None = None) -> dict[str, Any]:
     """Run (or resume) the suite into ``out_dir``: rows go to ``runs.jsonl`` as they finish (``RunStore``);
     runs already there are not run again. ``executor``: where runs execute (default: a local pool of
     ``workers``); ``params``: dotted config keys over the hand experiments' settings; ``duration_s``: each
     scenario's length (5 s; the task move starts at 0.4 s); ``camera_kill_before_s``: pair every run with
-    its camera-killed twin (module docstring)."""
+    its camera-killed twin (module docstring); ``kill_camera``: the twin loses only this camera."""
     cfg = experiment_config(cfg or load_config(), grid=grid)
+    if kill_camera is not None:
+        names = [c.name for c in cfg.cameras]
+        if camera_kill_before_s is None:
+            raise ValueError("kill_camera needs camera_kill_before_s (when, before the closest approach, it dies)")
+        if kill_camera not in names or len(names) < 2:
+            raise ValueError(f"kill_camera {kill_camera!r}: the configuration has the cameras {', '.join(names)}; "
+                             "killing one needs at least two and a name among them")
     methods = methods or ["md", "pd"]
     policies = policies or list(POLICIES)
     arm = ArmModel.from_config(cfg.robot)
     base = HandScenario(t_move_s=0.4, duration_s=duration_s)
     scenarios = [draw_scenario(s, arm, base) for s in range(first_seed, first_seed + seeds)]
-    jobs = suite_jobs(scenarios, methods, policies, params, camera_kill_before_s)
+    jobs = suite_jobs(scenarios, methods, policies, params, camera_kill_before_s, kill_camera)
     header = {"experiment": "suite", "config": to_plain(cfg), "params": dict(sorted((params or {}).items())),
               "scenario_base": asdict(replace(base, seed=0))}
     if camera_kill_before_s is not None:  # a store of unpaired rows is not resumed into a paired suite
         header["camera_kill_before_s"] = camera_kill_before_s
+    if kill_camera is not None:
+        header["kill_camera"] = kill_camera
     store = RunStore(out_dir, header, fresh=fresh)
     todo = [j for j in jobs if j.key not in store.done()]
     own = executor is None
@@ -248,7 +262,8 @@ def run_suite(out_dir: Path, seeds: int, cfg: Config | None = None, *, first_see
            "summary": summarise(with_killed(rows)), "scenarios": [asdict(s) for s in scenarios], "runs": rows,
            "failed": [{"seed": k[0], "method": k[1], "policy": k[2], "error": e} for k, e in sorted(failed.items())],
            "resumed_runs": len(jobs) - len(todo), "wall_s": round(time.perf_counter() - t0, 1),
-           "executor": ex.name, "slots": ex.slots, "camera_kill_before_s": camera_kill_before_s}
+           "executor": ex.name, "slots": ex.slots, "camera_kill_before_s": camera_kill_before_s,
+           "kill_camera": kill_camera}
     if camera_kill_before_s is not None:
         doc["camera_kill"] = compare_kill(rows, {s.seed: s.speed_mps for s in scenarios})
     if rows:
@@ -317,7 +332,8 @@ def summary_markdown(doc: dict[str, Any]) -> str:
                      f"{100 * s['share_reached']:.0f} % | {f(s['time_to_target_s_median'], 2)} |")
     kill = doc.get("camera_kill")
     if kill:
-        lines += ["", f"Camera killed {doc['camera_kill_before_s']} s before the camera-working run's closest "
+        who = f"Camera {doc['kill_camera']} (only)" if doc.get("kill_camera") else "Camera"
+        lines += ["", f"{who} killed {doc['camera_kill_before_s']} s before the camera-working run's closest "
                   "approach (paired by seed):", "",
                   "| method/policy | pairs | contacts working / killed | killed peak > working peak + 1 N "
                   f"| contacts, hands <= {SLOW_HAND_MPS} m/s, killed | killed runs reaching the target "

@@ -199,6 +199,25 @@ class SimVision:
         return self._snapshot
 
 
+class CamerasStale:
+    """A :class:`SimVision` as the service sees its ``FusedWorker``: vision is stale when nothing was mapped
+    yet, or when *every* camera's newest frame is older than ``seconds``. (A fused snapshot carries its oldest
+    camera's stamp, so its own age would call vision lost for a frame period each time one camera of several
+    stops; with one camera the two rules are the same.)"""
+
+    def __init__(self, vision: SimVision, seconds: float) -> None:
+        self.vision = vision
+        self.seconds = seconds
+
+    def latest(self) -> CObstacleSnapshot | None:
+        return self.vision.latest()
+
+    def vision_stale(self, now: float | None = None) -> bool:
+        if now is None or self.vision.latest() is None:
+            return True
+        return all(c.snapshot is None or now - c.snapshot.stamp > self.seconds for c in self.vision.cams)
+
+
 def build_index(cfg: Config) -> ArmDepthIndex:
     """The cached arm depth index for ``cfg`` (built once, minutes at most at 32^3 / 160x120)."""
     return load_or_build(cfg, say=lambda _m: None)

@@ -28,6 +28,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--camera-kill-before", type=float, default=None, metavar="S",
                         help="pair every run with one whose camera dies S s before the working run's closest "
                              "approach (the vision-lost fallback); the summary compares the pairs")
+    parser.add_argument("--kill-camera", default=None, metavar="NAME",
+                        help="with --camera-kill-before and a configuration of two or more cameras (--config): only "
+                             "camera NAME dies in the twin; the map degrades to the other cameras")
     parser.add_argument("--params", type=Path, default=None,
                         help="YAML config snippet set over the hand experiments' C-Force/stiffness settings (e.g. "
                              "softarm tune's chosen.yaml); --config cannot: the suite sets those keys itself")
@@ -78,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
         res = run_suite(args.out, args.seeds, cfg, first_seed=args.first_seed, methods=args.methods.split(","),
                         policies=args.policies.split(","), grid=args.grid, executor=executor,
                         duration_s=args.duration, params=params, fresh=args.fresh, progress_out=sys.stderr,
-                        camera_kill_before_s=args.camera_kill_before)
+                        camera_kill_before_s=args.camera_kill_before, kill_camera=args.kill_camera)
     except (StoreMismatch, ValueError) as exc:
         print(f"softarm experiment suite: {exc}", file=sys.stderr)
         return 2
