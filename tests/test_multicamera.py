@@ -158,14 +158,44 @@ def test_sim_vision_two_cameras_and_a_dropped_one(two) -> None:
     assert used[0] == 2 or used[1] == 2
     assert used[-1] == 1, "after cam1 stopped the map comes from cam0 alone"
     assert v.log[-1]["occluded"] > max(e["occluded"] for e in v.log[:5])  # cam0 alone: the grey is back
-    # issue 20: what the dropped camera last saw occupied stays in the fused map (the FusedWorker's memory)
-    last1, fused = v.cams[1].snapshot, v.latest()
-    assert last1 is not None and fused is not None
+    # issue 20: what the dropped camera last saw occupied stays in the fused map (the FusedWorker's memory),
+    # except where the live camera observes the cell free (it covers it, and sees neither obstacle nor shadow)
+    last1, fused, own = v.cams[1].snapshot, v.latest(), v.cams[0].snapshot
+    assert last1 is not None and fused is not None and own is not None and own.occluded is not None
     seen1 = last1.occupied & ~last1.occluded if last1.occluded is not None else last1.occupied
-    assert seen1.any() and not (seen1 & ~fused.occupied).any()
+    observed = v.memory.in_view["cam0"] & ~own.occupied & ~own.occluded
+    assert v.memory.in_view["cam0"].all()  # this view covers the whole workspace at every cell
+    assert seen1.any() and not (seen1 & ~observed & ~fused.occupied).any()
+    assert observed.any(), "cam0 sees free cells, into which the memory has grown (1.6 m/s for 0.7 s)"
+    assert not (fused.occupied & observed).any(), "a live free view is not overruled by the memory"
     assert fused.stats["cameras_remembered"] == 1.0 and v.memory.remembered == ("cam1",)
-    own = v.cams[0].snapshot
-    assert own is not None and int(fused.occupied.sum()) > int(own.occupied.sum())
+
+
+def test_camera_memory_kept_where_no_live_camera_observes_the_cell() -> None:
+    """The dead camera's occupancy survives in cells the live camera hides, or does not cover, and is cleared
+    where it covers and sees free; grey policy ``ignore`` (grey not occupied) shows the hidden case apart."""
+    from controller.perception.fusion import CameraMemory
+
+    cfg = load_config()
+    cfg = replace(cfg, perception=replace(cfg.perception, grid=4, grey_policy="ignore"),
+                  extra_cameras=(second_view(cfg.camera),))
+    mem = CameraMemory(cfg, None)  # no arm state: no growth, the memory is the last seen occupancy as it was
+    assert set(mem.in_view) == {"cam0", "cam1"}
+    shape = (4, 4, 4)
+    dead = _snap([1] * 64, [0] * 64)  # cam1 last saw everything occupied
+    dead = replace(dead, occupied=np.ones(shape, bool), occluded=np.zeros(shape, bool), stamp=0.0)
+    live_occ = np.zeros(shape, bool)
+    live_grey = np.zeros(shape, bool)
+    live_grey[0] = True  # cam0 hides the q1 = first-bin cells
+    live = replace(dead, occupied=live_occ, occluded=live_grey)
+    mem.in_view["cam0"] = np.ones(shape, bool)
+    mem.in_view["cam0"][3] = False  # and does not cover the last q1 bin
+    out = mem.apply(live, [("cam0", live, True), ("cam1", dead, False)], 0.1, live={"cam0": live})
+    keep = np.zeros(shape, bool)
+    keep[0] = keep[3] = True
+    assert (out.occupied == keep).all()
+    # without the live snapshots (older callers) nothing is cleared
+    assert mem.apply(live, [("cam0", live, True), ("cam1", dead, False)], 0.1).occupied.all()
 
 
 def test_neither_view_marks_the_arm_itself() -> None:
@@ -311,7 +341,8 @@ def test_a_stopped_camera_s_last_occupancy_stays_grown_until_it_is_back(two) -> 
     fw.workers = [w0, w1]  # type: ignore[list-item]
     axes = grid_axes(ArmModel.from_config(cfg.robot).limits, 16)
     body = np.zeros((16, 16, 16), dtype=bool)
-    body[0:2, 13:15, :] = True  # a body only cam1 sees, far from Q's cell (10, 4, 11)
+    body[0:2, 13:15, :] = True  # a body only cam1 sees, far from Q's cell (10, 4, 11):
+    fw.memory.in_view["cam0"][0:9, 7:16, :] = False  # cam0 does not cover that corner of C-space
     grey = np.zeros_like(body)
     grey[15, :, :] = True  # cam1's grey: not kept (its views are old)
     empty = np.zeros_like(body)

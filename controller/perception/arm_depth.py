@@ -11,6 +11,7 @@ growing every one of the 266k link poses would triple the index for the same eff
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,6 +55,28 @@ class ArmGeometry:
         seg[:, 0, :2] = start
         seg[:, 1, :2] = ends[:, link]
         return seg
+
+
+def poses_in_view(geom: ArmGeometry, cam: PinholeCamera, margin_m: Sequence[float]) -> NDArray[np.bool_]:
+    """(G,)*n: cells whose every link — its capsule grown by ``margin_m[link]`` (eps plus the cell's extent:
+    what eq. 2 looks at) — lies wholly inside the camera's image and in front of it. Only for such a cell is the
+    camera's "free" an observation; outside it, the camera says nothing (the paper's mapping assumes the
+    workspace in view). The 8 corners of each capsule's box are projected, as ``raycast.capsule_bbox`` does."""
+    n = geom.arm.n
+    g = geom.grid
+    out = np.ones((g,) * n, dtype=bool)
+    for link in range(n):
+        seg = geom.link_segments(link)  # (G^(link+1), 2, 3)
+        r = float(geom.model_radius[link]) + float(margin_m[link])
+        lo, hi = seg.min(axis=1) - r, seg.max(axis=1) + r
+        inside = np.ones(seg.shape[0], dtype=bool)
+        for k in range(8):
+            corner = np.stack([hi[:, i] if (k >> i) & 1 else lo[:, i] for i in range(3)], axis=1)
+            u, v, z = cam.project(corner)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                inside &= (z > 1e-6) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+        out &= inside.reshape((g,) * (link + 1) + (1,) * (n - link - 1))
+    return out
 
 
 def arm_segments(arm: ArmModel, q: FloatArray) -> FloatArray:

@@ -17,7 +17,10 @@ though (issue 20: a body only it saw is still there): its last seen occupancy is
 grown like the single-camera fallback (``controller.perception.growth``: at
 ``perception.fallback_human_speed_mps`` since its capture, at most ``fallback_growth_max_m``, stopping
 ``fallback_growth_clear_m`` short of the arm's cell box at the configuration when it went stale), until
-its frames return. Its free views and
+its frames return — except in the cells a live camera *observes* free: not occupied, not grey, and with the
+arm's capsules (grown by the margin) wholly inside that camera's image (``arm_depth.poses_in_view``). Such a
+view is of now, and a stale one cannot overrule it (the body has moved); a cell a live camera sees occupied
+is occupied already, and one that every live camera hides or does not cover keeps the memory. Its free views and
 grey cells count no more (a cell it saw free may hold a body now). A knocked camera's map is wrong, not
 old: it is dropped. The minimum distance is the smallest of the cameras'. Body fields (issue 12's tracker) are
 taken from the camera reporting the nearest body, and are unknown (None) if any fresh camera does not
@@ -41,12 +44,13 @@ from numpy.typing import NDArray
 
 from controller.config import Config
 from controller.control.arm_model import ArmModel
+from controller.perception.arm_depth import cell_extent_m, poses_in_view
 from controller.perception.bodies_msg import bodies_key, encode_bodies
 from controller.perception.cobstacle import CObstacleSnapshot, Prepare, run_prepare
 from controller.perception.growth import arm_cap_m, cspace_levers, dilate, growth_cells
 from controller.perception.mapper import CObstacleMapper
 from controller.perception.picture import encode_picture, picture_key
-from controller.perception.precompute import ArmDepthIndex
+from controller.perception.precompute import ArmDepthIndex, geometry_from_config
 from controller.perception.worker import PerceptionWorker, QAtSource, QSource
 
 log = logging.getLogger(__name__)
@@ -212,12 +216,34 @@ class CameraMemory:
         self._memory: dict[str, Remembered] = {}
         self.remembered: tuple[str, ...] = ()
         """Cameras whose last occupancy (grown) is in the newest fused snapshot."""
+        self.in_view: dict[str, NDArray[np.bool_]] = {}
+        """Per camera, the cells it covers (``poses_in_view``): only there does its "free" clear a memory.
+        Computed up front (a fraction of a second at 64^3), not when a camera dies; only with several cameras."""
+        if len(cfg.cameras) > 1:
+            for c in cfg.cameras:
+                geom, cam = geometry_from_config(cfg, c)
+                margin = [cfg.perception.eps_m + float(e) for e in cell_extent_m(geom.arm, geom.axes)]
+                self.in_view[c.name] = poses_in_view(geom, cam, margin)
+
+    def observed_free(self, live: Mapping[str, CObstacleSnapshot]) -> NDArray[np.bool_] | None:
+        """Cells some live camera sees free and covers (None: no live camera with a coverage mask)."""
+        out: NDArray[np.bool_] | None = None
+        for name, s in live.items():
+            cover = self.in_view.get(name)
+            if cover is None or cover.shape != s.occupied.shape:
+                continue
+            free = cover & ~s.occupied
+            if s.occluded is not None:
+                free &= ~s.occluded
+            out = free if out is None else out | free
+        return out
 
     def apply(self, fused: CObstacleSnapshot, cameras: Sequence[tuple[str, CObstacleSnapshot | None, bool]],
-              now: float) -> CObstacleSnapshot:
+              now: float, live: Mapping[str, CObstacleSnapshot] | None = None) -> CObstacleSnapshot:
         """``fused`` plus the grown last seen occupancy of every camera ``(name, last snapshot, forget)`` whose
         ``forget`` is False (its frames stopped); a camera with ``forget`` (fresh: it is in ``fused``; or knocked:
-        its map is wrong) or without a snapshot is dropped from the memory."""
+        its map is wrong) or without a snapshot is dropped from the memory. ``live``: the fused cameras'
+        snapshots by name; the memory is left out of the cells they observe free (module docstring)."""
         pc = self.cfg.perception
         extra: NDArray[np.bool_] | None = None
         names, growth = [], 0.0
@@ -240,6 +266,9 @@ class CameraMemory:
         self.remembered = tuple(names)
         if extra is None:
             return fused
+        seen_free = self.observed_free(live) if live else None
+        if seen_free is not None:  # a live camera's view of a cell it covers overrules the memory
+            extra = extra & ~seen_free
         occ = fused.occupied | extra
         return dataclasses.replace(fused, occupied=occ, stats={
             **fused.stats, "occupied_cells": float(np.count_nonzero(occ)), "cameras_remembered": float(len(names)),
@@ -324,7 +353,8 @@ class FusedWorker:
             fused = fuse([w.latest() for w in fresh], names,  # type: ignore[misc]
                          grey_counts=self.cfg.perception.grey_policy == "occupied")
             fused = self.memory.apply(fused, [(w.camera.name, w.latest(), w in fresh or w.pose_monitor.untrusted)
-                                              for w in self.workers], now)
+                                              for w in self.workers], now,
+                                      live={w.camera.name: w.latest() for w in fresh})  # type: ignore[misc]
             # a knocked camera is left out of the map but not out of the report
             resid = [w.pose_monitor.residual for w in self.workers if not math.isnan(w.pose_monitor.residual)]
             fused = dataclasses.replace(fused, stats={**fused.stats, "pose_residual": max(resid, default=math.nan),

@@ -186,7 +186,8 @@ class SimVision:
             fresh = [c for c in self.cams if c.snapshot is not None and now - c.last_processed <= self.stale_s]
             snap = fuse([c.snapshot for c in fresh], [c.name for c in fresh],  # type: ignore[misc]
                         grey_counts=self.cfg.perception.grey_policy == "occupied")
-            snap = self.memory.apply(snap, [(c.name, c.snapshot, c in fresh) for c in self.cams], now)
+            snap = self.memory.apply(snap, [(c.name, c.snapshot, c in fresh) for c in self.cams], now,
+                                     live={c.name: c.snapshot for c in fresh})  # type: ignore[misc]
         assert snap is not None
         self._snapshot = snap
         self.processed += 1
