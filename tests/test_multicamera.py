@@ -163,8 +163,8 @@ def test_sim_vision_two_cameras_and_a_dropped_one(two) -> None:
     last1, fused, own = v.cams[1].snapshot, v.latest(), v.cams[0].snapshot
     assert last1 is not None and fused is not None and own is not None and own.occluded is not None
     seen1 = last1.occupied & ~last1.occluded if last1.occluded is not None else last1.occupied
-    observed = v.memory.in_view["cam0"] & ~own.occupied & ~own.occluded
-    assert v.memory.in_view["cam0"].all()  # this view covers the whole workspace at every cell
+    observed = ~own.occupied & ~own.occluded
+    assert v.cams[0].mapper.uncovered is None  # this view covers the whole workspace at every cell
     assert seen1.any() and not (seen1 & ~observed & ~fused.occupied).any()
     assert observed.any(), "cam0 sees free cells, into which the memory has grown (1.6 m/s for 0.7 s)"
     assert not (fused.occupied & observed).any(), "a live free view is not overruled by the memory"
@@ -172,31 +172,42 @@ def test_sim_vision_two_cameras_and_a_dropped_one(two) -> None:
 
 
 def test_camera_memory_kept_where_no_live_camera_observes_the_cell() -> None:
-    """The dead camera's occupancy survives in cells the live camera hides, or does not cover, and is cleared
-    where it covers and sees free; grey policy ``ignore`` (grey not occupied) shows the hidden case apart."""
+    """The dead camera's occupancy survives in cells the live camera hides (its grey, which includes what it
+    does not cover) and is cleared where it sees the cell free; grey policy ``ignore`` shows the kept cells."""
     from controller.perception.fusion import CameraMemory
 
     cfg = load_config()
     cfg = replace(cfg, perception=replace(cfg.perception, grid=4, grey_policy="ignore"),
                   extra_cameras=(second_view(cfg.camera),))
     mem = CameraMemory(cfg, None)  # no arm state: no growth, the memory is the last seen occupancy as it was
-    assert set(mem.in_view) == {"cam0", "cam1"}
     shape = (4, 4, 4)
     dead = _snap([1] * 64, [0] * 64)  # cam1 last saw everything occupied
     dead = replace(dead, occupied=np.ones(shape, bool), occluded=np.zeros(shape, bool), stamp=0.0)
-    live_occ = np.zeros(shape, bool)
     live_grey = np.zeros(shape, bool)
-    live_grey[0] = True  # cam0 hides the q1 = first-bin cells
-    live = replace(dead, occupied=live_occ, occluded=live_grey)
-    mem.in_view["cam0"] = np.ones(shape, bool)
-    mem.in_view["cam0"][3] = False  # and does not cover the last q1 bin
+    live_grey[0] = live_grey[3] = True  # cam0 hides the first q1 bin and does not cover the last
+    live = replace(dead, occupied=np.zeros(shape, bool), occluded=live_grey)
     out = mem.apply(live, [("cam0", live, True), ("cam1", dead, False)], 0.1, live={"cam0": live})
-    keep = np.zeros(shape, bool)
-    keep[0] = keep[3] = True
-    assert (out.occupied == keep).all()
+    assert (out.occupied == live_grey).all()
     # without the live snapshots (older callers) nothing is cleared
     assert mem.apply(live, [("cam0", live, True), ("cam1", dead, False)], 0.1).occupied.all()
 
+
+def test_cells_a_camera_does_not_cover_are_grey_not_free() -> None:
+    """A camera turned so that part of the workspace leaves its image: those cells are grey (unknown), never
+    free, so another camera's grey is not cleared by a view that does not contain the cell."""
+    from controller.perception.mapper import CObstacleMapper
+
+    cfg = load_config()
+    cam = replace(cfg.camera, look_at_m=(0.6, 0.35, 0.0))  # looking past the arm's right side
+    cfg = replace(cfg, perception=replace(cfg.perception, grid=8), camera=cam)
+    geom, pc = geometry_from_config(cfg, cam)
+    m = CObstacleMapper(build_index(geom, pc), geom, pc, cfg.perception, cam)
+    assert m.uncovered is not None and 0.05 < m.uncovered.mean() < 0.95
+    depth = np.full((pc.height, pc.width), 3.0, dtype=np.float32)  # an empty room: a far wall, nothing else
+    snap = m.update(depth, None)
+    assert snap.occluded is not None and not (m.uncovered & ~snap.occluded).any()
+    assert snap.occupied[m.uncovered].all()  # grey policy "occupied": the C-Force repels from them
+    assert not snap.occupied[~m.uncovered].all()
 
 def test_neither_view_marks_the_arm_itself() -> None:
     """The second view must not turn the arm (or the table it stands over) into a ghost at the arm's own
@@ -334,7 +345,8 @@ def test_a_stopped_camera_s_last_occupancy_stays_grown_until_it_is_back(two) -> 
     """Issue 20: a body only the camera that died saw is not forgotten: its last seen occupancy stays in the
     fused map, grown at the assumed human speed (never into the arm's cell box), until its frames return."""
     cfg, indexes = two
-    cfg = replace(cfg, perception=replace(cfg.perception, fallback_human_speed_mps=0.3))  # growth seen step by step
+    # growth seen step by step; grey not counted as occupied, so the memory's growth inside cam0's grey shows
+    cfg = replace(cfg, perception=replace(cfg.perception, fallback_human_speed_mps=0.3, grey_policy="ignore"))
     t = [0.0]
     fw = FusedWorker(cfg, q_source=lambda: Q, indexes=indexes, clock=lambda: t[0])
     w0, w1 = _FakeWorker("cam0", lambda: t[0]), _FakeWorker("cam1", lambda: t[0])
@@ -342,7 +354,8 @@ def test_a_stopped_camera_s_last_occupancy_stays_grown_until_it_is_back(two) -> 
     axes = grid_axes(ArmModel.from_config(cfg.robot).limits, 16)
     body = np.zeros((16, 16, 16), dtype=bool)
     body[0:2, 13:15, :] = True  # a body only cam1 sees, far from Q's cell (10, 4, 11):
-    fw.memory.in_view["cam0"][0:9, 7:16, :] = False  # cam0 does not cover that corner of C-space
+    hidden0 = np.zeros_like(body)
+    hidden0[0:9, 7:16, :] = True  # cam0 hides (or does not cover) that corner of C-space
     grey = np.zeros_like(body)
     grey[15, :, :] = True  # cam1's grey: not kept (its views are old)
     empty = np.zeros_like(body)
@@ -350,14 +363,14 @@ def test_a_stopped_camera_s_last_occupancy_stays_grown_until_it_is_back(two) -> 
     def snap(occ, gr, seq):
         return CObstacleSnapshot(occ | gr, axes, t[0], seq, gr)
 
-    w0.deliver(snap(empty, empty, 1))
+    w0.deliver(snap(empty, hidden0, 1))
     w1.deliver(snap(body, grey, 1))
     fw._on_snapshot(w1, w1.snap)  # type: ignore[arg-type]
     assert fw.used == ("cam0", "cam1") and fw.remembered == ()
     counts = []
-    for k in range(2, 30):  # cam1 goes silent; cam0 keeps delivering its empty view
+    for k in range(2, 30):  # cam1 goes silent; cam0 keeps delivering its view (free but for hidden0)
         t[0] = k * 0.05
-        w0.deliver(snap(empty, empty, k))
+        w0.deliver(snap(empty, hidden0, k))
         fw._on_snapshot(w0, w0.snap)  # type: ignore[arg-type]
         f = fw.latest()
         assert f is not None

@@ -279,6 +279,11 @@ def test_check_config_warns_about_disabled_safety_functions(tmp_path: Path) -> N
     learned = tmp_path / "bg.npz"
     learned.write_bytes(b"x")  # the check is that one is in place; the service validates its content
     assert safety_warnings(replace(bare, perception=replace(bare.perception, background_file=str(learned)))) == []
+    # a camera aimed past the arm does not see all of its workspace: the cells it misses are named
+    aside = replace(on, camera=replace(on.camera, look_at_m=(0.6, 0.35, 0.0)),
+                    perception=replace(on.perception, grid=8))
+    (cov,) = [x for x in safety_warnings(aside) if "covers" in x]
+    assert cov.startswith("camera cam0 covers ") and "whole workspace" in cov
 
 
 def test_strike_bound_two_mass_model() -> None:

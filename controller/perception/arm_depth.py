@@ -57,6 +57,12 @@ class ArmGeometry:
         return seg
 
 
+def link_margins_m(geom: ArmGeometry, eps_m: float) -> tuple[float, ...]:
+    """Per link, eq. 2's margin: eps widened by how far the link moves within one cell (``cell_extent_m``), so
+    that a cell-centre test covers the whole cell."""
+    return tuple(float(eps_m + e) for e in cell_extent_m(geom.arm, geom.axes))
+
+
 def poses_in_view(geom: ArmGeometry, cam: PinholeCamera, margin_m: Sequence[float]) -> NDArray[np.bool_]:
     """(G,)*n: cells whose every link — its capsule grown by ``margin_m[link]`` (eps plus the cell's extent:
     what eq. 2 looks at) — lies wholly inside the camera's image and in front of it. Only for such a cell is the

@@ -17,10 +17,10 @@ though (issue 20: a body only it saw is still there): its last seen occupancy is
 grown like the single-camera fallback (``controller.perception.growth``: at
 ``perception.fallback_human_speed_mps`` since its capture, at most ``fallback_growth_max_m``, stopping
 ``fallback_growth_clear_m`` short of the arm's cell box at the configuration when it went stale), until
-its frames return — except in the cells a live camera *observes* free: not occupied, not grey, and with the
-arm's capsules (grown by the margin) wholly inside that camera's image (``arm_depth.poses_in_view``). Such a
-view is of now, and a stale one cannot overrule it (the body has moved); a cell a live camera sees occupied
-is occupied already, and one that every live camera hides or does not cover keeps the memory. Its free views and
+its frames return — except in the cells a live camera *observes* free: neither occupied nor grey for it
+(a camera's grey includes the cells it does not cover, ``CObstacleMapper.uncovered``). Such a view is of
+now, and a stale one cannot overrule it (the body has moved); a cell a live camera sees occupied is occupied
+already, and one that every live camera hides or does not cover keeps the memory. Its free views and
 grey cells count no more (a cell it saw free may hold a body now). A knocked camera's map is wrong, not
 old: it is dropped. The minimum distance is the smallest of the cameras'. Body fields (issue 12's tracker) are
 taken from the camera reporting the nearest body, and are unknown (None) if any fresh camera does not
@@ -44,13 +44,12 @@ from numpy.typing import NDArray
 
 from controller.config import Config
 from controller.control.arm_model import ArmModel
-from controller.perception.arm_depth import cell_extent_m, poses_in_view
 from controller.perception.bodies_msg import bodies_key, encode_bodies
 from controller.perception.cobstacle import CObstacleSnapshot, Prepare, run_prepare
 from controller.perception.growth import arm_cap_m, cspace_levers, dilate, growth_cells
 from controller.perception.mapper import CObstacleMapper
 from controller.perception.picture import encode_picture, picture_key
-from controller.perception.precompute import ArmDepthIndex, geometry_from_config
+from controller.perception.precompute import ArmDepthIndex
 from controller.perception.worker import PerceptionWorker, QAtSource, QSource
 
 log = logging.getLogger(__name__)
@@ -137,12 +136,13 @@ def map_jointly(mappers: Sequence[CObstacleMapper], frames: Sequence[JointFrame]
     m0 = mappers[0]
     assert start is not None
     seen = start[-1].reshape(m0.shape).view(np.bool_)
-    greys = [fm.marks.grey for fm in mapped]
-    has_grey = all(any(g.any() for g in gs) for gs in greys)
+    greys = [m.grey_cells(fm.marks.grey) for m, fm in zip(mappers, mapped, strict=True)]
+    present = [g for g in greys if g is not None]
+    has_grey = len(present) == len(greys)
     if has_grey:
-        grey = m0.combine(greys[0])
-        for m, gs in zip(mappers[1:], greys[1:], strict=True):
-            grey &= m.combine(gs)
+        grey = present[0]
+        for g in present[1:]:
+            grey &= g
         grey &= ~seen
         occ = seen | grey if grey_counts else seen
     else:  # some camera sees every cell as occupied or free: nothing is grey
@@ -216,25 +216,14 @@ class CameraMemory:
         self._memory: dict[str, Remembered] = {}
         self.remembered: tuple[str, ...] = ()
         """Cameras whose last occupancy (grown) is in the newest fused snapshot."""
-        self.in_view: dict[str, NDArray[np.bool_]] = {}
-        """Per camera, the cells it covers (``poses_in_view``): only there does its "free" clear a memory.
-        Computed up front (a fraction of a second at 64^3), not when a camera dies; only with several cameras."""
-        if len(cfg.cameras) > 1:
-            for c in cfg.cameras:
-                geom, cam = geometry_from_config(cfg, c)
-                margin = [cfg.perception.eps_m + float(e) for e in cell_extent_m(geom.arm, geom.axes)]
-                self.in_view[c.name] = poses_in_view(geom, cam, margin)
 
-    def observed_free(self, live: Mapping[str, CObstacleSnapshot]) -> NDArray[np.bool_] | None:
-        """Cells some live camera sees free and covers (None: no live camera with a coverage mask)."""
+    @staticmethod
+    def observed_free(live: Mapping[str, CObstacleSnapshot]) -> NDArray[np.bool_] | None:
+        """Cells some live camera sees free: neither occupied nor grey (its grey holds what it does not
+        cover). None: no live snapshot."""
         out: NDArray[np.bool_] | None = None
-        for name, s in live.items():
-            cover = self.in_view.get(name)
-            if cover is None or cover.shape != s.occupied.shape:
-                continue
-            free = cover & ~s.occupied
-            if s.occluded is not None:
-                free &= ~s.occluded
+        for s in live.values():
+            free = ~s.occupied if s.occluded is None else ~(s.occupied | s.occluded)
             out = free if out is None else out | free
         return out
 

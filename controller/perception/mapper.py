@@ -22,7 +22,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.config.perception import CameraConfig, PerceptionConfig
-from controller.perception.arm_depth import ArmGeometry, arm_segments, cell_extent_m, pose_reach_m, render_arm
+from controller.perception.arm_depth import (
+    ArmGeometry,
+    arm_segments,
+    cell_extent_m,
+    link_margins_m,
+    pose_reach_m,
+    poses_in_view,
+    render_arm,
+)
 from controller.perception.background import load_background_for
 from controller.perception.bodies import BodyPerception, BodyResult
 from controller.perception.camera_model import PinholeCamera
@@ -79,7 +87,7 @@ class CObstacleMapper:
         self.grey_counts = perception.grey_policy == "occupied"
         # per link: eps widened by how far the link moves within one cell (cell-centre test covers the cell)
         self.cell_extent = cell_extent_m(geom.arm, geom.axes)
-        self.eps_links = tuple(float(self.eps + e) for e in self.cell_extent)
+        self.eps_links = link_margins_m(geom, self.eps)
         # the margin disc at the nearest depth an obstacle point within eps_l of the arm can have, plus
         # sampling: a point of a capsule or of an obstacle is up to half a pixel diagonal from the nearest
         # pixel centre that sees it
@@ -108,6 +116,10 @@ class CObstacleMapper:
         self.ring_px = ring_width_px(self.self_pad, cam.fx, cam.fy, self.near_depth)
         self.rays = cam.ray_dirs().reshape(-1, 3)
         self.shape = tuple(len(a) for a in geom.axes)
+        # cells the camera cannot see all of (the arm's capsules there, grown by the margin, leave the image):
+        # its "free" there would be no observation, so they are grey; None when it covers the whole grid
+        cover = poses_in_view(geom, cam, self.eps_links)
+        self.uncovered: NDArray[np.bool_] | None = None if cover.all() else ~cover
         self._near0: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self._renders: tuple[NDArray[np.float64], ...] | None = None
         # the stateful part (static scene, bodies, tracks): frames must come in capture order
@@ -226,6 +238,14 @@ class CObstacleMapper:
             grey.append(gr)
         return LinkMarks(tuple(occ), tuple(grey), decided)
 
+    def grey_cells(self, per_link: tuple[U8, ...]) -> NDArray[np.bool_] | None:
+        """The C-space grey of this camera's per-link grey marks plus the cells it does not cover; None when
+        there is none (every cell seen occupied or free)."""
+        grey = self.combine(per_link) if any(g.any() for g in per_link) else None
+        if self.uncovered is not None:
+            grey = self.uncovered.copy() if grey is None else grey | self.uncovered
+        return grey
+
     def combine(self, per_link: tuple[U8, ...]) -> NDArray[np.bool_]:
         g = self.geom.grid
         n = len(per_link)
@@ -316,8 +336,9 @@ class CObstacleMapper:
         fm = self.map_frame(depth_m, q, stamp=stamp)
         marks = fm.marks
         seen_occ = marks.occ[-1].reshape(self.shape).view(np.bool_)  # holds the coarser links (see mark)
-        has_grey = any(g.any() for g in marks.grey)
-        occluded = self.combine(marks.grey) & ~seen_occ if has_grey else np.zeros_like(seen_occ)
+        grey = self.grey_cells(marks.grey)
+        has_grey = grey is not None
+        occluded = grey & ~seen_occ if grey is not None else np.zeros_like(seen_occ)
         # grey policy: what the C-Force acts on. "occupied" (default): grey cells count, so a hidden or
         # unknown region near q repels like a seen one; "ignore": the paper's behaviour, grey is reported only
         occ = seen_occ | occluded if (self.grey_counts and has_grey) else seen_occ

@@ -10,7 +10,9 @@ default configuration checks without a warning and an operator still reads what 
 from __future__ import annotations
 
 from controller.config import Config
+from controller.perception.arm_depth import link_margins_m, poses_in_view
 from controller.perception.background import background_path
+from controller.perception.precompute import geometry_from_config
 
 
 def safety_warnings(cfg: Config) -> list[str]:
@@ -64,6 +66,21 @@ def _avoidance_warnings(cfg: Config) -> list[str]:
                    "moving on a map that is getting older")
     if not per.fallback_contact:
         out.append("perception.fallback_contact is off: with vision lost a contact is not floated off")
+    out.extend(_coverage_warnings(cfg))
+    return out
+
+
+def _coverage_warnings(cfg: Config) -> list[str]:
+    """Cameras that do not see the arm's whole workspace: the cells they miss are grey for them (unknown)."""
+    out = []
+    for c in cfg.cameras:
+        geom, cam = geometry_from_config(cfg, c)
+        share = float(poses_in_view(geom, cam, link_margins_m(geom, cfg.perception.eps_m)).mean())
+        if share < 1.0:
+            out.append(f"camera {c.name} covers {100 * share:.1f} % of the C-space cells: at the others the arm "
+                       "(with the margin) leaves its image, so they are unknown to it (grey; with one camera, or "
+                       "where no other camera covers them, the arm is repelled from them under grey_policy "
+                       "occupied): aim the camera so that it sees the whole workspace")
     return out
 
 
