@@ -385,14 +385,14 @@ def _two_cameras(cfg: Any, grid: int, width: int, height: int, repeat: int) -> d
         # on fresh mappers so the body trackers see the same frame sequence as the separate ones
         joint_mappers = [CObstacleMapper(m.index, m.geom, m.cam, c.perception, cam)
                          for m, cam in zip(mappers, cams, strict=True)]
-        joint, cpu_one, cpu_two, cpu_joint = [], [], [], []
+        joint, cpu_one, cpu_second, cpu_two, cpu_joint = [], [], [], [], []
         cpu = time.thread_time  # CPU time of this thread: what the other engineers' load does not inflate
         for i in range(repeat):
             c0, t0 = cpu(), time.perf_counter()
             s0 = mappers[0].update(frames[0][i % 8], q)
             c1, t1 = cpu(), time.perf_counter()
             s1 = mappers[1].update(frames[1][i % 8], q)
-            t2 = time.perf_counter()
+            c2, t2 = cpu(), time.perf_counter()
             f = fuse([s0, s1], ["cam0", "cam1"], grey_counts=grey_policy)
             c3, t3 = cpu(), time.perf_counter()
             map_jointly(joint_mappers, [(frames[j][i % 8], q, 0.0, i) for j in range(2)], ["cam0", "cam1"],
@@ -404,6 +404,7 @@ def _two_cameras(cfg: Any, grid: int, width: int, height: int, repeat: int) -> d
             fuse_ms.append((t3 - t2) * 1e3)
             joint.append((t4 - t3) * 1e3)
             cpu_one.append((c1 - c0) * 1e3)
+            cpu_second.append((c2 - c1) * 1e3)
             cpu_two.append((c3 - c0) * 1e3)
             cpu_joint.append((c4 - c3) * 1e3)
         n = float(s0.occupied.size)
@@ -419,6 +420,12 @@ def _two_cameras(cfg: Any, grid: int, width: int, height: int, repeat: int) -> d
             "cpu_two_cameras_joint_ms": _percentiles(cpu_joint),
             "ratio_cpu_p50": round(float(np.percentile(cpu_two, 50) / np.percentile(cpu_one, 50)), 3),
             "ratio_cpu_joint_p50": round(float(np.percentile(cpu_joint, 50) / np.percentile(cpu_one, 50)), 3),
+            # "one camera" as either view alone, on average (the oblique view's own cost differs from the front's)
+            "cpu_second_camera_alone_ms": _percentiles(cpu_second),
+            "ratio_cpu_vs_mean_single_p50": round(float(np.percentile(cpu_two, 50) / np.mean(
+                [np.percentile(cpu_one, 50), np.percentile(cpu_second, 50)])), 3),
+            "ratio_cpu_joint_vs_mean_single_p50": round(float(np.percentile(cpu_joint, 50) / np.mean(
+                [np.percentile(cpu_one, 50), np.percentile(cpu_second, 50)])), 3),
             "grey_share_one": round(float(s0.stats["occluded_cells"]) / n, 4),
             "grey_share_two": round(float(f.stats["occluded_cells"]) / n, 4),
             "occupied_share_one": round(float(s0.stats["occupied_cells"]) / n, 4),
