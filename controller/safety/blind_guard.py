@@ -282,10 +282,12 @@ class Retreat:
         self.clearing = False
         if a is not None:
             cell = history[-1].cell_size
-            self.rate = np.asarray(a.away, dtype=float) * cell * a.rate_cells_s
-            m = float(np.max(np.abs(self.rate) / self.vmax))
-            if m > 1.0:
-                self.rate /= m  # within the joint speed limits, direction kept
+            self.rate = self._within_limits(np.asarray(a.away, dtype=float) * cell * a.rate_cells_s)
+
+    def _within_limits(self, rate: FloatArray) -> FloatArray:
+        """``rate`` scaled down, direction kept, to within the joint speed limits."""
+        m = float(np.max(np.abs(rate) / self.vmax))
+        return rate / m if m > 1.0 else rate
 
     def retract(self, now: float, residual_nm: Sequence[float], distance_m: float) -> bool:
         """After a blind float: move the hold point along ``residual_nm`` (the direction the body pushed the
@@ -295,9 +297,7 @@ class Retreat:
         if not (distance_m > 0.0 and lev > 1e-12 and np.all(np.isfinite(r))) or \
                 self.travel_m >= self.max_travel_m - RETRACT_MIN_M:
             return False
-        rate = r * (RETRACT_SPEED_MPS / lev)  # Cartesian bound sum rho_j |qd_j| = RETRACT_SPEED_MPS
-        m = float(np.max(np.abs(rate) / self.vmax))
-        self.rate = rate / m if m > 1.0 else rate
+        self.rate = self._within_limits(r * (RETRACT_SPEED_MPS / lev))  # sum rho_j |qd_j| = RETRACT_SPEED_MPS
         self.approach = Approach(0.0, tuple(float(x) for x in r / float(np.linalg.norm(r))), 0.0)
         self.retracting, self.clearing, self.retracts = True, False, self.retracts + 1
         self._stop_at_m = self.travel_m + distance_m
@@ -310,13 +310,10 @@ class Retreat:
         False (no motion) when they are that far already, there are none, or nothing is left of the budget."""
         if bodies.shape[0] == 0 or clear_to_m <= 0.0 or self.travel_m >= self.max_travel_m - RETRACT_MIN_M:
             return False
-        self._bend = bend_rad
-        d, g = body_clearance(self.arm, q, bodies)
-        g = self._with_bend(q, g, d < clear_to_m)
-        if float(np.sum(self.levers * np.abs(g))) <= 1e-12:
+        self._bend, self._bodies, self._clear_to_m = bend_rad, np.asarray(bodies, dtype=float), clear_to_m
+        if not self._clear_rate(q):
             return False
-        self._bodies, self._clear_to_m = np.asarray(bodies, dtype=float), clear_to_m
-        self.approach = Approach(0.0, tuple(float(x) for x in g / float(np.linalg.norm(g))), 0.0)
+        self.approach = Approach(0.0, tuple(float(x) for x in self.rate / float(np.linalg.norm(self.rate))), 0.0)
         self.clearing, self.retracting, self.clears = True, False, self.clears + 1
         self._stop_at_m = math.inf
         self._t = now
@@ -359,9 +356,7 @@ class Retreat:
         lev = float(np.sum(self.levers * np.abs(g)))
         if lev <= 1e-12:
             return False
-        rate = g * (RETRACT_SPEED_MPS / lev)  # Cartesian bound sum rho_j |qd_j| = RETRACT_SPEED_MPS
-        m = float(np.max(np.abs(rate) / self.vmax))
-        self.rate = rate / m if m > 1.0 else rate
+        self.rate = self._within_limits(g * (RETRACT_SPEED_MPS / lev))  # sum rho_j |qd_j| = RETRACT_SPEED_MPS
         return True
 
     def step(self, now: float, q_hold: FloatArray, blocked: Callable[[FloatArray], bool] | None = None,
