@@ -408,6 +408,8 @@ def _two_cameras(cfg: Any, grid: int, width: int, height: int, repeat: int) -> d
             cpu_two.append((c3 - c0) * 1e3)
             cpu_joint.append((c4 - c3) * 1e3)
         n = float(s0.occupied.size)
+        # "one camera" as either view alone, on average (the oblique view's own cost differs from the front's)
+        single = float(np.mean([np.percentile(cpu_one, 50), np.percentile(cpu_second, 50)]))
         res["scenes"][scene] = {
             "one_camera_ms": _percentiles(one), "second_camera_alone_ms": _percentiles(second),
             "two_cameras_ms": _percentiles(two), "fuse_ms": _percentiles(fuse_ms),
@@ -420,12 +422,9 @@ def _two_cameras(cfg: Any, grid: int, width: int, height: int, repeat: int) -> d
             "cpu_two_cameras_joint_ms": _percentiles(cpu_joint),
             "ratio_cpu_p50": round(float(np.percentile(cpu_two, 50) / np.percentile(cpu_one, 50)), 3),
             "ratio_cpu_joint_p50": round(float(np.percentile(cpu_joint, 50) / np.percentile(cpu_one, 50)), 3),
-            # "one camera" as either view alone, on average (the oblique view's own cost differs from the front's)
             "cpu_second_camera_alone_ms": _percentiles(cpu_second),
-            "ratio_cpu_vs_mean_single_p50": round(float(np.percentile(cpu_two, 50) / np.mean(
-                [np.percentile(cpu_one, 50), np.percentile(cpu_second, 50)])), 3),
-            "ratio_cpu_joint_vs_mean_single_p50": round(float(np.percentile(cpu_joint, 50) / np.mean(
-                [np.percentile(cpu_one, 50), np.percentile(cpu_second, 50)])), 3),
+            "ratio_cpu_vs_mean_single_p50": round(float(np.percentile(cpu_two, 50) / single), 3),
+            "ratio_cpu_joint_vs_mean_single_p50": round(float(np.percentile(cpu_joint, 50) / single), 3),
             "grey_share_one": round(float(s0.stats["occluded_cells"]) / n, 4),
             "grey_share_two": round(float(f.stats["occluded_cells"]) / n, 4),
             "occupied_share_one": round(float(s0.stats["occupied_cells"]) / n, 4),
