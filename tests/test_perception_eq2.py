@@ -47,6 +47,36 @@ def test_fast_update_equals_dense_eq2_cell_for_cell(mapper: CObstacleMapper) -> 
         assert np.array_equal(snap.occluded, occl), f"trial {trial}: occluded differs"
 
 
+def test_combine_of_marked_links_only_equals_every_link_and_counts_match_cells(mapper: CObstacleMapper) -> None:
+    """The per-link marks combined over only the links that have marks are the same cells as over all of them
+    (empty links are skipped, not lost), a new array each time; the snapshot's counts are its cells'."""
+    rng = np.random.default_rng(3)
+    g = mapper.geom.grid
+    for marked in ([], [0], [2], [1, 2], [0, 1, 2]):
+        per_link = tuple(np.zeros(g ** (k + 1), np.uint8) for k in range(3))
+        for k in marked:
+            per_link[k][rng.choice(g ** (k + 1), size=max(1, g ** (k + 1) // 100), replace=False)] = 1
+        before = [p.copy() for p in per_link]
+        full = np.zeros(mapper.shape, bool)
+        for idx in np.ndindex(*mapper.shape):
+            full[idx] = any(per_link[k][np.ravel_multi_index(idx[:k + 1], (g,) * (k + 1))] for k in range(3))
+        a = mapper.combine(per_link, marked)
+        assert np.array_equal(a, full) and np.array_equal(mapper.combine(per_link), full)
+        a[...] = True  # the caller owns the result: the marks are untouched
+        assert all(np.array_equal(p, b) for p, b in zip(per_link, before, strict=True))
+        grey = mapper.grey_cells(per_link)
+        assert mapper.uncovered is None
+        assert (grey is None) == (not marked)
+        assert grey is None or np.array_equal(grey, full)
+    sim = SimDepthCamera(small_config().camera, mapper.geom.arm, preset("between"))
+    for q in (None, np.array([0.3, -0.4, 0.5])):
+        snap = mapper.update(sim.render_metres(q, noise=False).astype(np.float32), q)
+        assert snap.occluded is not None
+        assert snap.stats["occupied_cells"] == np.count_nonzero(snap.occupied)
+        assert snap.stats["occluded_cells"] == np.count_nonzero(snap.occluded)
+        assert snap.stats["seen_cells"] == np.count_nonzero(snap.occupied & ~snap.occluded)
+
+
 def test_between_scene_is_occluded_and_counts_by_default(mapper: CObstacleMapper) -> None:
     """A person between camera and arm hides the workspace: grey, and (grey policy 'occupied') acted on."""
     sim = SimDepthCamera(small_config().camera, mapper.geom.arm, preset("between"))

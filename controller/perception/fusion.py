@@ -72,7 +72,8 @@ def fuse(snaps: Sequence[CObstacleSnapshot], names: Sequence[str] = (),
     has = [g is not None for g in gs]
     if grey_counts is None:
         grey_counts = all(g is None or not (g & ~s.occupied).any() for s, g in zip(snaps, gs, strict=True))
-    seen = [s.occupied & ~g if g is not None else s.occupied for s, g in zip(snaps, gs, strict=True)]
+    # for booleans a > b is a & ~b, in one pass and without a temporary
+    seen = [np.greater(s.occupied, g) if g is not None else s.occupied for s, g in zip(snaps, gs, strict=True)]
     seen_f = seen[0]
     for a in seen[1:]:
         seen_f = seen_f | a
@@ -82,16 +83,21 @@ def fuse(snaps: Sequence[CObstacleSnapshot], names: Sequence[str] = (),
     elif not all(has):
         grey = next(g for g, h in zip(greys, has, strict=True) if not h)  # all False already (immutable, shared)
     else:
-        grey = greys[0] & ~seen_f  # type: ignore[operator]
-        for g in greys[1:]:
-            grey &= g  # type: ignore[operator]
-    occ = seen_f | grey if (grey_counts and grey is not None and all(has)) else seen_f
+        marked = [g for g in gs if g is not None]  # every camera's (all has grey here)
+        grey = np.greater(marked[0], seen_f)
+        for g in marked[1:]:
+            grey &= g
+    counted = grey if grey is not None and all(has) else None  # the grey the fusion reports and may count
+    n_seen = np.count_nonzero(seen_f)
+    n_grey = np.count_nonzero(counted) if counted is not None else 0
+    occ = seen_f | counted if (grey_counts and counted is not None) else seen_f
     dists = [s.min_distance_m for s in snaps if s.min_distance_m is not None]
     bodies = _bodies(snaps)
     stats: dict[str, float] = {
-        "occupied_cells": float(np.count_nonzero(occ)),
-        "occluded_cells": float(np.count_nonzero(grey)) if grey is not None and all(has) else 0.0,
-        "seen_cells": float(np.count_nonzero(seen_f)),
+        # seen and grey are disjoint: occupied is their sum when grey counts
+        "occupied_cells": float(n_seen + n_grey if grey_counts else n_seen),
+        "occluded_cells": float(n_grey),
+        "seen_cells": float(n_seen),
         "update_ms": sum(float(s.stats.get("update_ms", 0.0)) for s in snaps),
         "e2e_ms": max(float(s.stats.get("e2e_ms", math.nan)) for s in snaps),
         "pose_residual": max((float(s.stats.get("pose_residual", math.nan)) for s in snaps), default=math.nan),
@@ -143,16 +149,18 @@ def map_jointly(mappers: Sequence[CObstacleMapper], frames: Sequence[JointFrame]
         grey = present[0]
         for g in present[1:]:
             grey &= g
-        grey &= ~seen
+        np.greater(grey, seen, out=grey)  # grey & ~seen (booleans), in place
         occ = seen | grey if grey_counts else seen
     else:  # some camera sees every cell as occupied or free: nothing is grey
         grey = np.zeros_like(seen)
         occ = seen
     stamp = min(f[2] for f in frames)  # the oldest data in it
     seq = max(f[3] for f in frames)
-    stats: dict[str, float] = {"occupied_cells": float(np.count_nonzero(occ)),
-                               "occluded_cells": float(np.count_nonzero(grey)) if has_grey else 0.0,
-                               "seen_cells": float(np.count_nonzero(seen)), "cameras_fused": float(len(mappers))}
+    n_seen = np.count_nonzero(seen)
+    n_grey = np.count_nonzero(grey) if has_grey else 0
+    stats: dict[str, float] = {"occupied_cells": float(n_seen + n_grey if grey_counts else n_seen),  # disjoint
+                               "occluded_cells": float(n_grey), "seen_cells": float(n_seen),
+                               "cameras_fused": float(len(mappers))}
     for name, fm in zip(names, mapped, strict=False):
         stats[f"{name}.obstacle_pixels"] = float(fm.om.obstacle_pixels)
         stats[f"{name}.unknown_pixels"] = float(fm.om.unknown_pixels)

@@ -15,6 +15,7 @@ G^3 grid is the OR of the three arrays broadcast.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -241,19 +242,25 @@ class CObstacleMapper:
     def grey_cells(self, per_link: tuple[U8, ...]) -> NDArray[np.bool_] | None:
         """The C-space grey of this camera's per-link grey marks plus the cells it does not cover; None when
         there is none (every cell seen occupied or free)."""
-        grey = self.combine(per_link) if any(g.any() for g in per_link) else None
+        marked = [link for link, g in enumerate(per_link) if g.view(np.bool_).any()]  # (bool any: SIMD, u8 not)
+        grey = self.combine(per_link, marked) if marked else None
         if self.uncovered is not None:
             grey = self.uncovered.copy() if grey is None else grey | self.uncovered
         return grey
 
-    def combine(self, per_link: tuple[U8, ...]) -> NDArray[np.bool_]:
+    def combine(self, per_link: tuple[U8, ...], links: Sequence[int] | None = None) -> NDArray[np.bool_]:
+        """The C-space cells of per-link pose marks: a cell is marked if any link's pose in it is.
+        ``links``: only these links have marks (the others are all zero and are skipped); default all."""
         g = self.geom.grid
         n = len(per_link)
-        out = np.zeros(self.shape, dtype=np.uint8)
-        for link, a in enumerate(per_link):
-            shape = (g,) * (link + 1) + (1,) * (n - link - 1)
-            out |= a.reshape(shape)
-        return out.view(np.bool_)
+        out: NDArray[np.bool_] | None = None
+        for link in range(n) if links is None else links:
+            a = per_link[link].view(np.bool_).reshape((g,) * (link + 1) + (1,) * (n - link - 1))
+            if out is None:
+                out = np.broadcast_to(a, self.shape).copy()  # a new array: the caller may modify it
+            else:
+                out |= a
+        return np.zeros(self.shape, dtype=np.bool_) if out is None else out
 
     def distance(self, om: ObstacleMap, q: NDArray[np.float64] | None,
                  euclidean: bool = True) -> tuple[float | None, float | None]:
@@ -338,13 +345,17 @@ class CObstacleMapper:
         seen_occ = marks.occ[-1].reshape(self.shape).view(np.bool_)  # holds the coarser links (see mark)
         grey = self.grey_cells(marks.grey)
         has_grey = grey is not None
-        occluded = grey & ~seen_occ if grey is not None else np.zeros_like(seen_occ)
+        occluded = np.greater(grey, seen_occ) if grey is not None else np.zeros_like(seen_occ)  # grey & ~seen
         # grey policy: what the C-Force acts on. "occupied" (default): grey cells count, so a hidden or
         # unknown region near q repels like a seen one; "ignore": the paper's behaviour, grey is reported only
-        occ = seen_occ | occluded if (self.grey_counts and has_grey) else seen_occ
+        counts_grey = self.grey_counts and has_grey
+        occ = seen_occ | occluded if counts_grey else seen_occ
+        n_seen = np.count_nonzero(seen_occ)
+        n_grey = np.count_nonzero(occluded) if has_grey else 0
         cpu = fm.cpu
         stats = {"update_ms": (time.perf_counter() - fm.t0) * 1e3, "cpu_ms": 1e3 * (time.thread_time() - cpu["start"]),
                  **{f"cpu_{k}_ms": 1e3 * v for k, v in cpu.items() if k != "start"},
-                 "occupied_cells": float(np.count_nonzero(occ)),
-                 "occluded_cells": float(np.count_nonzero(occluded)), "seen_cells": float(np.count_nonzero(seen_occ))}
+                 # seen and occluded are disjoint: occupied is their sum under the "occupied" grey policy
+                 "occupied_cells": float(n_seen + n_grey if counts_grey else n_seen),
+                 "occluded_cells": float(n_grey), "seen_cells": float(n_seen)}
         return self.snapshot(fm, occ, occluded, stamp, seq, stats)
