@@ -50,6 +50,7 @@ SELF_FILTER_PAD_M = 0.04  # default 0.02
 FEEDBACK_TIMEOUT_MS = 100.0
 WATCHDOG_TIMEOUT_MS = 100.0
 GRID = 32  # perception grid as in the lock-step Fig. 12 experiment
+READY_WAIT_S = 35.0  # how long the director waits for the controller to be ready (s)
 
 
 def choose_processes(requested: str) -> tuple[str, str]:
@@ -189,7 +190,7 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
         f.unlink(missing_ok=True)
     if scene not in SCENES:
         raise RuntimeError(f"--scene {scene}: must be one of {', '.join(SCENES)}")
-    safety = timeline(scene)[1] + 40.0
+    safety = timeline(scene)[1] + READY_WAIT_S + 5.0
     rcs: dict[str, int | None] = {}
     pids: dict[str, int] = {}
     director_rc: int | None = None
@@ -240,9 +241,12 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
             # Zenoh peers do not forward for each other: a viewer connects to every publisher it wants
             run_path = _announce(cfg.zenoh.robot, [ep, tep, cep], out, progress,
                                  viewer=(role_conf["viewer"], creds.peer_files["viewer"]))
+            # the director waits this long for the controller to be ready (index load, JIT warm-up, the boards
+            # found): 20 s was too short on a loaded 2-core host; the others' safety stop leaves 40 s for it
             d = procs.start("director", ["-m", "sim.demo.node", "director", "--config", str(role_conf["operator"]),
                                          *eps,
-                                         "--duration", "20", "--out", str(director_file), "--scene", scene])
+                                         "--duration", str(READY_WAIT_S), "--out", str(director_file),
+                                         "--scene", scene])
             t_next = time.monotonic() + 2.0
             t_kill: float | None = None  # the kill timer starts when the director has started the scenario
             while d.poll() is None:
