@@ -126,7 +126,8 @@ def test_contact_summary_counts_false_detections_and_the_pin_sequence(tmp_path: 
     truth = [{"t": float(x), "force_peak_n": {"hand": 30.0 if 2.0 <= x < 2.05 else 0.0}} for x in tt]
     t = np.arange(0.0, 10.0, 0.02)
     st = [{"t": float(x), "reaction": "retract" if 2.0 <= x < 2.3 else ("hold" if 2.3 <= x < 6.0 else None),
-           "residual_nm": [0.1, 0.05, 0.01]} for x in t]
+           "residual_nm": [0.1, 0.05, 0.01],
+           "contact_threshold_nm": [9.0, 1.8, 0.3] if 1.0 <= x < 1.5 else [4.5, 1.8, 0.3]} for x in t]
     c = contact_summary(status, t, st, offset, offset, truth)
     assert c["detections"] == 2 and c["false_detections"] == 1
     assert c["first_touch_s"] == 2.0 and c["detection_delay_ms"] == 6.0

@@ -60,6 +60,10 @@ def test_hold_stops_the_reference_at_reaction_stiffness() -> None:
         s._sample(r.t)
         doc = decode(encode_state(s.telemetry.drain()[-1]))
         assert doc["reaction"] == "hold" and doc["contact"] is True and len(doc["residual_nm"]) == 3
+        # the thresholds it judged by: the configured ones, grown by the inertial term, never below them
+        thr = doc["contact_threshold_nm"]
+        assert len(thr) == 3 and all(a >= b - 1e-3 for a, b in zip(thr, CFG.safety.contact_threshold_nm, strict=True))
+        assert np.allclose(thr, s.safety.detector.on, atol=1e-3)
         ev = s.supervisor.events[-1]
         assert ev[1] == "contact" and "link 2" in ev[2] and "hold" in ev[2]
         assert s.status()["safety"]["reacting"] == "hold"

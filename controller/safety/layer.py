@@ -293,7 +293,10 @@ class SafetyLayer:
     # ------------------------------------------------------------------ reporting (telemetry thread copies)
     def telemetry(self) -> dict[str, Any]:
         sep = self.separation.distance_m
+        # the thresholds the detector judged this sample by (static + the inertial term): what |r| is read against
+        thr = np.asarray(self.detector.on, dtype=float) if self.observer is not None else None
         return {"reaction": self.reaction, "contact": self.detector.active, "residual_nm": self.residual.copy(),
+                "contact_threshold_nm": thr,
                 "ssm": self.ssm_state, "safety_speed_scale": self.speed_scale,
                 "ssm_distance_m": math.nan if sep is None else sep, "protective_distance_m": self.s_p}
 

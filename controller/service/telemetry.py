@@ -127,6 +127,7 @@ class StateSample:
     reaction: str = ""               # "", "retract", "hold" or "float"
     contact: bool = False            # the contact detector is active
     residual_nm: FloatArray | None = None
+    contact_threshold_nm: FloatArray | None = None  # this sample's detection thresholds (dynamic; None: off)
     ssm: str = "off"                 # off, clear, limited, stop, unknown, reacting
     safety_speed_scale: float = 1.0
     ssm_distance_m: float = math.nan  # the separation SSM used (the body's, or the nearest seen point)
@@ -188,7 +189,9 @@ def encode_state(s: StateSample) -> bytes:
         "camera_pose_residual": _f(s.camera_pose_residual, 4),
         "fallback": s.fallback or None, "hold": s.hold or None, "fallback_growth_m": _f(s.fallback_growth_m, 4),
         "reaction": s.reaction or None, "contact": s.contact,
-        "residual_nm": None if s.residual_nm is None else _r(s.residual_nm, 3), "ssm": s.ssm,
+        "residual_nm": None if s.residual_nm is None else _r(s.residual_nm, 3),
+        "contact_threshold_nm": None if s.contact_threshold_nm is None else _r(s.contact_threshold_nm, 3),
+        "ssm": s.ssm,
         "safety_speed_scale": round(s.safety_speed_scale, 3), "ssm_distance_m": _f(s.ssm_distance_m, 4),
         "protective_distance_m": _f(s.protective_distance_m, 4),
     }

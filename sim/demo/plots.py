@@ -256,7 +256,7 @@ def write_realtime_plots(out: Path, cfg: Config, sc: Any, states: list[dict[str,
     names = [_save(fig, out, "hand_timeline.png")]
     if (summary.get("contact_detection") or {}).get("enabled"):
         names.append(_contact_plot(out, cfg, t, col("residual_nm"), [str(d.get("reaction") or "") for d in states],
-                                   forces, summary))
+                                   forces, summary, col("contact_threshold_nm")))
 
     arm = ArmModel.from_config(cfg.robot)
     fig, ax = plt.subplots(figsize=(8, 6))
@@ -317,20 +317,28 @@ REACTION_COLORS = {"retract": "tab:purple", "hold": "tab:orange", "float": "tab:
 
 
 def _contact_plot(out: Path, cfg: Config, t: NDArray[np.float64], residual: NDArray[np.float64], reaction: list[str],
-                  forces: dict[str, tuple[Any, Any]], summary: dict[str, Any]) -> str:
+                  forces: dict[str, tuple[Any, Any]], summary: dict[str, Any],
+                  threshold: NDArray[np.float64] | None = None) -> str:
     """``contact_timeline.png``: the observer's residual per joint against its threshold, the reaction stage
-    running (shaded), the detections and resumes, and the true contact force with the ISO/TS 15066 limits."""
+    running (shaded), the detections and resumes, and the true contact force with the ISO/TS 15066 limits.
+    ``threshold``: per sample the thresholds the detector used (telemetry ``contact_threshold_nm``, dynamic:
+    the configured ones plus the inertial term); where missing (older telemetry) the configured ones."""
     import matplotlib.pyplot as plt
 
     from sim.experiments.hand_scenario import ISO
 
     c = summary.get("contact_detection") or {}
-    thr = np.asarray(cfg.safety.contact_threshold_nm, dtype=float)
+    base = np.asarray(cfg.safety.contact_threshold_nm, dtype=float)
+    thr = np.broadcast_to(base, residual.shape).copy()
+    if threshold is not None and threshold.shape == residual.shape:
+        ok = np.isfinite(threshold) & (threshold > 0)
+        thr[ok] = threshold[ok]
+    dynamic = bool(np.any(thr > base * (1 + 1e-6)))
     fig, axes = plt.subplots(3, 1, figsize=(10, 8.5), sharex=True, gridspec_kw={"height_ratios": [1.4, 0.5, 1.1]})
     for j in range(3):
-        axes[0].plot(t, np.abs(residual[:, j]) / thr[j], color=COLORS[j], lw=1.1,
-                     label=f"joint {j + 1} (threshold {thr[j]:g} Nm)")
-    axes[0].axhline(1.0, color="red", lw=0.9, ls="--", label="threshold")
+        axes[0].plot(t, np.abs(residual[:, j]) / thr[:, j], color=COLORS[j], lw=1.1,
+                     label=f"joint {j + 1} (threshold {base[j]:g} Nm{' + inertial' if dynamic else ''})")
+    axes[0].axhline(1.0, color="red", lw=0.9, ls="--", label="threshold" + (" (dynamic)" if dynamic else ""))
     axes[0].axhline(cfg.safety.contact_release_ratio, color="0.4", lw=0.8, ls=":", label="release level")
     rel = np.abs(residual) / thr
     top = float(np.nanmax(rel)) if np.isfinite(rel).any() else 1.0
