@@ -180,6 +180,7 @@ perception:
   track_gate_m: 0.3
   track_accel_mps2: 6.0
   track_max_missed: 3
+  approach_sigma_max_mps: 0.25   # approach speed reported once the velocity 1-sigma is at most this (else unknown)
   background_change_s: 2.0
   fallback_human_speed_mps: 1.6
   fallback_growth_max_m: 0.5

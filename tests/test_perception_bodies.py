@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from perception_helpers import small_config
 
-from controller.config import Config
+from controller.config import Config, ConfigError, config_from_dict
 from controller.config.perception import StaticBoxConfig
 from controller.perception.arm_depth import arm_segments
 from controller.perception.background import (
@@ -39,8 +39,10 @@ from controller.perception.bodies import (
 )
 from controller.perception.bodies_msg import decode_bodies, encode_bodies
 from controller.perception.camera_model import PinholeCamera
+from controller.perception.cobstacle import BodyTrack, CObstacleSnapshot
 from controller.perception.mapper import CObstacleMapper
 from controller.perception.precompute import build_index, geometry_from_config
+from controller.safety.blind_guard import tracker_says_approaching
 from sim.scene.camera import SimDepthCamera
 from sim.scene.shapes import Box, Capsule, Scene, Sphere, room
 
@@ -417,3 +419,138 @@ def test_approach_is_not_the_sliding_patch_s_velocity() -> None:
     assert a is not None and abs(a - 0.5) < 0.05, a
     t.centre_f = PointFilter()  # no centre filter running: the patch's own
     assert approach_speed(t, ref, segs, radii) == pytest.approx(patch_only, abs=1e-6)
+
+
+# ------------------------------------------------------------------ handover and young tracks (session 7)
+
+def _meas(body: np.ndarray, lead: np.ndarray, overlap: dict[int, int] | None = None,
+          pixels: int = 200) -> BodyMeasurement:
+    return BodyMeasurement(body, lead, 0.1, 0, pixels, lead, None, 1, overlap or {})
+
+
+def test_track_goes_on_when_its_point_jumps_along_the_same_silhouette() -> None:
+    """A body moving at 1 m/s whose tracked point jumps 12 cm along it (forearm to hand: out of the gate): with
+    its silhouette covering the last one, the same track goes on with the body's velocity, one track; without
+    that overlap it is another body (a new track from v = 0, the old one coasting beside it)."""
+    v = np.array([-1.0, 0.0, 0.0])
+    jump = np.array([0.0, 0.12, 0.0])
+    for overlap in (True, False):
+        tr = Tracker(6.0, 0.3, 3)
+        for k in range(8):
+            body = np.array([0.6, 0.0, 0.0]) + v * k / 30
+            lead = body + (jump if k >= 6 else 0.0)
+            prev = tr.tracks[0].id if tr.tracks else 0
+            out = tr.update([_meas(body, lead, {prev: 150} if overlap and prev else None)], k / 30)
+        if overlap:
+            assert len(out) == 1, out
+            t, m = out[0]
+            assert m is not None and t.id == 1 and t.handovers == 1 and t.age == 8
+            assert np.linalg.norm(t.vel - v) < 0.1, t.vel  # the centroid's velocity, not from zero
+            assert np.allclose(t.pos, lead, atol=0.005)  # the track now follows the new point
+            assert t.vv_seen < 0.25 ** 2  # and its approach speed stays reported
+        else:
+            assert sorted((t.id, t.missed, t.age) for t, _ in out) == [(1, 2, 8), (2, 0, 2)], out
+
+
+def test_handover_takes_the_centroid_velocity_not_the_slide_before_the_jump() -> None:
+    """The patch slid along the body (0.6 m/s more than the body) before it jumped out of the gate: the track
+    goes on with the velocity of the silhouette's centroid, which moved with the body."""
+    v, slide = np.array([-0.5, 0.0, 0.0]), np.array([0.0, 0.6, 0.0])
+    tr = Tracker(6.0, 0.3, 3)
+    for k in range(12):
+        body = np.array([0.6, 0.0, 0.0]) + v * k / 30
+        lead = body + slide * min(k, 10) / 30 + (np.array([0.0, -0.15, 0.0]) if k == 11 else 0.0)
+        prev = tr.tracks[0].id if tr.tracks else 0
+        ((t, _m),) = tr.update([_meas(body, lead, {prev: 180} if prev else None)], k / 30)
+        if k == 10:
+            assert np.linalg.norm(t.vel - v) > 0.3, t.vel  # the patch's filter took in the slide
+    assert t.handovers == 1 and np.linalg.norm(t.vel - v) < 0.1, t.vel
+
+
+def test_little_overlap_is_another_body() -> None:
+    """A body appearing out of the gate that shares only a few pixels with the track's last silhouette (less
+    than a quarter of the smaller one) is not handed the track."""
+    tr = Tracker(6.0, 0.3, 3)
+    for k in range(6):  # a standing body
+        tr.update([_meas(np.array([0.6, 0.0, 0.0]), np.array([0.6, 0.0, 0.0]), {1: 200} if k else None)], k / 30)
+    out = tr.update([_meas(np.array([0.6, 0.2, 0.0]), np.array([0.6, 0.2, 0.0]), {1: 40})], 6 / 30)
+    assert sorted((t.id, t.missed, t.handovers) for t, _ in out) == [(1, 1, 0), (2, 0, 0)], out
+    out = tr.update([_meas(np.array([0.6, 0.2, 0.0]), np.array([0.6, 0.2, 0.0]), {1: 60})], 7 / 30)
+    assert sorted((t.id, t.missed, t.handovers) for t, _ in out) == [(1, 2, 0), (2, 0, 0)], out  # in 2's gate
+
+
+def test_one_body_stays_one_track_through_gate_jumps(index_geom: tuple[object, object, PinholeCamera]) -> None:
+    """End to end (BodyPerception): with a 1 cm gate a hand moving 2.5 cm per frame leaves it until the track's
+    velocity is known; its silhouettes overlap, so it stays one body with one id, not a new track per jump."""
+    m = _mapper(index_geom, _cfg(track_gate_m=0.01))
+    assert m.bodies is not None
+    m.bodies.set_background(_learn(m, Scene(room()), frames=6))
+    q = np.array([-0.6, 0.0, 0.0])
+    sim = SimDepthCamera(_cfg().camera, m.geom.arm, Scene(room()), seed=9)
+    ids, counts = set(), []
+    for k in range(8):
+        sim.scene = Scene([*room(), Sphere((0.6 - 0.025 * k, 0.5, 0.0), 0.05)])
+        snap = m.update(sim.render_metres(q).astype(np.float32), q, stamp=k / 30)
+        ids |= {t.id for t in snap.tracks}
+        counts.append(snap.bodies)
+    assert counts == [1] * 8 and len(ids) == 1, (counts, ids)
+    t = m.bodies.tracker.tracks[0]
+    assert t.handovers >= 1 and np.linalg.norm(t.vel - np.array([-0.75, 0.0, 0.0])) < 0.1, t.vel
+
+
+def test_young_track_withholds_its_approach_until_its_velocity_is_known() -> None:
+    """A body closing at 1 m/s: the approach speed is None (unknown: the safety layer uses its human speed)
+    while the track's velocity sigma exceeds the limit — its first frames — and then the estimate; with no
+    limit it is reported from the second frame."""
+    segs = np.array([[[0.0, -0.5, 0.0], [0.0, 0.5, 0.0]]])
+    radii = np.array([0.05])
+    v = np.array([-1.0, 0.0, 0.0])
+    tr = Tracker(6.0, 0.3, 3)
+    got, free, sig = [], [], []
+    for k in range(6):
+        p = np.array([0.6, 0.0, 0.0]) + v * k / 30
+        ((t, _m),) = tr.update([_meas(p, p)], k / 30)
+        got.append(approach_speed(t, t.pos, segs, radii, 0.25))
+        free.append(approach_speed(t, t.pos, segs, radii))
+        sig.append(math.sqrt(t.vv_seen))
+    assert got[:3] == [None, None, None] and all(a is not None and abs(a - 1.0) < 0.15 for a in got[3:]), got
+    assert free[0] is None and all(a is not None for a in free[1:])
+    assert sig[1] > sig[2] > 0.25 >= sig[3], sig  # the filter's own sigma decides, not a frame count
+
+
+def test_mapper_reports_the_approach_sigma_and_withholds_while_uncertain(
+        index_geom: tuple[object, object, PinholeCamera]) -> None:
+    m = _mapper(index_geom, _cfg())
+    assert m.bodies is not None
+    m.bodies.set_background(_learn(m, Scene(room()), frames=6))
+    q = np.array([-0.6, 0.0, 0.0])
+    sim = SimDepthCamera(_cfg().camera, m.geom.arm, Scene(room()), seed=9)
+    seen = []
+    for k in range(6):
+        sim.scene = Scene([*room(), Sphere((0.6 - 0.02 * k, 0.5, 0.0), 0.05)])
+        snap = m.update(sim.render_metres(q).astype(np.float32), q, stamp=k / 30)
+        seen.append((snap.approach_mps, snap.tracks[0].approach_sigma_mps))
+    assert [a is None for a, _ in seen] == [True, True, True, False, False, False], seen
+    assert seen[0][1] is None and all(s is not None and s > 0.0 for _, s in seen[1:])
+    doc = decode_bodies(encode_bodies(snap, 1700000000.0, "cam0"))
+    assert doc["tracks"][0]["approach_sigma_mps"] == pytest.approx(seen[-1][1], abs=1e-3)
+
+
+def test_approach_sigma_limit_is_validated() -> None:
+    with pytest.raises(ConfigError, match="approach_sigma_max_mps"):
+        config_from_dict({"perception": {"approach_sigma_max_mps": 0.0}})
+
+
+def _track(approach: float | None, d: float = 0.1) -> BodyTrack:
+    return BodyTrack(1, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.01, 0.2, (0.0, 0.0, 0.0), d, 0, approach, 100, 5)
+
+
+def test_vision_lost_guard_cannot_tell_from_a_track_whose_approach_is_unknown() -> None:
+    """A young track near the arm (approach withheld) may be closing: the tracker cannot say it is not."""
+    def snap(*tracks: BodyTrack) -> CObstacleSnapshot:
+        return CObstacleSnapshot(occupied=np.zeros((2, 2, 2), bool), axes=(), stamp=0.0, tracks=tracks)
+
+    assert tracker_says_approaching(snap(_track(None)), 0.5) is None
+    assert tracker_says_approaching(snap(_track(None), _track(0.5)), 0.5) is True
+    assert tracker_says_approaching(snap(_track(0.01)), 0.5) is False
+    assert tracker_says_approaching(snap(_track(None, d=0.9)), 0.5) is None  # none within range

@@ -111,6 +111,9 @@ class PerceptionConfig:
     track_accel_mps2: float = spec(6.0, lo=0.1, hi=100.0, unit="m/s^2",
                                    doc="constant-velocity filter's process noise (body acceleration, 1 sigma)")
     track_max_missed: int = spec(3, lo=0, hi=100, doc="frames a track coasts unseen before it is dropped")
+    approach_sigma_max_mps: float = spec(0.25, lo=0.01, hi=10.0, unit="m/s",
+                                         doc="a track's approach speed is reported (else None: unknown, the safety "
+                                             "layer's human_speed_mps) once its velocity's 1-sigma is at most this")
     background_change_s: float = spec(2.0, lo=0.1, hi=600.0, unit="s",
                                       doc="static-scene pixels seen missing this long: reported as a changed "
                                           "background (fixture moved, camera knocked)")

@@ -35,6 +35,7 @@ deviate at once, ``background_mismatch`` (camera moved or another scene).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
 import cv2
@@ -62,6 +63,7 @@ REFINE_ITERS = 8
 CENTRE_SIGMA_M = 0.008
 CENTROID_SIGMA_M = 0.01
 POINT_MISSES = 2
+HANDOVER_OVERLAP = 0.25
 
 
 @njit(cache=True, nogil=True)
@@ -174,6 +176,18 @@ def leading_patch(labels: NDArray[np.int32], depth: NDArray[np.float32], rays: N
             fit[lab, 11] += ux
             fit[lab, 12] += uy
             fit[lab, 13] += uz
+
+
+@njit(cache=True, nogil=True)
+def label_overlap(labels: NDArray[np.int32], prev: NDArray[np.int32], out: NDArray[np.int64]) -> None:
+    """out[a, b] = pixels labelled a (>= 1) in this frame and b (>= 1) in the previous one (same camera, same
+    pixel grid): how much each body's silhouette covers each of last frame's."""
+    out[:, :] = 0
+    for p in range(labels.shape[0]):
+        a = labels[p]
+        b = prev[p]
+        if a > 0 and b > 0:
+            out[a, b] += 1
 
 
 @njit(cache=True, nogil=True)
@@ -423,13 +437,16 @@ def cv_update(x: FloatArray, v: FloatArray, p: FloatArray, z: FloatArray,
     return x + k1 * y, v + k2 * y, np.array([(1 - k1) * p[0], (1 - k1) * p[1], p[2] - k2 * p[1]])
 
 
-def approach_speed(t: _Track, ref: FloatArray, segs: FloatArray, radii: FloatArray) -> float | None:
-    """A track's closing speed from ``ref`` toward the capsules ``segs``: None until it was seen twice; the
+def approach_speed(t: _Track, ref: FloatArray, segs: FloatArray, radii: FloatArray,
+                   sigma_max: float = math.inf) -> float | None:
+    """A track's closing speed from ``ref`` toward the capsules ``segs``: None until it was seen twice, and
+    while its velocity's sigma as of its last measurement exceeds ``sigma_max`` (a young track: unknown, so
+    that the consumers use their conservative speed rather than an estimate from two or three frames); the
     median of three velocity estimates that fail in different ways where the centre's and the centroid's
     filters run (3 or more measurements each, the centre's taken this frame) — the leading patch's (slides
     along the body as its nearest part changes), the fitted centre's (a fit pulled off by the arm's shadow), the
     centroid's (moves with the outline while the body enters the view or is hidden) — else the patch's."""
-    if t.hits < 2:
+    if t.hits < 2 or t.vv_seen > sigma_max * sigma_max:
         return None
     a = closing_speed(ref, t.vel, segs, radii)
     if a is None or not (t.centre_f.current and t.centroid_f.hits >= 3):
@@ -437,6 +454,17 @@ def approach_speed(t: _Track, ref: FloatArray, segs: FloatArray, radii: FloatArr
     b = closing_speed(ref, t.centre_f.vel, segs, radii)
     c = closing_speed(ref, t.centroid_f.vel, segs, radii)
     return a if b is None or c is None else sorted((a, b, c))[1]  # (np.median costs 50 us here)
+
+
+def greedy(cands: Iterable[tuple[float, int, int]], used_t: set[int], used_m: set[int]) -> Iterator[tuple[int, int]]:
+    """Greedy assignment: of the candidate (cost, track, measurement) triples, cheapest first, the pairs whose
+    track and measurement are both still free (``used_t`` / ``used_m`` take them as they are yielded)."""
+    for _c, ti, mi in sorted(cands):
+        if ti in used_t or mi in used_m:
+            continue
+        used_t.add(ti)
+        used_m.add(mi)
+        yield ti, mi
 
 
 @dataclass
@@ -500,6 +528,10 @@ class _Track:
     centre_f: PointFilter = field(default_factory=PointFilter)
     """The fitted centre's own filter (see Tracker.points)."""
     centroid_f: PointFilter = field(default_factory=PointFilter)
+    vv_seen: float = math.inf
+    """The velocity's variance (per axis) as of its last measurement (a coasting track keeps its estimate)."""
+    handovers: int = 0
+    """Times it went on from a measurement outside its gate that covered its body's silhouette (Tracker.update)."""
 
 
 @dataclass(frozen=True)
@@ -513,6 +545,10 @@ class BodyMeasurement:
     """Mean of the points within LEAD_BAND_M of the nearest distance: what the filter tracks."""
     centre: FloatArray | None = None
     """Centre of the sphere fitted to that patch (None: not round, or not consistent with the distance)."""
+    label: int = 0
+    """Its connected-component label in this frame's image (0: none)."""
+    overlap: dict[int, int] = field(default_factory=dict)
+    """Track id -> pixels of this body's silhouette that were that track's body's in the previous frame."""
 
 
 @dataclass(frozen=True)
@@ -554,6 +590,16 @@ class Tracker:
         t.centre_f.step(None if m is None else m.centre, stamp, a2, CENTRE_SIGMA_M ** 2, t.vel, float(t.p[2]))
         t.centroid_f.step(None if m is None else m.centroid, stamp, a2, CENTROID_SIGMA_M ** 2, t.vel, float(t.p[2]))
 
+    def _took(self, t: _Track, m: BodyMeasurement, stamp: float) -> None:
+        """The bookkeeping of a track that took measurement ``m`` (its own filter already updated)."""
+        t.stamp, t.missed = stamp, 0
+        t.age += 1
+        t.hits += 1
+        t.nearest = m.centroid - m.lead
+        t.centre_off = None if m.centre is None else m.centre - m.lead
+        t.pixels = m.pixels
+        self._points(t, m, stamp)
+
     def update(self, meas: list[BodyMeasurement], stamp: float) -> list[tuple[_Track, BodyMeasurement | None]]:
         """Advance every track to ``stamp`` and assign ``meas``; returns (track, its measurement or None)."""
         if self.stamp is not None and stamp < self.stamp:  # time went backwards (a replay): start over
@@ -568,25 +614,43 @@ class Tracker:
                 e2 = float(y @ y)
                 if e2 / s_ <= CHI2_3_999 and e2 <= self.gate ** 2:
                     pairs.append((e2 / s_, ti, mi))
-        pairs.sort()
         used_t: set[int] = set()
         used_m: set[int] = set()
         out: list[tuple[_Track, BodyMeasurement | None]] = []
-        for _d2, ti, mi in pairs:
-            if ti in used_t or mi in used_m:
-                continue
-            used_t.add(ti)
-            used_m.add(mi)
+        for ti, mi in greedy(pairs, used_t, used_m):
             t, m = self.tracks[ti], meas[mi]
             x, v, p = preds[ti]
             t.pos, t.vel, t.p = cv_update(x, v, p, m.lead, self.r2)
-            t.stamp, t.missed = stamp, 0
-            t.age += 1
-            t.hits += 1
-            t.nearest = m.centroid - m.lead
-            t.centre_off = None if m.centre is None else m.centre - m.lead
-            t.pixels = m.pixels
-            self._points(t, m, stamp)
+            t.vv_seen = float(t.p[2])
+            self._took(t, m, stamp)
+            out.append((t, m))
+        # handover: a body outside every gate whose silhouette covers at least HANDOVER_OVERLAP of the one an
+        # unmatched track had last frame (of the smaller of the two) is that track's body, its tracked point
+        # having jumped along it (the nearest part changed, forearm to hand): the track goes on from the new
+        # point with its velocity and that velocity's variance (a body does not change speed because another
+        # part of it became the nearest), instead of a new track from v = 0 while the old one coasts beside it,
+        # one body counted twice
+        hand: list[tuple[int, int, int]] = []
+        for mi, m in enumerate(meas):
+            if mi in used_m:
+                continue
+            for ti, t in enumerate(self.tracks):
+                ov = m.overlap.get(t.id, 0)
+                if ti not in used_t and ov > 0 and ov >= HANDOVER_OVERLAP * min(m.pixels, t.pixels):
+                    hand.append((-ov, ti, mi))
+        for ti, mi in greedy(hand, used_t, used_m):
+            t, m = self.tracks[ti], meas[mi]
+            _x, v, p = preds[ti]
+            t.pos, t.vel, t.p = m.lead.copy(), v, np.array([self.r2, 0.0, p[2]])
+            t.handovers += 1
+            self._took(t, m, stamp)
+            if t.centroid_f.current:
+                # the centroid of the same silhouette is what stays continuous across the jump (the patch's own
+                # velocity took in the slide along the body that ended in it): the centroid's filtered state
+                # and covariance, moved by this frame's measured offset from the centroid to the new point
+                c = t.centroid_f
+                t.pos, t.vel, t.p = c.pos + (m.lead - m.centroid), c.vel.copy(), c.p.copy()
+            t.vv_seen = float(t.p[2])
             out.append((t, m))
         keep: list[_Track] = []
         for ti, t in enumerate(self.tracks):
@@ -606,6 +670,7 @@ class Tracker:
             if mi in used_m:
                 continue
             t = _Track(self.next_id, m.lead.copy(), np.zeros(3), np.array([self.r2, 0.0, self.v0 ** 2]), stamp,
+                       vv_seen=self.v0 ** 2,
                        nearest=m.centroid - m.lead, pixels=m.pixels,
                        centre_off=None if m.centre is None else m.centre - m.lead)
             self._points(t, m, stamp)
@@ -636,6 +701,8 @@ class BodyPerception:
         self.change_frames = max(1, int(round(perception.background_change_s * camera.rate_hz)))
         self._boxes = np.ascontiguousarray((self.boxes if self.boxes is not None else
                                             np.full((cam.height, cam.width), np.inf, np.float32)).reshape(-1))
+        self._prev: tuple[NDArray[np.int32] | None, NDArray[np.int64]] = (None, np.zeros(0, dtype=np.int64))
+        """The previous frame's body labels (flat) and the track id that took each label (0: none)."""
         self.set_background(background, background_problem)
 
     def set_background(self, bg: Background | None, problem: str | None = None) -> None:
@@ -703,6 +770,7 @@ class BodyPerception:
         shape = s.shape
         if q is None:  # no arm state: no distances, no tracks that could be trusted to mean anything
             self.tracker.reset()
+            self._prev = (None, np.zeros(0, dtype=np.int64))
             status.append("no_arm_state")
             return BodyResult((), None, None, None, None, None, tuple(status), {})
         segs = np.ascontiguousarray(arm_segments(self.arm, q))
@@ -750,6 +818,11 @@ class BodyPerception:
             fs = np.empty((m, 14))
             leading_patch(lab, flat, self.rays, self.cam.position, segs, radii, bd_, LEAD_BAND_M, ps, pc, FIT_BAND_M,
                           fs)
+            prev, prev_ids = self._prev
+            ov = None
+            if prev is not None and prev_ids.size > 1:
+                ov = np.empty((m, prev_ids.size), dtype=np.int64)
+                label_overlap(lab, prev, ov)
             for i in range(1, m):
                 if bn[i] == 0:
                     continue
@@ -757,8 +830,19 @@ class BodyPerception:
                 lead = ps[i] / pc[i] if pc[i] else pt
                 dist = max(float(bd_[i]), 0.0)
                 ctr = self._centre(lead, fs[i], float(bd_[i]), segs, radii, lab, i, flat, int(bp[i]))
-                meas.append(BodyMeasurement(bc[i] / bn[i], pt, dist, int(bl[i]), int(bn[i]), lead, ctr))
+                shared = {} if ov is None else {int(prev_ids[j]): int(ov[i, j]) for j in np.flatnonzero(ov[i])
+                                                  if prev_ids[j] > 0}
+                meas.append(BodyMeasurement(bc[i] / bn[i], pt, dist, int(bl[i]), int(bn[i]), lead, ctr, i, shared))
         pairs = self.tracker.update(meas, stamp)
+        # this frame's silhouettes, by the track that took each, for the next frame's handover
+        if meas and body_ids.size:
+            ids = np.zeros(body_ids.size + 1, dtype=np.int64)
+            for t, mm in pairs:
+                if mm is not None:
+                    ids[mm.label] = t.id
+            self._prev = (lab, ids)
+        else:
+            self._prev = (None, np.zeros(0, dtype=np.int64))
         tracks: list[BodyTrack] = []
         for t, mm in pairs:
             pos = t.pos
@@ -774,7 +858,7 @@ class BodyPerception:
             v = t.vel
             # toward the axis of the link the measured nearest point is nearest to (the reported link): near a
             # joint the centre can be nearer the other link's axis, the two being about equally far there
-            approach = approach_speed(t, ref, segs[lk:lk + 1], radii[lk:lk + 1])
+            approach = approach_speed(t, ref, segs[lk:lk + 1], radii[lk:lk + 1], self.cfg.approach_sigma_max_mps)
             tracks.append(BodyTrack(
                 id=t.id, position=(float(pos[0]), float(pos[1]), float(pos[2])),
                 velocity=(float(v[0]), float(v[1]), float(v[2])),
@@ -782,7 +866,8 @@ class BodyPerception:
                 sigma_vel_mps=float(math.sqrt(max(float(t.p[2]), 0.0))),
                 centroid=(float(pos[0] + t.nearest[0]), float(pos[1] + t.nearest[1]), float(pos[2] + t.nearest[2])),
                 distance_m=d, nearest_link=lk,
-                approach_mps=approach, pixels=t.pixels, age=t.age, missed=t.missed))
+                approach_mps=approach, pixels=t.pixels, age=t.age, missed=t.missed,
+                approach_sigma_mps=float(math.sqrt(t.vv_seen)) if t.hits >= 2 else None))
         tracks.sort(key=lambda b: b.distance_m)
         stats["bodies"] = float(len(tracks))
         if tracks:

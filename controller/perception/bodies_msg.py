@@ -35,7 +35,8 @@ def bodies_doc(snap: CObstacleSnapshot, wall_stamp: float, camera: str) -> dict[
         "tracks": [{"id": t.id, "position_m": _v(t.position), "velocity_mps": _v(t.velocity, 3),
                     "sigma_position_m": _f(t.sigma_pos_m), "sigma_velocity_mps": _f(t.sigma_vel_mps, 3),
                     "centroid_m": _v(t.centroid), "distance_m": _f(t.distance_m), "nearest_link": t.nearest_link,
-                    "approach_mps": _f(t.approach_mps, 3), "pixels": t.pixels, "age": t.age, "missed": t.missed}
+                    "approach_mps": _f(t.approach_mps, 3), "approach_sigma_mps": _f(t.approach_sigma_mps, 3),
+                    "pixels": t.pixels, "age": t.age, "missed": t.missed}
                    for t in snap.tracks],
     }
 

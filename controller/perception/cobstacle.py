@@ -30,12 +30,16 @@ class BodyTrack:
     """Euclidean distance from the body's nearest measured point to the arm's surface."""
     nearest_link: int
     approach_mps: float | None
-    """Closing speed along the separation direction (positive when closing); None until seen twice."""
+    """Closing speed along the separation direction (positive when closing); None (unknown) until seen twice and
+    while its velocity is uncertain (``approach_sigma_mps``)."""
     pixels: int
     age: int
     """Frames since the track was born."""
     missed: int = 0
     """Consecutive frames it was not seen (coasting on its prediction when > 0)."""
+    approach_sigma_mps: float | None = None
+    """1-sigma of the velocity (per axis) as of its last measurement; None until seen twice. ``approach_mps`` is
+    None while this exceeds ``perception.approach_sigma_max_mps``."""
 
 
 @dataclass(frozen=True)

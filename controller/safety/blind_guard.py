@@ -217,14 +217,18 @@ BODY_APPROACH_MPS = 0.1
 
 def tracker_says_approaching(snap: CObstacleSnapshot | None, within_m: float) -> bool | None:
     """Did the last frame's tracker see a body within ``within_m`` of the arm closing on it (faster than
-    BODY_APPROACH_MPS)? None when it cannot tell: no snapshot, a degraded static/dynamic split, or no
-    tracked body within range (the C-space measure of :func:`measure_approach` decides then)."""
+    BODY_APPROACH_MPS)? None when it cannot tell: no snapshot, a degraded static/dynamic split, no tracked
+    body within range, or none closing but one whose approach speed is unknown (the C-space measure of
+    :func:`measure_approach` decides then)."""
     if snap is None or snap.scene_status:
         return None
     near = [tr for tr in snap.tracks if tr.distance_m < within_m]
     if not near:
         return None
-    return any(tr.approach_mps is not None and tr.approach_mps > BODY_APPROACH_MPS for tr in near)
+    if any(tr.approach_mps is not None and tr.approach_mps > BODY_APPROACH_MPS for tr in near):
+        return True
+    # a near track whose approach speed is unknown (a young track, its velocity still uncertain) may be closing
+    return None if any(tr.approach_mps is None for tr in near) else False
 
 
 def body_clearance(arm: ArmModel, q: FloatArray, bodies: FloatArray) -> tuple[float, FloatArray]:

@@ -9,7 +9,10 @@ sweeping its workspace. Measured:
   separation is the exact distance from the hand and forearm shapes to the link capsules. Error of
   ``separation_m`` over frames where the truth is within 1 m (p50/p95/max).
 - approach speed: the error of ``approach_mps`` from the 3rd frame of a track on (age >= 3), against the true
-  velocity along the true separation direction, per speed.
+  velocity along the true separation direction, per speed (p50/p95/p99/max, frames above 0.15 m/s, frames
+  reading a closing speed more than 0.15 m/s below the truth); frames where it is withheld (None: the
+  track's velocity still uncertain) are counted apart, and so are frames with more than one track (one
+  body in the cell: a body counted twice).
 - false bodies: 60 s at 30 Hz with the arm moving through its whole workspace and no one in the cell:
   frames with a body.
 - a hand resting on the table: frames in which it is (still) a body.
@@ -89,8 +92,13 @@ def run(args: argparse.Namespace) -> int:
     # ------------------------------------------------------------------ separation and approach speed
     sep_err: list[float] = []
     approach: dict[str, list[float]] = {}
+    withheld: dict[str, int] = {}
+    under: dict[str, int] = {}
+    frames_run, frames_more_tracks = 0, 0
     for speed in (0.5, 1.0, 2.0):
         errs: list[float] = []
+        key = f"{speed:g}"
+        withheld[key] = under[key] = 0
         for _ in range(args.runs):
             m = fresh()
             q = rng.uniform(-0.8 * arm.limits, 0.8 * arm.limits)
@@ -109,13 +117,20 @@ def run(args: argparse.Namespace) -> int:
                 truth, tp = true_sep(q, hand, elbow)
                 if truth < 0.03:
                     break
+                frames_run += 1
+                frames_more_tracks += int(len(snap.tracks) > 1)  # one body in the cell
                 if truth <= 1.0 and snap.separation_m is not None and np.isfinite(snap.separation_m):
                     sep_err.append(abs(snap.separation_m - truth))
-                if snap.tracks and snap.tracks[0].age >= 3 and snap.approach_mps is not None:
+                if snap.tracks and snap.tracks[0].age >= 3:
+                    if snap.approach_mps is None:  # uncertain: unknown to the consumers (docs/perception.md)
+                        withheld[key] += 1
+                        continue
                     _, _, axis_pt = capsule_nearest(tp, arm_segments(arm, q), arm.widths / 2)
                     n = (axis_pt - tp) / np.linalg.norm(axis_pt - tp)
-                    errs.append(abs(snap.approach_mps - float(speed * u @ n)))
-        approach[f"{speed:g}"] = errs
+                    true_mps = float(speed * u @ n)
+                    errs.append(abs(snap.approach_mps - true_mps))
+                    under[key] += int(snap.approach_mps < true_mps - 0.15)
+        approach[key] = errs
     # ------------------------------------------------------------------ false bodies
     m = fresh()
     sim.scene = Scene(static)
@@ -146,17 +161,20 @@ def run(args: argparse.Namespace) -> int:
 
     def pct(a: list[float]) -> dict[str, float | None]:
         if not a:
-            return {"p50": None, "p95": None, "max": None, "n": 0}
+            return {"p50": None, "p95": None, "p99": None, "max": None, "n": 0}
         x = np.asarray(a)
         return {"p50": round(float(np.percentile(x, 50)), 4), "p95": round(float(np.percentile(x, 95)), 4),
-                "max": round(float(x.max()), 4), "n": int(x.size)}
+                "p99": round(float(np.percentile(x, 99)), 4), "max": round(float(x.max()), 4), "n": int(x.size)}
 
     out: dict[str, Any] = {
         "command": "softarm bench bodies --json", "grid": cfg.perception.grid,
         "image": f"{cfg.camera.width}x{cfg.camera.height}", "camera_noise_m": cfg.camera.noise_m,
         "invalid_fraction": cfg.camera.invalid_fraction, "load_average_at_start": [round(v, 2) for v in load0],
         "separation_error_m_within_1m": pct(sep_err),
-        "approach_error_mps_from_frame_3": {k: pct(v) for k, v in approach.items()},
+        "approach_error_mps_from_frame_3": {k: {**pct(v), "above_0.15": sum(e > 0.15 for e in v),
+                                                "under_by_0.15": under[k], "withheld": withheld[k]}
+                                            for k, v in approach.items()},
+        "approach_frames": frames_run, "approach_frames_more_tracks_than_bodies": frames_more_tracks,
         "false_bodies": {"seconds": args.seconds, "frames": frames, "frames_with_a_body": false_frames,
                          "max_bodies": max_bodies, "frames_with_status": status_frames},
         "hand_on_table": {"frames": total, "frames_as_body": on_table},
