@@ -246,6 +246,11 @@ safety:
   resume_clear_m: 0.15
   ssm: false
   ssm_carry_on_mps: 0.0
+  ssm_min_approach_mps: 0.0
+  ssm_evade: false
+  evade_clear_m: 0.15
+  evade_min_speed_mps: 0.3
+  evade_max_rad: 0.5
   human_speed_mps: 1.6
   processing_s: 0.015
   stopping_time_s: 0.5

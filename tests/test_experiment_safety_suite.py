@@ -26,6 +26,19 @@ def test_variant_params_sets_every_switch_and_refuses_unknown() -> None:
         variant_params("everything")
 
 
+def test_evade_variant_is_all_with_the_evasion_and_the_others_leave_it_off() -> None:
+    from dataclasses import replace
+
+    from controller.config import Config
+    from sim.experiments.hand_scenario import safety_config
+
+    assert variant_params("evade") == {**variant_params("all"), "safety.ssm_evade": True}
+    cfg = Config()
+    on = safety_config(replace(cfg, safety=replace(cfg.safety, ssm_evade=True)), "all")
+    assert not on.safety.ssm_evade and on.safety.ssm  # a variant that does not name it switches it off
+    assert safety_config(Config(), "evade").safety.ssm_evade
+
+
 def test_compare_bins_and_targets(tmp_path: Path) -> None:
     scen = [{"seed": s, "speed_mps": v} for s, v in enumerate([0.3, 0.4, 0.7, 0.8, 0.9, 1.5])]
     paper = {"scenarios": scen, "runs": [_row(0, True, None, qs=200.0, within=False), _row(1, False, 2.0),

@@ -351,3 +351,80 @@ def test_strike_warning_is_the_cameras_first_frame_of_the_motion() -> None:
     assert camera_first_motion_s(CFG, 0.5) == pytest.approx(0.5 + 1.0 / c.rate_hz + c.latency_ms / 1e3)
     fast = replace(CFG, camera=replace(c, rate_hz=90.0, latency_ms=15.0))
     assert camera_first_motion_s(fast, 0.5) < camera_first_motion_s(CFG, 0.5)
+
+
+def _track_snap(sep: float, pos: tuple[float, float], vel: tuple[float, float]) -> SimpleNamespace:
+    """A snapshot with one tracked body at ``pos`` moving at ``vel`` (world x-y), ``sep`` from the arm."""
+    from controller.perception.cobstacle import BodyTrack
+
+    speed = math.hypot(*vel)
+    tr = BodyTrack(1, (pos[0], pos[1], 0.0), (vel[0], vel[1], 0.0), 0.01, 0.05, (pos[0], pos[1], 0.0), sep, 1,
+                   speed, 200, 10)
+    return SimpleNamespace(separation_m=sep, approach_mps=speed, nearest_link=1, min_distance_m=sep,
+                           scene_status=(), tracks=(tr,), stamp=0.0)
+
+
+def test_evasion_step_moves_the_point_off_the_bodys_path_or_carries_on() -> None:
+    """evasion_step: a body heading for a point of the arm moves that point away from where the body will be
+    (the point's own motion, J dq, has a positive component away from it); a task already taking it away
+    carries on; a line that misses the arm stops nothing unless the task heads into it."""
+    from controller.safety.layer import evasion_step, path_offset
+
+    arm = ArmModel.from_config(CFG.robot)
+    q = np.array([0.3, 0.4, 0.2])
+    pts = arm.joint_positions(q)
+    mid = 0.5 * (pts[1] + pts[2])  # the middle of link 2
+    body = mid + np.array([-0.4, 0.0])
+    v = np.array([1.0, 0.0])  # straight at it
+    link, s, x, off = path_offset(arm, q, body, v)  # type: ignore[misc]
+    assert link == 1 and np.hypot(*off) < 0.02
+    what, dq = evasion_step(arm, q, body, v, 0.1, 0.15, np.zeros(3), 0.5)
+    assert what == "evade" and dq is not None and 0.0 < np.max(np.abs(dq)) <= 0.5 + 1e-9
+    moved = arm.point_jacobian(q, link, s) @ dq
+    assert moved @ (x - (body + 0.1 * v)) > 0.0  # away from the predicted position
+    # the task moves the point the same way: carry on, no new segment
+    assert evasion_step(arm, q, body, v, 0.1, 0.15, dq, 0.5) == ("away", None)
+    # moving away from the arm: nothing ahead of it
+    assert evasion_step(arm, q, body, -v, 0.1, 0.15, np.zeros(3), 0.5) == ("off_path", None)
+    # a line 0.3 m beside the arm's highest point: off the path, unless the task lifts the arm into it
+    top = float(np.max(pts[:, 1]))
+    far = np.array([-0.6, top + 0.3])
+    assert evasion_step(arm, q, far, v, 0.1, 0.15, np.zeros(3), 0.5) == ("off_path", None)
+    assert evasion_step(arm, q, far, v, 0.1, 0.15, -q, 0.5) == ("stop", None)  # straightening: up, into it
+
+
+def test_ssm_evade_moves_off_a_moving_bodys_path_then_back_to_the_task() -> None:
+    """safety.ssm_evade: where SSM would stop the arm for a moving body, the reference moves it off the body's
+    path ('evade', full rate) or carries on when the task already takes it away ('away'); a slow body still
+    gets the protective stop; once clear, the task's target comes back."""
+    layer, traj = _layer(ssm=True, pfl=False, ssm_evade=True)
+    task = traj.target.copy()  # (0.8, 0, 0): the arm (at q = 0, straight up) turns left, its points go -x
+    _run_layer(layer, traj, _track_snap(0.3, (-0.45, 0.45), (1.0, 0.0)), 0.1)  # from the left, against it
+    assert layer.ssm_state == "evade" and layer.speed_scale == 1.0 and traj.rate == 1.0
+    assert traj.target[0] < 0.0  # turning right: link 2's point moves +x, away from where the body goes
+    _run_layer(layer, traj, _snap(math.inf), 0.1)  # gone: back to the task
+    assert np.allclose(traj.target, task) and layer.ssm_state == "clear"
+    layer, traj = _layer(ssm=True, pfl=False, ssm_evade=True)
+    _run_layer(layer, traj, _track_snap(0.3, (0.45, 0.45), (-1.0, 0.0)), 0.1)  # from the right: task runs away
+    assert layer.ssm_state == "away" and np.allclose(traj.target, task) and layer.speed_scale == 1.0
+    layer, traj = _layer(ssm=True, pfl=False, ssm_evade=True)
+    _run_layer(layer, traj, _track_snap(0.1, (-0.2, 0.45), (0.1, 0.0)), 0.1)  # slow: the stop stands
+    assert layer.ssm_state == "stop" and layer.speed_scale == 0.0 and np.allclose(traj.target, task)
+    off, traj2 = _layer(ssm=True, pfl=False)  # off by default: SSM stops
+    _run_layer(off, traj2, _track_snap(0.3, (-0.45, 0.45), (1.0, 0.0)), 0.1)
+    assert off.ssm_state == "stop" and np.allclose(traj2.target, task)
+
+
+def test_ssm_min_approach_leaves_a_slow_body_to_the_c_force() -> None:
+    """safety.ssm_min_approach_mps: a body measured closing slower than this does not slow the arm (state
+    'slow_body'); a faster one, or one whose speed is not measured (human_speed_mps assumed), still does."""
+    layer, traj = _layer(ssm=True, pfl=False, ssm_min_approach_mps=0.3)
+    _run_layer(layer, traj, _snap(0.1, 0.1), 0.1)
+    assert layer.ssm_state == "slow_body" and layer.speed_scale == 1.0
+    _run_layer(layer, traj, _snap(0.1, 1.0), 0.1)
+    assert layer.ssm_state == "stop" and layer.speed_scale == 0.0
+    _run_layer(layer, traj, _snap(0.1, None), 0.1)
+    assert layer.ssm_state == "stop"
+    off, traj2 = _layer(ssm=True, pfl=False)  # default 0: every body counts
+    _run_layer(off, traj2, _snap(0.1, 0.1), 0.1)
+    assert off.ssm_state in ("stop", "limited") and off.speed_scale < 1.0

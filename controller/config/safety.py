@@ -56,6 +56,21 @@ class SafetyConfig:
                                        "least this when the stop could not end before it arrives (separation / "
                                        "speed < T_r + T_s): such a stop waits in a fast hand's path; the C-Force "
                                        "and the contact reaction act instead (0 = off, always stop)")
+    ssm_min_approach_mps: float = spec(0.0, lo=0.0, hi=5.0, unit="m/s",
+                                       doc="SSM limits the speed only for a body whose measured approach speed is "
+                                           "at least this (0: for every body, as ISO/TS 15066 5.5.4 has it; an "
+                                           "unmeasured speed is human_speed_mps); above 0 a body standing near "
+                                           "the arm no longer slows it, the C-Force alone keeps it off")
+    ssm_evade: bool = spec(False, doc="instead of SSM's protective stop on the path, move the arm off a moving "
+                                      "body's line of travel (the track's nearest point and velocity); a body "
+                                      "whose line already misses the arm by evade_clear_m does not stop it")
+    evade_clear_m: float = spec(0.15, lo=0.0, hi=1.0, unit="m",
+                                doc="how far off a moving body's line of travel the evasion puts the arm's "
+                                    "nearest point (the body's own width is on top of its nearest point)")
+    evade_min_speed_mps: float = spec(0.3, lo=0.0, hi=5.0, unit="m/s",
+                                      doc="a tracked body slower than this is not evaded: SSM stops for it")
+    evade_max_rad: float = spec(0.5, lo=0.0, hi=2.0, unit="rad",
+                                doc="largest evasion step (joint space, the largest joint)")
     human_speed_mps: float = spec(1.6, lo=0.0, hi=5.0, unit="m/s", doc="v_h when no approach speed is measured")
     processing_s: float = spec(0.015, lo=0.0, hi=1.0, unit="s",
                                doc="perception time per frame (mapping + C-Force prepare), part of T_r")

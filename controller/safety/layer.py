@@ -20,6 +20,15 @@ largest v_r with separation >= S_p(v_r) sets the reference's speed scale v_r / v
 below S_p(0); v_h is the measured approach speed, ``human_speed_mps`` (1.6) when there is none. T_r =
 camera latency + one frame + processing + two loop periods + valve dead time. Separation unknown with a
 perception source attached (no snapshot yet, or no separation in it): ``unknown_speed_scale``.
+
+SSM evasion (``safety.ssm_evade``): a protective stop waits where the arm is, which for a body moving
+towards a point of the arm's path is where the body is going. For the nearest tracked body moving at
+``evade_min_speed_mps`` or more, the layer instead finds the arm's point nearest the body's line of travel
+(:func:`path_offset`: the track's nearest point and velocity, ahead of the body) and, when that point is
+within ``evade_clear_m`` of the line, moves the arm off it (:func:`evasion_step`: along the line's normal
+on the side the point already is, damped least squares through the point's Jacobian) at full rate, then
+goes back to the task once SSM is clear; a line that misses the arm by ``evade_clear_m`` while the arm's
+motion does not head into it stops nothing (``off_path``); heading into it: the protective stop.
 """
 
 from __future__ import annotations
@@ -69,6 +78,83 @@ def separation_of(snap: Any) -> Separation:
                           None if link is None else int(link), body)
     md = getattr(snap, "min_distance_m", None)
     return Separation(float(md) if md is not None and math.isfinite(md) else None, None, None, False)
+
+
+#: points per link where :func:`path_offset` looks for the arm's point nearest a body's line of travel
+EVADE_SAMPLES = 9
+#: an arm point more than this behind the body's nearest point (against its velocity) is not on its way
+EVADE_BEHIND_M = 0.05
+#: damping (m) of the point Jacobian's least-squares inverse in :func:`evasion_step` (near a singularity
+#: the step shrinks instead of exploding)
+EVADE_DAMPING_M = 0.1
+
+
+def path_offset(arm: ArmModel, q: FloatArray, p: FloatArray, v: FloatArray
+                ) -> tuple[int, float, FloatArray, FloatArray] | None:
+    """The arm's point nearest the line a body at ``p`` moving at ``v`` (world x-y, m and m/s) travels, among
+    the points ahead of it: (link, fraction along the link, the point, its offset from the line perpendicular
+    to ``v``); None when no point of the arm lies ahead (or ``v`` is zero)."""
+    speed = float(np.hypot(v[0], v[1]))
+    if speed <= 0.0:
+        return None
+    u = np.asarray(v[:2], dtype=float) / speed
+    pts = arm.joint_positions(q)
+    s = np.linspace(0.0, 1.0, EVADE_SAMPLES)
+    x = pts[:-1, None, :] + s[None, :, None] * (pts[1:] - pts[:-1])[:, None, :]
+    r = x - np.asarray(p[:2], dtype=float)
+    along = r @ u
+    perp = r - along[..., None] * u
+    dist = np.hypot(perp[..., 0], perp[..., 1])
+    dist[along < -EVADE_BEHIND_M] = np.inf
+    k = int(np.argmin(dist))
+    link, i = divmod(k, EVADE_SAMPLES)
+    if not math.isfinite(float(dist[link, i])):
+        return None
+    return link, float(s[i]), x[link, i].copy(), perp[link, i].copy()
+
+
+def evasion_step(arm: ArmModel, q: FloatArray, p: FloatArray, v: FloatArray, lead_s: float, clear_m: float,
+                 task_dq: FloatArray, max_rad: float) -> tuple[str, FloatArray | None]:
+    """What SSM does about a body at ``p`` moving at ``v``: ('evade', dq) when the arm's point nearest the
+    body's line of travel is within ``clear_m`` of it — the joint step that moves that point ``clear_m``
+    away from where the body will be ``lead_s`` from now (down the gradient of the separation to the
+    predicted position: off the line and ahead along it, as far as the point's Jacobian allows; straight off
+    the line when the body will be past the point by then), at most
+    ``max_rad`` on any joint; ('away', None) — that point is within ``clear_m`` of the line but the task's
+    motion ``task_dq`` already takes it away from the predicted position (carry on); ('off_path', None) —
+    the line misses the arm by ``clear_m`` and the task does not take that point towards it; ('stop', None) —
+    it misses, but the task heads into it."""
+    hit = path_offset(arm, q, p, v)
+    if hit is None:
+        return "off_path", None
+    link, s, x, off = hit
+    d = float(np.hypot(off[0], off[1]))
+    jac = arm.point_jacobian(q, link, s)
+    heading = jac @ np.asarray(task_dq, dtype=float)
+    if d >= clear_m:
+        return ("off_path" if float(off @ heading) >= 0.0 else "stop"), None
+    speed = float(np.hypot(v[0], v[1]))
+    u = np.asarray(v[:2], dtype=float) / speed
+    ahead = float((x - np.asarray(p[:2], dtype=float)) @ u)
+    # away from the predicted position while it is still short of the point; once the body will be past the
+    # point before the arm can react, only off its line helps
+    g = x - (np.asarray(p[:2], dtype=float) + lead_s * speed * u) if lead_s * speed < ahead else off.copy()
+    norm = float(np.hypot(g[0], g[1]))
+    if norm > 1e-6:
+        g /= norm
+    else:  # on the line: off it, on the side the task takes the point
+        g = np.array([-u[1], u[0]])
+        if float(g @ heading) < 0.0:
+            g = -g
+    if float(g @ heading) > 0.0:
+        # the task already takes the point away from the body: carry on at full speed (a new segment would
+        # start from rest, braking the arm where the body is going)
+        return "away", None
+    dq = jac.T @ np.linalg.solve(jac @ jac.T + EVADE_DAMPING_M ** 2 * np.eye(2), clear_m * g)
+    big = float(np.max(np.abs(dq)))
+    if big > max_rad > 0.0:
+        dq *= max_rad / big
+    return "evade", np.asarray(dq, dtype=float)
 
 
 def too_late_to_stop(distance_m: float, v_h: float, t_stop_s: float) -> bool:
@@ -163,6 +249,9 @@ class SafetyLayer:
         self.separation = Separation(None, None, None, False)
         self._lim = np.asarray(arm.limits, dtype=float) - RETRACT_LIMIT_MARGIN_RAD
         self._pfl_cache: tuple[int, int | None, float] = (-1, None, 1.0)
+        self._tracks: tuple[Any, ...] = ()
+        self._snap_stamp = 0.0
+        self._evade_saved: FloatArray | None = None  # the task's target while evading (None: not evading)
 
     @property
     def reacting(self) -> bool:
@@ -193,6 +282,8 @@ class SafetyLayer:
             else:
                 self._on_contact(ev, now, q, traj)
         self.separation = separation_of(snap) if perception_attached else Separation(None, None, None, False)
+        self._tracks = tuple(getattr(snap, "tracks", ()) or ()) if perception_attached else ()
+        self._snap_stamp = float(getattr(snap, "stamp", now)) if self._tracks else now
         if self.reaction:
             self._run_stages(now, q, traj)
         self._speed(now, q, traj, perception_attached)
@@ -212,7 +303,8 @@ class SafetyLayer:
     # ------------------------------------------------------------------ reactions
     def _on_contact(self, ev: ContactEvent, now: float, q: FloatArray, traj: PointToPoint) -> None:
         if not self.reaction:
-            self._saved_target = traj.target.copy()
+            self._saved_target = traj.target.copy() if self._evade_saved is None else self._evade_saved
+        self._evade_saved = None
         self.last_event = ev
         self.events.append({"t": round(ev.t, 4), "link": ev.link + 1, "joint": ev.joint + 1,
                             "residual_nm": [round(x, 3) for x in ev.residual_nm], "reaction": self.cfg.reaction[0]})
@@ -230,10 +322,13 @@ class SafetyLayer:
             if norm > 0.0 and self.cfg.retract_rad > 0.0:
                 # along the residual, short of the joint limits, and never back against it (a joint already
                 # beyond the margin stays where it is rather than being pulled into the contact)
-                step = self.cfg.retract_rad * r / norm
-                goal = np.where(step > 0.0, np.maximum(q, np.minimum(q + step, self._lim)),
-                                np.minimum(q, np.maximum(q + step, -self._lim)))
-                traj.move_to(goal, now)
+                traj.move_to(self._step_within_limits(q, self.cfg.retract_rad * r / norm), now)
+
+    def _step_within_limits(self, q: FloatArray, step: FloatArray) -> FloatArray:
+        """q + step, short of the joint limits, and never back against the step (a joint already beyond the
+        margin stays where it is rather than being pulled the other way)."""
+        return np.where(step > 0.0, np.maximum(q, np.minimum(q + step, self._lim)),
+                        np.minimum(q, np.maximum(q + step, -self._lim)))
 
     def _run_stages(self, now: float, q: FloatArray, traj: PointToPoint) -> None:
         stage = self.reaction
@@ -273,6 +368,7 @@ class SafetyLayer:
         if self.reaction:
             self.events.append({"t": None, "resumed": "move command"})
             self.reaction, self._resume_now, self._saved_target = "", False, None
+        self._evade_saved = None
 
     def _resume(self, now: float, q: FloatArray, traj: PointToPoint, why: str) -> None:
         self._resume_now = False
@@ -286,6 +382,7 @@ class SafetyLayer:
     def reset(self) -> None:
         """Forget reactions and the observer's history (after a stop, fault or reset)."""
         self.reaction, self._resume_now, self._saved_target = "", False, None
+        self._evade_saved = None
         self.detector.reset()
         if self.observer is not None:
             self.observer.reset()
@@ -325,6 +422,8 @@ class SafetyLayer:
             sep = self.separation
             if sep.distance_m is None:
                 target, self.ssm_state, self.s_p = s.unknown_speed_scale, "unknown", math.nan
+            elif sep.approach_mps is not None and sep.approach_mps < s.ssm_min_approach_mps:
+                target, self.ssm_state, self.s_p = 1.0, "slow_body", math.nan
             else:
                 v_h = sep.approach_mps if sep.approach_mps is not None else s.human_speed_mps
                 v_h = max(0.0, v_h)
@@ -337,8 +436,14 @@ class SafetyLayer:
                     and sep.approach_mps >= s.ssm_carry_on_mps
                 if fast and target < 1.0 and too_late_to_stop(sep.distance_m, v_h, self.t_r + s.stopping_time_s):
                     target, self.ssm_state = 1.0, "carry_on"
+                if s.ssm_evade and target < 1.0 and self._evade(now, q, traj):
+                    target = 1.0
         else:
             self.ssm_state = "off"
+        if self._evade_saved is not None and self.ssm_state not in ("evade", "reacting"):
+            # the body is past (or slow, or SSM clear): back to the task from where the evasion left the arm
+            traj.move_to(self._evade_saved, now)
+            self._evade_saved = None
         if attached and s.pfl and not self.reaction:
             target = min(target, self._pfl_scale(q))
         # falls at once, rises at a bounded rate
@@ -347,6 +452,35 @@ class SafetyLayer:
         else:
             self.speed_scale = min(target, self.speed_scale + s.resume_speed_rate_per_s * self.period)
         traj.set_rate(self.speed_scale, now)
+
+    def _evade(self, now: float, q: FloatArray, traj: PointToPoint) -> bool:
+        """SSM would slow or stop the arm for the nearest body: True when it moves off that body's line of
+        travel instead (``ssm_state`` 'evade'), or need not stop since the task takes the arm away from it
+        ('away') or the line misses it ('off_path'); False (the stop stands) for a slow or untracked body, or
+        a task heading into the body's line."""
+        s = self.cfg
+        tr = self._tracks[0] if self._tracks else None
+        if tr is None or float(np.hypot(tr.velocity[0], tr.velocity[1])) < s.evade_min_speed_mps:
+            return False
+        task = self._evade_saved if self._evade_saved is not None else traj.target
+        p, v = np.asarray(tr.position[:2], dtype=float), np.asarray(tr.velocity[:2], dtype=float)
+        lead = max(0.0, now - self._snap_stamp) + self.t_r  # the track's age, then the system's reaction
+        what, dq = evasion_step(self.arm, q, p, v, lead, s.evade_clear_m, task - q, s.evade_max_rad)
+        if what == "stop":
+            return False
+        self.ssm_state = what
+        if dq is not None:
+            if self._evade_saved is None:
+                self._evade_saved = traj.target.copy()
+                traj.set_rate(1.0, now)
+                traj.move_to(self._step_within_limits(q, dq), now)
+            elif traj.done(now):  # the last step ended short of clear: another from where the arm is
+                traj.move_to(self._step_within_limits(q, dq), now)
+        elif self._evade_saved is not None and not traj.done(now):
+            self.ssm_state = "evade"  # the step runs to its end before the task takes over again
+        # a protective motion or carrying on away from the body, not a resume: no ramp
+        self.speed_scale = 1.0
+        return True
 
     def _pfl_scale(self, q: FloatArray) -> float:
         """Speed scale so that the nearest link's tip moves no faster than v_rel,max (Annex A); recomputed when
