@@ -246,7 +246,6 @@ safety:
   resume_clear_m: 0.15
   ssm: false
   ssm_carry_on_mps: 0.0
-  ssm_min_approach_mps: 0.0
   ssm_evade: false
   evade_clear_m: 0.15
   evade_min_speed_mps: 0.3

@@ -414,17 +414,3 @@ def test_ssm_evade_moves_off_a_moving_bodys_path_then_back_to_the_task() -> None
     _run_layer(off, traj2, _track_snap(0.3, (-0.45, 0.45), (1.0, 0.0)), 0.1)
     assert off.ssm_state == "stop" and np.allclose(traj2.target, task)
 
-
-def test_ssm_min_approach_leaves_a_slow_body_to_the_c_force() -> None:
-    """safety.ssm_min_approach_mps: a body measured closing slower than this does not slow the arm (state
-    'slow_body'); a faster one, or one whose speed is not measured (human_speed_mps assumed), still does."""
-    layer, traj = _layer(ssm=True, pfl=False, ssm_min_approach_mps=0.3)
-    _run_layer(layer, traj, _snap(0.1, 0.1), 0.1)
-    assert layer.ssm_state == "slow_body" and layer.speed_scale == 1.0
-    _run_layer(layer, traj, _snap(0.1, 1.0), 0.1)
-    assert layer.ssm_state == "stop" and layer.speed_scale == 0.0
-    _run_layer(layer, traj, _snap(0.1, None), 0.1)
-    assert layer.ssm_state == "stop"
-    off, traj2 = _layer(ssm=True, pfl=False)  # default 0: every body counts
-    _run_layer(off, traj2, _snap(0.1, 0.1), 0.1)
-    assert off.ssm_state in ("stop", "limited") and off.speed_scale < 1.0

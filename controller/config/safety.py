@@ -56,11 +56,6 @@ class SafetyConfig:
                                        "least this when the stop could not end before it arrives (separation / "
                                        "speed < T_r + T_s): such a stop waits in a fast hand's path; the C-Force "
                                        "and the contact reaction act instead (0 = off, always stop)")
-    ssm_min_approach_mps: float = spec(0.0, lo=0.0, hi=5.0, unit="m/s",
-                                       doc="SSM limits the speed only for a body whose measured approach speed is "
-                                           "at least this (0: for every body, as ISO/TS 15066 5.5.4 has it; an "
-                                           "unmeasured speed is human_speed_mps); above 0 a body standing near "
-                                           "the arm no longer slows it, the C-Force alone keeps it off")
     ssm_evade: bool = spec(False, doc="instead of SSM's protective stop on the path, move the arm off a moving "
                                       "body's line of travel (the track's nearest point and velocity); a body "
                                       "whose line already misses the arm by evade_clear_m does not stop it")

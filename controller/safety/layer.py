@@ -422,8 +422,6 @@ class SafetyLayer:
             sep = self.separation
             if sep.distance_m is None:
                 target, self.ssm_state, self.s_p = s.unknown_speed_scale, "unknown", math.nan
-            elif sep.approach_mps is not None and sep.approach_mps < s.ssm_min_approach_mps:
-                target, self.ssm_state, self.s_p = 1.0, "slow_body", math.nan
             else:
                 v_h = sep.approach_mps if sep.approach_mps is not None else s.human_speed_mps
                 v_h = max(0.0, v_h)
