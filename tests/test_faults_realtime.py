@@ -432,6 +432,18 @@ def _boards_stall_100ms(rig: Rig) -> None:
            reason=why, reset_to_ready_ms=reset_ms)
 
 
+def _status_after(rig: Rig, t: float, timeout_s: float = 4.0) -> dict[str, Any]:
+    """A status whose loop percentiles were computed after ``t`` (monotonic): a status record reuses the
+    telemetry publisher's once-a-second summary for up to 1.5 s (``loop.percentiles_age_s``; the counters
+    are always current), so one taken 0.5 s after a stall may not have the stall in its maxima yet."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        st = rig.status()
+        if time.monotonic() - float(st["loop"].get("percentiles_age_s", 0.0)) > t or time.monotonic() > deadline:
+            return st
+        time.sleep(0.1)
+
+
 def _stop_controller(rig: Rig, seconds: float) -> tuple[float, float]:
     pid = rig.procs["controller"].pid  # ip netns exec execs: this is the controller itself
     t0 = time.monotonic()
@@ -452,7 +464,7 @@ def test_vm_stall(rig: Rig, stall_ms: int) -> None:
     seq0 = rig.last_seq()
     t_stop, t_cont = _stop_controller(rig, stall_ms / 1000.0)
     time.sleep(0.5)
-    st = rig.status()
+    st = _status_after(rig, t_cont)
     lp1 = st["loop"]
     overruns, missed = lp1["overruns"] - lp0["overruns"], lp1["missed_periods"] - lp0["missed_periods"]
     stopped_cycles = (t_cont - t_stop) * 1e3 / PERIOD_MS
