@@ -21,9 +21,10 @@ from controller.perception.picture import decode_picture
 from controller.perception.precompute import build_index, geometry_from_config
 from controller.perception.worker import PerceptionWorker
 from drivers.camera.publisher import DepthPublisher
+from drivers.camera.wire import DepthFrame
 from drivers.zenoh_session import free_tcp_port, open_session
 from sim.scene.camera import SimDepthCamera
-from sim.scene.shapes import preset
+from sim.scene.shapes import Scene, preset, wall
 
 Q = np.array([0.3, -0.4, 0.5])
 
@@ -117,3 +118,31 @@ def test_camera_command_publishes_frames(listener: tuple[Any, str], tmp_path: Pa
         assert snap is not None and snap.occupied.any()
     finally:
         worker.stop()
+
+
+def test_a_frame_without_arm_state_is_not_mapped() -> None:
+    """Before the first encoder sample the arm-state source has nothing: without the self-filter the arm's own
+    pixels would fill the map (every cell occupied, a C-Force field from every side), so such a frame is counted
+    and not swapped in — vision is not established (stale) until a frame with arm state is mapped. A worker
+    without any arm-state source maps every frame, as before."""
+    cfg = small_config(grid=16, width=80)
+    geom, cam = geometry_from_config(cfg)
+    index = build_index(geom, cam)
+    sim = SimDepthCamera(cfg.camera, ArmModel.from_config(cfg.robot), Scene([wall()]))  # the arm before a wall
+    q_now: list[np.ndarray | None] = [None]
+    worker = PerceptionWorker(cfg, index=index, q_at=lambda _t: q_now[0])
+    unit = cfg.camera.depth_unit_m
+    assert worker.process(DepthFrame("cam0", 0, time.time(), unit, sim.render_counts(Q))) is None
+    assert worker.latest() is None and worker.vision_stale()
+    st = worker.stats()
+    assert st["frames_no_arm_state"] == 1 and st["frames_processed"] == 0
+    q_now[0] = Q.copy()
+    snap = worker.process(DepthFrame("cam0", 1, time.time(), unit, sim.render_counts(Q)))
+    assert snap is not None and worker.latest() is snap and not worker.vision_stale()
+    assert worker.stats()["frames_processed"] == 1
+    blind = PerceptionWorker(cfg, index=index)  # no arm-state source at all: mapped as it is
+    s2 = blind.process(DepthFrame("cam0", 0, time.time(), unit, sim.render_counts(Q)))
+    assert s2 is not None and blind.stats()["frames_no_arm_state"] == 0
+    # why: unfiltered, the arm alone is an obstacle around its own configuration; filtered, nothing is
+    assert s2.occupied[8, 8, 8] and not snap.occupied[8, 8, 8]
+    assert snap.occupied.sum() < 0.5 * s2.occupied.sum()

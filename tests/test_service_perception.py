@@ -157,8 +157,13 @@ def test_run_service_starts_the_worker_when_enabled(rig: Any) -> None:
         bus.shutdown()
     svc = seen["svc"]
     assert svc.cforce.name == "cog" and svc.perception is not None
-    assert status["vision"]["attached"] and status["vision"]["perception"]["frames_processed"] >= 1
-    assert svc.perception.latest() is not None
+    # no boards on this bus, so no encoder sample and no arm state: the worker receives the frames but maps
+    # none (the arm's own pixels would fill the map); vision is not established (test_perception_worker.py
+    # has a frame mapped once there is arm state)
+    per = status["vision"]["perception"]
+    assert status["vision"]["attached"] and per["frames_received"] >= 1
+    assert per["frames_no_arm_state"] >= 1 and per["frames_processed"] == 0
+    assert svc.perception.latest() is None and status["vision"]["stale"]
 
 
 def test_joint_state_at_returns_the_q_of_the_cycle_at_or_before_a_time() -> None:
@@ -171,7 +176,12 @@ def test_joint_state_at_returns_the_q_of_the_cycle_at_or_before_a_time() -> None
     bus = can.Bus(interface="virtual", channel="q-history-test")
     try:
         svc = ControllerService(Config(), bus)
-        np.testing.assert_array_equal(svc.joint_state_at(5.0), svc.joint_state())  # no history yet
+        # before the first encoder sample there is no arm state: cycles write no history, the answer is None
+        for k in range(3):
+            svc.cycle(-0.01 + k * 0.002)
+        assert svc.joint_state_at(5.0) is None and svc.q_history.at(5.0) is None
+        svc.estimator.update(np.zeros(3), -0.004)
+        np.testing.assert_array_equal(svc.joint_state_at(5.0), svc.joint_state())  # no history yet: q now
         for k in range(20):
             svc.estimator.q[:] = [0.01 * k, -0.02 * k, 0.0]
             svc.cycle(k * 0.002)

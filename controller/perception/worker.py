@@ -90,6 +90,7 @@ class PerceptionWorker:
         self.overwritten = 0
         self.processed = 0
         self.errors = 0
+        self.no_arm_state = 0  # frames not mapped: the arm-state source had no state for them yet
         self._update_ms: deque[float] = deque(maxlen=256)
         self._cpu_ms: dict[str, deque[float]] = {k: deque(maxlen=256) for k in CPU_STAGES}
         self._e2e_ms: deque[float] = deque(maxlen=256)
@@ -188,6 +189,13 @@ class PerceptionWorker:
             q = self.q_at(stamp)  # self-filter where the arm was when the frame was taken
         elif self.q_source is not None:
             q = self.q_source()
+        if q is None and (self.q_at is not None or self.q_source is not None):
+            # an arm-state source that has no state yet (before the first encoder sample): the self-filter
+            # cannot remove the arm, whose own pixels would fill the C-space map (every cell occupied) and give
+            # the C-Force a field from every side. Such a frame is not mapped; until one is, vision is not
+            # established and the vision-lost fallback holds the arm (docs/perception.md)
+            self.no_arm_state += 1
+            return None
         depth = frame.metres()
         snap = self.mapper.update(depth, q, stamp=stamp, seq=frame.seq)
         c1 = time.thread_time()
@@ -243,6 +251,7 @@ class PerceptionWorker:
             "frames_received": float(self.received), "frames_overwritten": float(self.overwritten),
             "frames_processed": float(self.processed), "errors": float(self.errors),
             "frames_rejected": float(sum(self.decoder.rejected.values())),
+            "frames_no_arm_state": float(self.no_arm_state),
             "vision_stale": float(self.vision_stale()),
         }
         out.update({f"rejected_{k}": float(v) for k, v in self.decoder.rejected.items()})

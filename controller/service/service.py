@@ -409,7 +409,8 @@ class ControllerService:
             link.send_setpoints(self.p_cmd_ag.tolist(), self.p_cmd_ant.tolist())
         ph.mark(4)  # send
         self._syncing = state != State.INIT
-        self.q_history.write(now, self.estimator.q)
+        if self.estimator.initialised:  # before the first encoder sample q is not the arm's: no history of it
+            self.q_history.write(now, self.estimator.q)
         if self.recorder is not None:
             self._record(now)
         if self.flight is not None:
@@ -740,11 +741,14 @@ class ControllerService:
         """A copy of the estimated q (e.g. the ``q_source`` of a perception worker's self-filter)."""
         return self.estimator.q.copy()
 
-    def joint_state_at(self, t: float) -> FloatArray:
+    def joint_state_at(self, t: float) -> FloatArray | None:
         """The estimated q of the newest cycle at or before ``t`` (loop clock), from ~1 s of history; the
-        oldest entry when ``t`` is older, the current q when there is no history yet. Any thread."""
+        oldest entry when ``t`` is older, the current q when there is no history yet; None before the first
+        encoder sample (no arm state: perception then does not map the frame). Any thread."""
         q = self.q_history.at(t)
-        return q if q is not None else self.joint_state()
+        if q is not None:
+            return q
+        return self.joint_state() if self.estimator.initialised else None
 
     # ------------------------------------------------------------------ status (any thread)
     def vision_status(self) -> dict[str, Any]:
