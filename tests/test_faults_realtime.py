@@ -432,14 +432,15 @@ def _boards_stall_100ms(rig: Rig) -> None:
            reason=why, reset_to_ready_ms=reset_ms)
 
 
-def _status_after(rig: Rig, t: float, timeout_s: float = 4.0) -> dict[str, Any]:
-    """A status whose loop percentiles were computed after ``t`` (monotonic): a status record reuses the
-    telemetry publisher's once-a-second summary for up to 1.5 s (``loop.percentiles_age_s``; the counters
-    are always current), so one taken 0.5 s after a stall may not have the stall in its maxima yet."""
+def _status_until(rig: Rig, pred: Callable[[dict[str, Any]], bool], timeout_s: float = 4.0) -> dict[str, Any]:
+    """The status, polled until ``pred`` holds on it or ``timeout_s`` passed (then the last one, for the
+    caller's assertions to fail on): a status record reuses the telemetry publisher's once-a-second loop
+    percentiles for up to 1.5 s (``loop.percentiles_age_s``; the counters are always current), so one taken
+    0.5 s after a stall may not have the stall in its maxima yet."""
     deadline = time.monotonic() + timeout_s
     while True:
         st = rig.status()
-        if time.monotonic() - float(st["loop"].get("percentiles_age_s", 0.0)) > t or time.monotonic() > deadline:
+        if pred(st) or time.monotonic() > deadline:
             return st
         time.sleep(0.1)
 
@@ -464,7 +465,9 @@ def test_vm_stall(rig: Rig, stall_ms: int) -> None:
     seq0 = rig.last_seq()
     t_stop, t_cont = _stop_controller(rig, stall_ms / 1000.0)
     time.sleep(0.5)
-    st = _status_after(rig, t_cont)
+    # the stall shows in the maxima once a status carries percentiles computed after it
+    st = _status_until(rig, lambda s: max(s["loop"]["lateness_us"]["max"], s["loop"]["compute_us"]["max"])
+                       >= 0.8 * stall_ms * 1e3)
     lp1 = st["loop"]
     overruns, missed = lp1["overruns"] - lp0["overruns"], lp1["missed_periods"] - lp0["missed_periods"]
     stopped_cycles = (t_cont - t_stop) * 1e3 / PERIOD_MS
