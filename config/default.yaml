@@ -195,7 +195,7 @@ perception:
   fallback_clear_m: 1.0
   fallback_bend_rad: 0.0
   cpu_affinity: []
-  nice: 0
+  nice: -5
   isolation: process
   monitor_rate_hz: 2.0
 cforce:

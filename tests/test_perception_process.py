@@ -18,7 +18,7 @@ from perception_helpers import small_config
 
 from controller.control.arm_model import ArmModel
 from controller.perception.cobstacle import CObstacleSnapshot, grid_axes
-from controller.perception.process import PerceptionProcess, child_endpoints
+from controller.perception.process import PerceptionProcess, child_endpoints, set_nice
 from controller.perception.shm import ChannelLayout, MetadataTooLarge, QHistory, SnapshotChannel, q_history_for
 from drivers.camera.wire import DepthFrame, encode_frame
 from drivers.zenoh_session import free_tcp_port, open_session
@@ -206,6 +206,14 @@ def test_process_delivers_prepared_snapshots_goes_stale_and_restarts(tmp_path: A
         assert prepared and prepared[-1] <= snap.seq and not proc.vision_stale()
         st = proc.stats()
         assert st["process_alive"] == 1.0 and st["snapshots_received"] >= 3
+        t_end = time.monotonic() + 5.0  # the child's status (every 0.5 s) says the nice value it runs at
+        while "process_nice" not in st and time.monotonic() < t_end:
+            time.sleep(0.1)
+            st = proc.stats()
+        allowed = {float(cfg.perception.nice)}  # root may lower it; anyone else may also be refused
+        if os.geteuid() != 0:
+            allowed.add(float(os.getpriority(os.PRIO_PROCESS, 0)))
+        assert st["process_nice"] in allowed
 
         pid = proc._proc.pid  # noqa: SLF001 - the test kills the child it is about
         os.kill(pid, signal.SIGKILL)
@@ -225,3 +233,27 @@ def test_process_delivers_prepared_snapshots_goes_stale_and_restarts(tmp_path: A
         hist.close()
         cam_session.close()
         ctl.close()
+
+
+def _nice_in_child(values: list[int], out: Any) -> None:
+    out.send([(set_nice(v), os.getpriority(os.PRIO_PROCESS, 0)) for v in values])
+
+
+def test_set_nice_is_absolute_and_says_why_when_refused(monkeypatch: pytest.MonkeyPatch,
+                                                         caplog: pytest.LogCaptureFixture) -> None:
+    ctx = mp.get_context("spawn")  # a child of its own: this test process keeps its priority
+    a, b = ctx.Pipe()
+    child = ctx.Process(target=_nice_in_child, args=([3, 3, 5], b))
+    child.start()
+    got = a.recv()
+    child.join(10)
+    assert got == [("", 3), ("", 3), ("", 5)]  # absolute, not os.nice's increment: 3 twice stays 3
+
+    def refuse(*_a: Any) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "getpriority", lambda *_a: 0)
+    monkeypatch.setattr(os, "setpriority", refuse)
+    why = set_nice(-5)
+    assert "Operation not permitted" in why and "LimitNICE" in why and "perception.nice: 0" in why
+    assert any("nice -5 refused" in r.getMessage() for r in caplog.records)

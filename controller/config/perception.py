@@ -156,10 +156,12 @@ class PerceptionConfig:
                                         "(0 = off)")
     cpu_affinity: tuple[int, ...] = spec([], lo=0, hi=4095,
                                          doc="isolation process: CPUs the perception process runs on; [] = any")
-    nice: int = spec(0, lo=0, hi=19,
-                     doc="isolation process: the perception process's nice value (the loop is SCHED_FIFO and above "
-                         "it anyway; > 0 only yields to other ordinary processes, and a starved perception "
-                         "process means stale vision)")
+    nice: int = spec(-5, lo=-20, hi=19,
+                     doc="isolation process: the perception process's nice value. Below 0 it is served before "
+                         "ordinary processes (a viewer, a recorder, a build) when the cores are busy: a starved "
+                         "perception process means stale vision and a protective stop. Needs root, "
+                         "CAP_SYS_NICE or RLIMIT_NICE (systemd LimitNICE=); refused, it stays at the "
+                         "inherited value with a warning. The loop is SCHED_FIFO and above it whatever this is")
     isolation: str = spec("process", choices=["process", "thread"],
                           doc="softarm controller: perception (depth frames, eq. 2) in its own process, handing "
                               "snapshots over shared memory, or a thread of the loop's process")

@@ -73,10 +73,18 @@ class PinholeCamera:
         return self.width * self.height
 
     def ray_dirs(self) -> FloatArray:
-        """(H, W, 3) world ray directions through pixel centres, camera-z component 1 (t = depth)."""
-        u, v = np.meshgrid(np.arange(self.width, dtype=float), np.arange(self.height, dtype=float))
-        d_cam = np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy, np.ones_like(u)], axis=-1)
-        return np.asarray(d_cam @ self.rotation.T)
+        """(H, W, 3) world ray directions through pixel centres, camera-z component 1 (t = depth).
+
+        Computed once per camera (the geometry is immutable: a new pose is a new camera, :meth:`with_pose`)
+        and returned read-only: a renderer asks for them per shape per frame."""
+        cached = self.__dict__.get("_ray_dirs")
+        if cached is None:
+            u, v = np.meshgrid(np.arange(self.width, dtype=float), np.arange(self.height, dtype=float))
+            d_cam = np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy, np.ones_like(u)], axis=-1)
+            cached = np.asarray(d_cam @ self.rotation.T)
+            cached.flags.writeable = False
+            object.__setattr__(self, "_ray_dirs", cached)  # a cache, not a field: frozen stays frozen
+        return cached
 
     def to_camera(self, pts: FloatArray) -> FloatArray:
         """World points (..., 3) in camera coordinates."""

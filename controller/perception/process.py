@@ -90,7 +90,8 @@ def _child_main(cfg_text: str, hist_name: str, hist_size: int, channel_name: str
                 break  # the parent is gone
             # process CPU (every thread: Zenoh's too) since start, against frames_processed: the whole cost
             channel.write_status({**worker.stats(), "warm_up_s": warm, "alive_at": time.monotonic(),
-                                  "process_cpu_s": time.process_time() - cpu0})
+                                  "process_cpu_s": time.process_time() - cpu0,
+                                  "process_nice": float(os.getpriority(os.PRIO_PROCESS, 0))})
     finally:
         worker.stop()
         with contextlib.suppress(Exception):
@@ -111,11 +112,22 @@ def _schedule(cpus: tuple[int, ...], nice: int) -> None:
             os.sched_setaffinity(0, set(cpus))
         except (AttributeError, OSError, ValueError) as exc:
             log.warning("perception: CPU affinity %s refused (%s)", sorted(cpus), exc)
-    if nice:
-        try:
-            os.nice(nice)
-        except OSError as exc:
-            log.warning("perception: nice %d refused (%s)", nice, exc)
+    set_nice(nice)
+
+
+def set_nice(nice: int) -> str:
+    """This process's nice value set to ``nice`` (absolute: a restart spawned by a process at another value
+    gets the same). Returns why it could not, or ``""`` (a warning is logged: perception runs, at the
+    inherited priority)."""
+    try:
+        if os.getpriority(os.PRIO_PROCESS, 0) != nice:
+            os.setpriority(os.PRIO_PROCESS, 0, nice)
+    except OSError as exc:
+        why = (f"{exc}; below 0 needs root, CAP_SYS_NICE or RLIMIT_NICE (systemd: LimitNICE=), "
+               f"or set perception.nice: 0")
+        log.warning("perception: nice %d refused (%s)", nice, why)
+        return why
+    return ""
 
 
 def child_endpoints(cfg: Config) -> list[str]:

@@ -1,6 +1,6 @@
 """The simulated boards and a plant on the configured bus, on wall-clock time (``softarm sim plant``).
 
-Two loops: the plant thread steps the physics at absolute deadlines of the physics period (stepping by
+Two loops: the plant thread steps the physics at absolute deadlines (``PLANT_WAKE_S`` apart, stepping by
 the wall time actually elapsed, so plant time tracks the wall clock; a stall longer than
 ``MAX_STEP_S`` is counted and not caught up); the board loop blocks on the bus and answers every frame as
 it arrives. A lock serialises plant access. Before a frame is handled the plant is brought up to the wall
@@ -35,6 +35,11 @@ log = logging.getLogger(__name__)
 
 LOG_SUFFIXES = (".asc", ".blf", ".log", ".csv")
 MAX_STEP_S = 0.02
+#: The plant thread wakes at most this often. It only keeps plant time current between frames: every frame's
+#: handling advances the plant to its arrival first (PlantClock), and the physics always integrates in fixed
+#: substeps of the physics period whatever the span of one advance. Waking at 1 kHz cost the simulated boards
+#: ~10 % of a core for nothing the controller could see (the demo shares two cores with perception).
+PLANT_WAKE_S = 0.004
 STALLS_KEPT = 20
 Setup = Callable[[SimBoards, PlantIO, threading.Lock, can.BusABC], Callable[[], None] | None]
 
@@ -131,7 +136,7 @@ def run_realtime(cfg: Config, *, duration: float | None = None, log_path: str | 
     lock = threading.Lock()
     cleanup = setup(boards, plant, lock, bus) if setup is not None else None
     summary = RunSummary()
-    period = 1.0 / cfg.plant.physics_rate_hz
+    period = max(1.0 / cfg.plant.physics_rate_hz, PLANT_WAKE_S)
     clock = PlantClock(plant, summary)
     plant_thread = threading.Thread(target=_plant_loop, args=(clock, lock, period, stop, summary),
                                     name="softarm-plant", daemon=True)

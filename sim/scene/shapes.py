@@ -7,6 +7,8 @@ time. Presets ``empty``, ``beside``, ``between`` and ``hand`` are the benchmark 
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -89,9 +91,40 @@ class Scene:
 
     def depth(self, cam: PinholeCamera, t: float = 0.0) -> FloatArray:
         out = np.full((cam.height, cam.width), np.inf)
+        key = cam.key()
         for s in self.shapes(t):
-            np.minimum(out, s.depth(cam), out=out)
+            np.minimum(out, shape_depth(s, cam, key), out=out)
         return out
+
+
+#: Recently rendered (shape, camera) pairs. A shape is an immutable value, so its image from one camera never
+#: changes: the table and the wall, rebuilt as equal values for every frame of the demo's truth scene, are
+#: rendered once instead of at 30 Hz (the simulated camera shares two cores with the real-time simulation).
+#: Moving shapes miss and age out; the bound keeps memory at a few MB at 160x120.
+_DEPTH_CACHE: OrderedDict[tuple[Shape, tuple[float, ...]], FloatArray] = OrderedDict()
+DEPTH_CACHE_SIZE = 16
+_DEPTH_LOCK = threading.Lock()
+
+
+def shape_depth(shape: Shape, cam: PinholeCamera, key: tuple[float, ...] | None = None) -> FloatArray:
+    """``shape.depth(cam)``, read-only, from the cache when this shape was rendered by this camera before (a
+    shape built from unhashable parts, e.g. numpy vectors, is rendered every time)."""
+    k = (shape, cam.key() if key is None else key)
+    try:
+        with _DEPTH_LOCK:
+            hit = _DEPTH_CACHE.get(k)
+            if hit is not None:
+                _DEPTH_CACHE.move_to_end(k)
+                return hit
+    except TypeError:  # unhashable
+        return shape.depth(cam)
+    d = shape.depth(cam)
+    d.flags.writeable = False
+    with _DEPTH_LOCK:
+        _DEPTH_CACHE[k] = d
+        while len(_DEPTH_CACHE) > DEPTH_CACHE_SIZE:
+            _DEPTH_CACHE.popitem(last=False)
+    return d
 
 
 def wall(z: float = -0.6) -> Box:
