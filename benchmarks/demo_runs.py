@@ -53,6 +53,10 @@ def one(i: int, watchdog_ms: float, keep: Path | None) -> dict[str, Any]:
                    contact=s.get("hand", {}).get("contact"), lateness_us=lp.get("lateness_us"),
                    overruns=lp.get("overruns"), cycles=lp.get("cycles"),
                    false_detections=(s.get("contact_detection") or {}).get("false_detections"))
+        vis = s.get("hand", {}).get("vision") or {}  # how often vision was lost, and whether perception starved
+        row.update(vision_lost=vis.get("lost_count"), frames_processed=vis.get("frames_processed"),
+                   frames_received=vis.get("frames_received"), perception_cpu_ms_p50=vis.get("cpu_frame_ms_p50"),
+                   perception_wall_ms_p50=vis.get("update_ms_p50"))
         try:  # the plant process's own stalls: a feedback fault with a punctual loop is the boards' side
             plant = json.loads((out / "logs" / "plant-status.json").read_text())
             row.update(plant_stalls=plant.get("plant_stalls"), plant_stall_ms=plant.get("stall_ms"))
@@ -80,11 +84,14 @@ def main() -> int:
         rows.append(r)
         print(f"run {i + 1}/{a.runs}: exit {r['exit_code']} state {r.get('final_state')} reached "
               f"{r.get('all_reached')} contact {r.get('contact')} load {r['load_before']}->{r['load_after']} "
-              f"{r.get('reason') or ''}; plant stalls {r.get('plant_stall_ms')}, "
+              f"{r.get('reason') or ''}; vision lost {r.get('vision_lost')}, frames "
+              f"{r.get('frames_processed')}/{r.get('frames_received')}; plant stalls {r.get('plant_stall_ms')}, "
               f"host steal {r.get('host_steal_ms')} ms",
               flush=True)
     doc = {"watchdog_ms": a.watchdog_ms, "runs": len(rows), "faulted": sum(bool(r.get("fault")) for r in rows),
            "all_reached": sum(bool(r.get("all_reached")) for r in rows), "cpus": os.cpu_count(),
+           "runs_without_vision_loss": sum(r.get("vision_lost") == 0 for r in rows),
+           "vision_lost_total": sum(int(r.get("vision_lost") or 0) for r in rows),
            "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
            "command": f"python benchmarks/demo_runs.py --runs {a.runs} --watchdog-ms {a.watchdog_ms:g}",
            "rows": rows}

@@ -147,3 +147,21 @@ def test_contact_summary_counts_false_detections_and_the_pin_sequence(tmp_path: 
     names = write_realtime_plots(tmp_path, cfg, scenario("pin"), states, t, truth_full,
                                  {"hand": (tt, np.array([d["force_peak_n"]["hand"] for d in truth]))}, s)
     assert "contact_timeline.png" in names and (tmp_path / "contact_timeline.png").stat().st_size > 20_000
+
+
+def test_vision_losses_are_explained_and_a_starved_perception_named(tmp_path: Path) -> None:
+    s = _summary({}, {})
+    write_realtime_report(tmp_path / "ok.md", s, [])
+    assert "Vision was lost" not in (tmp_path / "ok.md").read_text()  # no losses: nothing said
+    s["targets"][0]["reached"] = False
+    s["hand"]["vision"] = {"lost_count": 7, "frames_received": 400.0, "frames_processed": 180.0,
+                           "cpu_frame_ms_p50": 6.5, "update_ms_p50": 64.0, "e2e_ms_p50": 190.0}
+    write_realtime_report(tmp_path / "r.md", s, [])
+    text = (tmp_path / "r.md").read_text()
+    head = text.split("## Processes")[0]
+    assert "0 of 1 targets were reached" in head and "Vision was lost 7 time(s)" in head
+    assert "vision lost 7 time(s)" in text and "6.5 ms of CPU per frame but took 64 ms" in text
+    assert "2 CPUs, load 3.5" in text
+    s["hand"]["vision"]["update_ms_p50"] = 9.0  # not waiting for a core: no claim that it did
+    write_realtime_report(tmp_path / "r2.md", s, [])
+    assert "waited for a core" not in (tmp_path / "r2.md").read_text()

@@ -136,6 +136,7 @@ def test_frames_stop_hold_on_the_remembered_map_and_recover() -> None:
     assert {m for m, s in zip(o.mode, after, strict=True) if s} == {""}
     assert o.svc.active_policy.name == "max" and o.svc.speed_scale == 1.0
     assert [e[1] for e in o.svc.vision_events] == [True, False]
+    assert o.svc.vision_lost_count == 1 and o.svc.status()["vision"]["lost_count"] == 1
     assert np.max(np.abs(o.svc.estimator.q - TARGET)) < 0.05  # the move still completes
     assert o.end_doc["fallback"] is None and o.end_doc["hold"] is None
     assert o.end_doc["occupied_cells"] == int(o.cam.occ.sum())

@@ -163,7 +163,8 @@ class ControllerService:
         self.perception: SnapshotSource | None = perception
         # vision-stale fallback (any source with vision_stale(now)); the reference's nominal speed limits
         self.vision_stale = False
-        self.vision_events: deque[tuple[float, bool]] = deque(maxlen=32)
+        self.vision_events: deque[tuple[float, bool]] = deque(maxlen=32)  # the latest changes
+        self.vision_lost_count = 0  # every loss since start (the deque keeps only the latest)
         self.speed_scale = 1.0
         self._vmax0 = self.trajectory.vmax.copy()
         self._fallback: StiffnessPolicy = make_stiffness_policy(replace(cfg.stiffness, policy="v_vst"),
@@ -492,6 +493,7 @@ class ControllerService:
         self.vision_stale = stale
         self.vision_events.append((now, stale))
         if stale:
+            self.vision_lost_count += 1
             last = self._snap if self._snap is not None else self.perception.latest()  # type: ignore[union-attr]
             self.fallback.enter(now, last)
             self.away.reset()
@@ -755,6 +757,7 @@ class ControllerService:
         src = self.perception
         fb = self.fallback
         out: dict[str, Any] = {"attached": src is not None, "stale": self.vision_stale,
+                               "lost_count": self.vision_lost_count,
                                "speed_scale": self.speed_scale, "fallback": fb.mode or None,
                                "fallback_growth_m": None if math.isnan(fb.growth_m) else round(fb.growth_m, 4),
                                "fallback_since": None if math.isnan(fb.since) else round(fb.since, 4),

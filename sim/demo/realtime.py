@@ -275,7 +275,8 @@ def run_realtime_demo(base: Config, out: Path, *, processes: str = "hub",
         finally:
             if run_path is not None:
                 withdraw(run_path)
-            for name in ("director", "camera", "controller", "plant", "monitor", "canhub"):
+            # the controller before its sensors: stopping the camera first made every run end "vision lost"
+            for name in ("director", "controller", "camera", "plant", "monitor", "canhub"):
                 if name in procs.procs and not (name == "camera" and killed_mono is not None):
                     rcs[name] = procs.stop(name)
             pids = {n: p.pid for n, p in procs.procs.items()}

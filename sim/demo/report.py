@@ -106,6 +106,7 @@ def build_report(out: Path, cfg: Config, *, mode: str, why: str, rcs: dict[str, 
             "within_iso": all(v["within_limits"] for v in iso.values()),
             "iso_note": "no contact, so no force to check" if not iso else "checked per touched region",
             "camera_frames_processed": per.get("frames_processed"),
+            "vision": vision_summary(vis, per),
             "max_f_r_nm": [float(x) for x in np.nanmax(np.abs(series(st, "f_r")), axis=0)] if st else None,
             "min_stiffness_pct": float(np.nanmin(series(st, "stiffness_pct"))) if st else None,
         },
@@ -191,6 +192,31 @@ def _read(path: Path) -> dict[str, Any]:
         return {}
 
 
+def vision_summary(vis: dict[str, Any], per: dict[str, Any]) -> dict[str, Any]:
+    """How often vision was lost and why it could be: frames in and mapped, and a frame's CPU against its wall
+    time (a frame that takes many times its CPU waited for a core: the host is short of CPU)."""
+    return {"lost_count": vis.get("lost_count"), "frames_received": per.get("frames_received"),
+            "frames_processed": per.get("frames_processed"), "cpu_frame_ms_p50": per.get("cpu_frame_ms_p50"),
+            "update_ms_p50": per.get("update_ms_p50"), "e2e_ms_p50": per.get("e2e_ms_p50"),
+            "process_nice": per.get("process_nice")}
+
+
+def _vision_lines(v: dict[str, Any], cpus: int | None, load: list[float] | None) -> list[str]:
+    n = v.get("lost_count")
+    if not n:
+        return []
+    out = [f"- vision lost {n} time(s) during the run (no frame mapped within `perception.stale_after_ms`): each "
+           "time the arm made a protective stop until frames came back, as the vision-lost fallback must "
+           "(docs/supervisor.md), which costs the task time"]
+    cpu, wall = v.get("cpu_frame_ms_p50"), v.get("update_ms_p50")
+    if cpu and wall and wall > 2.0 * cpu:
+        out.append(f"- perception needed {cpu:.1f} ms of CPU per frame but took {wall:.0f} ms of wall time (p50): "
+                   f"it waited for a core. The host ({cpus} CPUs, load {load[0] if load else '?'} at the end) is "
+                   "short of CPU for the real-time simulation plus perception; on the robot PC the boards and the "
+                   "camera are hardware (docs/control.md \"The demo at the boards' own timeouts\")")
+    return out
+
+
 def _loadavg() -> list[float] | None:
     try:
         return [round(x, 2) for x in os.getloadavg()]
@@ -236,6 +262,9 @@ def _shows(s: dict[str, Any]) -> str:
     parts = [f"A simulated hand moved at {h['speed_mps']:g} m/s into the arm's path while the arm was commanded "
              f"through {len(targets)} targets; the controller knew of the hand only through the simulated depth "
              f"camera. {reached} of {len(targets)} targets were reached."]
+    lost = (h.get("vision") or {}).get("lost_count")
+    if lost and reached < len(targets):
+        parts.append(f"Vision was lost {lost} time(s) and the arm stopped each time (\"The hand\" below says why).")
     if h["min_clearance_m"] is not None:
         parts.append(f"The arm kept at least {_cm(h['min_clearance_m'])} from the hand and forearm"
                      + (", without touching them." if not h["contact"] else
@@ -306,7 +335,9 @@ def write_realtime_report(path: Path, s: dict[str, Any], plots: list[str]) -> No
                  "no contact, so no force to check against the limits (hand 280 N transient, 140 N quasi-static)"),
               f"- largest |F_R| per joint: {max_fr} Nm; lowest stiffness "
               f"{_n(h['min_stiffness_pct'], '.0f')} % of MAX (CF-VST)",
-              f"- camera frames processed by the controller: {_int(h['camera_frames_processed'])}", "",
+              f"- camera frames processed by the controller: {_int(h['camera_frames_processed'])}",
+              *_vision_lines(h.get("vision") or {}, (s.get("host") or {}).get("cpus"),
+                            (s.get("host") or {}).get("load_avg_1_5_15_at_end")), "",
               "## Contact detection", "", _contact_lines(s.get("contact_detection") or {}), "",
               "## Loop", ""]
     lat = lp.get("lateness_us") or {}
