@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from sim.experiments.executors import LocalExecutor, ray_available
-from sim.experiments.run_store import RUNS, RunStore, StoreMismatch
+from sim.experiments.run_store import RUNS, RunStore, StoreMismatch, header_diff
 from sim.experiments.suite import run_suite
 
 # short scenarios (2 s simulated, the move starts at 0.4 s) keep each run to a few seconds
@@ -64,8 +64,9 @@ def test_suite_resumes_from_its_rows_and_retries_failures(tmp_path: Path) -> Non
     assert third["resumed_runs"] == 2 and third["runs"] == second["runs"]
 
     # other settings into the same directory: refused, not mixed
-    with pytest.raises(StoreMismatch, match="other settings"):
+    with pytest.raises(StoreMismatch, match="other settings") as refused:
         run_suite(out, 2, first_seed=5, workers=1, **{**KW, "duration_s": 2.5})  # type: ignore[arg-type]
+    assert "duration_s" in str(refused.value) and "2.5" in str(refused.value)  # it says what differs
 
     # a run that raises is a failed row (with its error), the suite goes on and says so
     bad = tmp_path / "bad"
@@ -94,3 +95,10 @@ def test_config_keys_the_suite_sets_itself_are_named() -> None:
     assert ignored_config_keys(Config()) == []
     cfg = with_keys(Config(), {"cforce.ks": 0.3, "control.cforce_damping": 2.0, "cforce.radius_rad": 0.4})
     assert ignored_config_keys(cfg) == ["cforce.ks", "control.cforce_damping"]  # radius: the suite keeps it
+
+
+def test_header_diff_names_the_nested_keys_that_changed() -> None:
+    stored = {"config": {"perception": {"grid": 24}, "safety": {"detect": True}}, "seeds": 10}
+    now = {"config": {"perception": {"grid": 24, "nice": -5}, "safety": {"detect": False}}, "seeds": 10}
+    assert header_diff(stored, now) == ["config.perception.nice: absent → -5", "config.safety.detect: true → false"]
+    assert header_diff(now, now) == []

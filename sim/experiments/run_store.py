@@ -30,6 +30,26 @@ def _key(row: dict[str, Any]) -> RunKey:
     return (int(row["seed"]), str(row["method"]), str(row["policy"]))
 
 
+_ABSENT = object()
+
+
+def header_diff(stored: Any, now: Any, path: str = "") -> list[str]:
+    """Where two headers differ, as ``dotted.path: stored → now`` (a key only one of them has shows as absent
+    on the other side: a config key added since the runs were stored, say), so a refusal says what changed."""
+    if isinstance(stored, dict) and isinstance(now, dict):
+        out: list[str] = []
+        for k in sorted(set(stored) | set(now), key=str):
+            out += header_diff(stored.get(k, _ABSENT), now.get(k, _ABSENT), f"{path}.{k}" if path else str(k))
+        return out
+    if stored == now:
+        return []
+
+    def show(v: Any) -> str:
+        return "absent" if v is _ABSENT else json.dumps(v)[:60]
+
+    return [f"{path or '(header)'}: {show(stored)} → {show(now)}"]
+
+
 class RunStore:
     def __init__(self, out_dir: Path, header: dict[str, Any], *, fresh: bool = False) -> None:
         self.dir = out_dir
@@ -66,9 +86,9 @@ class RunStore:
                 if not isinstance(obj, dict) or "header" not in obj:
                     raise StoreMismatch(f"{self.path}: no header line; not a suite run file")
                 if obj["header"] != self.header:
-                    diff = sorted(k for k in set(obj["header"]) | set(self.header)
-                                  if obj["header"].get(k) != self.header.get(k))
-                    raise StoreMismatch(f"{self.path} holds runs of other settings (differs in: {', '.join(diff)}); "
+                    diff = header_diff(obj["header"], self.header)
+                    shown = "; ".join(diff[:8]) + (f"; and {len(diff) - 8} more" if len(diff) > 8 else "")
+                    raise StoreMismatch(f"{self.path} holds runs of other settings (stored → now: {shown}); "
                                         "use another --out directory, or --fresh to discard them")
             else:
                 self.rows[_key(obj)] = obj
