@@ -142,6 +142,33 @@ def test_frames_stop_hold_on_the_remembered_map_and_recover() -> None:
     assert o.end_doc["occupied_cells"] == int(o.cam.occ.sum())
 
 
+def test_the_wait_for_the_first_frame_is_no_vision_loss() -> None:
+    """Before the first frame the source is stale too (the arm waits for vision), but that is the start-up,
+    not a loss: status vision.lost_count counts only the losses once frames came (the demo report names it)."""
+    cfg = paper_config()
+    cam = FakeCamera()
+    cam.on = False
+    r = LockstepRunner(cfg, record_s=3.0, perception=StaleAfter(cam, cfg.perception.stale_after_ms * 1e-3))
+    r.hooks.append(cam.hook)
+    svc = r.service
+    try:
+        r.start()
+        r.run(0.4)
+        assert svc.vision_stale and svc.vision_lost_count == 0  # waiting for the first frame
+        cam.on = True
+        r.run(0.3)
+        assert not svc.vision_stale and svc.vision_lost_count == 0
+        cam.on = False
+        r.run(0.5)
+        assert svc.vision_stale and svc.vision_lost_count == 1  # a loss
+        cam.on = True
+        r.run(0.3)
+        assert [e[1] for e in svc.vision_events] == [True, False, True, False]
+        assert svc.status()["vision"]["lost_count"] == 1
+    finally:
+        r.close()
+
+
 def test_release_moves_the_blind_arm_on_at_reduced_speed() -> None:
     o = _run(release=True)
     _entered, during = _during(o)

@@ -164,7 +164,8 @@ class ControllerService:
         # vision-stale fallback (any source with vision_stale(now)); the reference's nominal speed limits
         self.vision_stale = False
         self.vision_events: deque[tuple[float, bool]] = deque(maxlen=32)  # the latest changes
-        self.vision_lost_count = 0  # every loss since start (the deque keeps only the latest)
+        self.vision_lost_count = 0  # every loss once vision was up (the deque keeps only the latest)
+        self._vision_was_up = False  # a frame was mapped once: stale before that is the start-up wait, no loss
         self.speed_scale = 1.0
         self._vmax0 = self.trajectory.vmax.copy()
         self._fallback: StiffnessPolicy = make_stiffness_policy(replace(cfg.stiffness, policy="v_vst"),
@@ -488,12 +489,14 @@ class ControllerService:
         """Enter/leave the vision-stale fallback on the source's flag (sources without one never go stale)."""
         fn = getattr(self.perception, "vision_stale", None)
         stale = bool(fn(now)) if fn is not None else False
+        if not stale:
+            self._vision_was_up = True
         if stale == self.vision_stale:
             return
         self.vision_stale = stale
         self.vision_events.append((now, stale))
         if stale:
-            self.vision_lost_count += 1
+            self.vision_lost_count += self._vision_was_up
             last = self._snap if self._snap is not None else self.perception.latest()  # type: ignore[union-attr]
             self.fallback.enter(now, last)
             self.away.reset()
