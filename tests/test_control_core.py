@@ -45,6 +45,22 @@ def test_short_move_is_triangular() -> None:
     assert tr.update(dur)[0] == pytest.approx(0.01)
 
 
+def test_at_predicts_the_reference_without_moving_it() -> None:
+    """PointToPoint.at: the reference update() will give at those times (planned, time-scaled, triangular,
+    standing), and the reference itself does not move."""
+    for target, rate in (((0.8, -0.3, 0.1), 1.0), ((0.8, -0.3, 0.1), 0.4), ((0.05, 0.0, 0.0), 1.0),
+                         ((0.0, 0.0, 0.0), 1.0)):
+        tr = PointToPoint((1.0, 1.5, 2.0), (4.0, 6.0, 8.0))
+        tr.move_to(target, 0.2)
+        if rate != 1.0:
+            tr.set_rate(rate, 0.5)
+        ts = np.linspace(0.6, 3.0, 241)
+        before = tr.q_ref.copy()
+        pred = tr.at(ts)
+        assert np.array_equal(tr.q_ref, before) and pred.shape == (241, 3) and tr.at(1.0).shape == (3,)
+        assert np.allclose(pred, [tr.update(t).copy() for t in ts], atol=1e-12)
+
+
 def test_estimator_velocity_and_repeated_samples() -> None:
     est = JointEstimator(3, cutoff_hz=40.0)
     w = np.array([0.5, -0.3, 1.0])

@@ -39,6 +39,20 @@ def test_evade_variant_is_all_with_the_evasion_and_the_others_leave_it_off() -> 
     assert safety_config(Config(), "evade").safety.ssm_evade
 
 
+def test_yield_variant_is_detect_with_the_yield_and_the_others_leave_it_off() -> None:
+    from dataclasses import replace
+
+    from controller.config import Config
+    from sim.experiments.hand_scenario import safety_config
+
+    assert variant_params("yield") == {**variant_params("detect"), "safety.yield_to_bodies": True}
+    cfg = Config()
+    on = safety_config(replace(cfg, safety=replace(cfg.safety, yield_to_bodies=True)), "detect")
+    assert not on.safety.yield_to_bodies and on.safety.contact_detection
+    y = safety_config(Config(), "yield").safety
+    assert y.yield_to_bodies and y.contact_detection and not (y.ssm or y.pfl or y.ssm_evade)
+
+
 def test_compare_bins_and_targets(tmp_path: Path) -> None:
     scen = [{"seed": s, "speed_mps": v} for s, v in enumerate([0.3, 0.4, 0.7, 0.8, 0.9, 1.5])]
     paper = {"scenarios": scen, "runs": [_row(0, True, None, qs=200.0, within=False), _row(1, False, 2.0),

@@ -11,6 +11,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 
 from controller.config import Config, ConfigError, config_from_dict, load_config
 from controller.control.actuator import MuscleModel
@@ -24,6 +25,7 @@ from controller.service.telemetry import decode, encode_state
 from sim.runners.lockstep import LockstepRunner
 
 CFG = load_config()
+FloatArray = NDArray[np.float64]
 PUSH = (8.0, 3.0, 0.0)  # a push on link 2, well above the thresholds
 
 
@@ -414,3 +416,66 @@ def test_ssm_evade_moves_off_a_moving_bodys_path_then_back_to_the_task() -> None
     _run_layer(off, traj2, _track_snap(0.3, (-0.45, 0.45), (1.0, 0.0)), 0.1)
     assert off.ssm_state == "stop" and np.allclose(traj2.target, task)
 
+
+
+def test_yield_look_ahead_compares_going_on_with_standing() -> None:
+    """arm_clearance is the segment distance less half the link width; yield_look_ahead follows the body at
+    constant velocity and gives the least clearance going on with the task and standing."""
+    from controller.safety.layer import arm_clearance, yield_look_ahead
+
+    layer, traj = _layer(yield_to_bodies=True)
+    arm = layer.arm
+    q0 = np.zeros((1, 3))
+    assert arm_clearance(arm, q0, np.array([[[-0.12, 0.45]]]))[0] == pytest.approx(0.12 - 0.5 * arm.widths[1])
+    taus = np.linspace(0.0, 1.0, 11)
+    stand = np.zeros((11, 3))
+    left = traj.at(taus)  # the task turns the arm left (-x), 0 -> 0.8 rad on joint 1
+    assert left.shape == (11, 3) and left[0, 0] == 0.0 and 0.0 < left[-1, 0] <= 0.8
+    body = np.array([[-0.25, 0.2], [-0.25, 0.1]])
+    up = np.array([0.0, 0.5])  # rising at x = -0.25 m, beside the standing arm
+    go, st = yield_look_ahead(arm, left, stand, body, up, taus)
+    assert st == pytest.approx(0.25 - 0.5 * float(arm.widths.max()), abs=0.03) and go < 0.0  # the task meets it
+    go_r, st_r = yield_look_ahead(arm, -left, stand, body, up, taus)
+    assert go_r >= st_r > 0.15  # turning right, away from it: no worse than standing
+    at_arm = np.array([[-0.3, 0.45], [-0.4, 0.45]])
+    go_c, st_c = yield_look_ahead(arm, left, stand, at_arm, np.array([0.5, 0.0]), taus)
+    assert st_c <= 0.0 and st_c < go_c + 0.01  # coming straight at the arm: standing is no escape
+
+
+def _body_snap(pos: tuple[float, float], vel: tuple[float, float]) -> SimpleNamespace:
+    from controller.perception.cobstacle import BodyTrack
+
+    tr = BodyTrack(1, (pos[0], pos[1], 0.0), (vel[0], vel[1], 0.0), 0.01, 0.05, (pos[0], pos[1] - 0.1, 0.0), 0.2,
+                   1, None, 200, 10)
+    return SimpleNamespace(separation_m=0.2, approach_mps=None, nearest_link=1, min_distance_m=0.2,
+                           scene_status=(), tracks=(tr,), stamp=0.0)
+
+
+def test_yield_to_bodies_stands_aside_then_resumes_the_task() -> None:
+    """safety.yield_to_bodies: a body whose path the task would take the arm into: the reference stands where
+    the arm is (the task's target kept for a contact reaction) and the task comes back once the body is gone;
+    a body the task turns away from, a standing one and one that standing would not escape change nothing;
+    off by default."""
+    from controller.safety.contact import ContactEvent
+
+    layer, traj = _layer(yield_to_bodies=True)
+    task = traj.target.copy()
+    rising = _body_snap((-0.25, 0.2), (0.0, 0.5))
+    _run_layer(layer, traj, rising, 0.1)
+    assert layer.yielding and layer.status()["yielding"]
+    assert np.allclose(traj.target, 0.0, atol=0.05)  # stands where the arm is, not at the task's 0.8 rad
+    _run_layer(layer, traj, _snap(math.inf), 0.01)  # gone: the task again
+    assert not layer.yielding and np.allclose(traj.target, task)
+    _run_layer(layer, traj, rising, 0.1)
+    layer._on_contact(ContactEvent(0.2, 1, (6.0, 0.0, 0.0), 0), 0.2, np.zeros(3), traj)
+    assert not layer.yielding and layer._saved_target is not None and np.allclose(layer._saved_target, task)
+    for snap, target in ((rising, (-0.8, 0.0, 0.0)), (_body_snap((-0.25, 0.2), (0.0, 0.05)), task),
+                         (_body_snap((-0.3, 0.45), (0.5, 0.0)), task)):
+        other, traj2 = _layer(yield_to_bodies=True)
+        traj2.move_to(target, 0.0)
+        _run_layer(other, traj2, snap, 0.1)
+        assert not other.yielding and np.allclose(traj2.target, target)
+    off, traj3 = _layer()  # off by default
+    assert not CFG.safety.yield_to_bodies
+    _run_layer(off, traj3, rising, 0.1)
+    assert not off.yielding and np.allclose(traj3.target, task)

@@ -66,6 +66,16 @@ class SafetyConfig:
                                       doc="a tracked body slower than this is not evaded: SSM stops for it")
     evade_max_rad: float = spec(0.5, lo=0.0, hi=2.0, unit="rad",
                                 doc="largest evasion step (joint space, the largest joint)")
+    yield_to_bodies: bool = spec(False, doc="the reference stands aside for a moving tracked body: when going on "
+                                            "with the task would bring the arm within S_p(0, 0) of the body's "
+                                            "constant-velocity prediction over yield_horizon_s and standing keeps "
+                                            "more clearance, the reference stands where the arm is (backed off "
+                                            "along the separation) until going on is clear")
+    yield_horizon_s: float = spec(1.0, lo=0.1, hi=3.0, unit="s", doc="how far ahead the yield compares going on "
+                                                                    "with the task and standing")
+    yield_min_speed_mps: float = spec(0.1, lo=0.0, hi=2.0, unit="m/s",
+                                      doc="a tracked body slower than this is not yielded to (a standing body: the "
+                                          "C-Force keeps the arm off it)")
     human_speed_mps: float = spec(1.6, lo=0.0, hi=5.0, unit="m/s", doc="v_h when no approach speed is measured")
     processing_s: float = spec(0.015, lo=0.0, hi=1.0, unit="s",
                                doc="perception time per frame (mapping + C-Force prepare), part of T_r")

@@ -89,26 +89,43 @@ class PointToPoint:
         self.duration = self._tacc + 1.0 / sv
         return self.duration
 
+    def _s(self, tau: float) -> tuple[float, float]:
+        """The normalised profile and its rate at profile time ``tau``."""
+        if tau >= self.duration or self.duration <= 0.0:
+            return 1.0, 0.0
+        if tau <= 0.0:
+            return 0.0, 0.0
+        sa, sv, ta = self._sa, self._sv, self._tacc
+        if tau < ta:
+            return 0.5 * sa * tau * tau, sa * tau
+        if tau < self.duration - ta:
+            return 0.5 * sa * ta * ta + sv * (tau - ta), sv
+        r = self.duration - tau
+        return 1.0 - 0.5 * sa * r * r, sa * r
+
     def update(self, t: float) -> FloatArray:
         """Reference at time ``t`` (also stored in ``q_ref``/``qd_ref``)."""
-        tau = self._profile_time(t)
-        if tau >= self.duration or self.duration <= 0.0:
-            s, sd = 1.0, 0.0
-        elif tau <= 0.0:
-            s, sd = 0.0, 0.0
-        else:
-            sa, sv, ta = self._sa, self._sv, self._tacc
-            if tau < ta:
-                s, sd = 0.5 * sa * tau * tau, sa * tau
-            elif tau < self.duration - ta:
-                s, sd = 0.5 * sa * ta * ta + sv * (tau - ta), sv
-            else:
-                r = self.duration - tau
-                s, sd = 1.0 - 0.5 * sa * r * r, sa * r
+        s, sd = self._s(self._profile_time(t))
         np.multiply(self._delta, s, out=self.q_ref)
         self.q_ref += self.q0
         np.multiply(self._delta, sd * self.rate, out=self.qd_ref)
         return self.q_ref
+
+    def at(self, t: float | FloatArray) -> FloatArray:
+        """Where the reference will be at time(s) ``t`` on the current segment at the current rate, without
+        moving it: (n,) for a scalar, (k, n) for k times (the safety layer's look-ahead)."""
+        ts = np.atleast_1d(np.asarray(t, dtype=float))
+        tau = self._tau0 + (ts - self._t_set) * self.rate  # _profile_time, elementwise
+        if self.duration <= 0.0:
+            s = np.ones_like(tau)
+        else:
+            sa, sv, ta, d = self._sa, self._sv, self._tacc, self.duration
+            tc = np.clip(tau, 0.0, d)
+            r = d - tc
+            s = np.where(tc < ta, 0.5 * sa * tc * tc,
+                         np.where(tc < d - ta, 0.5 * sa * ta * ta + sv * (tc - ta), 1.0 - 0.5 * sa * r * r))
+        out = self.q0 + s[:, None] * self._delta
+        return out[0] if np.ndim(t) == 0 else out
 
     def done(self, t: float) -> bool:
         return self._profile_time(t) >= self.duration - 1e-9

@@ -28,13 +28,13 @@ def safety_warnings(cfg: Config) -> list[str]:
                    "limiting or pre-emptive softening (the camera is not used)")
     else:
         out.extend(_avoidance_warnings(cfg))
-        if (s.ssm or s.pfl or s.preemptive_stiffness) and not per.static_boxes:
+        if (s.ssm or s.pfl or s.preemptive_stiffness or s.yield_to_bodies) and not per.static_boxes:
             missing = [c.name for c in cfg.cameras if not background_path(per, c).is_file()]
             if missing:
                 out.append(f"no static scene for camera(s) {', '.join(missing)} (perception.static_boxes empty, no "
                            "learned background file): every seen point counts as a body, the table too, and SSM "
-                           "keeps the arm in a protective stop; configure static_boxes or run softarm "
-                           "background learn")
+                           "keeps the arm in a protective stop (and the yield treats the table as a body); configure "
+                           "static_boxes or run softarm background learn")
     if cfg.stiffness.policy in ("max", "constant"):
         out.append(f"stiffness.policy is {cfg.stiffness.policy}: the arm does not soften near a person "
                    "(cf_vst or combined do)")

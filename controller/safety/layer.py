@@ -87,6 +87,10 @@ EVADE_BEHIND_M = 0.05
 #: damping (m) of the point Jacobian's least-squares inverse in :func:`evasion_step` (near a singularity
 #: the step shrinks instead of exploding)
 EVADE_DAMPING_M = 0.1
+YIELD_STEPS = 11
+"""Instants of the yield's look-ahead (0 to ``safety.yield_horizon_s``)."""
+YIELD_EVERY = 5
+"""Cycles between two yield decisions when no new snapshot came (each is a look-ahead per moving track)."""
 
 
 def path_offset(arm: ArmModel, q: FloatArray, p: FloatArray, v: FloatArray
@@ -155,6 +159,58 @@ def evasion_step(arm: ArmModel, q: FloatArray, p: FloatArray, v: FloatArray, lea
     if big > max_rad > 0.0:
         dq *= max_rad / big
     return "evade", np.asarray(dq, dtype=float)
+
+
+def nearest_arm_point(arm: ArmModel, q: FloatArray, p: FloatArray) -> tuple[int, float, FloatArray, float]:
+    """The arm's point nearest ``p`` (world x-y, m) among :data:`EVADE_SAMPLES` points per link: (link,
+    fraction along it, the point, its centre-line distance from ``p``)."""
+    pts = arm.joint_positions(q)
+    s = np.linspace(0.0, 1.0, EVADE_SAMPLES)
+    x = pts[:-1, None, :] + s[None, :, None] * (pts[1:] - pts[:-1])[:, None, :]
+    r = x - np.asarray(p[:2], dtype=float)
+    dist = np.hypot(r[..., 0], r[..., 1])
+    k = int(np.argmin(dist))
+    link, i = divmod(k, EVADE_SAMPLES)
+    return link, float(s[i]), x[link, i].copy(), float(dist[link, i])
+
+
+def arm_clearance(arm: ArmModel, qs: FloatArray, pts: FloatArray) -> FloatArray:
+    """(k,) the arm's clearance (segment distance minus half the link width, world x-y, m) at configurations
+    ``qs`` (k, n) from the points ``pts`` (k, m, 2), the nearest link and point at each of the k."""
+    k = qs.shape[0]
+    theta = np.cumsum(qs, axis=1)
+    steps = arm.lengths[None, :, None] * np.stack([-np.sin(theta), np.cos(theta)], axis=2)
+    base = np.broadcast_to(np.asarray(arm.base, dtype=float), (k, 1, 2))
+    joints = np.concatenate([base, base + np.cumsum(steps, axis=1)], axis=1)
+    a = joints[:, :-1, None, :]
+    ab = (joints[:, 1:] - joints[:, :-1])[:, :, None, :]
+    ap = pts[:, None, :, :] - a
+    t = np.clip(np.sum(ap * ab, axis=-1) / np.maximum(np.sum(ab * ab, axis=-1), 1e-12), 0.0, 1.0)
+    d = np.linalg.norm(ap - t[..., None] * ab, axis=-1) - 0.5 * arm.widths[None, :, None]
+    return np.asarray(d.min(axis=(1, 2)), dtype=float)
+
+
+def yield_look_ahead(arm: ArmModel, q_go: FloatArray, q_stand: FloatArray, body: FloatArray, v: FloatArray,
+                     taus: FloatArray) -> tuple[float, float]:
+    """The least clearance over the look-ahead ``taus`` (s from now, k) between a body whose points ``body``
+    (m, 2) move at ``v`` (world x-y) and the arm going on with the task (``q_go``, k x n) or standing
+    (``q_stand``, k x n): (going on, standing)."""
+    pts = body[None, :, :] + taus[:, None, None] * v[None, None, :]
+    k = len(taus)
+    c = arm_clearance(arm, np.concatenate([q_go, q_stand]), np.concatenate([pts, pts]))  # one pass for both
+    return float(c[:k].min()), float(c[k:].min())
+
+
+def backoff_step(arm: ArmModel, q: FloatArray, p: FloatArray, v: FloatArray, t_r: float) -> FloatArray:
+    """The joint step that moves the arm's point nearest ``p`` back along the separation by what a body at
+    ``p`` moving at ``v`` closes in ``t_r`` (damped least squares through that point's Jacobian)."""
+    link, s, x, d = nearest_arm_point(arm, q, p)
+    if d < 1e-9:
+        return np.zeros(len(q))
+    n = (x - p) / d
+    jac = arm.point_jacobian(q, link, s)
+    back = max(0.0, float(v @ n)) * t_r * n
+    return np.asarray(jac.T @ np.linalg.solve(jac @ jac.T + EVADE_DAMPING_M ** 2 * np.eye(2), back), dtype=float)
 
 
 def too_late_to_stop(distance_m: float, v_h: float, t_stop_s: float) -> bool:
@@ -252,6 +308,10 @@ class SafetyLayer:
         self._tracks: tuple[Any, ...] = ()
         self._snap_stamp = 0.0
         self._evade_saved: FloatArray | None = None  # the task's target while evading (None: not evading)
+        self._yield_saved: FloatArray | None = None  # the task's target while yielding to a body (None: not)
+        self._yield_body: tuple[FloatArray, FloatArray] | None = None  # the body yielded to (point, velocity)
+        self._yield_stamp, self._yield_n = -1.0, 0
+        self.yielding = False
 
     @property
     def reacting(self) -> bool:
@@ -286,6 +346,7 @@ class SafetyLayer:
         self._snap_stamp = float(getattr(snap, "stamp", now)) if self._tracks else now
         if self.reaction:
             self._run_stages(now, q, traj)
+        self._yield(now, q, qd, traj)
         self._speed(now, q, traj, perception_attached)
         self._preempt()
         return ev
@@ -303,12 +364,20 @@ class SafetyLayer:
     # ------------------------------------------------------------------ reactions
     def _on_contact(self, ev: ContactEvent, now: float, q: FloatArray, traj: PointToPoint) -> None:
         if not self.reaction:
-            self._saved_target = traj.target.copy() if self._evade_saved is None else self._evade_saved
-        self._evade_saved = None
+            self._saved_target = self._task_target(traj)
+        self._evade_saved = self._yield_saved = None
+        self.yielding = False
         self.last_event = ev
         self.events.append({"t": round(ev.t, 4), "link": ev.link + 1, "joint": ev.joint + 1,
                             "residual_nm": [round(x, 3) for x in ev.residual_nm], "reaction": self.cfg.reaction[0]})
         self._start_stage(0, now, q, traj)
+
+    def _task_target(self, traj: PointToPoint) -> FloatArray:
+        """The task's target: the reference's own, or the one an evasion or a yield set aside."""
+        for saved in (self._evade_saved, self._yield_saved):
+            if saved is not None:
+                return saved.copy()
+        return traj.target.copy()
 
     def _start_stage(self, i: int, now: float, q: FloatArray, traj: PointToPoint) -> None:
         self._stage, self._stage_t0 = i, now
@@ -368,7 +437,8 @@ class SafetyLayer:
         if self.reaction:
             self.events.append({"t": None, "resumed": "move command"})
             self.reaction, self._resume_now, self._saved_target = "", False, None
-        self._evade_saved = None
+        self._evade_saved = self._yield_saved = None
+        self.yielding = False
 
     def _resume(self, now: float, q: FloatArray, traj: PointToPoint, why: str) -> None:
         self._resume_now = False
@@ -382,7 +452,8 @@ class SafetyLayer:
     def reset(self) -> None:
         """Forget reactions and the observer's history (after a stop, fault or reset)."""
         self.reaction, self._resume_now, self._saved_target = "", False, None
-        self._evade_saved = None
+        self._evade_saved = self._yield_saved = None
+        self.yielding = False
         self.detector.reset()
         if self.observer is not None:
             self.observer.reset()
@@ -401,6 +472,7 @@ class SafetyLayer:
         s = self.cfg
         return {"contact_detection": s.contact_detection, "reaction": list(s.reaction),
                 "reacting": self.reaction or None, "contact": self.detector.active, "ssm": self.ssm_state,
+                "yielding": self.yielding,
                 "speed_scale": round(self.speed_scale, 3),
                 "reaction_time_s": round(self.t_r, 4), "events": list(self.events)[-10:],
                 "residual": self.stats.summary()}
@@ -479,6 +551,65 @@ class SafetyLayer:
         # a protective motion or carrying on away from the body, not a resume: no ramp
         self.speed_scale = 1.0
         return True
+
+    def _yield(self, now: float, q: FloatArray, qd: FloatArray, traj: PointToPoint) -> None:
+        """``safety.yield_to_bodies`` (docs/safety.md "The reference yields to a moving body"): every new
+        snapshot and every YIELD_EVERY cycles, per track moving at ``yield_min_speed_mps`` or more, the body
+        (its nearest point and centroid, constant velocity from the snapshot's capture) against the arm over
+        ``yield_horizon_s``, the arm either going on with the task (its reference) or standing where it is (after
+        T_r); the reference yields — stands where the arm is, backed off along the separation by what the body
+        closes in T_r — when going on comes within S_p(0, 0) of the body and standing keeps clearly more
+        clearance, and goes on with the task (a new segment from the arm) once going on clears S_p(0, 0) + Z_d
+        or is no worse than standing. Contact reactions take precedence."""
+        s = self.cfg
+        was = self._yield_saved is not None
+        on = False
+        if s.yield_to_bodies and not self.reaction and self._tracks:
+            self._yield_n += 1
+            if self._snap_stamp != self._yield_stamp or self._yield_n >= YIELD_EVERY:
+                self._yield_stamp, self._yield_n = self._snap_stamp, 0
+                self._yield_body = self._yield_decide(now, q, traj, was)
+            on = self._yield_body is not None
+        else:
+            self._yield_body = None
+        if on and self._yield_body is not None:
+            if not was:
+                self._yield_saved = traj.target.copy()
+            p, v = self._yield_body
+            traj.set_rate(1.0, now)
+            traj.hold(self._step_within_limits(q, backoff_step(self.arm, q, p, v, self.t_r)), now)
+        elif was:
+            target = self._yield_saved
+            self._yield_saved = None
+            if not self.reaction and target is not None:
+                traj.hold(q, now)
+                traj.move_to(target, now)
+        self.yielding = on
+
+    def _yield_decide(self, now: float, q: FloatArray, traj: PointToPoint,
+                      yielding: bool) -> tuple[FloatArray, FloatArray] | None:
+        """The body to yield to now ((its nearest point now, its velocity), world x-y) or None."""
+        s = self.cfg
+        taus = np.linspace(0.0, s.yield_horizon_s, YIELD_STEPS)
+        if yielding and self._yield_saved is not None:  # going on = a new segment from the arm, from rest
+            go_traj = PointToPoint(traj.vmax, traj.amax, q_start=q)
+            go_traj.move_to(self._yield_saved, now)
+            q_go = go_traj.at(now + taus)
+        else:
+            q_go = traj.at(now + taus)
+        q_stand = q_go[np.minimum(np.arange(len(taus)), int(np.searchsorted(taus, self.t_r)))]
+        need = self.protective_distance(0.0, 0.0)
+        age = max(0.0, now - self._snap_stamp)
+        for tr in self._tracks:
+            v = np.asarray(tr.velocity[:2], dtype=float)
+            if float(np.hypot(v[0], v[1])) < s.yield_min_speed_mps:
+                continue  # a standing body: the C-Force keeps the arm off it
+            body = np.array([tr.position[:2], tr.centroid[:2]], dtype=float) + age * v
+            go, stand = yield_look_ahead(self.arm, q_go, q_stand, body, v, taus)
+            if (go < need + s.sensor_uncertainty_m and stand >= go) if yielding else \
+                    (go < need and stand > go + s.sensor_uncertainty_m):
+                return body[0], v
+        return None
 
     def _pfl_scale(self, q: FloatArray) -> float:
         """Speed scale so that the nearest link's tip moves no faster than v_rel,max (Annex A); recomputed when

@@ -277,6 +277,9 @@ SAFETY_VARIANTS: dict[str, dict[str, bool]] = {
     "all": {"contact_detection": True, "ssm": True, "pfl": True, "preemptive_stiffness": True},
     # everything, with SSM moving the arm off a moving body's line of travel instead of stopping on it
     "evade": {"contact_detection": True, "ssm": True, "pfl": True, "preemptive_stiffness": True, "ssm_evade": True},
+    # the shipped default with the reference yielding to a tracked body it would drive the arm towards
+    "yield": {"contact_detection": True, "ssm": False, "pfl": False, "preemptive_stiffness": False,
+              "yield_to_bodies": True},
 }
 
 
@@ -284,11 +287,12 @@ def safety_config(cfg: Config, variant: str) -> Config:
     """``cfg`` with the safety functions of ``variant`` (a key of :data:`SAFETY_VARIANTS`) on, the others off."""
     if variant not in SAFETY_VARIANTS:
         raise ValueError(f"safety variant must be one of {', '.join(SAFETY_VARIANTS)}, got {variant!r}")
-    # a switch a variant does not name is off (ssm_evade: only the "evade" variant has it)
+    # a switch a variant does not name is off (ssm_evade, yield_to_bodies: only the variant named after it)
     v = SAFETY_VARIANTS[variant]
     return replace(cfg, safety=replace(cfg.safety, contact_detection=v["contact_detection"], ssm=v["ssm"],
                                        pfl=v["pfl"], preemptive_stiffness=v["preemptive_stiffness"],
-                                       ssm_evade=v.get("ssm_evade", False)))
+                                       ssm_evade=v.get("ssm_evade", False),
+                                       yield_to_bodies=v.get("yield_to_bodies", False)))
 
 
 def with_room_static_scene(cfg: Config) -> Config:
