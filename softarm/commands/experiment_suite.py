@@ -35,8 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="YAML config snippet set over the hand experiments' C-Force/stiffness settings (e.g. "
                              "softarm tune's chosen.yaml); --config cannot: the suite sets those keys itself")
     parser.add_argument("--safety", default=None, metavar="VARIANTS",
-                        help="comma-separated safety variants (paper, detect, ssm, all, evade, yield): the suite once per "
-                             "variant into OUT/<variant>, compared by hand-speed bin in OUT/safety.md and "
+                        help="comma-separated safety variants (paper, detect, ssm, all, evade, yield): the suite "
+                             "once per variant into OUT/<variant>, compared by hand-speed bin in OUT/safety.md and "
                              "safety_bins.png")
     parser.add_argument("--fresh", action="store_true",
                         help="discard the runs already in --out instead of resuming from them")
