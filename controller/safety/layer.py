@@ -346,7 +346,7 @@ class SafetyLayer:
         self._snap_stamp = float(getattr(snap, "stamp", now)) if self._tracks else now
         if self.reaction:
             self._run_stages(now, q, traj)
-        self._yield(now, q, qd, traj)
+        self._yield(now, q, traj)
         self._speed(now, q, traj, perception_attached)
         self._preempt()
         return ev
@@ -552,7 +552,7 @@ class SafetyLayer:
         self.speed_scale = 1.0
         return True
 
-    def _yield(self, now: float, q: FloatArray, qd: FloatArray, traj: PointToPoint) -> None:
+    def _yield(self, now: float, q: FloatArray, traj: PointToPoint) -> None:
         """``safety.yield_to_bodies`` (docs/safety.md "The reference yields to a moving body"): every new
         snapshot and every YIELD_EVERY cycles, per track moving at ``yield_min_speed_mps`` or more, the body
         (its nearest point and centroid, constant velocity from the snapshot's capture) against the arm over
