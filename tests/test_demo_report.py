@@ -165,3 +165,10 @@ def test_vision_losses_are_explained_and_a_starved_perception_named(tmp_path: Pa
     s["hand"]["vision"]["update_ms_p50"] = 9.0  # not waiting for a core: no claim that it did
     write_realtime_report(tmp_path / "r2.md", s, [])
     assert "waited for a core" not in (tmp_path / "r2.md").read_text()
+
+
+def test_lateness_legend_shows_microseconds_below_a_tenth_of_a_millisecond() -> None:
+    """A p99 lateness of 2.8 µs read "0.00 ms" in the demo's timeline legend."""
+    from sim.demo.plots import _ms_label
+
+    assert _ms_label(0.0028) == "2.8 µs" and _ms_label(1.73) == "1.73 ms" and _ms_label(0.1) == "0.10 ms"

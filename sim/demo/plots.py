@@ -241,7 +241,7 @@ def write_realtime_plots(out: Path, cfg: Config, sc: Any, states: list[dict[str,
         if lp.get(key) is not None:
             v = float(lp[key]) / 1e3
             axes[6].axhline(max(v, 1e-3), color="tab:red", lw=0.9, ls=style,
-                            label=f"all cycles' {name}: {v:.2f} ms (loop statistics)")
+                            label=f"all cycles' {name}: {_ms_label(v)} (loop statistics)")
     axes[6].set_yscale("log")
     hi = max([float(np.nanmax(lat)) if np.isfinite(lat).any() else 1.0] + [float(v) / 1e3 for v in
              (lp.get("max"), lp.get("p99")) if v is not None])
@@ -383,3 +383,8 @@ def _contact_plot(out: Path, cfg: Config, t: NDArray[np.float64], residual: NDAr
     name = _save(fig, out, "contact_timeline.png")
     plt.close(fig)
     return name
+
+
+def _ms_label(ms: float) -> str:
+    """A duration for a legend: ms to two decimals, or µs below 0.1 ms (a 3 µs p99 is not "0.00 ms")."""
+    return f"{ms:.2f} ms" if ms >= 0.1 else f"{ms * 1e3:.1f} µs"
