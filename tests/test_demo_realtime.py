@@ -96,8 +96,8 @@ def test_pin_scene_detects_lets_go_and_resumes(tmp_path: Path) -> None:
     assert c["detections"] >= 1 and c["false_detections"] == 0, c
     # after the touch, and while the press is still light: the arm either taps the hand first (detected 6-21 ms
     # after the touch) or presses into it slowly, and a slow press crosses the thresholds only once its force
-    # has built up (129-190 ms: 5 of 10 runs on an idle host, session 7's code alike; docs/safety.md "The pin
-    # scene"); the bound of 0.1 s this had failed on every such run. The force stays within ISO (below).
+    # has built up (129-190 ms: 5 of 10 runs on an idle host, session 7's code alike; docs/safety.md
+    # "Seen in the demo"); the bound of 0.1 s this had failed on every such run. The force stays within ISO (below).
     assert 0.0 <= c["first_detection_s"] - c["first_touch_s"] <= 0.3, c
     assert "retract" in c["reactions_seen"] and c["released_s"] is not None
     assert h["within_iso"], h["iso"]  # no quasi-static pinning force above the hand's limit
