@@ -61,6 +61,17 @@ def test_at_predicts_the_reference_without_moving_it() -> None:
         assert np.allclose(pred, [tr.update(t).copy() for t in ts], atol=1e-12)
 
 
+def test_joint_positions_many_is_joint_positions_per_configuration() -> None:
+    from controller.config import load_config
+    from controller.control.arm_model import ArmModel
+
+    arm = ArmModel.from_config(load_config().robot)
+    qs = np.random.default_rng(3).uniform(-1.0, 1.0, (7, 3))
+    many = arm.joint_positions_many(qs)
+    assert many.shape == (7, 4, 2)
+    assert np.allclose(many, [arm.joint_positions(q) for q in qs], atol=1e-12)
+
+
 def test_estimator_velocity_and_repeated_samples() -> None:
     est = JointEstimator(3, cutoff_hz=40.0)
     w = np.array([0.5, -0.3, 1.0])

@@ -59,6 +59,13 @@ class ArmModel:
         steps = self.lengths[:, None] * np.stack([-np.sin(theta), np.cos(theta)], axis=1)
         return np.vstack([self.base, self.base + np.cumsum(steps, axis=0)])
 
+    def joint_positions_many(self, qs: FloatArray) -> FloatArray:
+        """(k, n+1, 2): :meth:`joint_positions` at each of the configurations ``qs`` (k, n), in one pass."""
+        theta = np.cumsum(qs, axis=1)
+        steps = self.lengths[None, :, None] * np.stack([-np.sin(theta), np.cos(theta)], axis=2)
+        base = np.broadcast_to(np.asarray(self.base, dtype=float), (qs.shape[0], 1, 2))
+        return np.concatenate([base, base + np.cumsum(steps, axis=1)], axis=1)
+
     def link_centres(self, q: FloatArray) -> FloatArray:
         p = self.joint_positions(q)
         return 0.5 * (p[:-1] + p[1:])

@@ -93,6 +93,20 @@ YIELD_EVERY = 5
 """Cycles between two yield decisions when no new snapshot came (each is a look-ahead per moving track)."""
 
 
+def link_samples(arm: ArmModel, q: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """:data:`EVADE_SAMPLES` points along each link at ``q``: (their fractions along the link, the points
+    (n, EVADE_SAMPLES, 2), world x-y)."""
+    pts = arm.joint_positions(q)
+    s = np.linspace(0.0, 1.0, EVADE_SAMPLES)
+    return s, pts[:-1, None, :] + s[None, :, None] * (pts[1:] - pts[:-1])[:, None, :]
+
+
+def damped_step(jac: FloatArray, dx: FloatArray) -> FloatArray:
+    """The joint step that moves a point by ``dx`` (world x-y) through its 2 x n Jacobian ``jac``: damped least
+    squares (:data:`EVADE_DAMPING_M`), so that near a singularity the step shrinks instead of exploding."""
+    return np.asarray(jac.T @ np.linalg.solve(jac @ jac.T + EVADE_DAMPING_M ** 2 * np.eye(2), dx), dtype=float)
+
+
 def path_offset(arm: ArmModel, q: FloatArray, p: FloatArray, v: FloatArray
                 ) -> tuple[int, float, FloatArray, FloatArray] | None:
     """The arm's point nearest the line a body at ``p`` moving at ``v`` (world x-y, m and m/s) travels, among
@@ -102,9 +116,7 @@ def path_offset(arm: ArmModel, q: FloatArray, p: FloatArray, v: FloatArray
     if speed <= 0.0:
         return None
     u = np.asarray(v[:2], dtype=float) / speed
-    pts = arm.joint_positions(q)
-    s = np.linspace(0.0, 1.0, EVADE_SAMPLES)
-    x = pts[:-1, None, :] + s[None, :, None] * (pts[1:] - pts[:-1])[:, None, :]
+    s, x = link_samples(arm, q)
     r = x - np.asarray(p[:2], dtype=float)
     along = r @ u
     perp = r - along[..., None] * u
@@ -154,7 +166,7 @@ def evasion_step(arm: ArmModel, q: FloatArray, p: FloatArray, v: FloatArray, lea
         # the task already takes the point away from the body: carry on at full speed (a new segment would
         # start from rest, braking the arm where the body is going)
         return "away", None
-    dq = jac.T @ np.linalg.solve(jac @ jac.T + EVADE_DAMPING_M ** 2 * np.eye(2), clear_m * g)
+    dq = damped_step(jac, clear_m * g)
     big = float(np.max(np.abs(dq)))
     if big > max_rad > 0.0:
         dq *= max_rad / big
@@ -164,9 +176,7 @@ def evasion_step(arm: ArmModel, q: FloatArray, p: FloatArray, v: FloatArray, lea
 def nearest_arm_point(arm: ArmModel, q: FloatArray, p: FloatArray) -> tuple[int, float, FloatArray, float]:
     """The arm's point nearest ``p`` (world x-y, m) among :data:`EVADE_SAMPLES` points per link: (link,
     fraction along it, the point, its centre-line distance from ``p``)."""
-    pts = arm.joint_positions(q)
-    s = np.linspace(0.0, 1.0, EVADE_SAMPLES)
-    x = pts[:-1, None, :] + s[None, :, None] * (pts[1:] - pts[:-1])[:, None, :]
+    s, x = link_samples(arm, q)
     r = x - np.asarray(p[:2], dtype=float)
     dist = np.hypot(r[..., 0], r[..., 1])
     k = int(np.argmin(dist))
@@ -177,11 +187,7 @@ def nearest_arm_point(arm: ArmModel, q: FloatArray, p: FloatArray) -> tuple[int,
 def arm_clearance(arm: ArmModel, qs: FloatArray, pts: FloatArray) -> FloatArray:
     """(k,) the arm's clearance (segment distance minus half the link width, world x-y, m) at configurations
     ``qs`` (k, n) from the points ``pts`` (k, m, 2), the nearest link and point at each of the k."""
-    k = qs.shape[0]
-    theta = np.cumsum(qs, axis=1)
-    steps = arm.lengths[None, :, None] * np.stack([-np.sin(theta), np.cos(theta)], axis=2)
-    base = np.broadcast_to(np.asarray(arm.base, dtype=float), (k, 1, 2))
-    joints = np.concatenate([base, base + np.cumsum(steps, axis=1)], axis=1)
+    joints = arm.joint_positions_many(qs)
     a = joints[:, :-1, None, :]
     ab = (joints[:, 1:] - joints[:, :-1])[:, :, None, :]
     ap = pts[:, None, :, :] - a
@@ -210,7 +216,7 @@ def backoff_step(arm: ArmModel, q: FloatArray, p: FloatArray, v: FloatArray, t_r
     n = (x - p) / d
     jac = arm.point_jacobian(q, link, s)
     back = max(0.0, float(v @ n)) * t_r * n
-    return np.asarray(jac.T @ np.linalg.solve(jac @ jac.T + EVADE_DAMPING_M ** 2 * np.eye(2), back), dtype=float)
+    return damped_step(jac, back)
 
 
 def too_late_to_stop(distance_m: float, v_h: float, t_stop_s: float) -> bool:
