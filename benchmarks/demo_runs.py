@@ -31,14 +31,16 @@ def steal_s() -> float:
         return float("nan")
 
 
-def one(i: int, watchdog_ms: float, keep: Path | None) -> dict[str, Any]:
+def one(i: int, watchdog_ms: float, keep: Path | None, scene: str | None = None) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="softarm-demo-run-") as tmp:
         out = Path(tmp) / "demo"
         load0 = os.getloadavg()[0]
         steal0 = steal_s()
         t0 = time.monotonic()
-        p = subprocess.run([sys.executable, "-m", "softarm", "demo", "--out", str(out), "--watchdog-ms",
-                            str(watchdog_ms)], capture_output=True, text=True, timeout=600)
+        cmd = [sys.executable, "-m", "softarm", "demo", "--out", str(out), "--watchdog-ms", str(watchdog_ms)]
+        if scene is not None:
+            cmd += ["--scene", scene]
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
         wall = time.monotonic() - t0
         row: dict[str, Any] = {"run": i, "exit_code": p.returncode, "wall_s": round(wall, 1),
                                "load_before": round(load0, 2), "load_after": round(os.getloadavg()[0], 2)}
@@ -75,12 +77,13 @@ def main() -> int:
     ap.add_argument("--watchdog-ms", type=float, default=50.0)
     ap.add_argument("--json", type=Path, default=None, help="write the figures here")
     ap.add_argument("--keep-faulted", type=Path, default=None, help="copy the output of faulted runs here")
+    ap.add_argument("--scene", default=None, help="the demo's scene (softarm demo --scene); its default if unset")
     a = ap.parse_args()
     if a.keep_faulted is not None:
         a.keep_faulted.mkdir(parents=True, exist_ok=True)
     rows = []
     for i in range(a.runs):
-        r = one(i, a.watchdog_ms, a.keep_faulted)
+        r = one(i, a.watchdog_ms, a.keep_faulted, a.scene)
         rows.append(r)
         print(f"run {i + 1}/{a.runs}: exit {r['exit_code']} state {r.get('final_state')} reached "
               f"{r.get('all_reached')} contact {r.get('contact')} load {r['load_before']}->{r['load_after']} "
@@ -93,7 +96,9 @@ def main() -> int:
            "runs_without_vision_loss": sum(r.get("vision_lost") == 0 for r in rows),
            "vision_lost_total": sum(int(r.get("vision_lost") or 0) for r in rows),
            "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
-           "command": f"python benchmarks/demo_runs.py --runs {a.runs} --watchdog-ms {a.watchdog_ms:g}",
+           "scene": a.scene,
+           "command": f"python benchmarks/demo_runs.py --runs {a.runs} --watchdog-ms {a.watchdog_ms:g}"
+                      + (f" --scene {a.scene}" if a.scene else ""),
            "rows": rows}
     print(json.dumps({k: v for k, v in doc.items() if k != "rows"}))
     if a.json is not None:
