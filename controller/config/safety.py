@@ -75,7 +75,12 @@ class SafetyConfig:
                                                                     "with the task and standing")
     yield_min_speed_mps: float = spec(0.1, lo=0.0, hi=2.0, unit="m/s",
                                       doc="a tracked body slower than this is not yielded to (a standing body: the "
-                                          "C-Force keeps the arm off it)")
+                                          "C-Force keeps the arm off it), unless yield_near_standing")
+    yield_near_standing: bool = spec(False, doc="the yield also stands aside for a slower (standing) tracked body "
+                                                "once it is within S_p(0, 0) + Z_d of the arm, and then backs "
+                                                "the arm off to S_p(0, 0) from it: the C-Force alone can hold an "
+                                                "arm millimetres from a standing hand, inside its margin, where "
+                                                "it chatters (docs/safety.md)")
     human_speed_mps: float = spec(1.6, lo=0.0, hi=5.0, unit="m/s", doc="v_h when no approach speed is measured")
     processing_s: float = spec(0.015, lo=0.0, hi=1.0, unit="s",
                                doc="perception time per frame (mapping + C-Force prepare), part of T_r")

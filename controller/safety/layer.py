@@ -207,15 +207,17 @@ def yield_look_ahead(arm: ArmModel, q_go: FloatArray, q_stand: FloatArray, body:
     return float(c[:k].min()), float(c[k:].min())
 
 
-def backoff_step(arm: ArmModel, q: FloatArray, p: FloatArray, v: FloatArray, t_r: float) -> FloatArray:
+def backoff_step(arm: ArmModel, q: FloatArray, p: FloatArray, v: FloatArray, t_r: float,
+                 keep_m: float = 0.0) -> FloatArray:
     """The joint step that moves the arm's point nearest ``p`` back along the separation by what a body at
-    ``p`` moving at ``v`` closes in ``t_r`` (damped least squares through that point's Jacobian)."""
+    ``p`` moving at ``v`` closes in ``t_r``, or by what brings its clearance (centre-line distance less half the
+    link's width) up to ``keep_m`` if that is more (damped least squares through that point's Jacobian)."""
     link, s, x, d = nearest_arm_point(arm, q, p)
     if d < 1e-9:
         return np.zeros(len(q))
     n = (x - p) / d
     jac = arm.point_jacobian(q, link, s)
-    back = max(0.0, float(v @ n)) * t_r * n
+    back = max(0.0, float(v @ n) * t_r, keep_m - (d - 0.5 * float(arm.widths[link]))) * n
     return damped_step(jac, back)
 
 
@@ -315,7 +317,8 @@ class SafetyLayer:
         self._snap_stamp = 0.0
         self._evade_saved: FloatArray | None = None  # the task's target while evading (None: not evading)
         self._yield_saved: FloatArray | None = None  # the task's target while yielding to a body (None: not)
-        self._yield_body: tuple[FloatArray, FloatArray] | None = None  # the body yielded to (point, velocity)
+        # the body yielded to: its point, velocity and the clearance to back off to (0: by its closing alone)
+        self._yield_body: tuple[FloatArray, FloatArray, float] | None = None
         self._yield_stamp, self._yield_n = -1.0, 0
         self.yielding = False
 
@@ -581,9 +584,9 @@ class SafetyLayer:
         if on and self._yield_body is not None:
             if not was:
                 self._yield_saved = traj.target.copy()
-            p, v = self._yield_body
+            p, v, keep = self._yield_body
             traj.set_rate(1.0, now)
-            traj.hold(self._step_within_limits(q, backoff_step(self.arm, q, p, v, self.t_r)), now)
+            traj.hold(self._step_within_limits(q, backoff_step(self.arm, q, p, v, self.t_r, keep)), now)
         elif was:
             target = self._yield_saved
             self._yield_saved = None
@@ -593,8 +596,9 @@ class SafetyLayer:
         self.yielding = on
 
     def _yield_decide(self, now: float, q: FloatArray, traj: PointToPoint,
-                      yielding: bool) -> tuple[FloatArray, FloatArray] | None:
-        """The body to yield to now ((its nearest point now, its velocity), world x-y) or None."""
+                      yielding: bool) -> tuple[FloatArray, FloatArray, float] | None:
+        """The body to yield to now ((its nearest point now, its velocity), world x-y, and the clearance to back
+        off to) or None."""
         s = self.cfg
         taus = np.linspace(0.0, s.yield_horizon_s, YIELD_STEPS)
         if yielding and self._yield_saved is not None:  # going on = a new segment from the arm, from rest
@@ -608,13 +612,22 @@ class SafetyLayer:
         age = max(0.0, now - self._snap_stamp)
         for tr in self._tracks:
             v = np.asarray(tr.velocity[:2], dtype=float)
-            if float(np.hypot(v[0], v[1])) < s.yield_min_speed_mps:
-                continue  # a standing body: the C-Force keeps the arm off it
             body = np.array([tr.position[:2], tr.centroid[:2]], dtype=float) + age * v
+            if float(np.hypot(v[0], v[1])) < s.yield_min_speed_mps:
+                # a standing body: the C-Force keeps the arm off it — unless it is already this close
+                # (yield_near_standing): there the field's cells surround the arm's configuration and cancel,
+                # and a held reference leaves the arm chattering at it; back off to S_p(0, 0) and stay there
+                # while going on would come back within it
+                if not (s.yield_near_standing and tr.distance_m < need + s.sensor_uncertainty_m):
+                    continue
+                go, _stand = yield_look_ahead(self.arm, q_go, q_stand, body, v, taus)
+                if min(go, tr.distance_m) < need + (s.sensor_uncertainty_m if yielding else 0.0):
+                    return body[0], v, need
+                continue
             go, stand = yield_look_ahead(self.arm, q_go, q_stand, body, v, taus)
             if (go < need + s.sensor_uncertainty_m and stand >= go) if yielding else \
                     (go < need and stand > go + s.sensor_uncertainty_m):
-                return body[0], v
+                return body[0], v, 0.0
         return None
 
     def _pfl_scale(self, q: FloatArray) -> float:
