@@ -442,11 +442,12 @@ def test_yield_look_ahead_compares_going_on_with_standing() -> None:
     assert st_c <= 0.0 and st_c < go_c + 0.01  # coming straight at the arm: standing is no escape
 
 
-def _body_snap(pos: tuple[float, float], vel: tuple[float, float], distance: float = 0.2) -> SimpleNamespace:
+def _body_snap(pos: tuple[float, float], vel: tuple[float, float], distance: float = 0.2,
+               age: int = 10) -> SimpleNamespace:
     from controller.perception.cobstacle import BodyTrack
 
     tr = BodyTrack(1, (pos[0], pos[1], 0.0), (vel[0], vel[1], 0.0), 0.01, 0.05, (pos[0], pos[1] - 0.1, 0.0),
-                   distance, 1, None, 200, 10)
+                   distance, 1, None, 200, age)
     return SimpleNamespace(separation_m=distance, approach_mps=None, nearest_link=1, min_distance_m=distance,
                            scene_status=(), tracks=(tr,), stamp=0.0)
 
@@ -484,8 +485,8 @@ def test_yield_to_bodies_stands_aside_then_resumes_the_task() -> None:
 def test_yield_near_standing_backs_the_arm_off_a_standing_body_and_resumes() -> None:
     """safety.yield_near_standing: a standing body already inside S_p(0, 0) + Z_d of the arm, on the task's
     way: the reference backs the arm off it (towards S_p(0, 0) of clearance) instead of leaving it to the
-    C-Force, and the task comes back once the body is gone; the same body farther away, or with the switch
-    off (the default), changes nothing."""
+    C-Force, and the task comes back once the body is gone; the same body farther away, seen only for two
+    frames, or with the switch off (the default), changes nothing."""
     from controller.safety.layer import arm_clearance
 
     layer, traj = _layer(yield_to_bodies=True, yield_near_standing=True)
@@ -501,9 +502,11 @@ def test_yield_near_standing_backs_the_arm_off_a_standing_body_and_resumes() -> 
     assert traj.target[0] < 0.0 and backed == pytest.approx(need, abs=0.01)  # away from it, to S_p(0, 0)
     _run_layer(layer, traj, _snap(math.inf), 0.01)  # gone: the task again
     assert not layer.yielding and np.allclose(traj.target, task)
-    far, traj2 = _layer(yield_to_bodies=True, yield_near_standing=True)
-    _run_layer(far, traj2, _body_snap((-0.3, 0.45), (0.0, 0.0)), 0.05)
-    assert not far.yielding and np.allclose(traj2.target, task)
+    for snap in (_body_snap((-0.3, 0.45), (0.0, 0.0)),  # farther away
+                 _body_snap(p, (0.0, 0.0), distance=clear0, age=2)):  # a newborn track: its speed is no evidence
+        other, traj2 = _layer(yield_to_bodies=True, yield_near_standing=True)
+        _run_layer(other, traj2, snap, 0.05)
+        assert not other.yielding and np.allclose(traj2.target, task)
     off, traj3 = _layer(yield_to_bodies=True)
     assert not CFG.safety.yield_near_standing
     _run_layer(off, traj3, near, 0.05)

@@ -91,6 +91,9 @@ YIELD_STEPS = 11
 """Instants of the yield's look-ahead (0 to ``safety.yield_horizon_s``)."""
 YIELD_EVERY = 5
 """Cycles between two yield decisions when no new snapshot came (each is a look-ahead per moving track)."""
+NEAR_STANDING_MIN_FRAMES = 5
+"""Frames a track must have been seen before ``safety.yield_near_standing`` takes its low speed for standing:
+a newborn track has no velocity yet (0), whatever the body does."""
 
 
 def link_samples(arm: ArmModel, q: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -321,6 +324,7 @@ class SafetyLayer:
         self._yield_body: tuple[FloatArray, FloatArray, float] | None = None
         self._yield_stamp, self._yield_n = -1.0, 0
         self.yielding = False
+        self.backing_off = False  # yielding to a standing body near the arm (yield_near_standing): backing off
 
     @property
     def reacting(self) -> bool:
@@ -375,7 +379,7 @@ class SafetyLayer:
         if not self.reaction:
             self._saved_target = self._task_target(traj)
         self._evade_saved = self._yield_saved = None
-        self.yielding = False
+        self.yielding = self.backing_off = False
         self.last_event = ev
         self.events.append({"t": round(ev.t, 4), "link": ev.link + 1, "joint": ev.joint + 1,
                             "residual_nm": [round(x, 3) for x in ev.residual_nm], "reaction": self.cfg.reaction[0]})
@@ -447,7 +451,7 @@ class SafetyLayer:
             self.events.append({"t": None, "resumed": "move command"})
             self.reaction, self._resume_now, self._saved_target = "", False, None
         self._evade_saved = self._yield_saved = None
-        self.yielding = False
+        self.yielding = self.backing_off = False
 
     def _resume(self, now: float, q: FloatArray, traj: PointToPoint, why: str) -> None:
         self._resume_now = False
@@ -462,7 +466,7 @@ class SafetyLayer:
         """Forget reactions and the observer's history (after a stop, fault or reset)."""
         self.reaction, self._resume_now, self._saved_target = "", False, None
         self._evade_saved = self._yield_saved = None
-        self.yielding = False
+        self.yielding = self.backing_off = False
         self.detector.reset()
         if self.observer is not None:
             self.observer.reset()
@@ -481,7 +485,7 @@ class SafetyLayer:
         s = self.cfg
         return {"contact_detection": s.contact_detection, "reaction": list(s.reaction),
                 "reacting": self.reaction or None, "contact": self.detector.active, "ssm": self.ssm_state,
-                "yielding": self.yielding,
+                "yielding": self.yielding, "backing_off": self.backing_off,
                 "speed_scale": round(self.speed_scale, 3),
                 "reaction_time_s": round(self.t_r, 4), "events": list(self.events)[-10:],
                 "residual": self.stats.summary()}
@@ -587,6 +591,7 @@ class SafetyLayer:
             p, v, keep = self._yield_body
             traj.set_rate(1.0, now)
             traj.hold(self._step_within_limits(q, backoff_step(self.arm, q, p, v, self.t_r, keep)), now)
+            self.backing_off = keep > 0.0
         elif was:
             target = self._yield_saved
             self._yield_saved = None
@@ -594,6 +599,8 @@ class SafetyLayer:
                 traj.hold(q, now)
                 traj.move_to(target, now)
         self.yielding = on
+        if not on:
+            self.backing_off = False
 
     def _yield_decide(self, now: float, q: FloatArray, traj: PointToPoint,
                       yielding: bool) -> tuple[FloatArray, FloatArray, float] | None:
@@ -618,8 +625,9 @@ class SafetyLayer:
                 # (yield_near_standing): there the field's cells surround the arm's configuration and cancel,
                 # and a held reference leaves the arm chattering at it; back off to S_p(0, 0) and stay there
                 # while going on would come back within it
-                if not (s.yield_near_standing and tr.distance_m < need + s.sensor_uncertainty_m):
-                    continue
+                if not (s.yield_near_standing and tr.age >= NEAR_STANDING_MIN_FRAMES and
+                        tr.distance_m < need + s.sensor_uncertainty_m):
+                    continue  # (a young track's velocity is no evidence that the body stands)
                 go, _stand = yield_look_ahead(self.arm, q_go, q_stand, body, v, taus)
                 if min(go, tr.distance_m) < need + (s.sensor_uncertainty_m if yielding else 0.0):
                     return body[0], v, need

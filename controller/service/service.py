@@ -434,7 +434,9 @@ class ControllerService:
         if ev is not None:
             self._on_contact(ev, now)
         q_ref = self.trajectory.update(now)
-        if self.hold.active:  # protective stop: the hold point, never the reference running on
+        if self.safety.backing_off:  # away from a standing body at the arm: the hold would keep the arm
+            self.hold.unplace()     # where the field left it, millimetres from the body (docs/safety.md)
+        elif self.hold.active:  # protective stop: the hold point, never the reference running on
             q_ref = self.hold.point(q)
         q_ref_free = q_ref
         leash = self.cfg.control.cforce_leash_rad
