@@ -324,11 +324,15 @@ class SafetyLayer:
         self._yield_body: tuple[FloatArray, FloatArray, float] | None = None
         self._yield_stamp, self._yield_n = -1.0, 0
         self.yielding = False
-        self.backing_off = False  # yielding to a standing body near the arm (yield_near_standing): backing off
 
     @property
     def reacting(self) -> bool:
         return bool(self.reaction)
+
+    @property
+    def backing_off(self) -> bool:
+        """Yielding to a standing body near the arm (``yield_near_standing``): backing the arm off it."""
+        return self.yielding and self._yield_body is not None and self._yield_body[2] > 0.0
 
     # ------------------------------------------------------------------ per cycle
     def step(self, now: float, q: FloatArray, qd: FloatArray, p_ag: FloatArray, p_ant: FloatArray,
@@ -379,7 +383,7 @@ class SafetyLayer:
         if not self.reaction:
             self._saved_target = self._task_target(traj)
         self._evade_saved = self._yield_saved = None
-        self.yielding = self.backing_off = False
+        self.yielding = False
         self.last_event = ev
         self.events.append({"t": round(ev.t, 4), "link": ev.link + 1, "joint": ev.joint + 1,
                             "residual_nm": [round(x, 3) for x in ev.residual_nm], "reaction": self.cfg.reaction[0]})
@@ -451,7 +455,7 @@ class SafetyLayer:
             self.events.append({"t": None, "resumed": "move command"})
             self.reaction, self._resume_now, self._saved_target = "", False, None
         self._evade_saved = self._yield_saved = None
-        self.yielding = self.backing_off = False
+        self.yielding = False
 
     def _resume(self, now: float, q: FloatArray, traj: PointToPoint, why: str) -> None:
         self._resume_now = False
@@ -466,7 +470,7 @@ class SafetyLayer:
         """Forget reactions and the observer's history (after a stop, fault or reset)."""
         self.reaction, self._resume_now, self._saved_target = "", False, None
         self._evade_saved = self._yield_saved = None
-        self.yielding = self.backing_off = False
+        self.yielding = False
         self.detector.reset()
         if self.observer is not None:
             self.observer.reset()
@@ -591,7 +595,6 @@ class SafetyLayer:
             p, v, keep = self._yield_body
             traj.set_rate(1.0, now)
             traj.hold(self._step_within_limits(q, backoff_step(self.arm, q, p, v, self.t_r, keep)), now)
-            self.backing_off = keep > 0.0
         elif was:
             target = self._yield_saved
             self._yield_saved = None
@@ -599,8 +602,6 @@ class SafetyLayer:
                 traj.hold(q, now)
                 traj.move_to(target, now)
         self.yielding = on
-        if not on:
-            self.backing_off = False
 
     def _yield_decide(self, now: float, q: FloatArray, traj: PointToPoint,
                       yielding: bool) -> tuple[FloatArray, FloatArray, float] | None:
