@@ -123,9 +123,9 @@ def test_backing_off_a_standing_body_overrides_the_reference_hold() -> None:
             c0 = float(arm_clearance(svc.arm, q_before[None, :], p[None, None, :])[0])
             c1 = float(arm_clearance(svc.arm, q_after[None, :], p[None, None, :])[0])
             out[near] = (c0, c1, svc.safety.status()["backing_off"])
+            need = svc.safety.protective_distance(0.0, 0.0)  # S_p(0, 0) = C + Z_d + Z_r, what it backs off to
         finally:
             r.close()
-    need = 0.04  # S_p(0, 0) = C + Z_d + Z_r of the shipped safety settings
     c0, c1, backing = out[True]
     assert c0 < need <= c1 + 0.005 and backing, out  # backed off to S_p(0, 0) at least
     _c0, c1_off, backing_off = out[False]
