@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import signal
 import statistics
+import subprocess
+import sys
 import threading
 import time
 from collections import defaultdict
@@ -140,28 +143,44 @@ def test_cli_rejects_unknown_log_format_and_bad_duration(capsys: pytest.CaptureF
 
 @pytest.mark.realtime
 def test_cli_runs_the_real_plant_briefly(tmp_path: Path) -> None:
-    """`softarm sim plant` end to end with the pymunk plant: boards answer a controller on the bus."""
+    """`softarm sim plant` end to end with the pymunk plant, in a process of its own as on the robot PC
+    (its physics and board threads share that process's GIL, not pytest's), on a udp_hub bus: the boards
+    boot, answer a 500 Hz controller, and stop cleanly on Ctrl-C."""
     pytest.importorskip("pymunk")
-    from softarm.cli import main
+    from drivers.can.udp_hub import CanHub
 
-    cfg_file = tmp_path / "cfg.yaml"
-    ch = f"test-can-simplant-{next(_channels)}"
-    cfg_file.write_text(f"bus:\n  channel: {ch}\n", encoding="utf-8")
-    rc: list[int] = []
-    th = threading.Thread(target=lambda: rc.append(main(["sim", "plant", "--config", str(cfg_file),
-                                                         "--duration", "1.5", "--log", str(tmp_path / "r.asc")])))
-    th.start()
-    go = threading.Event()
-    go.set()
-    link = _controller(config_from_dict({"bus": {"channel": ch}}), 1.0, go)
-    th.join(20.0)
-    assert rc == [0]
+    with CanHub("127.0.0.1:0") as hub:
+        cfg = config_from_dict({"bus": {"interface": "udp_hub", "channel": hub.channel}})
+        cfg_file = tmp_path / "cfg.yaml"
+        cfg_file.write_text(f"bus:\n  interface: udp_hub\n  channel: '{hub.channel}'\n", encoding="utf-8")
+        proc = subprocess.Popen([sys.executable, "-m", "softarm", "sim", "plant", "--config", str(cfg_file),
+                                 "--duration", "60", "--log", str(tmp_path / "r.asc")], cwd=ROOT,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            bus = open_bus("udp_hub", hub.channel, cfg.bus.bitrate)
+            link = BoardLink(bus, layout_from_config(cfg))
+            deadline = time.monotonic() + 30.0  # the plant process imports numpy, pymunk, cantools first
+            while not (link.boards and all(b.alive for b in link.boards.values())):
+                assert proc.poll() is None and time.monotonic() < deadline, "the boards never sent a heartbeat"
+                link.poll(time.monotonic())
+                time.sleep(0.01)
+            link.send_nmt(NmtCommand.START)
+            operational = drive_boards(link, 1.0, 1.0 / cfg.loop.rate_hz)
+            bus.shutdown()
+        finally:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)  # the CLI's Ctrl-C: stop, flush the log, print the summary
+            out, err = proc.communicate(timeout=20)
+    assert proc.returncode == 0, err
+    assert "sim plant:" in out and "frames handled" in out, out
+    assert operational
     assert link.encoder is not None
     q = link.encoder.q  # agonist > antagonist on joints 0, 1 and the reverse on joint 2 (board_driver.SETPOINTS)
     assert q[0] > 0.1 and q[1] > 0.1 and q[2] < -0.1 and all(abs(x) < 1.05 for x in q)
-    # no bad frame; replies the board thread (sharing the GIL with the pymunk plant) sent too late are
-    # counted, not used (late_reply), and stay a minority
+    # no bad frame; a reply sent after the next SYNC is counted, not used (late_reply), and stays a minority
     c = link.counters
     assert all(pr is not None for pr in link.pressure), c
     assert c["crc"] + c["counter_repeat"] + c["unexpected_id"] + c["wrong_length"] == 0, c
     assert c["late_reply"] < 0.2 * c["rx_ok"], c
+    ids = {f.arbitration_id for f in can.LogReader(str(tmp_path / "r.asc"))}
+    assert {0x080, 0x18A, 0x701} <= ids  # SYNC, the encoder's feedback and a heartbeat, in the plant's own log
