@@ -254,6 +254,7 @@ safety:
   yield_horizon_s: 1.0
   yield_min_speed_mps: 0.1
   yield_near_standing: false
+  yield_near_moving: false
   human_speed_mps: 1.6
   processing_s: 0.015
   stopping_time_s: 0.5

@@ -32,6 +32,7 @@ from controller.perception.bodies import (
     PointFilter,
     Tracker,
     approach_speed,
+    body_velocity,
     capsule_nearest,
     closing_speed,
     fit_sphere,
@@ -363,6 +364,7 @@ def test_bodies_payload_is_strict_versioned_json(index_geom: tuple[object, objec
     raw = encode_bodies(snap, 1700000000.0, "cam0")
     doc = decode_bodies(raw)
     assert doc["v"] == 1 and doc["seq"] == 7 and doc["bodies"] == len(doc["tracks"]) >= 1
+    assert all(len(t["body_velocity_mps"]) == 3 for t in doc["tracks"])  # the body's own velocity, per track
     assert "NaN" not in raw.decode() and "Infinity" not in raw.decode()
     with pytest.raises(ValueError):
         decode_bodies(json.dumps({**doc, "v": 2}))
@@ -419,6 +421,27 @@ def test_approach_is_not_the_sliding_patch_s_velocity() -> None:
     assert a is not None and abs(a - 0.5) < 0.05, a
     t.centre_f = PointFilter()  # no centre filter running: the patch's own
     assert approach_speed(t, ref, segs, radii) == pytest.approx(patch_only, abs=1e-6)
+
+
+def test_body_velocity_of_a_standing_forearm_is_its_centroid_s_not_the_hopping_patch_s() -> None:
+    """A forearm standing still while the arm moves nearby: its nearest part changes from one end to the other
+    and back (the leading patch hops 7 cm, inside the gate), no sphere fits it. The patch's filter reads the
+    hops as motion; the body's velocity is its centroid's, ~0. Moving at 1 m/s, the body's velocity is ~1 m/s."""
+    for v in (np.zeros(3), np.array([-1.0, 0.0, 0.0])):
+        tr = Tracker(6.0, 0.3, 3)
+        speeds = []
+        for k in range(30):
+            body = np.array([0.3, 0.8, 0.0]) + v * k / 30
+            lead = body + (np.array([0.0, -0.07, 0.0]) if (k // 3) % 2 else np.zeros(3))
+            prev = tr.tracks[0].id if tr.tracks else 0
+            ((t, _m),) = tr.update([_meas(body, lead, {prev: 200} if prev else None)], k / 30)
+            if k >= 10:
+                speeds.append((float(np.linalg.norm(t.vel)), float(np.linalg.norm(body_velocity(t) - v))))
+        patch, err = np.array(speeds).T
+        assert t.id == 1 and not t.centre_f.current  # one track, no centre fitted
+        if not v.any():
+            assert patch.max() > 0.3, patch  # the hops read as motion by the patch's filter
+        assert err.max() < 0.08, err
 
 
 # ------------------------------------------------------------------ handover and young tracks (session 7)

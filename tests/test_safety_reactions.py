@@ -443,11 +443,12 @@ def test_yield_look_ahead_compares_going_on_with_standing() -> None:
 
 
 def _body_snap(pos: tuple[float, float], vel: tuple[float, float], distance: float = 0.2,
-               age: int = 10) -> SimpleNamespace:
+               age: int = 10, body_vel: tuple[float, float] | None = None) -> SimpleNamespace:
     from controller.perception.cobstacle import BodyTrack
 
     tr = BodyTrack(1, (pos[0], pos[1], 0.0), (vel[0], vel[1], 0.0), 0.01, 0.05, (pos[0], pos[1] - 0.1, 0.0),
-                   distance, 1, None, 200, age)
+                   distance, 1, None, 200, age,
+                   body_velocity=None if body_vel is None else (body_vel[0], body_vel[1], 0.0))
     return SimpleNamespace(separation_m=distance, approach_mps=None, nearest_link=1, min_distance_m=distance,
                            scene_status=(), tracks=(tr,), stamp=0.0)
 
@@ -511,3 +512,41 @@ def test_yield_near_standing_backs_the_arm_off_a_standing_body_and_resumes() -> 
     assert not CFG.safety.yield_near_standing
     _run_layer(off, traj3, near, 0.05)
     assert not off.yielding and np.allclose(traj3.target, task)
+
+
+def test_yield_reads_the_body_velocity_not_the_leading_patch_s() -> None:
+    """The yield decides on the track's body velocity where it has one: the body that makes it stand aside
+    when it moves (test above), with a patch velocity that says so but a body velocity of 0 (its nearest part
+    changing as the arm moves, docs/perception.md "Body velocity"), is a standing body 20 cm away: no yield."""
+    layer, traj = _layer(yield_to_bodies=True)
+    _run_layer(layer, traj, _body_snap((-0.25, 0.2), (0.0, 0.5)), 0.1)
+    assert layer.yielding
+    layer, traj = _layer(yield_to_bodies=True)
+    task = traj.target.copy()
+    _run_layer(layer, traj, _body_snap((-0.25, 0.2), (0.0, 0.5), body_vel=(0.0, 0.0)), 0.1)
+    assert not layer.yielding and np.allclose(traj.target, task)
+
+
+def test_yield_near_moving_backs_the_arm_off_a_body_that_follows_it() -> None:
+    """safety.yield_near_moving (with yield_near_standing): a body inside S_p(0, 0) + Z_d of the arm that
+    follows it as the task turns it away: going on is no worse than standing, so the plain yield lets the task
+    go on (the arm leashed to its reference, the body pushing through the field); with the switch the
+    reference backs the arm off it, to S_p(0, 0) and more."""
+    from controller.safety.layer import arm_clearance
+
+    p, v = (-0.04, 0.45), (0.4, 0.0)  # beside link 2 on -x, following the arm to +x
+    for on in (False, True):
+        layer, traj = _layer(yield_to_bodies=True, yield_near_standing=True, yield_near_moving=on)
+        traj.move_to((-0.8, 0.0, 0.0), 0.0)  # the task turns the arm to +x, away from the body
+        task = traj.target.copy()
+        clear0 = float(arm_clearance(layer.arm, np.zeros((1, 3)), np.array([[p]]))[0])
+        need = layer.protective_distance(0.0, 0.0)
+        assert 0.0 < clear0 < need
+        _run_layer(layer, traj, _body_snap(p, v, distance=clear0), 0.05)
+        if not on:
+            assert not layer.yielding and np.allclose(traj.target, task)
+            continue
+        assert layer.yielding and layer.backing_off
+        backed = float(arm_clearance(layer.arm, traj.target[None, :], np.array([[p]]))[0])
+        assert traj.target[0] < 0.0 and backed >= need - 0.01, (traj.target, backed)
+    assert not CFG.safety.yield_near_moving  # off by default

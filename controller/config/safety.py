@@ -81,6 +81,11 @@ class SafetyConfig:
                                                 "the arm off to S_p(0, 0) from it: the C-Force alone can hold an "
                                                 "arm millimetres from a standing hand, inside its margin, where "
                                                 "it chatters (docs/safety.md)")
+    yield_near_moving: bool = spec(False, doc="with yield_near_standing: a moving tracked body within S_p(0, 0) + "
+                                              "Z_d of the arm is backed off from too (by what it closes in T_r, "
+                                              "and to S_p(0, 0)), not only one the task drives the arm into: "
+                                              "the held reference and its leash let a slow body that follows "
+                                              "the arm push through the field (docs/safety.md)")
     human_speed_mps: float = spec(1.6, lo=0.0, hi=5.0, unit="m/s", doc="v_h when no approach speed is measured")
     processing_s: float = spec(0.015, lo=0.0, hi=1.0, unit="s",
                                doc="perception time per frame (mapping + C-Force prepare), part of T_r")

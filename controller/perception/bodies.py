@@ -456,6 +456,18 @@ def approach_speed(t: _Track, ref: FloatArray, segs: FloatArray, radii: FloatArr
     return a if b is None or c is None else sorted((a, b, c))[1]  # (np.median costs 50 us here)
 
 
+def body_velocity(t: _Track) -> FloatArray:
+    """The body's velocity: per axis the median of the leading patch's, the fitted centre's and the centroid's
+    filters where the other two run (each fails in its own way, see :func:`approach_speed`); where no centre is
+    fitted (a forearm is no sphere) the centroid's once it runs — the patch slides along a body whose nearest
+    part changes as the arm moves, the whole silhouette's centroid does not; else the patch's."""
+    if t.centroid_f.hits < 3 or t.centroid_f.misses:
+        return t.vel
+    if not t.centre_f.current:
+        return t.centroid_f.vel
+    return np.median(np.stack((t.vel, t.centre_f.vel, t.centroid_f.vel)), axis=0)
+
+
 def greedy(cands: Iterable[tuple[float, int, int]], used_t: set[int], used_m: set[int]) -> Iterator[tuple[int, int]]:
     """Greedy assignment: of the candidate (cost, track, measurement) triples, cheapest first, the pairs whose
     track and measurement are both still free (``used_t`` / ``used_m`` take them as they are yielded)."""
@@ -859,6 +871,7 @@ class BodyPerception:
             # toward the axis of the link the measured nearest point is nearest to (the reported link): near a
             # joint the centre can be nearer the other link's axis, the two being about equally far there
             approach = approach_speed(t, ref, segs[lk:lk + 1], radii[lk:lk + 1], self.cfg.approach_sigma_max_mps)
+            bv = body_velocity(t)
             tracks.append(BodyTrack(
                 id=t.id, position=(float(pos[0]), float(pos[1]), float(pos[2])),
                 velocity=(float(v[0]), float(v[1]), float(v[2])),
@@ -867,7 +880,8 @@ class BodyPerception:
                 centroid=(float(pos[0] + t.nearest[0]), float(pos[1] + t.nearest[1]), float(pos[2] + t.nearest[2])),
                 distance_m=d, nearest_link=lk,
                 approach_mps=approach, pixels=t.pixels, age=t.age, missed=t.missed,
-                approach_sigma_mps=float(math.sqrt(t.vv_seen)) if t.hits >= 2 else None))
+                approach_sigma_mps=float(math.sqrt(t.vv_seen)) if t.hits >= 2 else None,
+                body_velocity=(float(bv[0]), float(bv[1]), float(bv[2]))))
         tracks.sort(key=lambda b: b.distance_m)
         stats["bodies"] = float(len(tracks))
         if tracks:

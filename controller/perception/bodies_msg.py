@@ -36,6 +36,7 @@ def bodies_doc(snap: CObstacleSnapshot, wall_stamp: float, camera: str) -> dict[
                     "sigma_position_m": _f(t.sigma_pos_m), "sigma_velocity_mps": _f(t.sigma_vel_mps, 3),
                     "centroid_m": _v(t.centroid), "distance_m": _f(t.distance_m), "nearest_link": t.nearest_link,
                     "approach_mps": _f(t.approach_mps, 3), "approach_sigma_mps": _f(t.approach_sigma_mps, 3),
+                    "body_velocity_mps": None if t.body_velocity is None else _v(t.body_velocity, 3),
                     "pixels": t.pixels, "age": t.age, "missed": t.missed}
                    for t in snap.tracks],
     }

@@ -619,7 +619,7 @@ class SafetyLayer:
         need = self.protective_distance(0.0, 0.0)
         age = max(0.0, now - self._snap_stamp)
         for tr in self._tracks:
-            v = np.asarray(tr.velocity[:2], dtype=float)
+            v = np.asarray((tr.velocity if tr.body_velocity is None else tr.body_velocity)[:2], dtype=float)
             body = np.array([tr.position[:2], tr.centroid[:2]], dtype=float) + age * v
             if float(np.hypot(v[0], v[1])) < s.yield_min_speed_mps:
                 # a standing body: the C-Force keeps the arm off it — unless it is already this close
@@ -633,6 +633,9 @@ class SafetyLayer:
                 if min(go, tr.distance_m) < need + (s.sensor_uncertainty_m if yielding else 0.0):
                     return body[0], v, need
                 continue
+            if s.yield_near_standing and s.yield_near_moving and tr.age >= NEAR_STANDING_MIN_FRAMES and \
+                    tr.distance_m < need + s.sensor_uncertainty_m:
+                return body[0], v, need  # a body this close, moving: back off from it whatever the task does
             go, stand = yield_look_ahead(self.arm, q_go, q_stand, body, v, taus)
             if (go < need + s.sensor_uncertainty_m and stand >= go) if yielding else \
                     (go < need and stand > go + s.sensor_uncertainty_m):

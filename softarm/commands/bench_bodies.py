@@ -16,6 +16,10 @@ sweeping its workspace. Measured:
 - false bodies: 60 s at 30 Hz with the arm moving through its whole workspace and no one in the cell:
   frames with a body.
 - a hand resting on the table: frames in which it is (still) a body.
+- body velocity (``BodyTrack.body_velocity``, what the safety layer's yield reads) against the leading
+  patch's ``velocity``, from a track's 5th frame on: the vector error on the approach runs above, and on
+  standing bodies (a hand and forearm still, 0.1-0.6 m from an arm moving at up to 1 rad/s per joint, so
+  that their nearest part changes): the speed read (truth 0), p50/p95/max and frames above 0.1 m/s.
 
 Writes benchmarks/bodies.json with --json.
 """
@@ -92,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
     # ------------------------------------------------------------------ separation and approach speed
     sep_err: list[float] = []
     approach: dict[str, list[float]] = {}
+    vel_err: dict[str, dict[str, list[float]]] = {}  # per speed: "body" / "patch" vector error, from age 5
     withheld: dict[str, int] = {}
     under: dict[str, int] = {}
     frames_run, frames_more_tracks = 0, 0
@@ -99,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
         errs: list[float] = []
         key = f"{speed:g}"
         withheld[key] = under[key] = 0
+        vel_err[key] = {"body": [], "patch": []}
         for _ in range(args.runs):
             m = fresh()
             q = rng.uniform(-0.8 * arm.limits, 0.8 * arm.limits)
@@ -121,6 +127,11 @@ def run(args: argparse.Namespace) -> int:
                 frames_more_tracks += int(len(snap.tracks) > 1)  # one body in the cell
                 if truth <= 1.0 and snap.separation_m is not None and np.isfinite(snap.separation_m):
                     sep_err.append(abs(snap.separation_m - truth))
+                if snap.tracks and snap.tracks[0].age >= 5 and snap.tracks[0].body_velocity is not None:
+                    v_true = speed * u
+                    vel_err[key]["body"].append(float(np.linalg.norm(np.subtract(snap.tracks[0].body_velocity,
+                                                                                 v_true))))
+                    vel_err[key]["patch"].append(float(np.linalg.norm(np.subtract(snap.tracks[0].velocity, v_true))))
                 if snap.tracks and snap.tracks[0].age >= 3:
                     if snap.approach_mps is None:  # uncertain: unknown to the consumers (docs/perception.md)
                         withheld[key] += 1
@@ -159,6 +170,31 @@ def run(args: argparse.Namespace) -> int:
         total += 1
         on_table += int(snap.bodies >= 1)
 
+    # ------------------------------------------------------------------ standing bodies (after the rest: the
+    # figures above keep their draws)
+    standing: dict[str, list[float]] = {"body": [], "patch": []}
+    for _ in range(args.runs):
+        m = fresh()
+        q = rng.uniform(-0.8 * arm.limits, 0.8 * arm.limits)
+        goal = rng.uniform(-0.8 * arm.limits, 0.8 * arm.limits)
+        segs = arm_segments(arm, q)
+        i = int(rng.integers(3))
+        near = segs[i][0] + rng.uniform(0.2, 0.9) * (segs[i][1] - segs[i][0])
+        ang = rng.uniform(0, 2 * np.pi)
+        u = np.array([np.cos(ang), np.sin(ang), 0.0])
+        hand = near + rng.uniform(0.15, 0.65) * u + np.array([0.0, 0.0, rng.uniform(-0.05, 0.1)])
+        elbow = hand + 0.25 * u
+        sim.scene = Scene([*static, Sphere(tuple(hand), 0.045), Capsule(tuple(hand), tuple(elbow), 0.04)])
+        for k in range(40):
+            q = q + np.clip(goal - q, -1.0 / rate, 1.0 / rate)
+            truth, _tp = true_sep(q, hand, elbow)
+            if truth < 0.03:
+                break
+            snap = m.update(sim.render_metres(q).astype(np.float32), q, stamp=k / rate)
+            if snap.tracks and snap.tracks[0].age >= 5 and snap.tracks[0].body_velocity is not None:
+                standing["body"].append(float(np.linalg.norm(snap.tracks[0].body_velocity)))
+                standing["patch"].append(float(np.linalg.norm(snap.tracks[0].velocity)))
+
     def pct(a: list[float]) -> dict[str, float | None]:
         if not a:
             return {"p50": None, "p95": None, "p99": None, "max": None, "n": 0}
@@ -175,6 +211,11 @@ def run(args: argparse.Namespace) -> int:
                                                 "under_by_0.15": under[k], "withheld": withheld[k]}
                                             for k, v in approach.items()},
         "approach_frames": frames_run, "approach_frames_more_tracks_than_bodies": frames_more_tracks,
+        "body_velocity_error_mps_from_frame_5": {
+            k: {w: {**pct(e), "above_0.15": sum(x > 0.15 for x in e)} for w, e in d.items()}
+            for k, d in vel_err.items()},
+        "standing_body_speed_mps_from_frame_5": {w: {**pct(e), "above_0.1": sum(x > 0.1 for x in e)}
+                                                  for w, e in standing.items()},
         "false_bodies": {"seconds": args.seconds, "frames": frames, "frames_with_a_body": false_frames,
                          "max_bodies": max_bodies, "frames_with_status": status_frames},
         "hand_on_table": {"frames": total, "frames_as_body": on_table},
