@@ -250,11 +250,11 @@ safety:
   evade_clear_m: 0.15
   evade_min_speed_mps: 0.3
   evade_max_rad: 0.5
-  yield_to_bodies: false
+  yield_to_bodies: true
   yield_horizon_s: 1.0
   yield_min_speed_mps: 0.1
-  yield_near_standing: false
-  yield_near_moving: false
+  yield_near_standing: true
+  yield_near_moving: true
   human_speed_mps: 1.6
   processing_s: 0.015
   stopping_time_s: 0.5

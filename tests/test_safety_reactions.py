@@ -273,6 +273,8 @@ def test_check_config_warns_about_disabled_safety_functions(tmp_path: Path) -> N
                  stiffness=replace(CFG.stiffness, policy="cf_vst"),
                  safety=replace(CFG.safety, ssm=True, pfl=True, preemptive_stiffness=True))
     assert safety_warnings(on) == []
+    for key in ("yield_to_bodies", "yield_near_standing", "yield_near_moving"):  # on by default: a warning
+        assert any(key in x for x in safety_warnings(replace(on, safety=replace(on.safety, **{key: False})))), key
     off = replace(on, safety=replace(on.safety, contact_detection=False, ssm=False))
     w = safety_warnings(off)
     assert any("contact_detection" in x for x in w) and not any("safety.ssm" in x for x in w)
@@ -303,7 +305,9 @@ def test_strike_bound_two_mass_model() -> None:
 
 def test_shipped_defaults_are_the_measured_safe_ones() -> None:
     """The embedded defaults (= config/default.yaml) are the hand experiments' field, gains and policy, with
-    perception and contact detection on, and check without a warning; the paper's set-up is stated apart."""
+    perception, contact detection and the yield on, and check without a warning once a static scene is
+    configured; the paper's set-up is stated apart."""
+    from controller.config.perception import StaticBoxConfig
     from controller.safety.config_check import safety_warnings
     from sim.experiments.hand_scenario import POLICIES, hand_config
     from sim.experiments.paper import PAPER_KEYS, paper_config
@@ -316,7 +320,12 @@ def test_shipped_defaults_are_the_measured_safe_ones() -> None:
     for key in HAND_CONFIG_KEYS:
         sec, name = key.split(".")
         assert getattr(getattr(d, sec), name) == getattr(getattr(exp, sec), name), key
-    assert d.perception.enabled and d.safety.contact_detection and safety_warnings(d) == []
+    assert d.perception.enabled and d.safety.contact_detection and d.safety.yield_to_bodies
+    # the one warning left is the deployment's first step: no static scene yet (softarm background learn)
+    assert [w.split(" (")[0] for w in safety_warnings(d)] == ["no static scene for camera(s) cam0"]
+    boxed = replace(d, perception=replace(d.perception, static_boxes=(StaticBoxConfig("table", (-1.0, -1.0, -0.5),
+                                                                                     (1.0, -0.1, 0.5)),)))
+    assert safety_warnings(boxed) == []
     paper = paper_config(d)
     assert not paper.cforce.taper and paper.stiffness.policy == "max" and not paper.safety.contact_detection
     w = safety_warnings(replace(paper, safety=replace(paper.safety, contact_detection=True)))
@@ -398,18 +407,18 @@ def test_evasion_step_moves_the_point_off_the_bodys_path_or_carries_on() -> None
 def test_ssm_evade_moves_off_a_moving_bodys_path_then_back_to_the_task() -> None:
     """safety.ssm_evade: where SSM would stop the arm for a moving body, the reference moves it off the body's
     path ('evade', full rate) or carries on when the task already takes it away ('away'); a slow body still
-    gets the protective stop; once clear, the task's target comes back."""
-    layer, traj = _layer(ssm=True, pfl=False, ssm_evade=True)
+    gets the protective stop; once clear, the task's target comes back (the yield off: SSM alone)."""
+    layer, traj = _layer(ssm=True, pfl=False, yield_to_bodies=False, ssm_evade=True)
     task = traj.target.copy()  # (0.8, 0, 0): the arm (at q = 0, straight up) turns left, its points go -x
     _run_layer(layer, traj, _track_snap(0.3, (-0.45, 0.45), (1.0, 0.0)), 0.1)  # from the left, against it
     assert layer.ssm_state == "evade" and layer.speed_scale == 1.0 and traj.rate == 1.0
     assert traj.target[0] < 0.0  # turning right: link 2's point moves +x, away from where the body goes
     _run_layer(layer, traj, _snap(math.inf), 0.1)  # gone: back to the task
     assert np.allclose(traj.target, task) and layer.ssm_state == "clear"
-    layer, traj = _layer(ssm=True, pfl=False, ssm_evade=True)
+    layer, traj = _layer(ssm=True, pfl=False, yield_to_bodies=False, ssm_evade=True)
     _run_layer(layer, traj, _track_snap(0.3, (0.45, 0.45), (-1.0, 0.0)), 0.1)  # from the right: task runs away
     assert layer.ssm_state == "away" and np.allclose(traj.target, task) and layer.speed_scale == 1.0
-    layer, traj = _layer(ssm=True, pfl=False, ssm_evade=True)
+    layer, traj = _layer(ssm=True, pfl=False, yield_to_bodies=False, ssm_evade=True)
     _run_layer(layer, traj, _track_snap(0.1, (-0.2, 0.45), (0.1, 0.0)), 0.1)  # slow: the stop stands
     assert layer.ssm_state == "stop" and layer.speed_scale == 0.0 and np.allclose(traj.target, task)
     off, traj2 = _layer(ssm=True, pfl=False)  # off by default: SSM stops
@@ -457,7 +466,7 @@ def test_yield_to_bodies_stands_aside_then_resumes_the_task() -> None:
     """safety.yield_to_bodies: a body whose path the task would take the arm into: the reference stands where
     the arm is (the task's target kept for a contact reaction) and the task comes back once the body is gone;
     a body the task turns away from, a standing one and one that standing would not escape change nothing;
-    off by default."""
+    on by default."""
     from controller.safety.contact import ContactEvent
 
     layer, traj = _layer(yield_to_bodies=True)
@@ -477,8 +486,8 @@ def test_yield_to_bodies_stands_aside_then_resumes_the_task() -> None:
         traj2.move_to(target, 0.0)
         _run_layer(other, traj2, snap, 0.1)
         assert not other.yielding and np.allclose(traj2.target, target)
-    off, traj3 = _layer()  # off by default
-    assert not CFG.safety.yield_to_bodies
+    assert CFG.safety.yield_to_bodies  # on by default (docs/safety.md "Shipped defaults")
+    off, traj3 = _layer(yield_to_bodies=False)
     _run_layer(off, traj3, rising, 0.1)
     assert not off.yielding and np.allclose(traj3.target, task)
 
@@ -487,7 +496,7 @@ def test_yield_near_standing_backs_the_arm_off_a_standing_body_and_resumes() -> 
     """safety.yield_near_standing: a standing body already inside S_p(0, 0) + Z_d of the arm, on the task's
     way: the reference backs the arm off it (towards S_p(0, 0) of clearance) instead of leaving it to the
     C-Force, and the task comes back once the body is gone; the same body farther away, seen only for two
-    frames, or with the switch off (the default), changes nothing."""
+    frames, or with the switch off, changes nothing."""
     from controller.safety.layer import arm_clearance
 
     layer, traj = _layer(yield_to_bodies=True, yield_near_standing=True)
@@ -508,8 +517,8 @@ def test_yield_near_standing_backs_the_arm_off_a_standing_body_and_resumes() -> 
         other, traj2 = _layer(yield_to_bodies=True, yield_near_standing=True)
         _run_layer(other, traj2, snap, 0.05)
         assert not other.yielding and np.allclose(traj2.target, task)
-    off, traj3 = _layer(yield_to_bodies=True)
-    assert not CFG.safety.yield_near_standing
+    assert CFG.safety.yield_near_standing  # on by default
+    off, traj3 = _layer(yield_to_bodies=True, yield_near_standing=False)
     _run_layer(off, traj3, near, 0.05)
     assert not off.yielding and np.allclose(traj3.target, task)
 
@@ -549,4 +558,4 @@ def test_yield_near_moving_backs_the_arm_off_a_body_that_follows_it() -> None:
         assert layer.yielding and layer.backing_off
         backed = float(arm_clearance(layer.arm, traj.target[None, :], np.array([[p]]))[0])
         assert traj.target[0] < 0.0 and backed >= need - 0.01, (traj.target, backed)
-    assert not CFG.safety.yield_near_moving  # off by default
+    assert CFG.safety.yield_near_moving  # on by default

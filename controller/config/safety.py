@@ -66,7 +66,7 @@ class SafetyConfig:
                                       doc="a tracked body slower than this is not evaded: SSM stops for it")
     evade_max_rad: float = spec(0.5, lo=0.0, hi=2.0, unit="rad",
                                 doc="largest evasion step (joint space, the largest joint)")
-    yield_to_bodies: bool = spec(False, doc="the reference stands aside for a moving tracked body: when going on "
+    yield_to_bodies: bool = spec(True, doc="the reference stands aside for a moving tracked body: when going on "
                                             "with the task would bring the arm within S_p(0, 0) of the body's "
                                             "constant-velocity prediction over yield_horizon_s and standing keeps "
                                             "more clearance, the reference stands where the arm is (backed off "
@@ -76,12 +76,12 @@ class SafetyConfig:
     yield_min_speed_mps: float = spec(0.1, lo=0.0, hi=2.0, unit="m/s",
                                       doc="a tracked body slower than this is not yielded to (a standing body: the "
                                           "C-Force keeps the arm off it), unless yield_near_standing")
-    yield_near_standing: bool = spec(False, doc="the yield also stands aside for a slower (standing) tracked body "
+    yield_near_standing: bool = spec(True, doc="the yield also stands aside for a slower (standing) tracked body "
                                                 "once it is within S_p(0, 0) + Z_d of the arm, and then backs "
                                                 "the arm off to S_p(0, 0) from it: the C-Force alone can hold an "
                                                 "arm millimetres from a standing hand, inside its margin, where "
                                                 "it chatters (docs/safety.md)")
-    yield_near_moving: bool = spec(False, doc="with yield_near_standing: a moving tracked body within S_p(0, 0) + "
+    yield_near_moving: bool = spec(True, doc="with yield_near_standing: a moving tracked body within S_p(0, 0) + "
                                               "Z_d of the arm is backed off from too (by what it closes in T_r, "
                                               "and to S_p(0, 0)), not only one the task drives the arm into: "
                                               "the held reference and its leash let a slow body that follows "

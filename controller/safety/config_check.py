@@ -4,7 +4,8 @@ measurement each default rests on).
 
 Warnings name what a configuration turns off that the shipped defaults have on; :func:`safety_notes` names the
 functions the defaults themselves leave off for a measured reason (SSM, PFL, pre-emptive softening), so the
-default configuration checks without a warning and an operator still reads what is not there.
+default configuration checks without a warning once its static scene is known (configured boxes or a learned
+background: the one warning a fresh install gets) and an operator still reads what is not there.
 """
 
 from __future__ import annotations
@@ -28,13 +29,23 @@ def safety_warnings(cfg: Config) -> list[str]:
                    "limiting or pre-emptive softening (the camera is not used)")
     else:
         out.extend(_avoidance_warnings(cfg))
+        if not s.yield_to_bodies:
+            out.append("safety.yield_to_bodies is off: the task's reference drives the arm on towards a body it "
+                       "is predicted to meet, and the arm settles where the C-Force balances the pull")
+        elif not (s.yield_near_standing and s.yield_near_moving):
+            off = [k for k, v in (("yield_near_standing", s.yield_near_standing),
+                                  ("yield_near_moving", s.yield_near_moving)) if not v]
+            out.append(f"safety.{' and '.join(off)} off: a body already within S_p(0, 0) + Z_d of the arm is "
+                       "left to the C-Force, which can hold the arm millimetres from it (or let one that follows "
+                       "the arm push through)")
         if (s.ssm or s.pfl or s.preemptive_stiffness or s.yield_to_bodies) and not per.static_boxes:
             missing = [c.name for c in cfg.cameras if not background_path(per, c).is_file()]
             if missing:
                 out.append(f"no static scene for camera(s) {', '.join(missing)} (perception.static_boxes empty, no "
-                           "learned background file): every seen point counts as a body, the table too, and SSM "
-                           "keeps the arm in a protective stop (and the yield treats the table as a body); configure "
-                           "static_boxes or run softarm background learn")
+                           "learned background file): every seen point counts as a body, the table too: SSM "
+                           "keeps the arm in a protective stop, and the yield backs the arm off the table wherever "
+                           "the task comes within S_p(0, 0) + Z_d of it; configure static_boxes or run softarm "
+                           "background learn")
     if cfg.stiffness.policy in ("max", "constant"):
         out.append(f"stiffness.policy is {cfg.stiffness.policy}: the arm does not soften near a person "
                    "(cf_vst or combined do)")

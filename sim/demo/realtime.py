@@ -77,7 +77,8 @@ def choose_processes(requested: str) -> tuple[str, str]:
 def demo_config(cfg: Config, mode: str, listen: str, hub: str = "", scene: str = "avoid",
                 watchdog_ms: float | None = None) -> Config:
     """The demo's config: perception on, the hand experiment's C-Force, CF-VST 30-100 %, 1 kHz physics.
-    Scene "pin": the C-Force off (perception stays on: the separation the automatic resume waits for).
+    Scene "pin": the C-Force and the yield off (perception stays on: the separation the automatic resume waits
+    for).
     ``watchdog_ms``: feedback timeout and board watchdog (default :data:`WATCHDOG_TIMEOUT_MS` for both)."""
     from sim.experiments.hand_scenario import hand_config
 
@@ -101,8 +102,9 @@ def demo_config(cfg: Config, mode: str, listen: str, hub: str = "", scene: str =
     # sim/boards/realtime.py, plus the observer's bridging of feedback gaps and the detector's multi-sample
     # confirmation against the bus jitter that remains (docs/safety.md, "In real time").
     safety = cfg.safety
-    if scene == "pin":
+    if scene == "pin":  # the arm must drive into the standing hand: no avoidance, no yield to the hand either
         cfg = replace(cfg, cforce=replace(cfg.cforce, method="none"))
+        safety = replace(safety, yield_to_bodies=False)
     return replace(cfg, bus=bus, boards=boards, control=ctl, plant=plant, perception=per, safety=safety,
                    stiffness=replace(cfg.stiffness, policy="cf_vst", min_pct=30.0, max_pct=100.0),
                    zenoh=replace(cfg.zenoh, listen=(listen,), connect=()))

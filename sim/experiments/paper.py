@@ -4,7 +4,7 @@ defaults").
 
 The paper's field is untapered with a small K_S and clamp, the Arimoto PD pulls without leash or extra
 damping along F_R, the stiffness is MAX (68-100 % when a row picks a VST policy, K2 1), and nothing beyond
-the C-Force and the stiffness policy acts: no contact detection, SSM, PFL or pre-emptive softening.
+the C-Force and the stiffness policy acts: no contact detection, SSM, PFL, pre-emptive softening or yield.
 Experiments that reproduce the paper call :func:`paper_config` on whatever configuration they are given, so
 a change of the defaults no longer moves their rows.
 """
@@ -32,6 +32,7 @@ PAPER_KEYS: dict[str, Any] = {
     "safety.ssm": False,
     "safety.pfl": False,
     "safety.preemptive_stiffness": False,
+    "safety.yield_to_bodies": False,
 }
 
 
