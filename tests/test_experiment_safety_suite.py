@@ -84,3 +84,16 @@ def test_compare_bins_and_targets(tmp_path: Path) -> None:
 def test_quasi_static_over_uses_each_regions_limit() -> None:
     row = {"iso": {"hand": {"quasi_static_peak_n": 150.0}, "forearm": {"quasi_static_peak_n": 150.0}}}
     assert quasi_static_over(row) == ["hand"]  # hand 140 N, forearm 160 N
+
+
+def test_safety_variants_with_a_camera_kill_are_refused_not_dropped(tmp_path: Path,
+                                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    """--safety runs no camera-killed twins: asked for both, the suite refuses (exit 2, says what to do)
+    instead of running the variants without the kill; nothing is written."""
+    from softarm.cli import main
+
+    out = tmp_path / "s"
+    rc = main(["experiment", "suite", "--out", str(out), "--seeds", "1", "--safety", "yield,detect",
+               "--camera-kill-before", "0.5", "--workers", "1"])
+    assert rc == 2 and "--params" in capsys.readouterr().err
+    assert not out.exists() or not any(out.iterdir())

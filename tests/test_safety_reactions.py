@@ -559,3 +559,21 @@ def test_yield_near_moving_backs_the_arm_off_a_body_that_follows_it() -> None:
         backed = float(arm_clearance(layer.arm, traj.target[None, :], np.array([[p]]))[0])
         assert traj.target[0] < 0.0 and backed >= need - 0.01, (traj.target, backed)
     assert CFG.safety.yield_near_moving  # on by default
+
+
+def test_yield_leaves_stale_tracks_to_the_vision_lost_fallback() -> None:
+    """A snapshot older than perception.stale_after_ms (the camera died): the yield lets go of the body it
+    stood aside for instead of backing the arm off a body extrapolated from its last frame — the vision-lost
+    fallback holds the arm then (docs/supervisor.md)."""
+    layer, traj = _layer()
+    p = (-0.04, 0.45)
+    from controller.safety.layer import arm_clearance
+
+    clear0 = float(arm_clearance(layer.arm, np.zeros((1, 3)), np.array([[p]]))[0])
+    snap = _body_snap(p, (0.0, 0.0), distance=clear0)  # captured at t = 0
+    _run_layer(layer, traj, snap, 0.05)
+    assert layer.yielding and layer.backing_off
+    z, pp = np.zeros(3), np.full(3, 2.5)
+    t_stale = CFG.perception.stale_after_ms * 1e-3 + 0.01
+    layer.step(t_stale, z, z, pp, pp, traj, snap, True)
+    assert not layer.yielding and not layer.backing_off

@@ -324,6 +324,9 @@ class SafetyLayer:
         self._yield_body: tuple[FloatArray, FloatArray, float] | None = None
         self._yield_stamp, self._yield_n = -1.0, 0
         self.yielding = False
+        # tracks older than this are the vision-lost fallback's to act on, not the yield's (it would move the
+        # arm on a body extrapolated from its last frame, past the fallback's hold)
+        self._tracks_stale_s = cfg.perception.stale_after_ms * 1e-3
 
     @property
     def reacting(self) -> bool:
@@ -577,11 +580,13 @@ class SafetyLayer:
         T_r); the reference yields — stands where the arm is, backed off along the separation by what the body
         closes in T_r — when going on comes within S_p(0, 0) of the body and standing keeps clearly more
         clearance, and goes on with the task (a new segment from the arm) once going on clears S_p(0, 0) + Z_d
-        or is no worse than standing. Contact reactions take precedence."""
+        or is no worse than standing. Contact reactions take precedence; tracks older than
+        ``perception.stale_after_ms`` (vision lost) are left to the vision-lost fallback."""
         s = self.cfg
         was = self._yield_saved is not None
         on = False
-        if s.yield_to_bodies and not self.reaction and self._tracks:
+        fresh = bool(self._tracks) and now - self._snap_stamp <= self._tracks_stale_s
+        if s.yield_to_bodies and not self.reaction and fresh:
             self._yield_n += 1
             if self._snap_stamp != self._yield_stamp or self._yield_n >= YIELD_EVERY:
                 self._yield_stamp, self._yield_n = self._snap_stamp, 0

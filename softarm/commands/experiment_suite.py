@@ -77,6 +77,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"softarm experiment suite: {exc}", file=sys.stderr)
         return 2
     if args.safety:
+        if args.camera_kill_before is not None or args.kill_camera is not None:
+            executor.close()  # the per-variant suite has no camera-killed twins: refuse rather than drop them
+            print("softarm experiment suite: --safety runs no camera-killed twins; for --camera-kill-before / "
+                  "--kill-camera set the safety switches with --params FILE (safety: {contact_detection: true, "
+                  "yield_to_bodies: true, ...}), one suite per set", file=sys.stderr)
+            return 2
         return _run_safety(args, cfg, executor, params)
     try:
         res = run_suite(args.out, args.seeds, cfg, first_seed=args.first_seed, methods=args.methods.split(","),
