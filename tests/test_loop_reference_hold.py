@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import replace
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -21,11 +22,17 @@ LEASH = 0.3
 
 
 class Source:
+    """A fixed snapshot; with ``clock`` set, stamped as just captured every time it is read (a live camera):
+    the yield leaves tracks older than perception.stale_after_ms to the vision-lost fallback."""
+
     def __init__(self) -> None:
         self.snap: CObstacleSnapshot | None = None
+        self.clock: Callable[[], float] | None = None
 
     def latest(self) -> CObstacleSnapshot | None:
-        return self.snap
+        if self.snap is None or self.clock is None:
+            return self.snap
+        return dataclasses.replace(self.snap, stamp=self.clock())
 
 
 def wall(cfg: Config, grid: int = 32) -> CObstacleSnapshot:
@@ -118,6 +125,7 @@ def test_backing_off_a_standing_body_overrides_the_reference_hold() -> None:
             tr, p = _standing_body_at_the_arm(svc, toward)
             src.snap = dataclasses.replace(wall(cfg), separation_m=tr.distance_m, nearest_link=1, bodies=1,
                                            tracks=(tr,))
+            src.clock = lambda: r.t  # a live track, not one from a camera that died
             r.run(1.5)
             q_after = svc.estimator.q.copy()
             c0 = float(arm_clearance(svc.arm, q_before[None, :], p[None, None, :])[0])
