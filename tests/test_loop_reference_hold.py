@@ -4,8 +4,8 @@ pulling the arm in; it resumes once the field eases. Lock-step, a C-obstacle inj
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import replace
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -125,7 +125,7 @@ def test_backing_off_a_standing_body_overrides_the_reference_hold() -> None:
             tr, p = _standing_body_at_the_arm(svc, toward)
             src.snap = dataclasses.replace(wall(cfg), separation_m=tr.distance_m, nearest_link=1, bodies=1,
                                            tracks=(tr,))
-            src.clock = lambda: r.t  # a live track, not one from a camera that died
+            src.clock = lambda runner=r: runner.t  # a live track, not one from a camera that died
             r.run(1.5)
             q_after = svc.estimator.q.copy()
             c0 = float(arm_clearance(svc.arm, q_before[None, :], p[None, None, :])[0])
