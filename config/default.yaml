@@ -255,6 +255,7 @@ safety:
   yield_min_speed_mps: 0.1
   yield_near_standing: true
   yield_near_moving: true
+  yield_near_lead: true
   human_speed_mps: 1.6
   processing_s: 0.015
   stopping_time_s: 0.5

@@ -273,7 +273,7 @@ def test_check_config_warns_about_disabled_safety_functions(tmp_path: Path) -> N
                  stiffness=replace(CFG.stiffness, policy="cf_vst"),
                  safety=replace(CFG.safety, ssm=True, pfl=True, preemptive_stiffness=True))
     assert safety_warnings(on) == []
-    for key in ("yield_to_bodies", "yield_near_standing", "yield_near_moving"):  # on by default: a warning
+    for key in ("yield_to_bodies", "yield_near_standing", "yield_near_moving", "yield_near_lead"):  # on by default
         assert any(key in x for x in safety_warnings(replace(on, safety=replace(on.safety, **{key: False})))), key
     off = replace(on, safety=replace(on.safety, contact_detection=False, ssm=False))
     w = safety_warnings(off)
@@ -452,11 +452,12 @@ def test_yield_look_ahead_compares_going_on_with_standing() -> None:
 
 
 def _body_snap(pos: tuple[float, float], vel: tuple[float, float], distance: float = 0.2,
-               age: int = 10, body_vel: tuple[float, float] | None = None) -> SimpleNamespace:
+               age: int = 10, body_vel: tuple[float, float] | None = None,
+               approach: float | None = None) -> SimpleNamespace:
     from controller.perception.cobstacle import BodyTrack
 
     tr = BodyTrack(1, (pos[0], pos[1], 0.0), (vel[0], vel[1], 0.0), 0.01, 0.05, (pos[0], pos[1] - 0.1, 0.0),
-                   distance, 1, None, 200, age,
+                   distance, 1, approach, 200, age,
                    body_velocity=None if body_vel is None else (body_vel[0], body_vel[1], 0.0))
     return SimpleNamespace(separation_m=distance, approach_mps=None, nearest_link=1, min_distance_m=distance,
                            scene_status=(), tracks=(tr,), stamp=0.0)
@@ -577,3 +578,24 @@ def test_yield_leaves_stale_tracks_to_the_vision_lost_fallback() -> None:
     t_stale = CFG.perception.stale_after_ms * 1e-3 + 0.01
     layer.step(t_stale, z, z, pp, pp, traj, snap, True)
     assert not layer.yielding and not layer.backing_off
+
+
+def test_yield_near_lead_starts_the_back_off_by_what_the_body_closes_in_t_r() -> None:
+    """safety.yield_near_lead: a body following the arm at 0.5 m/s, 9 cm away — beyond S_p(0, 0) + Z_d (7 cm)
+    but within it plus 0.5 m/s x T_r: the back-off starts now; without the lead only once the body is at 7 cm."""
+    from controller.safety.layer import arm_clearance
+
+    p, v = (-0.11, 0.45), (0.5, 0.0)
+    for lead in (True, False):
+        layer, traj = _layer(yield_near_lead=lead)
+        traj.move_to((-0.8, 0.0, 0.0), 0.0)  # the task turns the arm to +x, away from the body
+        task = traj.target.copy()
+        clear0 = float(arm_clearance(layer.arm, np.zeros((1, 3)), np.array([[p]]))[0])
+        near = layer.protective_distance(0.0, 0.0) + CFG.safety.sensor_uncertainty_m
+        assert near < clear0 < near + 0.5 * layer.t_r, (clear0, near, layer.t_r)
+        _run_layer(layer, traj, _body_snap(p, v, distance=clear0, approach=0.5), 0.05)
+        if lead:
+            assert layer.backing_off and traj.target[0] < 0.0
+        else:
+            assert not layer.yielding and np.allclose(traj.target, task)
+    assert CFG.safety.yield_near_lead  # on by default

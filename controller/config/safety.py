@@ -86,6 +86,10 @@ class SafetyConfig:
                                               "and to S_p(0, 0)), not only one the task drives the arm into: "
                                               "the held reference and its leash let a slow body that follows "
                                               "the arm push through the field (docs/safety.md)")
+    yield_near_lead: bool = spec(True, doc="with yield_near_moving: the 'near' radius grows by what the body "
+                                          "closes in the system's reaction time T_r (its measured approach "
+                                          "speed x T_r), so the back-off starts before it is within S_p(0, 0) "
+                                          "+ Z_d, not as it gets there")
     human_speed_mps: float = spec(1.6, lo=0.0, hi=5.0, unit="m/s", doc="v_h when no approach speed is measured")
     processing_s: float = spec(0.015, lo=0.0, hi=1.0, unit="s",
                                doc="perception time per frame (mapping + C-Force prepare), part of T_r")

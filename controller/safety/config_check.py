@@ -32,12 +32,13 @@ def safety_warnings(cfg: Config) -> list[str]:
         if not s.yield_to_bodies:
             out.append("safety.yield_to_bodies is off: the task's reference drives the arm on towards a body it "
                        "is predicted to meet, and the arm settles where the C-Force balances the pull")
-        elif not (s.yield_near_standing and s.yield_near_moving):
+        elif not (s.yield_near_standing and s.yield_near_moving and s.yield_near_lead):
             off = [k for k, v in (("yield_near_standing", s.yield_near_standing),
-                                  ("yield_near_moving", s.yield_near_moving)) if not v]
-            out.append(f"safety.{' and '.join(off)} off: a body already within S_p(0, 0) + Z_d of the arm is "
-                       "left to the C-Force, which can hold the arm millimetres from it (or let one that follows "
-                       "the arm push through)")
+                                  ("yield_near_moving", s.yield_near_moving),
+                                  ("yield_near_lead", s.yield_near_lead)) if not v]
+            out.append(f"safety.{' and '.join(off)} off: a body already within S_p(0, 0) + Z_d of the arm (or "
+                       "about to be) is left to the C-Force, which can hold the arm millimetres from it (or let "
+                       "one that follows the arm push through)")
         if (s.ssm or s.pfl or s.preemptive_stiffness or s.yield_to_bodies) and not per.static_boxes:
             missing = [c.name for c in cfg.cameras if not background_path(per, c).is_file()]
             if missing:

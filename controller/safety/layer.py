@@ -638,8 +638,11 @@ class SafetyLayer:
                 if min(go, tr.distance_m) < need + (s.sensor_uncertainty_m if yielding else 0.0):
                     return body[0], v, need
                 continue
+            # what the body closes before the arm can react (T_r) widens the radius: a slow forearm closing on
+            # the tip was met 0.15 s after the back-off began at the plain 7 cm
+            lead = max(0.0, tr.approach_mps or 0.0) * self.t_r if s.yield_near_lead else 0.0
             if s.yield_near_standing and s.yield_near_moving and tr.age >= NEAR_STANDING_MIN_FRAMES and \
-                    tr.distance_m < need + s.sensor_uncertainty_m:
+                    tr.distance_m < need + s.sensor_uncertainty_m + lead:
                 return body[0], v, need  # a body this close, moving: back off from it whatever the task does
             go, stand = yield_look_ahead(self.arm, q_go, q_stand, body, v, taus)
             if (go < need + s.sensor_uncertainty_m and stand >= go) if yielding else \
