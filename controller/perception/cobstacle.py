@@ -42,9 +42,10 @@ class BodyTrack:
     None while this exceeds ``perception.approach_sigma_max_mps``."""
     body_velocity: tuple[float, float, float] | None = None
     """The body's own velocity: per axis the median of the three point filters' (leading patch, fitted centre,
-    centroid) where all three run, else ``velocity``. ``velocity`` is the leading patch's, which moves along
-    the body when its nearest part changes — a standing forearm read 0.1-0.6 m/s that way, this 0-0.1 (docs/
-    perception.md "Body velocity"). None: not computed (tracks built elsewhere: use ``velocity``)."""
+    centroid) where all three run, the centroid's where no centre is fitted, else ``velocity``. ``velocity`` is
+    the leading patch's, which moves along the body when its nearest part changes — a standing forearm read
+    0.1-0.7 m/s that way, this 0.00-0.02 (docs/perception.md "Body velocity"). None: not computed (tracks built
+    elsewhere: use ``velocity``)."""
 
 
 @dataclass(frozen=True)

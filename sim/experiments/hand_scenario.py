@@ -278,7 +278,7 @@ SAFETY_VARIANTS: dict[str, dict[str, bool]] = {
     # everything, with SSM moving the arm off a moving body's line of travel instead of stopping on it
     "evade": {"contact_detection": True, "ssm": True, "pfl": True, "preemptive_stiffness": True, "ssm_evade": True},
     # the shipped default since session 11: contact detection and the reference yielding to a tracked body
-    # (safety.yield_near_standing / yield_near_moving come from the config: on by default)
+    # (safety.yield_near_standing / yield_near_moving / yield_near_lead come from the config: on by default)
     "yield": {"contact_detection": True, "ssm": False, "pfl": False, "preemptive_stiffness": False,
               "yield_to_bodies": True},
 }
